@@ -1,0 +1,46 @@
+"""DDS environment of the cell: the shared-memory profile and a private domain per cell."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+PROFILE_NAME = "fastdds_shm.xml"
+
+
+def fastdds_profile_path() -> Path | None:
+    """The shipped Fast DDS profile: the source checkout's config/, else the ament share dir."""
+    source_copy = Path(__file__).resolve().parents[1] / "config" / PROFILE_NAME
+    if source_copy.is_file():
+        return source_copy
+    try:
+        from ament_index_python.packages import get_package_share_directory
+
+        installed = Path(get_package_share_directory("grasp_cell")) / "config" / PROFILE_NAME
+        return installed if installed.is_file() else None
+    except Exception:  # not on an ament path (plain pip install without share/)
+        return None
+
+
+def cell_environment(domain_id: int | None = None, base: dict | None = None) -> dict:
+    """Environment for node subprocesses: own domain, localhost discovery, SHM profile.
+
+    Settings the user already exported win, so `grasp_cell run` can be pointed across
+    machines by exporting ROS_AUTOMATIC_DISCOVERY_RANGE=SUBNET (see README, Reliability).
+    """
+    env = dict(os.environ if base is None else base)
+    if domain_id is not None:
+        env["ROS_DOMAIN_ID"] = str(domain_id)
+    env.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    env.setdefault("RMW_IMPLEMENTATION", "rmw_fastrtps_cpp")
+    profile = fastdds_profile_path()
+    if profile is not None:
+        env.setdefault("FASTRTPS_DEFAULT_PROFILES_FILE", str(profile))
+    env.setdefault("PYTHONUNBUFFERED", "1")
+    return env
+
+
+def private_domain_id(seed: int | None = None) -> int:
+    """A domain id in 1..200 unlikely to collide with other cells on this host."""
+    value = os.getpid() if seed is None else seed
+    return 1 + (value * 7919) % 200
