@@ -1,0 +1,129 @@
+"""A Franka Panda from pybullet_data, driven by position-controlled inverse kinematics.
+
+The hand points straight down for both primitives. The fingers close along the hand's
+y axis, which with a downward hand at euler (pi, 0, theta) points at world angle
+theta - pi/2; `hand_orientation(yaw)` turns a closing-direction yaw into that theta.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pybullet as p
+
+PANDA_URDF = "franka_panda/panda.urdf"
+ARM_JOINTS = (0, 1, 2, 3, 4, 5, 6)
+FINGER_JOINTS = (9, 10)
+TOOL_LINK = 11  # panda_grasptarget: between the fingertips
+# A folded pose with the hand high and back, out of the camera's view of the workspace.
+HOME_JOINTS = (0.0, -1.2, 0.0, -2.8, 0.0, 1.7, math.pi / 4)
+# Rest pose for the IK null space: elbow up, hand down, so solutions stay in one branch.
+REST_JOINTS = (0.0, -0.3, 0.0, -2.2, 0.0, 2.0, math.pi / 4)
+FINGER_OPEN = 0.04  # metres per finger (8 cm opening)
+ARM_FORCE = 240.0
+FINGER_FORCE = 60.0
+IK_EVERY = 4  # physics steps between IK solutions along a Cartesian path
+
+
+def hand_orientation(closing_yaw: float) -> tuple[float, float, float, float]:
+    """Quaternion of a downward hand whose fingers close along world angle `closing_yaw`."""
+    return p.getQuaternionFromEuler((math.pi, 0.0, closing_yaw + math.pi / 2))
+
+
+class PandaArm:
+    def __init__(self, client: int):
+        self.client = client
+        self.body = p.loadURDF(PANDA_URDF, (0.0, 0.0, 0.0), useFixedBase=True, physicsClientId=client)
+        joint_count = p.getNumJoints(self.body, physicsClientId=client)
+        self.joint_names = []
+        self.movable_joints = []
+        limits_low, limits_high = [], []
+        for joint in range(joint_count):
+            info = p.getJointInfo(self.body, joint, physicsClientId=client)
+            if info[2] != p.JOINT_FIXED:
+                self.movable_joints.append(joint)
+                self.joint_names.append(info[1].decode())
+            if joint in ARM_JOINTS:
+                limits_low.append(info[8])
+                limits_high.append(info[9])
+        self._ik_low = limits_low + [0.0, 0.0]
+        self._ik_high = limits_high + [FINGER_OPEN, FINGER_OPEN]
+        self._ik_range = [h - lo for lo, h in zip(self._ik_low, self._ik_high)]
+        self._ik_rest = list(REST_JOINTS) + [FINGER_OPEN, FINGER_OPEN]
+        self.go_home()
+
+    # --- state -------------------------------------------------------------------------
+    def go_home(self) -> None:
+        """Teleport to the home pose, fingers open (used between primitives and on reset)."""
+        for joint, angle in zip(ARM_JOINTS, HOME_JOINTS):
+            p.resetJointState(self.body, joint, angle, physicsClientId=self.client)
+        for joint in FINGER_JOINTS:
+            p.resetJointState(self.body, joint, FINGER_OPEN, physicsClientId=self.client)
+        self._hold(HOME_JOINTS, FINGER_OPEN)
+
+    def joint_states(self) -> tuple[list[str], list[float], list[float], list[float]]:
+        states = p.getJointStates(self.body, self.movable_joints, physicsClientId=self.client)
+        return (
+            list(self.joint_names),
+            [s[0] for s in states],
+            [s[1] for s in states],
+            [s[3] for s in states],
+        )
+
+    def tool_pose(self) -> tuple[np.ndarray, np.ndarray]:
+        state = p.getLinkState(self.body, TOOL_LINK, computeForwardKinematics=True, physicsClientId=self.client)
+        return np.array(state[4]), np.array(state[5])
+
+    def finger_opening(self) -> float:
+        """Distance between the fingers in metres."""
+        return sum(p.getJointState(self.body, j, physicsClientId=self.client)[0] for j in FINGER_JOINTS)
+
+    # --- motion ------------------------------------------------------------------------
+    def solve_ik(self, position, orientation) -> list[float]:
+        solution = p.calculateInverseKinematics(
+            self.body, TOOL_LINK, position, orientation,
+            lowerLimits=self._ik_low, upperLimits=self._ik_high, jointRanges=self._ik_range,
+            restPoses=self._ik_rest, maxNumIterations=50, residualThreshold=1e-4,
+            physicsClientId=self.client,
+        )
+        return list(solution[: len(ARM_JOINTS)])
+
+    def teleport_to(self, position, orientation) -> None:
+        """Place the arm at an IK solution instantly (the collision-free approach above the table)."""
+        for _ in range(3):  # IK from the current state converges in a few rounds
+            joints = self.solve_ik(position, orientation)
+            for joint, angle in zip(ARM_JOINTS, joints):
+                p.resetJointState(self.body, joint, angle, physicsClientId=self.client)
+        self._hold(joints, self._finger_target)
+
+    def move_to(self, position, orientation, steps: int, step_fn) -> None:
+        """Follow a straight Cartesian line to `position` over `steps` physics steps."""
+        start, _ = self.tool_pose()
+        position = np.asarray(position, dtype=float)
+        chunks = max(1, steps // IK_EVERY)
+        for i in range(1, chunks + 1):
+            waypoint = start + (position - start) * (i / chunks)
+            self._hold(self.solve_ik(waypoint, orientation), self._finger_target)
+            step_fn(IK_EVERY)
+
+    def set_fingers(self, opening_per_finger: float, steps: int, step_fn) -> None:
+        self._finger_target = opening_per_finger
+        p.setJointMotorControlArray(
+            self.body, FINGER_JOINTS, p.POSITION_CONTROL,
+            targetPositions=[opening_per_finger] * 2, forces=[FINGER_FORCE] * 2,
+            physicsClientId=self.client,
+        )
+        step_fn(steps)
+
+    _finger_target = FINGER_OPEN
+
+    def _hold(self, arm_joints, finger_target: float) -> None:
+        p.setJointMotorControlArray(
+            self.body, ARM_JOINTS, p.POSITION_CONTROL, targetPositions=list(arm_joints),
+            forces=[ARM_FORCE] * len(ARM_JOINTS), physicsClientId=self.client,
+        )
+        p.setJointMotorControlArray(
+            self.body, FINGER_JOINTS, p.POSITION_CONTROL, targetPositions=[finger_target] * 2,
+            forces=[FINGER_FORCE] * 2, physicsClientId=self.client,
+        )

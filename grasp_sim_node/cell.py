@@ -1,0 +1,264 @@
+"""The grasping cell: a tabletop, a Panda arm, a cluttered scene, two primitives, a camera.
+
+Pure PyBullet (DIRECT), no ROS: the node, the Gymnasium env and the tests drive it alike.
+Seeded: one seed and one sequence of commands give one sequence of scenes and outcomes.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+import pybullet as p
+import pybullet_data
+
+from cell_contract.grid import Workspace
+from cell_contract.outcome import Outcome
+
+from .arm import PandaArm, hand_orientation
+from .camera import CameraConfig, RGBDCamera
+from .objects import OBJECT_SETS, SHAPES, ObjectFactory, SceneObject
+
+TIME_STEP = 1.0 / 240.0
+
+
+@dataclass(frozen=True)
+class CellConfig:
+    num_objects: int = 8
+    object_set: str = "train"  # train | novel | mixed
+    target_shape: str = ""  # "" = untargeted
+    seed: int = 0
+    workspace: Workspace = Workspace()
+    camera: CameraConfig = CameraConfig()
+    drop_spread: float = 0.06  # objects fall within this radius of a random cluster centre
+    drop_margin: float = 0.10  # keep the cluster centre this far inside the workspace
+    max_failures: int = 10  # consecutive failed grasps before the scene counts as stuck
+    lift_height: float = 0.10  # an object whose base rises above this (m) is lifted
+    push_length: float = 0.10
+    settle_steps: int = 240  # upper bound; settling stops early once the scene is at rest
+
+    def __post_init__(self) -> None:
+        if self.object_set not in OBJECT_SETS:
+            raise ValueError(f"object_set must be one of {OBJECT_SETS}, got {self.object_set!r}")
+        if self.target_shape and self.target_shape not in SHAPES:
+            raise ValueError(f"target_shape must be '' or one of {SHAPES}, got {self.target_shape!r}")
+        if not 1 <= self.num_objects <= 30:
+            raise ValueError(f"num_objects must be in 1..30, got {self.num_objects}")
+
+
+@dataclass
+class StepCounter:
+    steps: int = 0
+    listeners: list = field(default_factory=list)  # called as fn(sim_time) every `every` steps
+    every: int = 24
+
+
+class GraspCell:
+    def __init__(self, config: CellConfig = CellConfig()):
+        self.config = config
+        self.client = p.connect(p.DIRECT)
+        p.setAdditionalSearchPath(pybullet_data.getDataPath(), physicsClientId=self.client)
+        p.setGravity(0, 0, -9.81, physicsClientId=self.client)
+        p.setTimeStep(TIME_STEP, physicsClientId=self.client)
+        self.table = p.loadURDF("plane.urdf", physicsClientId=self.client)  # table top at z = 0
+        p.changeDynamics(self.table, -1, lateralFriction=0.8, physicsClientId=self.client)
+        self.arm = PandaArm(self.client)
+        self.camera = RGBDCamera(self.client, config.camera)
+        self.factory = ObjectFactory(self.client)
+        self.rng = np.random.default_rng(config.seed)
+        self.clock = StepCounter()
+        self.objects: list[SceneObject] = []
+        self.grasp_attempts = 0
+        self.scene_count = 0
+        self._consecutive_failures = 0
+        self._next_object_id = 0
+        self.reset_scene()
+
+    # --- configuration -------------------------------------------------------------------
+    def reconfigure(self, **changes) -> None:
+        """Change config fields (validated); scene-shaping ones apply at the next reset."""
+        self.config = replace(self.config, **changes)
+        if "camera" in changes:
+            self.camera = RGBDCamera(self.client, self.config.camera)
+
+    def close(self) -> None:
+        if p.isConnected(self.client):
+            p.disconnect(self.client)
+
+    # --- time ----------------------------------------------------------------------------
+    @property
+    def sim_time(self) -> float:
+        return self.clock.steps * TIME_STEP
+
+    @property
+    def sim_time_ns(self) -> int:
+        return self.clock.steps * 1_000_000_000 // 240
+
+    def step(self, count: int) -> None:
+        for _ in range(count):
+            p.stepSimulation(physicsClientId=self.client)
+            self.clock.steps += 1
+            if self.clock.listeners and self.clock.steps % self.clock.every == 0:
+                for listener in self.clock.listeners:
+                    listener(self.sim_time)
+
+    def settle(self) -> None:
+        """Step until every object is at rest (or settle_steps pass)."""
+        for _ in range(0, self.config.settle_steps, 12):
+            self.step(12)
+            if self._scene_at_rest():
+                break
+
+    def _scene_at_rest(self, speed: float = 0.01) -> bool:
+        for obj in self.objects:
+            linear, angular = p.getBaseVelocity(obj.body, physicsClientId=self.client)
+            if np.linalg.norm(linear) > speed or np.linalg.norm(angular) > 10 * speed:
+                return False
+        return True
+
+    # --- scene ---------------------------------------------------------------------------
+    def reset_scene(self) -> None:
+        """Remove every object and drop `num_objects` new ones into a cluster."""
+        for obj in self.objects:
+            p.removeBody(obj.body, physicsClientId=self.client)
+        self.objects = []
+        self.arm.go_home()
+        ws, cfg = self.config.workspace, self.config
+        centre = (
+            self.rng.uniform(ws.x_min + cfg.drop_margin, ws.x_max - cfg.drop_margin),
+            self.rng.uniform(ws.y_min + cfg.drop_margin, ws.y_max - cfg.drop_margin),
+        )
+        for _ in range(3):  # refill what bounced off the workspace while dropping
+            for _ in range(cfg.num_objects - len(self.objects)):
+                self._drop_object(centre)
+            self.settle()
+            self._remove_lost_objects()
+            if len(self.objects) == cfg.num_objects:
+                break
+        self.scene_count += 1
+        self._consecutive_failures = 0
+
+    def _drop_object(self, centre) -> None:
+        radius = self.config.drop_spread * math.sqrt(self.rng.random())
+        angle = self.rng.uniform(0, 2 * math.pi)
+        position = (centre[0] + radius * math.cos(angle), centre[1] + radius * math.sin(angle),
+                    self.rng.uniform(0.06, 0.10))
+        obj = self.factory.create(self.config.object_set, self._next_object_id, position,
+                                  self.rng.uniform(0, 2 * math.pi), self.rng)
+        self._next_object_id += 1
+        self.objects.append(obj)
+        self.step(30)  # let each fall before the next, so none spawns inside another
+
+    def object_pose(self, obj: SceneObject):
+        position, orientation = p.getBasePositionAndOrientation(obj.body, physicsClientId=self.client)
+        return np.array(position), np.array(orientation)
+
+    def _remove_lost_objects(self) -> list[SceneObject]:
+        """Objects pushed off the workspace or fallen through are taken out of the scene."""
+        ws, kept, lost = self.config.workspace, [], []
+        for obj in self.objects:
+            (x, y, z), _ = self.object_pose(obj)
+            if ws.contains(x, y) and z > -0.05:
+                kept.append(obj)
+            else:
+                p.removeBody(obj.body, physicsClientId=self.client)
+                lost.append(obj)
+        self.objects = kept
+        return lost
+
+    # --- commands ------------------------------------------------------------------------
+    def check_command(self, x: float, y: float, z: float, yaw: float) -> str | None:
+        """Reason the command cannot be executed, or None when it can."""
+        values = {"x": x, "y": y, "z": z, "yaw": yaw}
+        bad = [k for k, v in values.items() if not math.isfinite(v)]
+        if bad:
+            return f"non-finite {', '.join(bad)}"
+        ws = self.config.workspace
+        if not ws.contains(x, y, z):
+            return (f"({x:.3f}, {y:.3f}, {z:.3f}) outside workspace x[{ws.x_min}, {ws.x_max}) "
+                    f"y[{ws.y_min}, {ws.y_max}) z[{ws.z_min}, {ws.z_max})")
+        return None
+
+    def rejected(self, primitive: str, reason: str, x=math.nan, y=math.nan, z=math.nan, yaw=math.nan) -> Outcome:
+        return self._outcome(primitive, executed=False, message=reason, x=x, y=y, z=z, yaw=yaw)
+
+    def grasp(self, x: float, y: float, z: float, yaw: float) -> Outcome:
+        """Approach from above, descend, close, lift; the lifted object leaves the scene.
+
+        `z` is the top surface at the grasp point (as a heightmap gives it); the fingertips
+        go 2 cm below it, never closer than 1.5 cm to the table.
+        """
+        reason = self.check_command(x, y, z, yaw)
+        if reason:
+            return self.rejected("grasp", reason, x, y, z, yaw)
+        orientation = hand_orientation(yaw)
+        grasp_z = max(z - 0.02, 0.015)
+        arm = self.arm
+        arm.set_fingers(0.04, 0, self.step)
+        arm.teleport_to((x, y, grasp_z + 0.12), orientation)
+        arm.move_to((x, y, grasp_z + 0.12), orientation, 12, self.step)
+        arm.move_to((x, y, grasp_z), orientation, 96, self.step)
+        arm.set_fingers(0.0, 72, self.step)
+        arm.move_to((x, y, grasp_z + 0.20), orientation, 96, self.step)
+        lifted = [o for o in self.objects if self.object_pose(o)[0][2] > self.config.lift_height]
+        lifted.sort(key=lambda o: -self.object_pose(o)[0][2])
+        for obj in lifted:
+            p.removeBody(obj.body, physicsClientId=self.client)
+        self.objects = [o for o in self.objects if o not in lifted]
+        self.grasp_attempts += 1
+        success = bool(lifted)
+        self._consecutive_failures = 0 if success else self._consecutive_failures + 1
+        picked = lifted[0] if lifted else None
+        return self._finish("grasp", success, picked, x, y, z, yaw)
+
+    def push(self, x: float, y: float, z: float, yaw: float) -> Outcome:
+        """Closed fingers at height `z` (at least 1.5 cm), moved `push_length` along `yaw`."""
+        reason = self.check_command(x, y, z, yaw)
+        if reason:
+            return self.rejected("push", reason, x, y, z, yaw)
+        before = {o.object_id: self.object_pose(o)[0] for o in self.objects}
+        orientation = hand_orientation(yaw + math.pi / 2)  # finger faces across the push
+        push_z = min(max(z, 0.015), self.config.workspace.z_max)
+        direction = np.array([math.cos(yaw), math.sin(yaw), 0.0])
+        start = np.array([x, y, push_z])
+        end = start + self.config.push_length * direction
+        arm = self.arm
+        arm.set_fingers(0.0, 0, self.step)
+        arm.teleport_to(start + (0, 0, 0.12), orientation)
+        arm.move_to(start, orientation, 72, self.step)
+        arm.move_to(end, orientation, 120, self.step)
+        arm.move_to(end + (0, 0, 0.12), orientation, 48, self.step)
+        moved, moved_by = None, 0.0
+        for obj in self.objects:
+            shift = float(np.linalg.norm((self.object_pose(obj)[0] - before[obj.object_id])[:2]))
+            if shift > max(moved_by, 0.01):
+                moved, moved_by = obj, shift
+        return self._finish("push", moved is not None, moved, x, y, z, yaw)
+
+    def _finish(self, primitive: str, success: bool, obj: SceneObject | None, x, y, z, yaw) -> Outcome:
+        """Home the arm, settle, tidy the scene, reset when empty or stuck; build the outcome."""
+        self.arm.go_home()
+        self.settle()
+        self._remove_lost_objects()
+        scene_reset = not self.objects or self._consecutive_failures >= self.config.max_failures
+        if scene_reset:
+            self.reset_scene()
+        target = self.config.target_shape
+        return self._outcome(
+            primitive, executed=True, success=success,
+            object_id=obj.object_id if obj else -1, object_shape=obj.shape if obj else "",
+            target_hit=bool(primitive == "grasp" and obj is not None and target and obj.shape == target),
+            scene_reset=scene_reset, x=x, y=y, z=z, yaw=yaw,
+        )
+
+    def _outcome(self, primitive: str, executed: bool, **values) -> Outcome:
+        return Outcome(
+            primitive=primitive, executed=executed, attempt=self.grasp_attempts,
+            target_shape=self.config.target_shape, objects_remaining=len(self.objects),
+            stamp_ns=self.sim_time_ns, **values,
+        )
+
+    # --- sensing -------------------------------------------------------------------------
+    def render(self) -> tuple[np.ndarray, np.ndarray]:
+        return self.camera.render()

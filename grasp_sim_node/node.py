@@ -1,0 +1,286 @@
+"""grasp_sim_node: the PyBullet cell over ROS 2 topics (see msgs_doc/grasp_sim_node.md).
+
+Commands run on a worker thread so the executor keeps answering: a command that arrives
+while a primitive runs is answered with a WARN "busy" outcome, never queued silently.
+"""
+
+from __future__ import annotations
+
+import math
+import queue
+import threading
+import time
+
+import rclpy
+from diagnostic_msgs.msg import DiagnosticArray
+from geometry_msgs.msg import PoseStamped
+from rcl_interfaces.msg import SetParametersResult
+from rclpy.node import Node
+from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import CameraInfo, Image, JointState
+from std_srvs.srv import Trigger
+from visualization_msgs.msg import Marker, MarkerArray
+
+from cell_contract import names
+from cell_contract.geometry import quaternion_problem, quaternion_to_yaw
+from cell_contract.grid import Workspace
+from cell_contract.images import camera_info_from_intrinsics, numpy_to_image
+from cell_contract.node_main import run_node
+from cell_contract.outcome import to_status
+from cell_contract.params import check_choice, declare
+from cell_contract.qos import EVENT_QUEUE_DEPTH, latched_qos, stream_qos
+from cell_contract.sim_time import to_time_msg
+
+from .camera import CameraConfig
+from .cell import CellConfig, GraspCell
+from .objects import OBJECT_SETS, SHAPES
+
+MARKER_TYPES = {"cube": Marker.CUBE, "cuboid": Marker.CUBE, "cylinder": Marker.CYLINDER}
+
+
+class GraspSimNode(Node):
+    def __init__(self):
+        super().__init__("grasp_sim_node")
+        self._declare_parameters()
+        self.cell = GraspCell(self._cell_config())
+        self._lock = threading.Lock()  # the PyBullet client is used by one thread at a time
+        self._commands: queue.Queue = queue.Queue(maxsize=1)
+        self._busy = threading.Event()
+        self._stop = threading.Event()
+        self._pace_origin = None  # (wall, sim) pair for real_time_factor pacing
+
+        stream, latched = stream_qos(), latched_qos()
+        self.clock_pub = self.create_publisher(Clock, names.CLOCK, stream)
+        self.color_pub = self.create_publisher(Image, names.COLOR_IMAGE, stream)
+        self.depth_pub = self.create_publisher(Image, names.DEPTH_IMAGE, stream)
+        self.color_info_pub = self.create_publisher(CameraInfo, names.COLOR_CAMERA_INFO, stream)
+        self.depth_info_pub = self.create_publisher(CameraInfo, names.DEPTH_CAMERA_INFO, stream)
+        self.pose_pub = self.create_publisher(PoseStamped, names.CAMERA_POSE, latched)
+        self.joint_pub = self.create_publisher(JointState, names.JOINT_STATES, stream)
+        self.scene_pub = self.create_publisher(MarkerArray, names.SCENE, latched)
+        self.outcome_pub = self.create_publisher(DiagnosticArray, names.OUTCOME, stream_qos(EVENT_QUEUE_DEPTH))
+        command_qos = stream_qos(EVENT_QUEUE_DEPTH)
+        self.create_subscription(PoseStamped, names.GRASP_COMMAND, lambda m: self._on_command("grasp", m), command_qos)
+        self.create_subscription(PoseStamped, names.PUSH_COMMAND, lambda m: self._on_command("push", m), command_qos)
+        self.create_service(Trigger, names.RESET_SCENE_SERVICE, self._on_reset)
+        self.add_on_set_parameters_callback(self._on_set_parameters)
+
+        self.cell.clock.listeners.append(self._on_sim_tick)
+        self._idle_timer = None
+        self._restart_idle_timer()
+        self._worker = threading.Thread(target=self._work, name="primitives", daemon=True)
+        self._worker.start()
+        with self._lock:
+            self._publish_state(camera_pose=True)
+        self.get_logger().info(
+            f"cell ready: {len(self.cell.objects)} objects ({self.cell.config.object_set}), seed {self.cell.config.seed}, "
+            f"camera {self.cell.config.camera.width}x{self.cell.config.camera.height}")
+
+    # --- parameters ----------------------------------------------------------------------
+    def _declare_parameters(self) -> None:
+        ws = Workspace()
+        cam = CameraConfig()
+        declare(self, "num_objects", 8, "objects dropped into each new scene", 1, 30)
+        declare(self, "object_set", "train", "which objects new scenes use", choices=OBJECT_SETS)
+        declare(self, "target_shape", "", "shape that counts as the target ('' = untargeted)", choices=("",) + SHAPES)
+        declare(self, "seed", 0, "seed of scenes and drops (same seed + same commands = same outcomes)", 0, 2**31 - 1, read_only=True)
+        declare(self, "max_failures", 10, "consecutive failed grasps after which the scene is reset", 1, 1000)
+        declare(self, "real_time_factor", 0.0, "0 = as fast as the CPU allows; 1 = paced to wall time", 0.0, 100.0)
+        declare(self, "camera_rate", 1.0, "idle frames per wall second (0 = frames only after primitives)", 0.0, 30.0)
+        declare(self, "camera_width", cam.width, "image width in pixels", 16, 1920, read_only=True)
+        declare(self, "camera_height", cam.height, "image height in pixels", 16, 1080, read_only=True)
+        declare(self, "camera_fov_deg", cam.vertical_fov_deg, "vertical field of view", 10.0, 120.0, read_only=True)
+        declare(self, "camera_eye", list(cam.eye), "camera position in world (m)", read_only=True)
+        declare(self, "camera_target", list(cam.target), "point the camera looks at in world (m)", read_only=True)
+        for axis in ("x", "y", "z"):
+            for bound in ("min", "max"):
+                key = f"{axis}_{bound}"
+                declare(self, f"workspace_{key}", getattr(ws, key), f"workspace {key} in world (m)", -2.0, 2.0, read_only=True)
+
+    def _param(self, name):
+        return self.get_parameter(name).value
+
+    def _cell_config(self) -> CellConfig:
+        workspace = Workspace(**{f"{a}_{b}": self._param(f"workspace_{a}_{b}") for a in "xyz" for b in ("min", "max")})
+        camera = CameraConfig(
+            width=self._param("camera_width"), height=self._param("camera_height"),
+            vertical_fov_deg=self._param("camera_fov_deg"),
+            eye=tuple(self._param("camera_eye")), target=tuple(self._param("camera_target")),
+        )
+        return CellConfig(
+            num_objects=self._param("num_objects"), object_set=self._param("object_set"),
+            target_shape=self._param("target_shape"), seed=self._param("seed"),
+            max_failures=self._param("max_failures"), workspace=workspace, camera=camera,
+        )
+
+    def _on_set_parameters(self, parameters) -> SetParametersResult:
+        changes = {}
+        for param in parameters:
+            if param.name == "object_set":
+                reason = check_choice("object_set", param.value, OBJECT_SETS)
+            elif param.name == "target_shape":
+                reason = check_choice("target_shape", param.value, ("",) + SHAPES)
+            else:
+                reason = None
+            if reason:
+                return SetParametersResult(successful=False, reason=reason)
+            if param.name in ("object_set", "num_objects", "target_shape", "max_failures"):
+                changes[param.name] = param.value
+        if changes and hasattr(self, "cell"):
+            with self._lock:
+                self.cell.reconfigure(**changes)
+            self.get_logger().info(f"reconfigured {changes} (scene contents change at the next reset)")
+        if any(p.name == "camera_rate" for p in parameters) and hasattr(self, "cell"):
+            self._restart_idle_timer(next(p.value for p in parameters if p.name == "camera_rate"))
+        return SetParametersResult(successful=True)
+
+    # --- commands ------------------------------------------------------------------------
+    def _on_command(self, primitive: str, msg: PoseStamped) -> None:
+        position, orientation = msg.pose.position, msg.pose.orientation
+        q = (orientation.x, orientation.y, orientation.z, orientation.w)
+        xyz = (position.x, position.y, position.z)
+        reason = quaternion_problem(*q)
+        if msg.header.frame_id not in ("", names.WORLD_FRAME):
+            reason = f"frame_id {msg.header.frame_id!r} is not {names.WORLD_FRAME!r}"
+        yaw = quaternion_to_yaw(*q) if reason is None else math.nan
+        if reason is None and self._busy.is_set():
+            reason = "busy: a primitive is still executing"
+        if reason is None:
+            reason = self.cell.check_command(*xyz, yaw)
+        if reason is not None:
+            self.get_logger().warn(f"rejected {primitive}: {reason}", throttle_duration_sec=1.0)
+            with self._lock:
+                outcome = self.cell.rejected(primitive, reason, *xyz, yaw)
+            self._publish_outcome(outcome)
+            return
+        self._busy.set()
+        self._commands.put((primitive, xyz, yaw))
+
+    def _work(self) -> None:
+        while not self._stop.is_set():
+            try:
+                primitive, xyz, yaw = self._commands.get(timeout=0.2)
+            except queue.Empty:
+                continue
+            try:
+                with self._lock:
+                    self._pace_origin = (time.monotonic(), self.cell.sim_time)
+                    execute = self.cell.grasp if primitive == "grasp" else self.cell.push
+                    outcome = execute(*xyz, yaw)
+                    self._publish_outcome(outcome)
+                    self._publish_state()  # s': the first frame at or after the outcome stamp
+                self.get_logger().info(
+                    f"{primitive} #{outcome.attempt} at ({xyz[0]:.3f}, {xyz[1]:.3f}) yaw {math.degrees(yaw):.0f}: "
+                    f"{'success' if outcome.success else 'fail'} {outcome.object_shape} "
+                    f"({outcome.objects_remaining} left{', scene reset' if outcome.scene_reset else ''})")
+            except Exception as error:  # keep serving: a failed primitive must not kill the cell
+                self.get_logger().error(f"{primitive} failed: {error!r}")
+            finally:
+                self._busy.clear()
+
+    def _on_reset(self, request, response):
+        if self._busy.is_set():
+            response.success, response.message = False, "busy: a primitive is still executing"
+            return response
+        with self._lock:
+            self.cell.reset_scene()
+            self._publish_state()
+        response.success, response.message = True, f"new scene with {len(self.cell.objects)} objects"
+        return response
+
+    # --- publishing ----------------------------------------------------------------------
+    def _restart_idle_timer(self, rate: float | None = None) -> None:
+        rate = self._param("camera_rate") if rate is None else rate
+        if self._idle_timer is not None:
+            self.destroy_timer(self._idle_timer)
+            self._idle_timer = None
+        if rate > 0:
+            self._idle_timer = self.create_timer(1.0 / rate, lambda: self._on_idle(1.0 / rate))
+
+    def _on_idle(self, period: float) -> None:
+        """While no primitive runs, the world keeps time: step it and show a frame."""
+        if self._busy.is_set() or not self._lock.acquire(blocking=False):
+            return
+        try:
+            self._pace_origin = None
+            self.cell.step(max(1, int(round(period * 240))))
+            self._publish_state()
+        finally:
+            self._lock.release()
+
+    def _on_sim_tick(self, sim_time: float) -> None:
+        """Called from inside physics stepping: /clock at 10 Hz sim, and real-time pacing."""
+        self.clock_pub.publish(Clock(clock=to_time_msg(sim_time)))
+        factor = self._param("real_time_factor")
+        if factor > 0 and self._pace_origin is not None:
+            wall0, sim0 = self._pace_origin
+            delay = wall0 + (sim_time - sim0) / factor - time.monotonic()
+            if delay > 0:
+                time.sleep(delay)
+
+    def _publish_outcome(self, outcome) -> None:
+        array = DiagnosticArray()
+        array.header.stamp = to_time_msg(outcome.stamp_ns * 1e-9)
+        array.header.frame_id = names.WORLD_FRAME
+        array.status = [to_status(outcome)]
+        self.outcome_pub.publish(array)
+
+    def _publish_state(self, camera_pose: bool = False) -> None:
+        """Clock, one RGB-D frame with camera infos, joint states and scene markers, one stamp."""
+        cell = self.cell
+        stamp = to_time_msg(cell.sim_time_ns * 1e-9)
+        self.clock_pub.publish(Clock(clock=stamp))
+        rgb, depth = cell.render()
+        optical = names.CAMERA_OPTICAL_FRAME
+        info = camera_info_from_intrinsics(cell.camera.intrinsics, stamp, optical)
+        self.color_info_pub.publish(info)
+        self.depth_info_pub.publish(info)
+        self.color_pub.publish(numpy_to_image(rgb, "rgb8", stamp, optical))
+        self.depth_pub.publish(numpy_to_image(depth, "32FC1", stamp, optical))
+        if camera_pose:
+            self.pose_pub.publish(self._camera_pose(stamp))
+        joint_names, positions, velocities, efforts = cell.arm.joint_states()
+        joints = JointState(name=joint_names, position=positions, velocity=velocities, effort=efforts)
+        joints.header.stamp = stamp
+        self.joint_pub.publish(joints)
+        self.scene_pub.publish(self._scene_markers(stamp))
+
+    def _camera_pose(self, stamp) -> PoseStamped:
+        (x, y, z), (qx, qy, qz, qw) = self.cell.camera.pose
+        msg = PoseStamped()
+        msg.header.stamp, msg.header.frame_id = stamp, names.WORLD_FRAME
+        msg.pose.position.x, msg.pose.position.y, msg.pose.position.z = x, y, z
+        o = msg.pose.orientation
+        o.x, o.y, o.z, o.w = qx, qy, qz, qw
+        return msg
+
+    def _scene_markers(self, stamp) -> MarkerArray:
+        clear = Marker(action=Marker.DELETEALL)
+        clear.header.frame_id = names.WORLD_FRAME
+        markers = [clear]
+        for obj in self.cell.objects:
+            (x, y, z), (qx, qy, qz, qw) = self.cell.object_pose(obj)
+            marker = Marker(ns=obj.shape, id=obj.object_id, type=MARKER_TYPES.get(obj.shape, Marker.CUBE),
+                            action=Marker.ADD, text=obj.name)
+            marker.header.stamp, marker.header.frame_id = stamp, names.WORLD_FRAME
+            marker.pose.position.x, marker.pose.position.y, marker.pose.position.z = float(x), float(y), float(z)
+            o = marker.pose.orientation
+            o.x, o.y, o.z, o.w = float(qx), float(qy), float(qz), float(qw)
+            marker.scale.x, marker.scale.y, marker.scale.z = (float(v) for v in obj.scale)
+            marker.color.r, marker.color.g, marker.color.b, marker.color.a = (float(v) for v in obj.colour)
+            markers.append(marker)
+        return MarkerArray(markers=markers)
+
+    def on_shutdown(self) -> None:
+        self._stop.set()
+        self._worker.join(timeout=5.0)
+        with self._lock:
+            self.cell.close()
+
+
+def main(args=None) -> int:
+    return run_node(GraspSimNode, args)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,143 @@
+"""grasp_sim_node core: real PyBullet physics, no ROS."""
+
+import math
+
+import numpy as np
+import pybullet as p
+import pytest
+
+from cell_contract.geometry import quaternion_to_matrix
+from grasp_sim_node.cell import CellConfig, GraspCell
+from grasp_sim_node.objects import TRAINING_SHAPES
+
+
+@pytest.fixture
+def cell():
+    cell = GraspCell(CellConfig(seed=3))
+    yield cell
+    cell.close()
+
+
+def isolate(cell: GraspCell, shape: str = "cube", xy=(0.5, 0.0), yaw: float = 0.0):
+    """Replace the scene by one object of `shape` lying at rest at `xy`."""
+    for obj in cell.objects:
+        p.removeBody(obj.body, physicsClientId=cell.client)
+    obj = cell.factory.create_training(shape, 100, (xy[0], xy[1], 0.05), p.getQuaternionFromEuler((0, 0, yaw)), cell.rng)
+    cell.objects = [obj]
+    cell.settle()
+    return obj
+
+
+def top_of(cell, obj):
+    position, _ = cell.object_pose(obj)
+    low, high = p.getAABB(obj.body, physicsClientId=cell.client)
+    return position, high[2]
+
+
+def test_default_scene_is_cluttered_training_set(cell):
+    assert len(cell.objects) == 8
+    assert {o.shape for o in cell.objects} <= set(TRAINING_SHAPES)
+    ws = cell.config.workspace
+    positions = np.array([cell.object_pose(o)[0] for o in cell.objects])
+    assert all(ws.contains(x, y) for x, y, _ in positions)
+    for obj in cell.objects:
+        assert 0.02 <= max(obj.scale[:2]) <= 0.066
+    distances = np.linalg.norm(positions[:, None, :2] - positions[None, :, :2], axis=2) + np.eye(8)
+    assert (distances.min(axis=1) < 0.07).mean() >= 0.5  # most objects have a close neighbour
+
+
+def test_grasp_centred_on_isolated_cube_succeeds(cell):
+    obj = isolate(cell, "cube")
+    (x, y, _), top = top_of(cell, obj)
+    outcome = cell.grasp(x, y, top, 0.0)
+    assert outcome.executed and outcome.success
+    assert outcome.object_id == obj.object_id and outcome.object_shape == "cube"
+    assert outcome.attempt == 1
+
+
+def test_grasp_closes_across_a_cuboid_when_yaw_is_its_short_axis(cell):
+    # The cuboid lies along world y; closing along x (yaw 0) takes it across its 3 cm width.
+    obj = isolate(cell, "cuboid", yaw=math.pi / 2)
+    (x, y, _), top = top_of(cell, obj)
+    assert cell.grasp(x, y, top, 0.0).success
+
+
+def test_grasp_at_empty_spot_fails(cell):
+    isolate(cell, "cube", xy=(0.4, -0.15))
+    outcome = cell.grasp(0.62, 0.15, 0.0, 0.0)
+    assert outcome.executed and not outcome.success and outcome.object_id == -1
+
+
+def test_push_moves_the_object_it_hits(cell):
+    obj = isolate(cell, "cube", xy=(0.5, 0.0))
+    before, _ = cell.object_pose(obj)
+    outcome = cell.push(0.44, 0.0, 0.0, 0.0)  # start 6 cm behind it, push along +x
+    after, _ = cell.object_pose(obj)
+    assert outcome.success and outcome.object_id == obj.object_id
+    assert after[0] - before[0] > 0.02
+
+
+@pytest.mark.parametrize("command, reason", [
+    ((math.nan, 0.0, 0.0, 0.0), "non-finite"),
+    ((0.5, 0.0, 0.0, math.inf), "non-finite"),
+    ((0.9, 0.0, 0.0, 0.0), "outside workspace"),
+    ((0.5, 0.224, 0.0, 0.0), "outside workspace"),  # y_max is excluded
+])
+def test_bad_commands_are_rejected_not_executed(cell, command, reason):
+    steps = cell.clock.steps
+    outcome = cell.grasp(*command)
+    assert not outcome.executed and reason in outcome.message
+    assert cell.clock.steps == steps and cell.grasp_attempts == 0
+
+
+def test_same_seed_same_scene_and_outcomes():
+    def run(seed):
+        cell = GraspCell(CellConfig(seed=seed, num_objects=5))
+        poses = [tuple(np.round(cell.object_pose(o)[0], 6)) for o in cell.objects]
+        results = [cell.grasp(0.5 + 0.02 * i, 0.01 * i, 0.03, 0.3 * i).success for i in range(3)]
+        final = [tuple(np.round(cell.object_pose(o)[0], 6)) for o in cell.objects]
+        cell.close()
+        return poses, results, final
+
+    assert run(7) == run(7)
+    assert run(7)[0] != run(8)[0]
+
+
+def test_centre_pixel_depth_lands_on_table(cell):
+    isolate(cell, "cube", xy=(0.35, 0.18))  # keep the optical axis' hit point clear
+    _, depth = cell.render()
+    intr = cell.camera.intrinsics
+    v, u = int(intr.cy), int(intr.cx)
+    d = float(depth[v, u])
+    ray = np.array([(u - intr.cx) / intr.fx, (v - intr.cy) / intr.fy, 1.0]) * d
+    (px, py, pz), q = cell.camera.pose
+    point = quaternion_to_matrix(*q) @ ray + np.array([px, py, pz])
+    assert abs(point[2]) < 0.002
+    assert np.isfinite(depth).all()  # the table fills the view
+
+
+def test_empty_scene_is_reset(cell):
+    obj = isolate(cell, "cube")
+    (x, y, _), top = top_of(cell, obj)
+    outcome = cell.grasp(x, y, top, 0.0)
+    assert outcome.success and outcome.scene_reset
+    assert outcome.objects_remaining == len(cell.objects) == 8
+
+
+def test_novel_and_mixed_sets():
+    cell = GraspCell(CellConfig(seed=1, object_set="novel"))
+    assert {o.shape for o in cell.objects} == {"novel"}
+    assert all(o.name.startswith("random_urdf_") and o.name.endswith("0") for o in cell.objects)
+    cell.reconfigure(object_set="mixed", num_objects=12)
+    cell.reset_scene()
+    shapes = [o.shape for o in cell.objects]
+    assert "novel" in shapes and any(s in TRAINING_SHAPES for s in shapes)
+    cell.close()
+
+
+def test_targeted_outcome_marks_target_hit(cell):
+    cell.reconfigure(target_shape="cube")
+    obj = isolate(cell, "cube")
+    (x, y, _), top = top_of(cell, obj)
+    outcome = cell.grasp(x, y, top, 0.0)
+    assert outcome.target_shape == "cube" and outcome.target_hit
