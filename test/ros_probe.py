@@ -1,0 +1,54 @@
+"""A test-side ROS participant: subscribe like a user would, collect messages, publish."""
+
+from __future__ import annotations
+
+import time
+from collections import defaultdict
+
+import rclpy
+from rclpy.context import Context
+from rclpy.executors import SingleThreadedExecutor
+
+from cell_contract.qos import latched_qos, stream_qos
+
+
+class RosProbe:
+    def __init__(self, name: str = "test_probe"):
+        self.context = Context()
+        rclpy.init(context=self.context)
+        self.node = rclpy.create_node(name, context=self.context)
+        self.executor = SingleThreadedExecutor(context=self.context)
+        self.executor.add_node(self.node)
+        self.messages: dict[str, list] = defaultdict(list)
+
+    def subscribe(self, topic: str, msg_type, latched: bool = False, depth: int = 50):
+        qos = latched_qos() if latched else stream_qos(depth)
+        self.node.create_subscription(msg_type, topic, lambda m, t=topic: self.messages[t].append(m), qos)
+
+    def publisher(self, topic: str, msg_type, latched: bool = False):
+        return self.node.create_publisher(msg_type, topic, latched_qos() if latched else stream_qos(20))
+
+    def spin(self, seconds: float) -> None:
+        deadline = time.monotonic() + seconds
+        while time.monotonic() < deadline:
+            self.executor.spin_once(timeout_sec=0.05)
+
+    def wait_for(self, predicate, timeout: float) -> bool:
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            if predicate():
+                return True
+            self.executor.spin_once(timeout_sec=0.05)
+        return bool(predicate())
+
+    def wait_for_messages(self, topic: str, count: int = 1, timeout: float = 30.0) -> list:
+        self.wait_for(lambda: len(self.messages[topic]) >= count, timeout)
+        return self.messages[topic]
+
+    def wait_for_subscribers(self, publisher, timeout: float = 20.0) -> bool:
+        return self.wait_for(lambda: publisher.get_subscription_count() > 0, timeout)
+
+    def close(self) -> None:
+        self.executor.shutdown()
+        self.node.destroy_node()
+        rclpy.shutdown(context=self.context)
