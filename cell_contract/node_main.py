@@ -9,13 +9,21 @@ import rclpy
 from rclpy.executors import ExternalShutdownException
 
 
-def run_node(node_factory, args=None) -> int:
+def run_node(node_factory, args=None, description: str = "") -> int:
     """Create the node with `node_factory()`, spin until interrupted, always clean up.
+
+    `-h`/`--help` before any `--ros-args` prints `description` and exits without starting ROS.
 
     SIGTERM is handled like Ctrl-C, so a supervisor (grasp_cell run, a launch file) stopping
     the node still runs its shutdown path (checkpoints, bag closing).
     """
-    rclpy.init(args=sys.argv if args is None else args)
+    argv = list(sys.argv if args is None else args)
+    own_args = argv[1: argv.index("--ros-args")] if "--ros-args" in argv else argv[1:]
+    if "-h" in own_args or "--help" in own_args:
+        print(description.strip() or node_factory.__doc__ or "")
+        print("\nROS arguments: --ros-args -p name:=value | --params-file FILE (see msgs_doc/)")
+        return 0
+    rclpy.init(args=argv)
     signal.signal(signal.SIGTERM, lambda *_: (_ for _ in ()).throw(KeyboardInterrupt()))
     node = None
     try:

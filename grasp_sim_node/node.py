@@ -279,7 +279,7 @@ class GraspSimNode(Node):
 
 
 def main(args=None) -> int:
-    return run_node(GraspSimNode, args)
+    return run_node(GraspSimNode, args, __doc__)
 
 
 if __name__ == "__main__":

@@ -1,0 +1,1 @@
+"""The top floor of grasp_cell: the umbrella CLI and tools that span several nodes."""

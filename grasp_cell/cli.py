@@ -1,0 +1,38 @@
+"""`grasp_cell`: the umbrella command (run, experiment, bench, record, dataset)."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="grasp_cell", description=__doc__)
+    commands = parser.add_subparsers(dest="command", required=True)
+
+    bench = commands.add_parser("bench", help="performance figures as JSON on stdout")
+    bench.add_argument("--only", nargs="*", choices=("sim", "heightmap", "policy"), help="sections to run")
+    bench.set_defaults(handler="grasp_cell.bench")
+
+    run = commands.add_parser("run", help="the whole cell in one command, with a progress bar")
+    run.add_argument("--attempts", type=int, default=200, help="grasp attempts to run (default 200)")
+    run.add_argument("--replay", default="tail", help="replay strategy: none|uniform|prioritized|tail|tail_prioritized")
+    run.add_argument("--seed", type=int, default=0)
+    run.add_argument("--params", help="ROS parameter YAML file (node name -> ros__parameters)")
+    run.add_argument("--out", default="runs", help="directory that holds run directories (default runs/)")
+    run.add_argument("--name", help="run directory name (default: replay-seed-timestamp)")
+    run.add_argument("--object-set", default="train", choices=("train", "novel", "mixed"))
+    run.add_argument("--domain-id", type=int, help="DDS domain (default: a private one)")
+    run.add_argument("--resume", action="store_true", help="resume from the run directory's checkpoint")
+    run.set_defaults(handler="grasp_cell.run")
+    return parser
+
+
+def main(argv=None) -> int:
+    args = build_parser().parse_args(argv)
+    module = __import__(args.handler, fromlist=["main"])
+    return int(module.main(args) or 0)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

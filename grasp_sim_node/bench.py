@@ -1,0 +1,41 @@
+"""Sim figures for `grasp_cell bench`: render, physics per grasp, sim-only attempts/s."""
+
+from __future__ import annotations
+
+import math
+import statistics
+import time
+
+from .cell import CellConfig, GraspCell
+
+
+def bench_figures(attempts: int = 30, renders: int = 10, seed: int = 0) -> dict:
+    """Scripted grasps at object centres in a default 8-object scene, one core, no ROS."""
+    cell = GraspCell(CellConfig(seed=seed))
+    render_ms = []
+    for _ in range(renders):
+        start = time.perf_counter()
+        cell.render()
+        render_ms.append(1e3 * (time.perf_counter() - start))
+    physics_ms, attempt_s, successes = [], [], 0
+    for i in range(attempts):
+        obj = cell.objects[i % len(cell.objects)]
+        (x, y, z), _ = cell.object_pose(obj)
+        start = time.perf_counter()
+        outcome = cell.grasp(x, y, z + obj.scale[2] / 2, math.pi / 4 * (i % 4))
+        physics_done = time.perf_counter()
+        cell.render()  # an attempt is not done until s' is seen
+        attempt_s.append(time.perf_counter() - start)
+        physics_ms.append(1e3 * (physics_done - start))
+        successes += outcome.success
+    cell.close()
+    rate = attempts / sum(attempt_s)
+    return {
+        "sim_render_ms_640x480": {"value": round(statistics.median(render_ms), 2), "reference": 70.0,
+                                  "reference_note": "TinyRenderer 640x480 measured for DESIGN.md"},
+        "sim_physics_ms_per_grasp": {"value": round(statistics.median(physics_ms), 2), "reference": 60.0,
+                                     "reference_note": "360-step Panda grasp with 8 objects, DESIGN.md"},
+        "sim_only_grasp_attempts_per_s": {"value": round(rate, 2), "reference": 3.0,
+                                          "reference_note": "target of issue 2, one core"},
+        "sim_scripted_grasp_success": {"value": round(successes / attempts, 3), "attempts": attempts},
+    }

@@ -1,0 +1,15 @@
+"""policy_node: the learning half of the cell (after Zeng et al. 2018, visual pushing and grasping).
+
+The science lives in ROS-free modules that a test, a notebook or the Gymnasium env can import:
+
+- `network`  pixel-wise Q network over 16 rotations (push and grasp heads)
+- `state`    the observation (colour + depth heightmaps, optional target mask) and its compression
+- `replay`   replay memory persisted to disk, and the sampling strategies (none, uniform,
+             prioritized, tail, tail_prioritized)
+- `rewards`  rewards, change detection and the DQN label
+- `agent`    the DQN agent: epsilon-greedy decisions, Huber updates on the executed pixel, checkpoints
+- `geometry` action (primitive, rotation, row, col) <-> world pose
+- `bench`    decision / update timings for `grasp_cell bench`
+
+`node.py` is the thin ROS 2 layer (the only module that imports rclpy).
+"""
