@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import fcntl
 import os
+import tempfile
 from pathlib import Path
 
 PROFILE_NAME = "fastdds_shm.xml"
@@ -40,7 +42,28 @@ def cell_environment(domain_id: int | None = None, base: dict | None = None) -> 
     return env
 
 
-def private_domain_id(seed: int | None = None) -> int:
-    """A domain id in 1..200 unlikely to collide with other cells on this host."""
-    value = os.getpid() if seed is None else seed
-    return 1 + (value * 7919) % 200
+DOMAIN_LOCK_DIR = Path(tempfile.gettempdir()) / "grasp_cell_domains"
+_held_domain_locks: dict[int, object] = {}  # kept open for the life of the process
+
+
+def private_domain_id() -> int:
+    """A DDS domain id in 1..200 that no other grasp_cell process on this host holds.
+
+    Claimed with an exclusive flock on a file per id, released when the process exits, so
+    parallel test runs and cells never share a domain (ids collide by chance otherwise).
+    """
+    DOMAIN_LOCK_DIR.mkdir(parents=True, exist_ok=True)
+    start = (os.getpid() * 7919) % 200
+    for offset in range(200):
+        domain = 1 + (start + offset) % 200
+        if domain in _held_domain_locks:
+            continue
+        handle = open(DOMAIN_LOCK_DIR / f"{domain}.lock", "a")
+        try:
+            fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            handle.close()
+            continue
+        _held_domain_locks[domain] = handle
+        return domain
+    raise RuntimeError(f"all DDS domains 1..200 are held by grasp_cell processes ({DOMAIN_LOCK_DIR})")

@@ -25,3 +25,24 @@ Q_MAP = "/policy/q_map"
 POLICY_METRICS = "/policy/metrics"
 
 PRIMITIVES = ("grasp", "push")
+
+# ROS 2 type of every topic the cell publishes (for recorders and tools that need the name).
+TOPIC_TYPES = {
+    CLOCK: "rosgraph_msgs/msg/Clock",
+    COLOR_IMAGE: "sensor_msgs/msg/Image",
+    DEPTH_IMAGE: "sensor_msgs/msg/Image",
+    COLOR_CAMERA_INFO: "sensor_msgs/msg/CameraInfo",
+    DEPTH_CAMERA_INFO: "sensor_msgs/msg/CameraInfo",
+    CAMERA_POSE: "geometry_msgs/msg/PoseStamped",
+    JOINT_STATES: "sensor_msgs/msg/JointState",
+    SCENE: "visualization_msgs/msg/MarkerArray",
+    GRASP_COMMAND: "geometry_msgs/msg/PoseStamped",
+    PUSH_COMMAND: "geometry_msgs/msg/PoseStamped",
+    OUTCOME: "diagnostic_msgs/msg/DiagnosticArray",
+    HEIGHTMAP_COLOR: "sensor_msgs/msg/Image",
+    HEIGHTMAP_DEPTH: "sensor_msgs/msg/Image",
+    HEIGHTMAP_METADATA: "nav_msgs/msg/MapMetaData",
+    POINT_CLOUD: "sensor_msgs/msg/PointCloud2",
+    Q_MAP: "sensor_msgs/msg/Image",
+    POLICY_METRICS: "diagnostic_msgs/msg/DiagnosticArray",
+}

@@ -24,7 +24,17 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--object-set", default="train", choices=("train", "novel", "mixed"))
     run.add_argument("--domain-id", type=int, help="DDS domain (default: a private one)")
     run.add_argument("--resume", action="store_true", help="resume from the run directory's checkpoint")
+    run.add_argument("--record", action="store_true", help="also record a rosbag2 (MCAP) bag into the run directory")
     run.set_defaults(handler="grasp_cell.run")
+
+    record = commands.add_parser("record", help="record the cell's topics into a rosbag2 bag")
+    record.add_argument("-o", "--output", default=None, help="bag directory (default: bag-<timestamp>)")
+    record.add_argument("--storage", default="mcap", choices=("mcap", "sqlite3"))
+    record.add_argument("--topics", nargs="*", help="topics to record (default: camera, heightmaps, commands, "
+                        "outcomes, joint states, scene, metrics, clock)")
+    record.add_argument("--duration", type=float, help="stop after this many seconds (default: until Ctrl-C)")
+    record.add_argument("--domain-id", type=int, help="DDS domain of the cell (default: ROS_DOMAIN_ID)")
+    record.set_defaults(handler="grasp_cell.record")
     return parser
 
 

@@ -112,25 +112,58 @@ def check_frame(color: np.ndarray, depth: np.ndarray, intrinsics) -> None:
             f"CameraInfo is {intrinsics.width}x{intrinsics.height} but the images are {depth.shape[1]}x{depth.shape[0]}")
 
 
-class Projector:
-    """The fast path: heightmaps and point clouds of frames, rays cached per camera.
+def depth_window(rays: np.ndarray, position, workspace, margin: float = 1e-9) -> tuple[np.ndarray, np.ndarray]:
+    """Per-pixel depth interval [lo, hi] (float32) outside which the pixel's point cannot lie
+    in the workspace box; empty (lo > hi) for rays that miss it.
 
-    Stateless apart from the ray cache (keyed by intrinsics and pose, which the cell keeps
-    fixed), so one instance serves every frame of a camera.
+    It is a conservative superset: the box is grown by `margin` metres (far more than the
+    rounding of t + d * ray) and the interval is rounded outwards to float32, so testing the
+    float32 depth against it never drops a point the exact test would keep.
+    """
+    t = np.asarray(position, dtype=np.float64)[:, None]
+    lo = np.array([workspace.x_min, workspace.y_min, workspace.z_min])[:, None] - margin
+    hi = np.array([workspace.x_max, workspace.y_max, workspace.z_max])[:, None] + margin
+    with np.errstate(divide="ignore", invalid="ignore"):
+        a, b = (lo - t) / rays, (hi - t) / rays
+    enter, leave = np.fmin(a, b), np.fmax(a, b)
+    # A ray parallel to a slab (component 0) is inside it for every d or for none.
+    parallel = rays == 0
+    inside = (lo <= t) & (t < hi)
+    enter = np.where(parallel, np.where(inside, -np.inf, np.inf), enter)
+    leave = np.where(parallel, np.where(inside, np.inf, -np.inf), leave)
+    near = np.maximum(enter.max(axis=0), 0.0)
+    far = leave.min(axis=0)
+    near32 = np.nextafter((near * (1 - 1e-6)).astype(np.float32), np.float32(-np.inf))
+    far32 = np.nextafter((far * (1 + 1e-6)).astype(np.float32), np.float32(np.inf))
+    return np.maximum(near32, np.float32(np.finfo(np.float32).tiny)), far32
+
+
+class Projector:
+    """The fast path: heightmaps and point clouds of frames, per-camera tables cached.
+
+    The cell's camera does not move, so the rays and each pixel's depth window into the box
+    are computed once per (intrinsics, pose) and every frame only does O(kept points) work:
+    one float32 window test over the image, exact float64 geometry for the survivors, and
+    two scatter-max passes instead of a sort.
     """
 
     def __init__(self, grid: HeightmapGrid = HeightmapGrid()):
         self.grid = grid
         self._key = None
         self._rays = None
+        self._window = None
+
+    def _tables(self, intrinsics, pose: CameraPose):
+        key = (intrinsics.width, intrinsics.height, intrinsics.fx, intrinsics.fy, intrinsics.cx, intrinsics.cy,
+               pose.position, pose.quaternion)
+        if key != self._key:
+            self._rays = np.ascontiguousarray(camera_rays(intrinsics, pose.rotation()))
+            self._window = depth_window(self._rays, pose.position, self.grid.workspace)
+            self._key = key
+        return self._rays, self._window
 
     def rays(self, intrinsics, pose: CameraPose) -> np.ndarray:
-        key = (intrinsics.width, intrinsics.height, intrinsics.fx, intrinsics.fy, intrinsics.cx, intrinsics.cy,
-               pose.quaternion)
-        if key != self._key:
-            self._rays = camera_rays(intrinsics, pose.rotation())
-            self._key = key
-        return self._rays
+        return self._tables(intrinsics, pose)[0]
 
     def points(self, color: np.ndarray, depth: np.ndarray, intrinsics, pose: CameraPose,
                workspace_only: bool = False) -> tuple[np.ndarray, np.ndarray]:
@@ -138,58 +171,72 @@ class Projector:
         check_frame(color, depth, intrinsics)
         rays = self.rays(intrinsics, pose)
         d = depth.reshape(-1)
-        idx = np.flatnonzero(np.isfinite(d))
-        dk = d[idx]
+        idx = np.flatnonzero(np.isfinite(d) & (d > 0))
+        dk = d[idx].astype(np.float64)
         xyz = np.empty((idx.size, 3))
         for axis in range(3):
-            xyz[:, axis] = dk * rays[axis, idx] + pose.position[axis]
+            xyz[:, axis] = dk * rays[axis].take(idx) + pose.position[axis]
         if workspace_only:
             keep = self.grid.workspace.contains_points(xyz)
             idx, xyz = idx[keep], xyz[keep]
-        width = depth.shape[1]
-        return xyz, color[idx // width, idx % width]
+        return xyz, color.reshape(-1, 3).take(idx, axis=0)
 
     def heightmaps(self, color: np.ndarray, depth: np.ndarray, intrinsics,
                    pose: CameraPose) -> tuple[np.ndarray, np.ndarray]:
         """(rows, cols, 3) uint8 colour and (rows, cols) float32 depth heightmaps.
 
-        `color` is RGB uint8 (H, W, 3), `depth` metres (H, W) float32 with NaN for no return.
+        `color` is RGB uint8 (H, W, 3), `depth` metres (H, W) float32; only finite depth > 0
+        counts (NaN marks no return).
         """
         check_frame(color, depth, intrinsics)
         ws, res = self.grid.workspace, self.grid.resolution
         rows, cols = self.grid.shape
-        rays = self.rays(intrinsics, pose)
+        trash = rows * cols  # one extra cell that collects the points the exact test rejects
+        (rx, ry, rz), (near, far) = self._tables(intrinsics, pose)
         tx, ty, tz = pose.position
-        d = depth.reshape(-1)
+        d = depth.reshape(-1).astype(np.float32, copy=False)
 
-        # z first, over the whole image: the z slab is the cheapest test and culls invalid
-        # depth (NaN fails every comparison), so x and y are only formed for survivors.
-        z = d * rays[2]
-        z += tz
-        idx = np.flatnonzero((z >= ws.z_min) & (z < ws.z_max))
-        dk = d[idx]
-        x = dk * rays[0, idx] + tx
-        y = dk * rays[1, idx] + ty
-        col = np.floor((x - ws.x_min) / res)
-        row = np.floor((y - ws.y_min) / res)
-        keep = ((x >= ws.x_min) & (x < ws.x_max) & (y >= ws.y_min) & (y < ws.y_max)
-                & (col >= 0) & (col < cols) & (row >= 0) & (row < rows))
-        idx, zk = idx[keep], z[idx[keep]]
-        cell = row[keep].astype(np.int64) * cols + col[keep].astype(np.int64)
+        window = d >= near  # NaN fails both comparisons
+        window &= d <= far
+        idx = np.flatnonzero(window)
+        m = idx.size
+        dk = d.take(idx).astype(np.float64)
 
-        # Two unbuffered scatters instead of a sort: the highest z per cell, then, among the
-        # points that reach it, the largest pixel index (the reference's tie rule).
-        best = np.full(rows * cols, -np.inf)
+        # Exact geometry, the same operations in the same order as the reference:
+        # p = d * ray + t per axis, cell = floor((p - min) / res).
+        x = rx.take(idx)
+        x *= dk
+        x += tx
+        y = ry.take(idx)
+        y *= dk
+        y += ty
+        z = np.empty(m + 1)  # z[-1] = NaN is the value an empty cell reads below
+        z[m] = np.nan
+        zk = z[:m]
+        rz.take(idx, out=zk)
+        zk *= dk
+        zk += tz
+        keep = (x < ws.x_max) & (y < ws.y_max) & (zk >= ws.z_min) & (zk < ws.z_max)
+        x -= ws.x_min
+        x /= res
+        y -= ws.y_min
+        y /= res
+        # s >= 0 <=> p >= min (IEEE subtraction keeps the sign), s < n <=> floor(s) < n.
+        keep &= (x >= 0) & (x < cols) & (y >= 0) & (y < rows)
+        cell = y.astype(np.int64)  # truncation == floor where kept (s >= 0)
+        cell *= cols
+        cell += x.astype(np.int64)
+        np.putmask(cell, ~keep, trash)
+
+        # Highest z per cell, then the largest pixel index among the points that reach it.
+        best = np.full(trash + 1, -np.inf)
         np.maximum.at(best, cell, zk)
-        top = zk == best[cell]
-        winner = np.full(rows * cols, -1, dtype=np.int64)
-        np.maximum.at(winner, cell[top], idx[top])
+        top = np.flatnonzero(zk == best.take(cell))
+        winner = np.full(trash + 1, -1, dtype=np.int64)
+        np.maximum.at(winner, cell.take(top), top)
+        winner = winner[:trash]
 
-        filled = np.flatnonzero(winner >= 0)
-        source = winner[filled]
-        depth_map = np.full(rows * cols, np.nan, dtype=np.float32)
-        depth_map[filled] = z[source] - ws.z_min  # the winner's own z, so -0.0 stays -0.0
-        color_map = np.zeros((rows * cols, 3), dtype=np.uint8)
-        width = depth.shape[1]
-        color_map[filled] = color[source // width, source % width]
+        depth_map = (z.take(winner) - ws.z_min).astype(np.float32)  # -1 -> NaN: empty
+        color_map = color.reshape(-1, 3).take(idx.take(winner, mode="clip"), axis=0)
+        color_map[winner < 0] = 0
         return color_map.reshape(rows, cols, 3), depth_map.reshape(rows, cols)

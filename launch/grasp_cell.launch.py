@@ -25,9 +25,12 @@ def generate_launch_description():
         DeclareLaunchArgument("use_sim_time", default_value="true"),
         SetEnvironmentVariable("FASTRTPS_DEFAULT_PROFILES_FILE",
                                PathJoinSubstitution([share, "config", "fastdds_shm.xml"])),
+        # The sim is the clock's source: its own timers run on wall time, never use_sim_time.
+        Node(package="grasp_cell", executable="grasp_sim_node", name="grasp_sim_node", output="screen",
+             parameters=[params]),
         *[
             Node(package="grasp_cell", executable=name, name=name, output="screen",
                  parameters=[params, {"use_sim_time": use_sim_time}])
-            for name in NODES
+            for name in NODES[1:]
         ],
     ])

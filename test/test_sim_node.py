@@ -126,3 +126,14 @@ def test_reset_service_makes_a_new_scene(sim):
     assert future.result().success
     markers = sim.messages[names.SCENE]
     assert sim.wait_for(lambda: len([m for m in markers[-1].markers if m.ns]) == 8, 10)
+
+
+def test_command_while_busy_is_rejected_not_queued(sim):
+    before = len(sim.messages[names.OUTCOME])
+    sim.grasp.publish(command(0.5, 0.0, 0.02, 0.0))
+    sim.grasp.publish(command(0.5, 0.05, 0.02, 0.0))
+    assert sim.wait_for(lambda: len(sim.messages[names.OUTCOME]) >= before + 2, 30)
+    statuses = [a.status[0] for a in sim.messages[names.OUTCOME][before:before + 2]]
+    levels = sorted(s.level for s in statuses)
+    assert levels == [DiagnosticStatus.OK, DiagnosticStatus.WARN]
+    assert any("busy" in s.message for s in statuses)

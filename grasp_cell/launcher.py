@@ -1,0 +1,84 @@
+"""Start the cell's nodes as processes on one private DDS domain, and stop them cleanly.
+
+The pip-install counterpart of launch/grasp_cell.launch.py: same nodes, same YAML.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+from cell_contract.dds import cell_environment
+
+NODE_MODULES = {
+    "grasp_sim_node": "grasp_sim_node.node",
+    "heightmap_node": "heightmap_node.node",
+    "policy_node": "policy_node.node",
+}
+REPO = Path(__file__).resolve().parents[1]
+
+
+def ros_args(params: dict | None = None, params_file: str | None = None) -> list[str]:
+    args = ["--ros-args"]
+    if params_file:
+        args += ["--params-file", str(params_file)]
+    for key, value in (params or {}).items():
+        args += ["-p", f"{key}:={value}"]
+    return args
+
+
+class CellProcesses:
+    """The nodes of one cell, each a subprocess logging to `log_dir/<node>.log`."""
+
+    def __init__(self, domain_id: int, log_dir: Path, node_params: dict[str, dict], params_file: str | None = None,
+                 nodes=tuple(NODE_MODULES)):
+        self.domain_id = domain_id
+        self.log_dir = Path(log_dir)
+        self.node_params = node_params
+        self.params_file = params_file
+        self.nodes = nodes
+        self.processes: dict[str, subprocess.Popen] = {}
+        self.env = cell_environment(domain_id)
+        self.env["PYTHONPATH"] = str(REPO) + os.pathsep + self.env.get("PYTHONPATH", "")
+
+    def start(self) -> "CellProcesses":
+        self.log_dir.mkdir(parents=True, exist_ok=True)
+        for name in self.nodes:
+            command = [sys.executable, "-m", NODE_MODULES[name],
+                       *ros_args(self.node_params.get(name), self.params_file)]
+            log = open(self.log_dir / f"{name}.log", "ab")
+            self.processes[name] = subprocess.Popen(command, env=self.env, stdout=log, stderr=subprocess.STDOUT,
+                                                    start_new_session=True)
+            log.close()
+        return self
+
+    def dead(self) -> list[str]:
+        return [name for name, proc in self.processes.items() if proc.poll() is not None]
+
+    def log_tail(self, name: str, chars: int = 1500) -> str:
+        path = self.log_dir / f"{name}.log"
+        return path.read_text(errors="replace")[-chars:] if path.exists() else ""
+
+    def stop(self, timeout: float = 20.0) -> dict[str, int]:
+        """SIGINT everyone (the policy checkpoints on the way out), SIGKILL what lingers."""
+        for proc in self.processes.values():
+            if proc.poll() is None:
+                os.killpg(proc.pid, signal.SIGINT)
+        deadline = time.monotonic() + timeout
+        for proc in self.processes.values():
+            try:
+                proc.wait(timeout=max(0.1, deadline - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                os.killpg(proc.pid, signal.SIGKILL)
+                proc.wait()
+        return {name: proc.returncode for name, proc in self.processes.items()}
+
+    def __enter__(self) -> "CellProcesses":
+        return self.start()
+
+    def __exit__(self, *exc) -> None:
+        self.stop()

@@ -1,0 +1,134 @@
+"""`grasp_cell record`: a rosbag2 bag (MCAP or sqlite3) of the cell's topics, via `rosbags`.
+
+Messages are taken in serialized (CDR) form and stored byte for byte as published, with
+the publisher's QoS in metadata.yaml. Ctrl-C / SIGTERM stop cleanly: the bag is closed and
+its metadata written, nothing received is lost.
+"""
+
+from __future__ import annotations
+
+import importlib
+import signal
+import threading
+import time
+from pathlib import Path
+
+import rclpy
+from rclpy.context import Context
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness, QosReliability, QosTime
+from rosbags.rosbag2 import StoragePlugin, Writer
+from rosbags.typesys import Stores, get_typestore
+
+from cell_contract import names
+
+DEFAULT_TOPICS = (
+    names.CLOCK, names.COLOR_IMAGE, names.DEPTH_IMAGE, names.COLOR_CAMERA_INFO, names.DEPTH_CAMERA_INFO,
+    names.CAMERA_POSE, names.JOINT_STATES, names.SCENE, names.GRASP_COMMAND, names.PUSH_COMMAND, names.OUTCOME,
+    names.HEIGHTMAP_COLOR, names.HEIGHTMAP_DEPTH, names.HEIGHTMAP_METADATA, names.POLICY_METRICS,
+)
+STORAGES = {"mcap": StoragePlugin.MCAP, "sqlite3": StoragePlugin.SQLITE3}
+TYPESTORE = get_typestore(Stores.ROS2_JAZZY)
+
+
+def message_class(type_name: str):
+    """'sensor_msgs/msg/Image' -> sensor_msgs.msg.Image."""
+    package, _, name = type_name.split("/")
+    return getattr(importlib.import_module(f"{package}.msg"), name)
+
+
+def _bag_qos(profile: QoSProfile) -> Qos:
+    infinite = QosTime(sec=0x7FFFFFFF, nsec=0xFFFFFFFF)
+    return Qos(
+        history=QosHistory(int(profile.history)), depth=int(profile.depth),
+        reliability=QosReliability(int(profile.reliability)), durability=QosDurability(int(profile.durability)),
+        deadline=infinite, lifespan=infinite, liveliness=QosLiveliness(int(profile.liveliness)),
+        liveliness_lease_duration=infinite, avoid_ros_namespace_conventions=False,
+    )
+
+
+class BagRecorder:
+    """Subscribes (raw) to each topic as soon as it has a publisher, and writes every message."""
+
+    def __init__(self, output: Path, storage: str = "mcap", topics=DEFAULT_TOPICS, domain_id: int | None = None):
+        output = Path(output)
+        if output.exists():
+            raise FileExistsError(f"{output} exists; refusing to overwrite a bag")
+        if storage not in STORAGES:
+            raise ValueError(f"storage must be one of {tuple(STORAGES)}")
+        self.output = output
+        self.topics = list(topics)
+        self.counts = {topic: 0 for topic in self.topics}
+        self._writer = Writer(output, version=9, storage_plugin=STORAGES[storage])
+        self._writer.open()
+        self._connections = {}
+        self._lock = threading.Lock()
+        self.context = Context()
+        rclpy.init(context=self.context, domain_id=domain_id)
+        self.node = rclpy.create_node("grasp_cell_recorder", context=self.context)
+        self.executor = SingleThreadedExecutor(context=self.context)
+        self.executor.add_node(self.node)
+        self.node.create_timer(0.2, self._subscribe_new_topics)
+
+    def _subscribe_new_topics(self) -> None:
+        graph = dict(self.node.get_topic_names_and_types())
+        for topic in self.topics:
+            if topic in self._connections or topic not in graph:
+                continue
+            publishers = self.node.get_publishers_info_by_topic(topic)
+            if not publishers:
+                continue
+            type_name = names.TOPIC_TYPES.get(topic, graph[topic][0])
+            offered = publishers[0].qos_profile
+            qos = QoSProfile(
+                history=HistoryPolicy.KEEP_LAST, depth=max(50, offered.depth),
+                reliability=offered.reliability,
+                durability=(DurabilityPolicy.TRANSIENT_LOCAL if offered.durability == DurabilityPolicy.TRANSIENT_LOCAL
+                            else DurabilityPolicy.VOLATILE),
+            )
+            with self._lock:
+                self._connections[topic] = self._writer.add_connection(
+                    topic, type_name, typestore=TYPESTORE, offered_qos_profiles=[_bag_qos(offered)])
+            self.node.create_subscription(message_class(type_name), topic,
+                                          lambda data, t=topic: self._write(t, data), qos, raw=True)
+
+    def _write(self, topic: str, data: bytes) -> None:
+        with self._lock:
+            if self._writer is None:
+                return
+            self._writer.write(self._connections[topic], time.time_ns(), data)
+            self.counts[topic] += 1
+
+    def spin_for(self, seconds: float) -> None:
+        deadline = time.monotonic() + seconds
+        while time.monotonic() < deadline:
+            self.executor.spin_once(timeout_sec=0.05)
+
+    def close(self) -> dict[str, int]:
+        """Drain what DDS already delivered, then close the bag (metadata.yaml written)."""
+        for _ in range(20):
+            self.executor.spin_once(timeout_sec=0.01)
+        with self._lock:
+            self._writer.close()
+            self._writer = None
+        self.executor.shutdown()
+        self.node.destroy_node()
+        rclpy.shutdown(context=self.context)
+        return dict(self.counts)
+
+
+def main(args) -> int:
+    output = args.output or time.strftime("bag-%Y%m%d-%H%M%S")
+    args.output = output
+    recorder = BagRecorder(Path(output), args.storage, args.topics or DEFAULT_TOPICS, args.domain_id)
+    stop = threading.Event()
+    for signum in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(signum, lambda *_: stop.set())
+    deadline = time.monotonic() + args.duration if args.duration else None
+    print(f"recording {len(recorder.topics)} topics to {args.output} ({args.storage}); Ctrl-C to stop", flush=True)
+    while not stop.is_set() and (deadline is None or time.monotonic() < deadline):
+        recorder.spin_for(0.2)
+    counts = recorder.close()
+    print(f"closed {args.output}: " + ", ".join(f"{t} {n}" for t, n in counts.items() if n), flush=True)
+    return 0

@@ -1,0 +1,208 @@
+"""Pixel-wise Q network: Q maps for grasp and push at every heightmap cell and 16 rotations.
+
+After Zeng et al. 2018 (VPG), with a small trunk instead of four DenseNet-121s so a full decision runs
+in tens of milliseconds on 2 CPU threads (the reference takes ~30 s on this machine).
+
+Pipeline for an input x (N, C, H, W) and a rotation index per image:
+
+1. `avg_pool` by `input_downsample` (default 2: 2 mm -> 4 mm cells), then zero-pad to a square of side
+   P >= the diagonal, so no cell leaves the frame in any rotation (zeros read as bare table; see
+   `state.to_input`).
+2. Rotate each image into its action frame: x_i(u) = x(c + R(theta_i) (u - c)), with c the image centre,
+   u = (col, row) pixel offsets and R the +yaw rotation (see `geometry`). An object edge lying along world
+   yaw theta_i lies along +col in x_i: in its own frame the network always grasps (closes the fingers) and
+   pushes along +col, and rotation index i evaluates the world yaw theta_i = i * 2 pi / num_rotations.
+3. Trunk: two stride-2 convolutions (kernel 4, so cell centres stay aligned: no per-rotation drift),
+   residual blocks at 1/4 of the rotated input, then one head per primitive that upsamples to 1/2 and
+   adds a skip connection from the first layer. Output (N, 2, P/2, P/2), channel order
+   `cell_contract.names.PRIMITIVES` = (grasp, push).
+4. Rotate back by -theta_i, so cell (r, c) of the result is the world cell (r, c), upsample bilinearly to
+   the input resolution and crop the padding: (N, 2, H, W).
+
+`q_maps(x)` runs all rotations of one image as one batch and returns (2, R, H, W);
+`forward(x, rotations)` evaluates chosen rotations (training: only the executed rotation is computed).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass
+
+import torch
+import torch.nn as nn
+import torch.nn.functional as F
+
+from .geometry import NUM_ROTATIONS
+
+
+@dataclass(frozen=True)
+class NetworkConfig:
+    """Architecture hyper-parameters (stored in checkpoints; a checkpoint only loads into the same)."""
+
+    in_channels: int = 4  # 3 colour + 1 depth; 5 with the target mask (targeted mode)
+    num_rotations: int = NUM_ROTATIONS
+    num_primitives: int = 2
+    width: int = 32  # channels of the first layer; the trunk runs at 2 * width
+    res_blocks: int = 1
+    input_downsample: int = 2  # 1 = full resolution (a GPU trunk), 2 = 4 mm cells (CPU default)
+
+    @staticmethod
+    def preset(name: str, in_channels: int = 4, num_rotations: int = NUM_ROTATIONS) -> "NetworkConfig":
+        """'small' (CPU: <= 100 ms per decision on 2 threads) or 'large' (GPU)."""
+        if name == "small":
+            return NetworkConfig(in_channels, num_rotations)
+        if name == "large":
+            return NetworkConfig(in_channels, num_rotations, width=64, res_blocks=3, input_downsample=1)
+        raise ValueError(f"unknown network preset {name!r} (small, large)")
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+def rotation_matrices(angles: torch.Tensor, height: int, width: int) -> torch.Tensor:
+    """(N, 2, 3) affine_grid matrices that sample input pixel c + R(angle) (u - c) for output pixel u.
+
+    affine_grid works in normalised coordinates (x along columns, y along rows, each in [-1, 1]); the
+    aspect factors keep the rotation a true rotation in pixel units for non-square images.
+    """
+    cos, sin = torch.cos(angles), torch.sin(angles)
+    theta = torch.zeros(angles.shape[0], 2, 3, dtype=angles.dtype, device=angles.device)
+    theta[:, 0, 0] = cos
+    theta[:, 0, 1] = -sin * (height / width)
+    theta[:, 1, 0] = sin * (width / height)
+    theta[:, 1, 1] = cos
+    return theta
+
+
+def rotate(images: torch.Tensor, angles: torch.Tensor) -> torch.Tensor:
+    """Rotate each image of (N, C, H, W) about its centre: out(u) = in(c + R(angle) (u - c)).
+
+    Content at offset p in the input appears at offset R(-angle) p: an edge along `angle` ends up along +col.
+    Bilinear, zeros outside.
+    """
+    n, _, height, width = images.shape
+    theta = rotation_matrices(angles.to(images.dtype), height, width)
+    grid = F.affine_grid(theta, [n, 1, height, width], align_corners=False)
+    return F.grid_sample(images, grid, mode="bilinear", padding_mode="zeros", align_corners=False)
+
+
+def padded_side(height: int, width: int, multiple: int = 4) -> int:
+    """Smallest square side >= the diagonal, a multiple of `multiple`, with the same parity offsets."""
+    side = math.ceil(math.hypot(height, width) / multiple) * multiple
+    return side
+
+
+class ResidualBlock(nn.Module):
+    def __init__(self, channels: int) -> None:
+        super().__init__()
+        self.conv1 = nn.Conv2d(channels, channels, 3, padding=1)
+        self.conv2 = nn.Conv2d(channels, channels, 3, padding=1)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return F.relu(x + self.conv2(F.relu(self.conv1(x), inplace=True)), inplace=True)
+
+
+class Trunk(nn.Module):
+    """Fully convolutional: (N, C, P, P) -> (N, num_primitives, P/2, P/2)."""
+
+    def __init__(self, cfg: NetworkConfig) -> None:
+        super().__init__()
+        w = cfg.width
+        self.num_primitives = cfg.num_primitives
+        self.down1 = nn.Conv2d(cfg.in_channels, w, 4, stride=2, padding=1)  # 1/2
+        self.down2 = nn.Conv2d(w, 2 * w, 4, stride=2, padding=1)  # 1/4
+        self.blocks = nn.Sequential(*[ResidualBlock(2 * w) for _ in range(cfg.res_blocks)])
+        self.head_coarse = nn.ModuleList([nn.Conv2d(2 * w, w, 3, padding=1) for _ in range(cfg.num_primitives)])
+        self.skip = nn.Conv2d(w, w * cfg.num_primitives, 1)  # the fine skip of every head, in one conv
+        self.head_out = nn.ModuleList([nn.Conv2d(w, 1, 1) for _ in range(cfg.num_primitives)])
+        for module in self.modules():
+            if isinstance(module, nn.Conv2d):
+                nn.init.kaiming_normal_(module.weight, nonlinearity="relu")
+                nn.init.zeros_(module.bias)
+        for out in self.head_out:  # start near Q = 0 everywhere
+            nn.init.normal_(out.weight, std=1e-3)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        fine = F.relu(self.down1(x), inplace=True)
+        coarse = self.blocks(F.relu(self.down2(fine), inplace=True))
+        skips = self.skip(fine).chunk(self.num_primitives, dim=1)
+        outs = []
+        for head, skip, out in zip(self.head_coarse, skips, self.head_out):
+            up = F.interpolate(head(coarse), scale_factor=2, mode="bilinear", align_corners=False)
+            outs.append(out(F.relu(up.add_(skip), inplace=True)))
+        return torch.cat(outs, 1)
+
+
+class PixelQNetwork(nn.Module):
+    """Q(s, primitive, rotation, row, col) for every cell; see the module docstring for the geometry."""
+
+    def __init__(self, cfg: NetworkConfig = NetworkConfig(), trunk: nn.Module | None = None) -> None:
+        super().__init__()
+        self.cfg = cfg
+        self.trunk = trunk if trunk is not None else Trunk(cfg)
+        self.register_buffer(
+            "angles",
+            torch.arange(cfg.num_rotations, dtype=torch.float32) * (2.0 * math.pi / cfg.num_rotations),
+            persistent=False,
+        )
+
+    @property
+    def device(self) -> torch.device:
+        return self.angles.device
+
+    def _check(self, x: torch.Tensor) -> None:
+        if x.ndim != 4 or x.shape[1] != self.cfg.in_channels:
+            raise ValueError(f"input must be (N, {self.cfg.in_channels}, H, W), got {tuple(x.shape)}")
+        step = 2 * self.cfg.input_downsample
+        if x.shape[2] % step or x.shape[3] % step:
+            raise ValueError(f"heightmap {x.shape[2]}x{x.shape[3]} must be a multiple of {step} on both axes")
+
+    def prepare(self, x: torch.Tensor) -> tuple[torch.Tensor, tuple[int, int, int, int]]:
+        """Downsample and zero-pad x (N, C, H, W) to the square (N, C, P, P) that is rotated."""
+        self._check(x)
+        height, width = x.shape[2:]
+        down = self.cfg.input_downsample
+        small = F.avg_pool2d(x, down) if down > 1 else x
+        h, w = small.shape[2:]
+        side = padded_side(h, w)
+        top, left = (side - h) // 2, (side - w) // 2
+        padded = F.pad(small, (left, side - w - left, top, side - h - top))
+        return padded, (top * down, left * down, height, width)
+
+    def rotated_q(self, padded: torch.Tensor, crop: tuple[int, int, int, int], rotations: torch.Tensor) -> torch.Tensor:
+        """Q maps (N, num_primitives, H, W) of prepared images at the given rotation indices."""
+        angles = self.angles[rotations.to(self.device).long() % self.cfg.num_rotations]
+        rotated = rotate(padded, angles).contiguous(memory_format=torch.channels_last)
+        q = self.trunk(rotated)  # (N, primitives, P/2, P/2) in each image's action frame
+        q = rotate(q.float().contiguous(), -angles)  # back to world-aligned cells
+        q = F.interpolate(q, scale_factor=2 * self.cfg.input_downsample, mode="bilinear", align_corners=False)
+        top, left, height, width = crop
+        return q[:, :, top: top + height, left: left + width]
+
+    def forward(self, x: torch.Tensor, rotations: torch.Tensor) -> torch.Tensor:
+        """Q maps (N, num_primitives, H, W) of image x[n] at rotation index rotations[n]."""
+        if rotations.shape != (x.shape[0],):
+            raise ValueError(f"need one rotation per image: {tuple(rotations.shape)} for {x.shape[0]} images")
+        padded, crop = self.prepare(x)
+        return self.rotated_q(padded, crop, rotations)
+
+    def q_maps(self, x: torch.Tensor) -> torch.Tensor:
+        """All rotations of one image x (1, C, H, W) or (C, H, W) -> (num_primitives, R, H, W)."""
+        if x.ndim == 3:
+            x = x[None]
+        if x.shape[0] != 1:
+            raise ValueError("q_maps takes one image; use forward() for batches")
+        r = self.cfg.num_rotations
+        padded, crop = self.prepare(x)
+        q = self.rotated_q(padded.expand(r, -1, -1, -1), crop, torch.arange(r, device=x.device))
+        return q.transpose(0, 1)
+
+
+def resolve_device(name: str) -> torch.device:
+    """'auto' -> CUDA when present, else CPU; otherwise the named device (an error if unavailable)."""
+    if name in ("", "auto"):
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    device = torch.device(name)
+    if device.type == "cuda" and not torch.cuda.is_available():
+        raise ValueError(f"device {name!r} requested but CUDA is not available")
+    return device
