@@ -35,6 +35,11 @@ def build_parser() -> argparse.ArgumentParser:
     record.add_argument("--duration", type=float, help="stop after this many seconds (default: until Ctrl-C)")
     record.add_argument("--domain-id", type=int, help="DDS domain of the cell (default: ROS_DOMAIN_ID)")
     record.set_defaults(handler="grasp_cell.record")
+
+    dataset = commands.add_parser("dataset", help="turn recorded bags into (s, a, outcome, s') transitions")
+    dataset.add_argument("bags", nargs="+", help="bag directories (MCAP or sqlite3)")
+    dataset.add_argument("--npz", help="also export the transitions as a compressed .npz")
+    dataset.set_defaults(handler="grasp_cell.dataset")
     return parser
 
 

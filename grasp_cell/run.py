@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 import os
+import threading
 import time
 from pathlib import Path
 
@@ -19,6 +20,27 @@ from cell_contract.dds import cell_environment, private_domain_id
 from .launcher import CellProcesses
 from .monitor import OutcomeMonitor
 from .plots import plot_learning_curve, read_grasp_successes
+
+class BackgroundRecorder:
+    """A BagRecorder spinning on its own thread while the run goes on."""
+
+    def __init__(self, output: Path, domain: int):
+        from .record import BagRecorder
+
+        self.recorder = BagRecorder(output, "mcap", domain_id=domain)
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._spin, name="recorder", daemon=True)
+        self._thread.start()
+
+    def _spin(self) -> None:
+        while not self._stop.is_set():
+            self.recorder.spin_for(0.2)
+
+    def stop(self) -> dict[str, int]:
+        self._stop.set()
+        self._thread.join()
+        return self.recorder.close()
+
 
 STALL_TIMEOUT_S = 180.0  # no outcome for this long = the cell is stuck; stop and say so
 
@@ -43,6 +65,7 @@ def run_cell(args) -> dict:
 
     cell = CellProcesses(domain, run_dir / "logs", node_parameters(args, run_dir), args.params)
     monitor = OutcomeMonitor(domain)
+    recording = BackgroundRecorder(run_dir / "bag", domain) if getattr(args, "record", False) else None
     start = time.monotonic()
     last_progress = start
     error = None
@@ -70,6 +93,7 @@ def run_cell(args) -> dict:
         wall = time.monotonic() - start
         monitor.close()
         exit_codes = cell.stop()
+        bag_counts = recording.stop() if recording else None
 
     summary = {
         "run_dir": str(run_dir), "attempts": monitor.grasps, "successes": monitor.successes,
@@ -78,6 +102,7 @@ def run_cell(args) -> dict:
         "attempts_per_s": round(monitor.grasps / wall, 3) if wall > 0 else None,
         "replay": args.replay, "seed": args.seed, "object_set": args.object_set,
         "domain_id": domain, "exit_codes": exit_codes, "error": error,
+        "bag": {"path": str(run_dir / "bag"), "messages": bag_counts} if recording else None,
     }
     attempts_csv = run_dir / "attempts.csv"
     if attempts_csv.exists():

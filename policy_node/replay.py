@@ -199,9 +199,8 @@ class ReplayMemory:
             blobs = [getattr(self._states[i], part) for i in ids]
             arrays[f"{part}_offsets"] = np.concatenate([[0], np.cumsum([len(b) for b in blobs])]).astype(np.int64)
             arrays[f"{part}_blob"] = np.frombuffer(b"".join(blobs), dtype=np.uint8)
-        last = self._last_next[1] if self._last_next is not None else -1
         meta = {"format": FORMAT, "capacity": self.capacity, "next_state_id": self._next_state_id,
-                "total_added": self.total_added, "last_next_ref": last}
+                "total_added": self.total_added}
         arrays["meta"] = np.array(json.dumps(meta))
         return arrays
 

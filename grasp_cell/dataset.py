@@ -1,0 +1,158 @@
+"""`grasp_cell dataset <bag>`: a recorded bag as (s, action, outcome, s') transitions.
+
+Stamp rules (DESIGN.md): a command's state s is the heightmap pair whose stamp equals the
+command's header stamp (the policy stamps a command with the state it decided on), else the
+last pair logged before the command; its outcome is the next outcome with the same
+primitive; s' is the first heightmap pair stamped at or after the outcome's stamp.
+"""
+
+from __future__ import annotations
+
+import bisect
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from cell_contract import names
+from cell_contract.geometry import quaternion_to_yaw
+from cell_contract.outcome import Outcome, outcome_from_values
+
+HEIGHTMAP_TOPICS = (names.HEIGHTMAP_COLOR, names.HEIGHTMAP_DEPTH)
+
+
+@dataclass
+class Transition:
+    primitive: str
+    x: float
+    y: float
+    z: float
+    yaw: float
+    outcome: Outcome
+    color: np.ndarray  # s: (H, W, 3) uint8
+    depth: np.ndarray  # s: (H, W) float32, height above z_min, NaN empty
+    next_color: np.ndarray | None  # s', None when the bag ends first
+    next_depth: np.ndarray | None
+
+
+@dataclass
+class Dataset:
+    transitions: list[Transition] = field(default_factory=list)
+    rejected: int = 0
+
+    def summary(self) -> dict:
+        grasps = [t for t in self.transitions if t.primitive == "grasp"]
+        shapes = sorted({t.outcome.object_shape for t in self.transitions if t.outcome.object_shape})
+        return {
+            "transitions": len(self.transitions), "grasp_attempts": len(grasps),
+            "grasp_success_rate": round(sum(t.outcome.success for t in grasps) / len(grasps), 4) if grasps else None,
+            "pushes": len(self.transitions) - len(grasps), "rejected_commands": self.rejected,
+            "shapes_lifted": shapes,
+            "with_next_state": sum(t.next_depth is not None for t in self.transitions),
+        }
+
+    def to_arrays(self) -> dict[str, np.ndarray]:
+        """Stacked arrays (transitions without s' are left out)."""
+        complete = [t for t in self.transitions if t.next_depth is not None]
+        return {
+            "color": np.stack([t.color for t in complete]) if complete else np.zeros((0,), np.uint8),
+            "depth": np.stack([t.depth for t in complete]) if complete else np.zeros((0,), np.float32),
+            "next_color": np.stack([t.next_color for t in complete]) if complete else np.zeros((0,), np.uint8),
+            "next_depth": np.stack([t.next_depth for t in complete]) if complete else np.zeros((0,), np.float32),
+            "primitive": np.array([0 if t.primitive == "push" else 1 for t in complete], dtype=np.int8),
+            "pose": np.array([[t.x, t.y, t.z, t.yaw] for t in complete], dtype=np.float64).reshape(-1, 4),
+            "success": np.array([t.outcome.success for t in complete], dtype=bool),
+            "target_hit": np.array([t.outcome.target_hit for t in complete], dtype=bool),
+            "scene_reset": np.array([t.outcome.scene_reset for t in complete], dtype=bool),
+            "object_shape": np.array([t.outcome.object_shape for t in complete], dtype=str),
+        }
+
+
+def _stamp_ns(header) -> int:
+    return int(header.stamp.sec) * 1_000_000_000 + int(header.stamp.nanosec)
+
+
+def _image_array(msg) -> np.ndarray:
+    if msg.encoding == "rgb8":
+        return np.frombuffer(msg.data, np.uint8).reshape(msg.height, msg.width, 3).copy()
+    if msg.encoding == "32FC1":
+        return np.frombuffer(msg.data, np.float32).reshape(msg.height, msg.width).copy()
+    raise ValueError(f"heightmap encoding {msg.encoding!r} is not rgb8/32FC1")
+
+
+def load_bag(paths) -> Dataset:
+    """Read one or more bags (MCAP or sqlite3) into transitions."""
+    from rosbags.highlevel import AnyReader
+
+    colors, depths = {}, {}
+    commands, outcomes = [], []  # (log time, ...)
+    wanted = set(HEIGHTMAP_TOPICS) | {names.GRASP_COMMAND, names.PUSH_COMMAND, names.OUTCOME}
+    with AnyReader([Path(p) for p in paths]) as reader:
+        connections = [c for c in reader.connections if c.topic in wanted]
+        for connection, log_time, raw in reader.messages(connections=connections):
+            msg = reader.deserialize(raw, connection.msgtype)
+            if connection.topic == names.HEIGHTMAP_COLOR:
+                colors[_stamp_ns(msg.header)] = (log_time, msg)
+            elif connection.topic == names.HEIGHTMAP_DEPTH:
+                depths[_stamp_ns(msg.header)] = (log_time, msg)
+            elif connection.topic == names.OUTCOME:
+                for status in msg.status:
+                    values = {kv.key: kv.value for kv in status.values}
+                    try:
+                        outcome = outcome_from_values(status.name, status.level == 0, status.message, values,
+                                                      _stamp_ns(msg.header))
+                    except ValueError:
+                        continue
+                    outcomes.append((log_time, outcome))
+            else:
+                primitive = "grasp" if connection.topic == names.GRASP_COMMAND else "push"
+                commands.append((log_time, primitive, msg))
+    pairs = sorted(set(colors) & set(depths))
+    pair_logged = [max(colors[s][0], depths[s][0]) for s in pairs]
+
+    def state(stamp):
+        return _image_array(colors[stamp][1]), _image_array(depths[stamp][1])
+
+    dataset = Dataset()
+    used = set()
+    for log_time, primitive, msg in sorted(commands, key=lambda c: c[0]):
+        outcome_index = next((i for i, (t, o) in enumerate(outcomes)
+                              if i not in used and t >= log_time and o.primitive == primitive), None)
+        if outcome_index is None:
+            continue
+        used.add(outcome_index)
+        outcome = outcomes[outcome_index][1]
+        if not outcome.executed:
+            dataset.rejected += 1
+            continue
+        stamp = _stamp_ns(msg.header)
+        if stamp not in colors or stamp not in depths:
+            before = bisect.bisect_right(pair_logged, log_time) - 1
+            if before < 0:
+                continue
+            stamp = pairs[before]
+        after = bisect.bisect_left(pairs, outcome.stamp_ns)
+        next_state = state(pairs[after]) if after < len(pairs) else (None, None)
+        q = msg.pose.orientation
+        dataset.transitions.append(Transition(
+            primitive, msg.pose.position.x, msg.pose.position.y, msg.pose.position.z,
+            quaternion_to_yaw(q.x, q.y, q.z, q.w), outcome, *state(stamp), *next_state))
+    return dataset
+
+
+def save_npz(dataset: Dataset, path: Path) -> Path:
+    """Atomic .npz export (arrays only: loads with allow_pickle=False)."""
+    path = Path(path)
+    temporary = path.with_name(path.name + ".tmp.npz")
+    np.savez_compressed(temporary, **dataset.to_arrays())
+    temporary.replace(path)
+    return path
+
+
+def main(args) -> int:
+    dataset = load_bag(args.bags)
+    print(json.dumps(dataset.summary(), indent=2))
+    if args.npz:
+        print(f"wrote {save_npz(dataset, Path(args.npz))}")
+    return 0
