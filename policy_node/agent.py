@@ -1,0 +1,473 @@
+"""The DQN push/grasp agent (Zeng et al. 2018) with selectable replay, in pure torch.
+
+One step of the online loop, top to bottom:
+
+1. `decide(s)`: Q maps for both primitives and all rotations of s in one batched forward pass; the
+   greedy action is the arg-max over valid cells (grasps on object cells, pushes near objects, see
+   `valid_masks`); with probability epsilon(step) a random valid action instead (random primitive,
+   rotation and cell). The decision also carries max Q(s), the future term of the previous label.
+2. The primitive runs; its outcome and the next state s' give the reward (`rewards.compute_reward`).
+3. `learn(Transition(s, decision, r, future, s', max Q(s')))`:
+   a. label y = r + gamma max Q(s') (y = r without a future term);
+   b. one optimizer step on the executed pixel only: Huber(Q(s, a), y), where Q(s, a) is the Q map of
+      the executed rotation at (row, col); for a grasp also at the rotation + pi (a parallel-jaw grasp is
+      symmetric), as VPG does;
+   c. one optimizer step on a replayed minibatch chosen by the replay strategy (`replay.make_sampler`),
+      each towards its stored label (or a fresh r + gamma max Q(s') with `replay_relabel`); their
+      predictions refresh the surprise used by prioritized replay;
+   d. the experience joins the replay memory.
+
+Eval mode: greedy (epsilon 0), `learn` does nothing, the memory is untouched.
+
+Checkpoints (`save` / `load`): a directory with `agent.pt` (network, optimizer, counters, RNG, config;
+read back with torch.load(weights_only=True)) and the replay file it names (`replay-<n>.npz`).
+Each file is written to a temporary name and renamed into place, the replay first, so the directory
+always holds a consistent pair; older replay files are removed afterwards.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import pickle
+import time
+import zipfile
+from dataclasses import asdict, dataclass, field, fields, replace
+from pathlib import Path
+
+import cv2
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+from cell_contract.names import PRIMITIVES
+
+from .geometry import GRASP, PUSH, NUM_ROTATIONS, symmetric_rotation
+from .network import NetworkConfig, PixelQNetwork, resolve_device
+from .replay import REPLAY_STRATEGIES, ReplayFormatError, ReplayMemory, atomic_write, make_sampler
+from .rewards import label as dqn_label
+from .state import Observation, batch_inputs, input_channels
+
+CHECKPOINT_FORMAT = "grasp_cell.policy/1"
+CHECKPOINT_FILE = "agent.pt"
+OPTIMIZERS = ("adam", "sgd")
+
+# Fields that define the network's shape: a checkpoint only loads into an agent that agrees on them.
+ARCHITECTURE_FIELDS = ("network", "num_rotations", "use_target_mask")
+
+
+class CheckpointError(ValueError):
+    """A checkpoint is missing, corrupt, truncated, foreign or incompatible with this agent."""
+
+
+@dataclass
+class AgentConfig:
+    """Every hyper-parameter of the agent, named and explicit (CleanRL style)."""
+
+    # network
+    network: str = "small"  # 'small' (CPU, <= 100 ms per decision on 2 threads) or 'large' (GPU)
+    num_rotations: int = NUM_ROTATIONS  # 16 -> 22.5 degree steps
+    use_target_mask: bool = False  # extra input channel: the target shape's cells (targeted mode)
+    # optimisation
+    optimizer: str = "adam"  # 'adam' or 'sgd' (VPG: SGD, momentum 0.9, lr 1e-4)
+    lr: float = 1e-4
+    momentum: float = 0.9  # sgd only
+    weight_decay: float = 2e-5
+    huber_delta: float = 1.0  # Huber / smooth-L1 threshold
+    gamma: float = 0.5  # future discount
+    grasp_symmetry: bool = True  # also train a grasp at rotation + pi
+    # exploration: epsilon(step) = end + (start - end) exp(-step / decay_steps)
+    epsilon_start: float = 0.5
+    epsilon_end: float = 0.05
+    epsilon_decay_steps: float = 400.0
+    # action space
+    grasp_only: bool = False  # never push
+    mask_empty_cells: bool = True  # grasp only on object cells, push only near objects
+    min_object_height: float = 0.01  # m above the table: an object cell
+    push_reach_cells: int = 10  # pushes start within this many cells of an object cell
+    # replay
+    replay: str = "tail"  # one of replay.REPLAY_STRATEGIES
+    batch_size: int = 4  # experiences replayed per update
+    tail_length: int = 64  # the replay tail: the most recent experiences
+    tail_fraction: float = 0.5  # tail_prioritized: share of draws from the tail
+    priority_exponent: float = 2.0  # prioritized: power law over surprise rank (VPG: 2)
+    replay_capacity: int = 10_000
+    replay_start: int = 1  # replay once the memory holds this many experiences
+    replay_relabel: bool = False  # recompute gamma max Q(s') for replayed samples (costs a forward each)
+    # run
+    seed: int = 0
+    device: str = "auto"  # 'auto' = CUDA when available
+    threads: int = 0  # torch intra-op threads; 0 = leave as is
+
+    def __post_init__(self) -> None:
+        if self.replay not in REPLAY_STRATEGIES:
+            raise ValueError(f"replay must be one of {REPLAY_STRATEGIES}, got {self.replay!r}")
+        if self.optimizer not in OPTIMIZERS:
+            raise ValueError(f"optimizer must be one of {OPTIMIZERS}, got {self.optimizer!r}")
+        if self.num_rotations < 2 or self.num_rotations % 2:
+            raise ValueError(f"num_rotations must be even and >= 2, got {self.num_rotations}")
+        for name in ("epsilon_start", "epsilon_end", "tail_fraction"):
+            if not 0.0 <= getattr(self, name) <= 1.0:
+                raise ValueError(f"{name} must be in [0, 1], got {getattr(self, name)}")
+        if self.lr <= 0 or self.gamma < 0 or self.gamma >= 1 or self.batch_size < 0 or self.tail_length < 1:
+            raise ValueError("need lr > 0, 0 <= gamma < 1, batch_size >= 0, tail_length >= 1")
+        NetworkConfig.preset(self.network)  # validates the name
+
+    def network_config(self) -> NetworkConfig:
+        return NetworkConfig.preset(self.network, input_channels(self.use_target_mask), self.num_rotations)
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, data: dict) -> "AgentConfig":
+        known = {f.name for f in fields(cls)}
+        unknown = sorted(set(data) - known)
+        if unknown:
+            raise ValueError(f"unknown agent config keys {unknown}")
+        return cls(**data)
+
+
+@dataclass(frozen=True)
+class EpsilonSchedule:
+    """epsilon(step) = end + (start - end) * exp(-step / decay_steps); decay_steps 0 -> always `end`."""
+
+    start: float
+    end: float
+    decay_steps: float
+
+    def __call__(self, step: int) -> float:
+        if self.decay_steps <= 0:
+            return self.end
+        return self.end + (self.start - self.end) * math.exp(-step / self.decay_steps)
+
+
+@dataclass
+class Decision:
+    """The chosen action and what the agent knew when choosing it."""
+
+    primitive: str  # 'grasp' or 'push'
+    rotation: int
+    row: int
+    col: int
+    q_value: float  # Q(s, a) of the chosen action
+    max_q: float  # max over valid actions of Q(s, .): the future term of the previous action's label
+    explored: bool  # epsilon-random rather than greedy
+    epsilon: float
+    decision_ms: float
+    q_maps: torch.Tensor | None = field(default=None, repr=False)  # (2, R, H, W), channel = PRIMITIVES
+
+    @property
+    def primitive_index(self) -> int:
+        return PRIMITIVES.index(self.primitive)
+
+    def q_map(self) -> np.ndarray:
+        """The chosen primitive's Q map at the chosen rotation, (H, W) float32."""
+        if self.q_maps is None:
+            raise ValueError("decision carries no Q maps")
+        return self.q_maps[self.primitive_index, self.rotation].float().cpu().numpy()
+
+
+@dataclass
+class Transition:
+    """(s, a, r, s') as the agent learns from it."""
+
+    state: Observation
+    decision: Decision
+    reward: float
+    future: bool  # whether the label gets gamma * max Q(s')
+    next_state: Observation | None = None
+    next_value: float = 0.0  # max Q(s'), usually the next decision's max_q
+    scene_reset: bool = False
+
+
+@dataclass
+class LearnStats:
+    label: float
+    loss: float  # Huber loss of the online step (before the step)
+    replay_loss: float  # mean Huber loss of the replayed minibatch (nan when none)
+    replayed: int  # experiences replayed
+    update_ms: float
+    replay_size: int
+
+
+def valid_masks(depth: np.ndarray, cfg: AgentConfig) -> np.ndarray:
+    """(2, H, W) bool: where each primitive may act (channel order PRIMITIVES).
+
+    Grasps on object cells (height > min_object_height), pushes within push_reach_cells of one. When the
+    heightmap shows no object, everything is allowed (the scene may be empty or the threshold too high).
+    """
+    height = np.nan_to_num(depth, nan=0.0)
+    masks = np.ones((2,) + depth.shape, dtype=bool)
+    if cfg.mask_empty_cells:
+        objects = height > cfg.min_object_height
+        if objects.any():
+            masks[GRASP] = objects
+            r = int(cfg.push_reach_cells)
+            kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1))
+            masks[PUSH] = cv2.dilate(objects.astype(np.uint8), kernel) > 0
+    if cfg.grasp_only:
+        masks[PUSH] = False
+    return masks
+
+
+class DQNAgent:
+    """Pixel-wise DQN over (primitive, rotation, row, col). See the module docstring."""
+
+    def __init__(self, config: AgentConfig = AgentConfig(), eval_mode: bool = False) -> None:
+        self.config = config
+        self.eval_mode = bool(eval_mode)
+        if config.threads > 0:
+            torch.set_num_threads(config.threads)
+        self.device = resolve_device(config.device)
+        with torch.random.fork_rng(devices=[]):
+            torch.manual_seed(config.seed)
+            net = PixelQNetwork(config.network_config())
+        self.net = net.to(self.device).to(memory_format=torch.channels_last)
+        self.optimizer = self._make_optimizer()
+        self.rng = np.random.Generator(np.random.PCG64(config.seed))
+        self.epsilon = EpsilonSchedule(config.epsilon_start, config.epsilon_end, config.epsilon_decay_steps)
+        self.sampler = make_sampler(config.replay, config.tail_length, config.tail_fraction, config.priority_exponent)
+        self.memory = ReplayMemory(config.replay_capacity)
+        self.steps = 0  # training decisions taken (drives epsilon)
+        self.updates = 0  # online optimizer steps
+        self.replay_updates = 0  # replay optimizer steps
+
+    def _make_optimizer(self) -> torch.optim.Optimizer:
+        cfg = self.config
+        if cfg.optimizer == "sgd":
+            return torch.optim.SGD(self.net.parameters(), lr=cfg.lr, momentum=cfg.momentum, weight_decay=cfg.weight_decay)
+        return torch.optim.Adam(self.net.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
+
+    # -- acting ------------------------------------------------------------------------------------
+
+    def current_epsilon(self) -> float:
+        return 0.0 if self.eval_mode else self.epsilon(self.steps)
+
+    def _input(self, observations) -> torch.Tensor:
+        return batch_inputs(observations, self.config.use_target_mask).to(self.device)
+
+    @torch.inference_mode()
+    def q_maps(self, obs: Observation) -> torch.Tensor:
+        """(2, R, H, W) Q maps of one state (channel order PRIMITIVES)."""
+        self.net.eval()
+        return self.net.q_maps(self._input([obs]))
+
+    def _masked(self, q: torch.Tensor, obs: Observation) -> tuple[torch.Tensor, np.ndarray]:
+        masks = valid_masks(obs.depth, self.config)
+        allowed = torch.from_numpy(masks).to(q.device)[:, None]  # (2, 1, H, W)
+        return q.masked_fill(~allowed, -math.inf), masks
+
+    def max_q(self, obs: Observation) -> float:
+        """max over valid actions of Q(obs, .)."""
+        masked, _ = self._masked(self.q_maps(obs), obs)
+        return float(masked.max())
+
+    def decide(self, obs: Observation, explore: bool | None = None) -> Decision:
+        """Choose the next action for state `obs` (epsilon-greedy in training, greedy in eval)."""
+        start = time.perf_counter()
+        q = self.q_maps(obs)
+        masked, masks = self._masked(q, obs)
+        flat = int(torch.argmax(masked))
+        max_q = float(masked.reshape(-1)[flat])
+        _, r, h, w = q.shape
+        p, rot, row, col = np.unravel_index(flat, (2, r, h, w))
+        epsilon = self.current_epsilon()
+        explored = (self.rng.random() < epsilon) if explore is None else bool(explore)
+        if explored:
+            allowed = [k for k in range(2) if masks[k].any()]
+            p = allowed[int(self.rng.integers(len(allowed)))]
+            rot = int(self.rng.integers(r))
+            cells = np.flatnonzero(masks[p])
+            row, col = np.unravel_index(int(cells[self.rng.integers(cells.size)]), (h, w))
+        q_value = float(q[p, rot, row, col])
+        if not self.eval_mode:
+            self.steps += 1
+        return Decision(PRIMITIVES[int(p)], int(rot), int(row), int(col), q_value, max_q, bool(explored),
+                        float(epsilon), (time.perf_counter() - start) * 1e3, q)
+
+    # -- learning ----------------------------------------------------------------------------------
+
+    def _gradient_step(self, states, primitives, rotations, rows, cols, labels) -> tuple[float, np.ndarray]:
+        """One optimizer step of Huber(Q(s, a), y) on the executed pixels; returns (loss, predictions)."""
+        cfg = self.config
+        n = len(states)
+        index = list(range(n))
+        rot = list(rotations)
+        if cfg.grasp_symmetry:  # the same grasp seen half a turn round
+            for k in range(n):
+                if primitives[k] == GRASP:
+                    index.append(k)
+                    rot.append(symmetric_rotation(rotations[k], cfg.num_rotations))
+        x = self._input(states)
+        idx = torch.tensor(index, device=self.device)
+        self.net.train()
+        q = self.net(x[idx], torch.tensor(rot, device=self.device))  # (n', 2, H, W)
+        ar = torch.arange(len(index), device=self.device)
+        pick = lambda values: torch.tensor([values[i] for i in index], device=self.device)  # noqa: E731
+        predicted = q[ar, pick(primitives), pick(rows), pick(cols)]
+        target = pick([float(v) for v in labels]).float()
+        loss = F.smooth_l1_loss(predicted, target, beta=cfg.huber_delta)
+        self.optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        self.optimizer.step()
+        return float(loss.detach()), predicted[:n].detach().cpu().numpy()
+
+    def learn(self, t: Transition) -> LearnStats | None:
+        """Train on one transition (online step + replay step) and store it. No-op in eval mode."""
+        if self.eval_mode:
+            return None
+        cfg = self.config
+        start = time.perf_counter()
+        d = t.decision
+        y = dqn_label(t.reward, t.next_value, cfg.gamma, t.future)
+        prim = d.primitive_index
+        loss, _ = self._gradient_step([t.state], [prim], [d.rotation], [d.row], [d.col], [y])
+        self.updates += 1
+
+        replay_loss, replayed = math.nan, 0
+        if len(self.memory) >= max(1, cfg.replay_start) and cfg.batch_size > 0:
+            indices = self.sampler.sample(self.memory, cfg.batch_size, self.rng)
+            if indices.size:
+                samples = self.memory.get(indices)
+                labels = [s.label for s in samples]
+                new_next = None
+                if cfg.replay_relabel:
+                    new_next = [self.max_q(s.next_state) if (s.future and s.next_state is not None) else 0.0
+                                for s in samples]
+                    labels = [dqn_label(s.reward, v, cfg.gamma, s.future) for s, v in zip(samples, new_next)]
+                replay_loss, predicted = self._gradient_step(
+                    [s.state for s in samples], [s.primitive for s in samples], [s.rotation for s in samples],
+                    [s.row for s in samples], [s.col for s in samples], labels)
+                self.memory.update(indices, predicted=predicted, label=labels if cfg.replay_relabel else None,
+                                   next_value=new_next)
+                self.replay_updates += 1
+                replayed = int(indices.size)
+
+        self.memory.add(t.state, prim, d.rotation, d.row, d.col, t.reward, y, next_state=t.next_state,
+                        next_value=t.next_value if t.future else 0.0, future=t.future, predicted=d.q_value,
+                        scene_reset=t.scene_reset, step=self.steps)
+        return LearnStats(y, loss, replay_loss, replayed, (time.perf_counter() - start) * 1e3, len(self.memory))
+
+    # -- checkpoints -------------------------------------------------------------------------------
+
+    def counters(self) -> dict[str, int]:
+        return {"steps": self.steps, "updates": self.updates, "replay_updates": self.replay_updates}
+
+    def save(self, directory: str | os.PathLike, extra: dict | None = None) -> Path:
+        """Write the checkpoint (agent.pt + its replay file) into `directory`; returns agent.pt's path.
+
+        `extra` (JSON-able) travels along, e.g. the node's attempt and success counters.
+        """
+        directory = Path(directory)
+        directory.mkdir(parents=True, exist_ok=True)
+        replay_name = f"replay-{self.memory.total_added:08d}-{self.updates:08d}.npz"
+        self.memory.save(directory / replay_name)
+        payload = {
+            "format": CHECKPOINT_FORMAT,
+            "config": self.config.to_dict(),
+            "network": self.net.state_dict(),
+            "optimizer": self.optimizer.state_dict(),
+            "counters": self.counters(),
+            "rng": json.dumps(self.rng.bit_generator.state),
+            "replay": {"file": replay_name, "size": len(self.memory), "total_added": self.memory.total_added},
+            "extra": json.dumps(extra or {}),
+            "torch_version": torch.__version__,
+        }
+        path = directory / CHECKPOINT_FILE
+        atomic_write(path, lambda f: torch.save(payload, f))
+        for old in directory.glob("replay-*.npz"):
+            if old.name != replay_name:
+                old.unlink(missing_ok=True)
+        return path
+
+    @staticmethod
+    def read_checkpoint(directory: str | os.PathLike) -> dict:
+        """The validated agent.pt payload of a checkpoint directory (or a path to agent.pt itself)."""
+        path = Path(directory)
+        if path.is_dir():
+            path = path / CHECKPOINT_FILE
+        if not path.is_file():
+            raise CheckpointError(f"no checkpoint at {path}")
+        try:
+            payload = torch.load(path, map_location="cpu", weights_only=True)
+        except pickle.UnpicklingError as exc:
+            raise CheckpointError(f"{path}: refused by the safe loader (weights_only): not a grasp_cell "
+                                  f"checkpoint ({str(exc).splitlines()[0]})") from None
+        except (RuntimeError, EOFError, zipfile.BadZipFile, OSError, ValueError) as exc:
+            raise CheckpointError(f"{path}: corrupt or truncated checkpoint ({type(exc).__name__}: "
+                                  f"{str(exc).splitlines()[0] if str(exc) else ''})") from None
+        if not isinstance(payload, dict) or payload.get("format") != CHECKPOINT_FORMAT:
+            found = payload.get("format") if isinstance(payload, dict) else type(payload).__name__
+            raise CheckpointError(f"{path}: foreign file (format {found!r}, expected {CHECKPOINT_FORMAT!r})")
+        missing = [k for k in ("config", "network", "optimizer", "counters", "rng", "replay", "extra") if k not in payload]
+        if missing:
+            raise CheckpointError(f"{path}: checkpoint lacks {missing}")
+        payload["path"] = str(path)
+        return payload
+
+    @classmethod
+    def load(cls, directory: str | os.PathLike, config: AgentConfig | None = None,
+             eval_mode: bool = False) -> tuple["DQNAgent", dict]:
+        """An agent restored from a checkpoint, and the checkpoint's `extra` dict.
+
+        With `config`, its values win (e.g. another device or replay strategy) but the architecture fields
+        must match the checkpoint's; without it the stored config is used, which resumes exactly.
+        """
+        payload = cls.read_checkpoint(directory)
+        try:
+            stored = AgentConfig.from_dict(payload["config"])
+        except (TypeError, ValueError) as exc:
+            raise CheckpointError(f"{payload['path']}: unusable config ({exc})") from None
+        if config is None:
+            config = stored
+        mismatch = [f for f in ARCHITECTURE_FIELDS if getattr(config, f) != getattr(stored, f)]
+        if mismatch:
+            raise CheckpointError(f"{payload['path']}: network differs in {mismatch} "
+                                  f"(checkpoint: {[getattr(stored, f) for f in mismatch]}, "
+                                  f"requested: {[getattr(config, f) for f in mismatch]})")
+        agent = cls(config, eval_mode=eval_mode)
+        extra = agent._restore(payload, Path(payload["path"]).parent)
+        return agent, extra
+
+    def _restore(self, payload: dict, directory: Path) -> dict:
+        where = payload["path"]
+        try:
+            self.net.load_state_dict(payload["network"])
+        except (RuntimeError, KeyError, TypeError) as exc:
+            raise CheckpointError(f"{where}: network weights do not fit ({str(exc).splitlines()[0]})") from None
+        same_optimizer = AgentConfig.from_dict(payload["config"]).optimizer == self.config.optimizer
+        if same_optimizer:
+            try:
+                self.optimizer.load_state_dict(payload["optimizer"])
+            except (ValueError, KeyError, TypeError) as exc:
+                raise CheckpointError(f"{where}: optimizer state does not fit ({exc})") from None
+            for group in self.optimizer.param_groups:  # a config override of lr / decay wins
+                group["lr"] = self.config.lr
+                group["weight_decay"] = self.config.weight_decay
+        try:
+            counters = payload["counters"]
+            self.steps, self.updates = int(counters["steps"]), int(counters["updates"])
+            self.replay_updates = int(counters["replay_updates"])
+            self.rng.bit_generator.state = json.loads(payload["rng"])
+            extra = json.loads(payload["extra"])
+            replay = payload["replay"]
+            replay_file = str(replay["file"])
+        except (KeyError, TypeError, ValueError) as exc:
+            raise CheckpointError(f"{where}: counters, RNG or replay entry unreadable ({exc})") from None
+        if Path(replay_file).name != replay_file:
+            raise CheckpointError(f"{where}: replay file name {replay_file!r} must be a plain name")
+        try:
+            self.memory = ReplayMemory.load(directory / replay_file, self.config.replay_capacity)
+        except ReplayFormatError as exc:
+            raise CheckpointError(f"{where}: its replay memory is unusable: {exc}") from None
+        if self.memory.total_added != int(replay.get("total_added", -1)):
+            raise CheckpointError(f"{where}: replay file holds {self.memory.total_added} experiences added, "
+                                  f"checkpoint expects {replay.get('total_added')}")
+        self.net.to(memory_format=torch.channels_last)
+        return extra
+
+    def with_config(self, **changes) -> AgentConfig:
+        """A copy of this agent's config with `changes` (convenience for overrides)."""
+        return replace(self.config, **changes)
