@@ -13,7 +13,7 @@ import numpy as np
 
 from cell_contract.grid import HeightmapGrid
 
-from .projection import CameraPose, camera_rays, check_frame
+from .projection import CameraPose, back_project, camera_rays, check_frame, valid_depth
 
 
 def reference_heightmaps(color: np.ndarray, depth: np.ndarray, intrinsics, pose: CameraPose,
@@ -22,9 +22,10 @@ def reference_heightmaps(color: np.ndarray, depth: np.ndarray, intrinsics, pose:
     check_frame(color, depth, intrinsics)
     ws = grid.workspace
 
-    rays = camera_rays(intrinsics, pose.rotation())
-    points = np.asarray(pose.position) + depth.reshape(-1, 1) * rays.T  # (N, 3); NaN depth -> NaN point
+    points = back_project(depth, camera_rays(intrinsics, pose.rotation()), pose.position)  # (N, 3) float32
     colors = color.reshape(-1, 3)
+    valid = valid_depth(depth.reshape(-1))
+    points, colors = points[valid], colors[valid]
 
     order = np.argsort(points[:, 2], kind="stable")
     points, colors = points[order], colors[order]
@@ -36,7 +37,7 @@ def reference_heightmaps(color: np.ndarray, depth: np.ndarray, intrinsics, pose:
     points, colors, row, col = points[in_grid], colors[in_grid], row[in_grid], col[in_grid]
 
     color_map = np.zeros((*grid.shape, 3), dtype=np.uint8)
-    height = np.full(grid.shape, np.nan)
+    height = np.full(grid.shape, np.nan, dtype=np.float32)
     color_map[row, col] = colors
     height[row, col] = points[:, 2]
-    return color_map, (height - ws.z_min).astype(np.float32)
+    return color_map, height - np.float32(ws.z_min)

@@ -107,9 +107,15 @@ def to_16uc1(depth_m: np.ndarray) -> np.ndarray:
 
 
 def bench_scene(width: int = 640, height: int = 480):
-    """A tilted camera over the default workspace with eight boxes: the bench's frame."""
-    intrinsics = default_intrinsics(width, height)
-    pose = look_at(eye=(0.95, 0.05, 0.55), target=(0.5, 0.0, 0.0))
+    """The cell's default view with eight boxes on the table: the bench's frame.
+
+    The camera copies grasp_sim_node's default (eye (0.5, 0, 0.7) looking straight down,
+    image top towards +x, 45 degree vertical field of view), so about half the pixels land
+    in the workspace, as in the running cell.
+    """
+    fy = (height / 2) / np.tan(np.radians(45.0) / 2)
+    intrinsics = Intrinsics(width, height, float(fy), float(fy), (width - 1) / 2, (height - 1) / 2)
+    pose = look_at(eye=(0.5, 0.0, 0.7), target=(0.5, 0.0, 0.0), up=(1.0, 0.0, 0.0))
     rng = np.random.default_rng(7)
     boxes = []
     for _ in range(8):
@@ -117,5 +123,5 @@ def bench_scene(width: int = 640, height: int = 480):
         center = (rng.uniform(0.32, 0.68), rng.uniform(-0.18, 0.18), size[2] / 2)
         boxes.append(Box(tuple(center), tuple(size), float(rng.uniform(0, np.pi)),
                          tuple(int(c) for c in rng.integers(30, 255, size=3))))
-    color, depth = render(intrinsics, pose, boxes, table_extent=(0.1, 1.2, -0.6, 0.6))
+    color, depth = render(intrinsics, pose, boxes, table_extent=(0.1, 0.9, -0.4, 0.4))
     return color, depth, intrinsics, pose

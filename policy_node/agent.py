@@ -32,7 +32,6 @@ import math
 import os
 import pickle
 import time
-import zipfile
 from dataclasses import asdict, dataclass, field, fields, replace
 from pathlib import Path
 
@@ -44,7 +43,7 @@ import torch.nn.functional as F
 from cell_contract.names import PRIMITIVES
 
 from .geometry import GRASP, PUSH, NUM_ROTATIONS, symmetric_rotation
-from .network import NetworkConfig, PixelQNetwork, resolve_device
+from .network import PRECISIONS, NetworkConfig, PixelQNetwork, autocast, resolve_device, resolve_precision
 from .replay import REPLAY_STRATEGIES, ReplayFormatError, ReplayMemory, atomic_write, make_sampler
 from .rewards import label as dqn_label
 from .state import Observation, batch_inputs, input_channels
@@ -98,6 +97,7 @@ class AgentConfig:
     # run
     seed: int = 0
     device: str = "auto"  # 'auto' = CUDA when available
+    precision: str = "auto"  # 'auto' = bf16 convolutions on CPUs with native bf16 (AMX), else fp32; 'fp32'; 'bf16'
     threads: int = 0  # torch intra-op threads; 0 = leave as is
 
     def __post_init__(self) -> None:
@@ -113,6 +113,8 @@ class AgentConfig:
         if self.lr <= 0 or self.gamma < 0 or self.gamma >= 1 or self.batch_size < 0 or self.tail_length < 1:
             raise ValueError("need lr > 0, 0 <= gamma < 1, batch_size >= 0, tail_length >= 1")
         NetworkConfig.preset(self.network)  # validates the name
+        if self.precision not in PRECISIONS:
+            raise ValueError(f"precision must be one of {PRECISIONS}, got {self.precision!r}")
 
     def network_config(self) -> NetworkConfig:
         return NetworkConfig.preset(self.network, input_channels(self.use_target_mask), self.num_rotations)
@@ -192,6 +194,17 @@ class LearnStats:
     replay_size: int
 
 
+def executed_pixel_loss(q: torch.Tensor, primitives: torch.Tensor, rows: torch.Tensor, cols: torch.Tensor,
+                        labels: torch.Tensor, huber_delta: float = 1.0) -> tuple[torch.Tensor, torch.Tensor]:
+    """Mean Huber loss between Q at each sample's executed (primitive, row, col) and its label.
+
+    q is (N, primitives, H, W), one map per sample at its executed rotation; every other pixel gets
+    no gradient (VPG trains only the executed pixel). Returns (loss, the N predictions).
+    """
+    predicted = q[torch.arange(q.shape[0], device=q.device), primitives, rows, cols]
+    return F.smooth_l1_loss(predicted, labels.to(predicted.dtype), beta=huber_delta), predicted
+
+
 def valid_masks(depth: np.ndarray, cfg: AgentConfig) -> np.ndarray:
     """(2, H, W) bool: where each primitive may act (channel order PRIMITIVES).
 
@@ -221,6 +234,7 @@ class DQNAgent:
         if config.threads > 0:
             torch.set_num_threads(config.threads)
         self.device = resolve_device(config.device)
+        self.compute_dtype = resolve_precision(config.precision, self.device)  # None = fp32
         with torch.random.fork_rng(devices=[]):
             torch.manual_seed(config.seed)
             net = PixelQNetwork(config.network_config())
@@ -252,7 +266,8 @@ class DQNAgent:
     def q_maps(self, obs: Observation) -> torch.Tensor:
         """(2, R, H, W) Q maps of one state (channel order PRIMITIVES)."""
         self.net.eval()
-        return self.net.q_maps(self._input([obs]))
+        with autocast(self.device, self.compute_dtype):
+            return self.net.q_maps(self._input([obs])).float()
 
     def _masked(self, q: torch.Tensor, obs: Observation) -> tuple[torch.Tensor, np.ndarray]:
         masks = valid_masks(obs.depth, self.config)
@@ -301,14 +316,12 @@ class DQNAgent:
                     index.append(k)
                     rot.append(symmetric_rotation(rotations[k], cfg.num_rotations))
         x = self._input(states)
-        idx = torch.tensor(index, device=self.device)
         self.net.train()
-        q = self.net(x[idx], torch.tensor(rot, device=self.device))  # (n', 2, H, W)
-        ar = torch.arange(len(index), device=self.device)
-        pick = lambda values: torch.tensor([values[i] for i in index], device=self.device)  # noqa: E731
-        predicted = q[ar, pick(primitives), pick(rows), pick(cols)]
-        target = pick([float(v) for v in labels]).float()
-        loss = F.smooth_l1_loss(predicted, target, beta=cfg.huber_delta)
+        with autocast(self.device, self.compute_dtype):
+            q = self.net(x[torch.tensor(index, device=self.device)], torch.tensor(rot, device=self.device)).float()
+        pick = lambda values, dtype=torch.long: torch.tensor([values[i] for i in index], dtype=dtype, device=self.device)  # noqa: E731
+        loss, predicted = executed_pixel_loss(q, pick(primitives), pick(rows), pick(cols),
+                                              pick([float(v) for v in labels], torch.float32), cfg.huber_delta)
         self.optimizer.zero_grad(set_to_none=True)
         loss.backward()
         self.optimizer.step()
@@ -373,7 +386,7 @@ class DQNAgent:
             "rng": json.dumps(self.rng.bit_generator.state),
             "replay": {"file": replay_name, "size": len(self.memory), "total_added": self.memory.total_added},
             "extra": json.dumps(extra or {}),
-            "torch_version": torch.__version__,
+            "torch_version": str(torch.__version__),
         }
         path = directory / CHECKPOINT_FILE
         atomic_write(path, lambda f: torch.save(payload, f))
@@ -395,7 +408,7 @@ class DQNAgent:
         except pickle.UnpicklingError as exc:
             raise CheckpointError(f"{path}: refused by the safe loader (weights_only): not a grasp_cell "
                                   f"checkpoint ({str(exc).splitlines()[0]})") from None
-        except (RuntimeError, EOFError, zipfile.BadZipFile, OSError, ValueError) as exc:
+        except Exception as exc:  # RuntimeError (zip reader), EOFError, IndexError (broken pickle stream), ...
             raise CheckpointError(f"{path}: corrupt or truncated checkpoint ({type(exc).__name__}: "
                                   f"{str(exc).splitlines()[0] if str(exc) else ''})") from None
         if not isinstance(payload, dict) or payload.get("format") != CHECKPOINT_FORMAT:

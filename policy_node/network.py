@@ -78,12 +78,14 @@ def rotate(images: torch.Tensor, angles: torch.Tensor) -> torch.Tensor:
     """Rotate each image of (N, C, H, W) about its centre: out(u) = in(c + R(angle) (u - c)).
 
     Content at offset p in the input appears at offset R(-angle) p: an edge along `angle` ends up along +col.
-    Bilinear, zeros outside.
+    Bilinear, zeros outside, always in fp32 (also under bf16 autocast).
     """
     n, _, height, width = images.shape
-    theta = rotation_matrices(angles.to(images.dtype), height, width)
-    grid = F.affine_grid(theta, [n, 1, height, width], align_corners=False)
-    return F.grid_sample(images, grid, mode="bilinear", padding_mode="zeros", align_corners=False)
+    with torch.autocast(device_type=images.device.type, enabled=False):  # sampling grids stay exact (fp32)
+        images = images.float()
+        theta = rotation_matrices(angles.float(), height, width)
+        grid = F.affine_grid(theta, [n, 1, height, width], align_corners=False)
+        return F.grid_sample(images, grid, mode="bilinear", padding_mode="zeros", align_corners=False)
 
 
 def padded_side(height: int, width: int, multiple: int = 4) -> int:
@@ -174,7 +176,7 @@ class PixelQNetwork(nn.Module):
         angles = self.angles[rotations.to(self.device).long() % self.cfg.num_rotations]
         rotated = rotate(padded, angles).contiguous(memory_format=torch.channels_last)
         q = self.trunk(rotated)  # (N, primitives, P/2, P/2) in each image's action frame
-        q = rotate(q.float().contiguous(), -angles)  # back to world-aligned cells
+        q = rotate(q.contiguous(), -angles)  # back to world-aligned cells (fp32)
         q = F.interpolate(q, scale_factor=2 * self.cfg.input_downsample, mode="bilinear", align_corners=False)
         top, left, height, width = crop
         return q[:, :, top: top + height, left: left + width]
@@ -196,6 +198,42 @@ class PixelQNetwork(nn.Module):
         padded, crop = self.prepare(x)
         q = self.rotated_q(padded.expand(r, -1, -1, -1), crop, torch.arange(r, device=x.device))
         return q.transpose(0, 1)
+
+
+PRECISIONS = ("auto", "fp32", "bf16")
+
+
+def cpu_has_native_bf16() -> bool:
+    """True when the CPU computes bf16 natively (AMX or AVX512-BF16), where bf16 convolutions are ~2.5x faster."""
+    for name in ("_is_amx_tile_supported", "_is_avx512_bf16_supported"):
+        check = getattr(torch.cpu, name, None)
+        try:
+            if check is not None and check():
+                return True
+        except Exception:  # private helpers: absent or failing on some builds
+            pass
+    return False
+
+
+def resolve_precision(precision: str, device: torch.device) -> torch.dtype | None:
+    """The autocast dtype for `precision` on `device`, or None for plain fp32.
+
+    'auto' = bf16 on CPUs with native bf16, fp32 elsewhere (CUDA included: fast enough, and exact).
+    Weights, optimizer state, the loss and the rotations stay fp32 either way; bf16 only runs the trunk's
+    convolutions (Q values keep about 3 significant digits).
+    """
+    if precision not in PRECISIONS:
+        raise ValueError(f"precision must be one of {PRECISIONS}, got {precision!r}")
+    if precision == "fp32":
+        return None
+    if precision == "bf16":
+        return torch.bfloat16
+    return torch.bfloat16 if device.type == "cpu" and cpu_has_native_bf16() else None
+
+
+def autocast(device: torch.device, dtype: torch.dtype | None):
+    """torch.autocast for `dtype`, disabled when dtype is None."""
+    return torch.autocast(device_type=device.type, dtype=dtype or torch.float32, enabled=dtype is not None)
 
 
 def resolve_device(name: str) -> torch.device:

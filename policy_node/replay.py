@@ -11,8 +11,8 @@ draw over the memory's indices, oldest = 0) and `sample(memory, batch_size, rng)
 - `none`              never replays;
 - `uniform`           every experience equally likely;
 - `prioritized`       VPG-style: experiences ranked by surprise, rank k of n (0 = least surprising) drawn
-                      as round(u (n - 1)) with u ~ Power(priority_exponent) (pdf a u^(a-1)), so the
-                      probability grows with surprise (a = 2: about linearly in rank);
+                      as floor(u n) with u ~ Power(priority_exponent) (pdf a u^(a-1)), so the
+                      probability grows strictly with surprise (a = 2: linearly in rank);
 - `tail`              uniform over the most recent `tail_length` experiences only;
 - `tail_prioritized`  each draw comes from the tail with probability `tail_fraction`, else from
                       `prioritized` over the whole memory.
@@ -34,11 +34,10 @@ from typing import ClassVar
 
 import numpy as np
 
-from .state import EncodedState, Observation, decode_state, encode_state
+from .state import MAX_STATE_BYTES, EncodedState, Observation, decode_state, encode_state
 
 FORMAT = "grasp_cell.replay/1"
 REPLAY_STRATEGIES = ("none", "uniform", "prioritized", "tail", "tail_prioritized")
-MAX_STATE_BYTES = 100_000  # per experience, the issue's budget
 
 
 class ReplayFormatError(ValueError):
@@ -118,9 +117,7 @@ class ReplayMemory:
         if self._last_next is not None and self._last_next[0] is obs and self._last_next[1] in self._states:
             state_id = self._last_next[1]
         else:
-            encoded = encode_state(obs)
-            if encoded.nbytes > MAX_STATE_BYTES:
-                raise ValueError(f"compressed state is {encoded.nbytes} bytes > {MAX_STATE_BYTES}")
+            encoded = encode_state(obs, MAX_STATE_BYTES)
             state_id = self._next_state_id
             self._next_state_id += 1
             self._states[state_id] = encoded
@@ -344,15 +341,16 @@ class UniformReplay(ReplaySampler):
 
 
 def power_rank_probabilities(n: int, exponent: float) -> np.ndarray:
-    """P(rank k), k = 0..n-1, of round(u (n - 1)) with u ~ Power(exponent), i.e. CDF F(u) = u^exponent."""
+    """P(rank k), k = 0..n-1, of floor(u n) with u ~ Power(exponent), i.e. CDF F(u) = u^exponent.
+
+    P(k) = ((k + 1) / n)^a - (k / n)^a: strictly increasing in k for a > 1, uniform for a = 1. (VPG draws
+    round(u (n - 1)), which gives the two end ranks half a bin each, so there its most surprising
+    experience is drawn less often than the second; flooring keeps the order strict.)
+    """
     if n <= 0:
         return np.zeros(0)
-    if n == 1:
-        return np.ones(1)
-    k = np.arange(n, dtype=np.float64)
-    upper = np.clip((k + 0.5) / (n - 1), 0.0, 1.0) ** exponent
-    lower = np.clip((k - 0.5) / (n - 1), 0.0, 1.0) ** exponent
-    return upper - lower
+    k = np.arange(n + 1, dtype=np.float64) / n
+    return np.diff(k ** exponent)
 
 
 class PrioritizedReplay(ReplaySampler):

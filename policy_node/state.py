@@ -1,9 +1,10 @@
 """The policy's observation: colour + depth heightmaps (and an optional target mask), its network
 input, and its compressed form for the replay memory.
 
-Compression (<= 100 KB per state; a typical 224x224 tabletop scene takes 10-40 KB):
+Compression (<= 100 KB per state; a rendered 224x224 tabletop scene takes 10-40 KB):
 
-- colour: (H, W, 3) uint8 as a lossless PNG;
+- colour: (H, W, 3) uint8 as a lossless PNG; when the state would exceed MAX_STATE_BYTES (a noisy
+  camera image), the colour is stored as a JPEG of quality 95 instead (mean error about 1 grey level);
 - depth: heights in units of 0.1 mm as uint16 PNG (lossless to 0.05 mm; heights above 6.5534 m clip),
   65535 = NaN (empty cell);
 - target mask (optional): (H, W) bool as a PNG of 0/255.
@@ -23,6 +24,8 @@ DEPTH_UNIT_M = 1e-4  # uint16 depth quantum: 0.1 mm
 DEPTH_NAN_CODE = 65535
 DEPTH_MAX_CODE = 65534
 PNG_LEVEL = 3  # zlib level: fast to write, within a few % of level 9 on heightmaps
+JPEG_QUALITY = 95
+MAX_STATE_BYTES = 100_000  # the issue's budget per experience
 
 # Network input normalisation: colour to about [-2, 2]; depth in units of 3 cm (VPG's depth std) so an
 # empty cell and the zero padding around rotated inputs both read as the bare table (0).
@@ -137,10 +140,16 @@ def _unpng(data: bytes, what: str) -> np.ndarray:
     return array
 
 
-def encode_state(obs: Observation) -> EncodedState:
+def encode_state(obs: Observation, max_bytes: int = MAX_STATE_BYTES) -> EncodedState:
     # cv2 thinks in BGR; we store the RGB array as is and decode it as is, so no channel swap happens.
     mask = _png(obs.mask.astype(np.uint8) * 255) if obs.mask is not None else b""
-    return EncodedState(_png(obs.color), _png(depth_to_code(obs.depth)), mask, int(obs.stamp_ns))
+    depth = _png(depth_to_code(obs.depth))
+    color = _png(obs.color)
+    if len(color) + len(depth) + len(mask) > max_bytes:
+        ok, buffer = cv2.imencode(".jpg", np.ascontiguousarray(obs.color), [cv2.IMWRITE_JPEG_QUALITY, JPEG_QUALITY])
+        if ok and buffer.size < len(color):
+            color = buffer.tobytes()
+    return EncodedState(color, depth, mask, int(obs.stamp_ns))
 
 
 def decode_state(enc: EncodedState) -> Observation:

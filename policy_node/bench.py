@@ -1,0 +1,119 @@
+"""Performance figures of the policy core, each next to the reference it is judged against.
+
+`bench_figures()` returns a JSON-able dict (wired into `grasp_cell bench`); `python -m policy_node.bench`
+prints it. Figures are medians over `repeats` runs after warm-up, on a synthetic 224 x 224 tabletop with
+8 objects, the default agent (small network, 16 rotations, `tail` replay with batch 4), on
+`threads` torch threads.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import statistics
+import time
+
+import numpy as np
+import torch
+
+from .agent import AgentConfig, DQNAgent, Transition
+from .state import Observation, encode_state
+
+DECISION_TARGET_MS = 100.0  # issue 4: full decision (both primitives, all rotations, arg-max) on 2 threads
+REFERENCE_DECISION_S = 30.0  # issue 4: VPG's four DenseNet-121 trunks over 16 rotations, this machine
+ATTEMPT_BUDGET_MS = 1000.0 / 1.7  # issue 5: >= 1.7 attempts/s end to end, so all policy work per attempt fits
+EXPERIENCE_BUDGET_BYTES = 100_000  # issue 4: <= 100 KB per stored experience
+
+
+def synthetic_tabletop(seed: int, size: int = 224, objects: int = 8) -> Observation:
+    """A rendered-looking heightmap: shaded table, `objects` coloured boxes and discs 2-6 cm across."""
+    rng = np.random.default_rng(seed)
+    rr, cc = np.mgrid[0:size, 0:size]
+    shade = (0.9 + 0.1 * np.sin(rr / 37.0) * np.cos(cc / 53.0))[..., None]
+    color = np.array([150.0, 140.0, 125.0]) * shade
+    depth = np.full((size, size), 1e-4, np.float32)
+    for k in range(objects):
+        r, c = rng.integers(25, size - 25, 2)
+        half = int(rng.integers(5, 15))  # 1-3 cm half-size at 2 mm cells
+        inside = ((rr - r) ** 2 + (cc - c) ** 2 < half ** 2) if k % 2 else (
+            (np.abs(rr - r) < half) & (np.abs(cc - c) < int(rng.integers(5, 15))))
+        color[inside] = rng.integers(30, 255, 3)
+        depth[inside] = rng.uniform(0.02, 0.06)
+    return Observation(np.clip(color, 0, 255).astype(np.uint8), depth)
+
+
+def _median_ms(samples) -> dict:
+    samples = sorted(samples)
+    return {"value": round(statistics.median(samples), 2), "min": round(samples[0], 2),
+            "p90": round(samples[int(0.9 * (len(samples) - 1))], 2), "unit": "ms"}
+
+
+def bench_figures(repeats: int = 20, threads: int = 2, device: str = "cpu", network: str = "small") -> dict:
+    """Decision ms, update ms and bytes per experience of the policy core, with their references."""
+    previous_threads = torch.get_num_threads()
+    torch.set_num_threads(threads)
+    try:
+        agent = DQNAgent(AgentConfig(network=network, device=device, seed=0))
+        scenes = [synthetic_tabletop(seed) for seed in range(8)]
+        for k in range(3):  # warm-up (allocator, oneDNN kernels) and a few experiences to replay
+            d = agent.decide(scenes[k])
+            agent.learn(Transition(scenes[k], d, 1.0, True, scenes[k + 1], d.max_q))
+
+        decision, update, online = [], [], []
+        for k in range(repeats):
+            s, s_next = scenes[k % 8], scenes[(k + 1) % 8]
+            d = agent.decide(s)
+            decision.append(d.decision_ms)
+            stats = agent.learn(Transition(s, d, float(k % 2), bool(k % 2), s_next, d.max_q))
+            update.append(stats.update_ms)
+            start = time.perf_counter()  # the online (executed-pixel) step alone, for the split
+            agent._gradient_step([s], [d.primitive_index], [d.rotation], [d.row], [d.col], [0.0])
+            online.append((time.perf_counter() - start) * 1e3)
+        sizes = [encode_state(s).nbytes for s in scenes]
+    finally:
+        torch.set_num_threads(previous_threads)
+
+    cfg = agent.config
+    dec = _median_ms(decision)
+    dec.update(reference=DECISION_TARGET_MS, comparison="<=", ok=dec["value"] <= DECISION_TARGET_MS,
+               reference_name="issue 4 target: one full decision (2 primitives x 16 rotations x 224 x 224, arg-max) "
+                              f"<= {DECISION_TARGET_MS:.0f} ms on 2 CPU threads",
+               speedup_vs_reference_network=round(REFERENCE_DECISION_S * 1e3 / dec["value"], 1),
+               reference_network_s=REFERENCE_DECISION_S)
+    upd = _median_ms(update)
+    upd.update(reference=round(ATTEMPT_BUDGET_MS, 1), comparison="<=", ok=upd["value"] + dec["value"] <= ATTEMPT_BUDGET_MS,
+               reference_name="issue 5: >= 1.7 attempts/s end to end = 588 ms per attempt for everything; "
+                              "decision + update must fit (ok compares their sum)",
+               includes=f"online step on the executed pixel (+ its grasp symmetric) + replay of {cfg.batch_size} "
+                        f"({cfg.replay}) + storing the experience")
+    onl = _median_ms(online)
+    onl.update(reference=None, reference_name="part of update_ms: the executed-pixel step alone")
+    size = {"value": int(np.median(sizes)), "max": int(max(sizes)), "unit": "bytes", "reference": EXPERIENCE_BUDGET_BYTES,
+            "comparison": "<=", "ok": max(sizes) <= EXPERIENCE_BUDGET_BYTES,
+            "reference_name": "issue 4: <= 100 KB per experience (compressed heightmaps; s' shared with the next s)"}
+    return {
+        "decision_ms": dec,
+        "update_ms": upd,
+        "online_update_ms": onl,
+        "replay_bytes_per_experience": size,
+        "setup": {"threads": threads, "device": str(agent.device), "network": network, "rotations": cfg.num_rotations,
+                  "heightmap": [224, 224], "repeats": repeats, "replay": cfg.replay, "batch_size": cfg.batch_size,
+                  "parameters": sum(p.numel() for p in agent.net.parameters()), "torch": str(torch.__version__),
+                  "cpu": platform.processor() or platform.machine()},
+    }
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--repeats", type=int, default=20)
+    parser.add_argument("--threads", type=int, default=2)
+    parser.add_argument("--device", default="cpu")
+    parser.add_argument("--network", default="small", choices=("small", "large"))
+    args = parser.parse_args(argv)
+    print(json.dumps(bench_figures(args.repeats, args.threads, args.device, args.network), indent=2))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

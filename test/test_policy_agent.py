@@ -1,0 +1,274 @@
+"""DQN agent: decisions, masks, epsilon, the executed-pixel loss, checkpoints and exact resume."""
+
+import math
+import pickle
+
+import numpy as np
+import pytest
+import torch
+
+from policy_node.agent import (
+    CHECKPOINT_FILE, AgentConfig, CheckpointError, DQNAgent, EpsilonSchedule, Transition, executed_pixel_loss,
+    valid_masks,
+)
+from policy_node.geometry import GRASP, PUSH
+from policy_node.state import Observation
+
+torch.set_num_threads(2)
+SIZE = 64
+
+
+def scene(seed: int) -> Observation:
+    rng = np.random.default_rng(seed)
+    color = np.full((SIZE, SIZE, 3), (120, 110, 100), np.uint8)
+    depth = np.zeros((SIZE, SIZE), np.float32)
+    for _ in range(3):
+        r, c = rng.integers(8, SIZE - 8, 2)
+        color[r - 4:r + 4, c - 4:c + 4] = rng.integers(0, 255, 3)
+        depth[r - 4:r + 4, c - 4:c + 4] = rng.uniform(0.02, 0.05)
+    depth[rng.random(depth.shape) < 0.01] = np.nan
+    return Observation(color, depth, stamp_ns=seed)
+
+
+def small_config(**overrides) -> AgentConfig:
+    base = dict(lr=1e-3, batch_size=2, replay="tail_prioritized", tail_length=4, seed=3, epsilon_decay_steps=5)
+    base.update(overrides)
+    return AgentConfig(**base)
+
+
+def run_steps(agent: DQNAgent, seeds) -> list[tuple]:
+    """Drive the online loop over the scenes `seeds`; returns the decisions taken."""
+    taken = []
+    state = scene(seeds[0])
+    decision = agent.decide(state)
+    for seed in seeds[1:]:
+        nxt = scene(seed)
+        next_decision = agent.decide(nxt)
+        reward = 1.0 if decision.primitive == "grasp" and seed % 3 == 0 else 0.0
+        agent.learn(Transition(state, decision, reward, future=reward > 0, next_state=nxt,
+                               next_value=next_decision.max_q))
+        taken.append((decision.primitive, decision.rotation, decision.row, decision.col, decision.explored))
+        state, decision = nxt, next_decision
+    return taken
+
+
+def test_config_validation():
+    with pytest.raises(ValueError, match="replay"):
+        AgentConfig(replay="tails")
+    with pytest.raises(ValueError, match="optimizer"):
+        AgentConfig(optimizer="rmsprop")
+    with pytest.raises(ValueError, match="epsilon_start"):
+        AgentConfig(epsilon_start=1.5)
+    with pytest.raises(ValueError, match="unknown agent config keys"):
+        AgentConfig.from_dict({"learning_rate": 0.1})
+    assert AgentConfig.from_dict(AgentConfig(lr=0.5).to_dict()).lr == 0.5
+
+
+def test_epsilon_schedule_decays_from_start_to_end():
+    eps = EpsilonSchedule(0.5, 0.05, 100)
+    assert eps(0) == 0.5
+    assert eps(100) == pytest.approx(0.05 + 0.45 / math.e)
+    assert eps(10_000) == pytest.approx(0.05)
+    assert all(eps(t) >= eps(t + 1) for t in range(0, 500, 7))
+    assert EpsilonSchedule(0.5, 0.1, 0)(0) == 0.1
+
+
+def test_valid_masks():
+    obs = scene(1)
+    cfg = AgentConfig(push_reach_cells=3)
+    masks = valid_masks(obs.depth, cfg)
+    objects = np.nan_to_num(obs.depth) > cfg.min_object_height
+    np.testing.assert_array_equal(masks[GRASP], objects)
+    assert masks[PUSH][objects].all() and masks[PUSH].sum() > objects.sum()
+    assert not valid_masks(obs.depth, AgentConfig(grasp_only=True))[PUSH].any()
+    assert valid_masks(np.zeros((8, 8)), cfg).all()  # no object seen: anything goes
+    assert valid_masks(obs.depth, AgentConfig(mask_empty_cells=False)).all()
+
+
+def test_decisions_are_valid_and_carry_q_maps():
+    agent = DQNAgent(small_config())
+    obs = scene(2)
+    masks = valid_masks(obs.depth, agent.config)
+    for explore in (False, True, True, True):
+        d = agent.decide(obs, explore=explore)
+        assert d.explored == explore
+        assert masks[d.primitive_index, d.row, d.col]
+        assert 0 <= d.rotation < 16
+        assert d.q_maps.shape == (2, 16, SIZE, SIZE) and d.q_map().shape == (SIZE, SIZE)
+        assert d.q_value == pytest.approx(float(d.q_maps[d.primitive_index, d.rotation, d.row, d.col]))
+        assert d.decision_ms > 0
+    greedy = agent.decide(obs, explore=False)
+    masked = torch.where(torch.from_numpy(masks)[:, None], greedy.q_maps, -torch.inf)
+    assert greedy.q_value == pytest.approx(float(masked.max())) == pytest.approx(greedy.max_q)
+    assert agent.steps == 5
+
+
+def test_executed_pixel_loss_only_touches_the_executed_pixels():
+    q = torch.zeros(2, 2, 8, 8, requires_grad=True)
+    loss, predicted = executed_pixel_loss(q, torch.tensor([0, 1]), torch.tensor([3, 5]), torch.tensor([4, 1]),
+                                          torch.tensor([1.0, -0.5]))
+    loss.backward()
+    nonzero = torch.nonzero(q.grad).tolist()
+    assert nonzero == [[0, 0, 3, 4], [1, 1, 5, 1]]
+    assert predicted.tolist() == [0.0, 0.0]
+    assert float(loss.detach()) == pytest.approx((0.5 * 1.0 ** 2 + 0.5 * 0.5 ** 2) / 2)  # Huber, quadratic zone
+    big, _ = executed_pixel_loss(torch.zeros(1, 2, 4, 4), torch.tensor([0]), torch.tensor([0]), torch.tensor([0]),
+                                 torch.tensor([3.0]))
+    assert float(big) == pytest.approx(3.0 - 0.5)  # linear beyond delta = 1
+
+
+def test_learning_moves_the_executed_q_towards_the_label():
+    agent = DQNAgent(small_config(replay="none", lr=1e-3))
+    obs = scene(4)
+    d = agent.decide(obs, explore=False)
+    before = d.q_value
+    for _ in range(5):
+        stats = agent.learn(Transition(obs, d, 1.0, future=False))
+    after = float(agent.q_maps(obs)[d.primitive_index, d.rotation, d.row, d.col])
+    assert stats.label == 1.0 and stats.replayed == 0 and math.isnan(stats.replay_loss)
+    assert after > before + 0.2
+    assert agent.updates == 5 and agent.replay_updates == 0 and len(agent.memory) == 5
+
+
+def test_label_uses_the_future_term_and_memory_records_it():
+    agent = DQNAgent(small_config(gamma=0.5))
+    s, s2 = scene(5), scene(6)
+    d = agent.decide(s)
+    stats = agent.learn(Transition(s, d, 0.5, future=True, next_state=s2, next_value=0.8))
+    assert stats.label == pytest.approx(0.9)
+    (sample,) = agent.memory.get([0])
+    assert sample.label == pytest.approx(0.9) and sample.next_value == pytest.approx(0.8)
+    assert sample.predicted == pytest.approx(d.q_value)
+
+
+def test_relabelling_recomputes_the_future_term():
+    agent = DQNAgent(small_config(replay="uniform", replay_relabel=True, batch_size=1))
+    s, s2 = scene(1), scene(2)
+    agent.learn(Transition(s, agent.decide(s), 0.5, future=True, next_state=s2, next_value=123.0))
+    assert agent.memory.column("label")[0] == pytest.approx(0.5 + 0.5 * 123.0)  # stale on purpose
+    agent.learn(Transition(s2, agent.decide(s2), 0.0, future=False))  # replays experience 0
+    (sample,) = agent.memory.get([0])
+    assert agent.memory.column("replays")[0] == 1
+    assert abs(sample.next_value) < 10.0, "max Q(s') recomputed by the current network"
+    assert sample.label == pytest.approx(0.5 + 0.5 * sample.next_value)
+
+
+def test_eval_mode_is_greedy_and_never_learns():
+    agent = DQNAgent(small_config(epsilon_end=1.0, epsilon_start=1.0), eval_mode=True)
+    obs = scene(7)
+    d1, d2 = agent.decide(obs), agent.decide(obs)
+    assert not d1.explored and d1.epsilon == 0.0
+    assert (d1.rotation, d1.row, d1.col) == (d2.rotation, d2.row, d2.col)
+    assert agent.learn(Transition(obs, d1, 1.0, future=False)) is None
+    assert len(agent.memory) == 0 and agent.steps == 0 and agent.updates == 0
+
+
+def parameters(agent):
+    return [p.detach().clone() for p in agent.net.parameters()]
+
+
+def test_checkpoint_round_trip(tmp_path):
+    agent = DQNAgent(small_config())
+    run_steps(agent, [1, 2, 3, 4, 5])
+    path = agent.save(tmp_path, extra={"attempts": 4, "successes": 1})
+    assert path == tmp_path / CHECKPOINT_FILE
+    files = sorted(p.name for p in tmp_path.iterdir())
+    assert files[0] == CHECKPOINT_FILE and files[1].startswith("replay-") and len(files) == 2
+    back, extra = DQNAgent.load(tmp_path)
+    assert extra == {"attempts": 4, "successes": 1}
+    assert back.config == agent.config and back.counters() == agent.counters()
+    for a, b in zip(parameters(agent), parameters(back)):
+        assert torch.equal(a, b)
+    assert len(back.memory) == len(agent.memory) == 4
+    np.testing.assert_array_equal(back.memory.column("label"), agent.memory.column("label"))
+    assert back.rng.bit_generator.state == agent.rng.bit_generator.state
+    # saving again replaces the replay file rather than piling up copies
+    run_steps(agent, [6, 7])
+    agent.save(tmp_path)
+    assert len(list(tmp_path.glob("replay-*.npz"))) == 1
+
+
+def test_resume_continues_exactly(tmp_path):
+    seeds = list(range(10, 22))
+    straight = DQNAgent(small_config())
+    first = run_steps(straight, seeds[:6])
+    straight.save(tmp_path)
+    rest_straight = run_steps(straight, seeds[5:])
+
+    resumed, _ = DQNAgent.load(tmp_path)
+    rest_resumed = run_steps(resumed, seeds[5:])
+    assert rest_resumed == rest_straight and len(first) == 5
+    assert resumed.counters() == straight.counters()
+    for a, b in zip(parameters(straight), parameters(resumed)):
+        assert torch.equal(a, b)
+    np.testing.assert_array_equal(resumed.memory.column("predicted"), straight.memory.column("predicted"))
+
+
+def test_config_overrides_on_load(tmp_path):
+    agent = DQNAgent(small_config())
+    run_steps(agent, [1, 2, 3])
+    agent.save(tmp_path)
+    other, _ = DQNAgent.load(tmp_path, small_config(replay="uniform", lr=5e-4))
+    assert other.config.replay == "uniform" and other.optimizer.param_groups[0]["lr"] == 5e-4
+    assert other.steps == agent.steps
+    with pytest.raises(CheckpointError, match="use_target_mask"):
+        DQNAgent.load(tmp_path, small_config(use_target_mask=True))
+    evaluator, _ = DQNAgent.load(tmp_path, eval_mode=True)
+    assert evaluator.eval_mode and evaluator.current_epsilon() == 0.0
+
+
+class Exploit:
+    """Unpickling this would create a file: the safe loader must refuse it."""
+
+    def __init__(self, target):
+        self.target = target
+
+    def __reduce__(self):
+        return (open, (self.target, "w"))
+
+
+def test_bad_checkpoints_give_clear_errors(tmp_path):
+    with pytest.raises(CheckpointError, match="no checkpoint"):
+        DQNAgent.load(tmp_path / "nowhere")
+
+    agent = DQNAgent(small_config())
+    run_steps(agent, [1, 2, 3])
+    good = tmp_path / "good"
+    agent.save(good)
+    data = (good / CHECKPOINT_FILE).read_bytes()
+
+    truncated = tmp_path / "truncated"
+    truncated.mkdir()
+    (truncated / CHECKPOINT_FILE).write_bytes(data[: len(data) // 3])
+    with pytest.raises(CheckpointError, match="corrupt or truncated"):
+        DQNAgent.load(truncated)
+
+    garbage = tmp_path / "garbage.pt"
+    garbage.write_bytes(b"this is not a checkpoint at all" * 10)
+    with pytest.raises(CheckpointError):
+        DQNAgent.load(garbage)
+
+    foreign = tmp_path / "foreign.pt"
+    torch.save({"state_dict": {"w": torch.zeros(2)}}, foreign)
+    with pytest.raises(CheckpointError, match="foreign"):
+        DQNAgent.load(foreign)
+
+    marker = tmp_path / "pwned"
+    evil = tmp_path / "evil.pt"
+    torch.save({"format": "grasp_cell.policy/1", "payload": Exploit(str(marker))}, evil)
+    with pytest.raises(CheckpointError, match="weights_only"):
+        DQNAgent.load(evil)
+    assert not marker.exists(), "loading must never execute code"
+
+    for replay in good.glob("replay-*.npz"):
+        replay.unlink()
+    with pytest.raises(CheckpointError, match="replay"):
+        DQNAgent.load(good)
+
+
+@pytest.mark.filterwarnings("ignore:Detected pickle protocol")
+def test_plain_pickle_is_not_a_checkpoint(tmp_path):
+    path = tmp_path / "plain.pt"
+    path.write_bytes(pickle.dumps({"format": "grasp_cell.policy/1"}))
+    with pytest.raises(CheckpointError):
+        DQNAgent.load(path)

@@ -1,0 +1,202 @@
+"""Pixel-wise Q network: shapes, the rotation convention end to end, and pixel -> world pose."""
+
+import math
+
+import numpy as np
+import pytest
+import torch
+import torch.nn as nn
+import torch.nn.functional as F
+
+from cell_contract.grid import HeightmapGrid
+from policy_node.geometry import (
+    GRASP, PUSH, action_pose, quaternion_yaw, rotation_angle, rotation_yaw, symmetric_rotation, wrap_angle,
+    yaw_quaternion, yaw_to_rotation,
+)
+from policy_node.network import NetworkConfig, PixelQNetwork, padded_side, resolve_device, rotate
+
+torch.set_num_threads(2)
+GRID = HeightmapGrid()  # 224 x 224, 2 mm
+
+
+def gaussian(shape, row, col, sigma):
+    rr, cc = np.mgrid[0:shape[0], 0:shape[1]]
+    return np.exp(-((rr - row) ** 2 + (cc - col) ** 2) / (2 * sigma ** 2)).astype(np.float32)
+
+
+def test_primitive_channels_follow_the_contract():
+    from cell_contract.names import PRIMITIVES
+    assert PRIMITIVES[GRASP] == "grasp" and PRIMITIVES[PUSH] == "push"
+
+
+@pytest.mark.parametrize("size", [(224, 224), (64, 64), (64, 96)])
+def test_shapes(size):
+    net = PixelQNetwork(NetworkConfig()).eval()
+    x = torch.randn(1, 4, *size)
+    with torch.inference_mode():
+        q = net.q_maps(x)
+        assert q.shape == (2, 16, *size)
+        batch = net(torch.randn(3, 4, *size), torch.tensor([0, 5, 15]))
+    assert batch.shape == (3, 2, *size)
+    assert torch.isfinite(q).all()
+
+
+def test_forward_matches_q_maps_for_the_same_rotation():
+    net = PixelQNetwork(NetworkConfig()).eval()
+    x = torch.randn(1, 4, 64, 64)
+    with torch.inference_mode():
+        all_maps = net.q_maps(x)
+        one = net(x.expand(2, -1, -1, -1), torch.tensor([3, 11]))
+    torch.testing.assert_close(one[0], all_maps[:, 3], rtol=1e-4, atol=1e-5)
+    torch.testing.assert_close(one[1], all_maps[:, 11], rtol=1e-4, atol=1e-5)
+
+
+def test_target_mask_channel_and_input_checks():
+    net = PixelQNetwork(NetworkConfig(in_channels=5))
+    with torch.inference_mode():
+        assert net.q_maps(torch.randn(1, 5, 64, 64)).shape == (2, 16, 64, 64)
+    with pytest.raises(ValueError, match="5"):
+        net.q_maps(torch.randn(1, 4, 64, 64))
+    with pytest.raises(ValueError, match="multiple of 4"):
+        net.q_maps(torch.randn(1, 5, 66, 64))
+    with pytest.raises(ValueError, match="one rotation per image"):
+        net(torch.randn(2, 5, 64, 64), torch.tensor([1]))
+
+
+def test_presets_and_device():
+    assert NetworkConfig.preset("large").input_downsample == 1
+    with pytest.raises(ValueError):
+        NetworkConfig.preset("huge")
+    assert resolve_device("cpu").type == "cpu"
+    assert resolve_device("auto").type == ("cuda" if torch.cuda.is_available() else "cpu")
+
+
+def test_padded_side_covers_the_diagonal():
+    for h, w in [(112, 112), (32, 32), (32, 48)]:
+        side = padded_side(h, w)
+        assert side >= math.hypot(h, w) and side % 4 == 0 and (side - h) % 2 == 0 and (side - w) % 2 == 0
+
+
+# -- rotation convention --------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("rotation", [0, 1, 3, 4, 6, 9, 13])
+def test_rotate_brings_an_edge_along_yaw_onto_plus_col(rotation):
+    """An image whose only content lies along world yaw theta_i is, after rotate(theta_i), along +col."""
+    size, centre = 96, 47.5
+    yaw = rotation_angle(rotation)
+    image = np.zeros((size, size), np.float32)
+    for t in np.linspace(8, 30, 40):  # a ray from the centre towards yaw: col = x, row = y
+        image += gaussian(image.shape, centre + t * math.sin(yaw), centre + t * math.cos(yaw), 1.5)
+    out = rotate(torch.from_numpy(image)[None, None], torch.tensor([yaw]))[0, 0].numpy()
+    rows, cols = np.nonzero(out > 0.5 * out.max())
+    assert np.all(cols > centre + 4), "the ray must point along +col"
+    assert np.all(np.abs(rows - centre) < 3), "and stay on the centre row"
+
+
+class OrientedDetector(nn.Module):
+    """A hand-made trunk: Q(u) = depth(u)^2 * depth(u + k along +col) in the action frame, at half resolution.
+
+    It peaks on a tall blob that has a partner blob k cells along the action direction, so the best
+    rotation is the one whose yaw points from the tall blob to its partner.
+    """
+
+    def __init__(self, k: int) -> None:
+        super().__init__()
+        self.k = k
+
+    def forward(self, x):
+        depth = x[:, 3:4]
+        shifted = F.pad(depth[:, :, :, self.k:], (0, self.k))
+        q = F.avg_pool2d(depth * depth * shifted, 2)
+        return torch.cat([q, 0.5 * q], 1)  # grasp, push
+
+
+@pytest.mark.parametrize("rotation", range(16))
+def test_q_peak_at_known_pixel_and_rotation_maps_to_world_pose_and_yaw(rotation):
+    """End to end: heightmap -> rotated trunk -> Q maps -> arg-max -> (x, y, z, yaw) via cell_center."""
+    row0, col0, dist = 100, 120, 40  # tall blob A at (100, 120); blob B 40 cells (8 cm) along world yaw
+    yaw = rotation_angle(rotation)
+    row1, col1 = row0 + dist * math.sin(yaw), col0 + dist * math.cos(yaw)  # row <-> y, col <-> x
+    depth = 0.06 * gaussian(GRID.shape, row0, col0, 3.0) + 0.03 * gaussian(GRID.shape, row1, col1, 3.0)
+    x = torch.zeros(1, 4, *GRID.shape)
+    x[0, 3] = torch.from_numpy(depth) / 0.03
+    net = PixelQNetwork(NetworkConfig(), trunk=OrientedDetector(k=dist // 2)).eval()  # trunk runs at 4 mm
+    with torch.inference_mode():
+        q = net.q_maps(x)
+    assert q.shape == (2, 16, *GRID.shape)
+    p, r, row, col = np.unravel_index(int(q.argmax()), tuple(q.shape))
+    assert p == GRASP and r == rotation
+    assert abs(row - row0) <= 2 and abs(col - col0) <= 2
+    px, py, pz, pyaw = action_pose(GRID, r, row, col, depth)
+    x0, y0 = GRID.cell_center(row0, col0)
+    assert abs(px - x0) <= 0.0041 and abs(py - y0) <= 0.0041
+    assert pz == pytest.approx(float(depth[row, col]) + GRID.workspace.z_min)
+    assert pyaw == pytest.approx(wrap_angle(rotation * math.pi / 8))
+    # the yaw points, in world, from blob A to blob B
+    x1, y1 = GRID.cell_center(row1, col1)
+    assert abs(wrap_angle(math.atan2(y1 - py, x1 - px) - pyaw)) < 0.1
+
+
+class DepthCopy(nn.Module):
+    """A rotation-blind trunk: the depth channel itself (half resolution) for both primitives."""
+
+    def forward(self, x):
+        q = F.avg_pool2d(x[:, 3:4], 2)
+        return torch.cat([q, q], 1)
+
+
+def test_rotating_back_keeps_every_rotation_aligned_with_the_world_grid():
+    row0, col0 = 57, 170
+    depth = gaussian(GRID.shape, row0, col0, 4.0)
+    x = torch.zeros(1, 4, *GRID.shape)
+    x[0, 3] = torch.from_numpy(depth)
+    net = PixelQNetwork(NetworkConfig(), trunk=DepthCopy()).eval()
+    with torch.inference_mode():
+        q = net.q_maps(x)[GRASP]  # (16, H, W)
+    for r in range(16):
+        row, col = np.unravel_index(int(q[r].argmax()), GRID.shape)
+        assert abs(row - row0) <= 1 and abs(col - col0) <= 1, f"rotation {r} drifted to {(row, col)}"
+    # corners stay covered in every rotation thanks to the diagonal padding
+    corner = gaussian(GRID.shape, 3, 3, 3.0)
+    x[0, 3] = torch.from_numpy(corner)
+    with torch.inference_mode():
+        q = net.q_maps(x)[GRASP]
+    assert float(q[:, :8, :8].amax(dim=(1, 2)).min()) > 0.3 * float(q[0].max())
+
+
+# -- geometry ---------------------------------------------------------------------------------------
+
+
+def test_rotation_yaw_convention():
+    assert rotation_yaw(0) == 0.0
+    assert rotation_yaw(1) == pytest.approx(math.pi / 8)
+    assert rotation_yaw(4) == pytest.approx(math.pi / 2)
+    assert rotation_yaw(8) == pytest.approx(math.pi)
+    assert rotation_yaw(12) == pytest.approx(-math.pi / 2)
+    assert rotation_yaw(15) == pytest.approx(-math.pi / 8)
+    for r in range(16):
+        assert yaw_to_rotation(rotation_yaw(r)) == r
+        assert yaw_to_rotation(rotation_angle(r) + 2 * math.pi) == r
+        assert symmetric_rotation(symmetric_rotation(r)) == r
+    assert symmetric_rotation(3) == 11
+
+
+def test_action_pose_uses_cell_centres_and_heights():
+    depth = np.full(GRID.shape, np.nan, np.float32)
+    depth[10, 20] = 0.04
+    x, y, z, yaw = action_pose(GRID, 4, 10, 20, depth)
+    assert (x, y) == pytest.approx((0.276 + 20.5 * 0.002, -0.224 + 10.5 * 0.002))
+    assert z == pytest.approx(0.04 - 0.0001) and yaw == pytest.approx(math.pi / 2)
+    assert action_pose(GRID, 0, 0, 0, depth)[2] == pytest.approx(-0.0001)  # NaN -> table
+    row, col = GRID.cell_of(x, y)
+    assert (int(row), int(col)) == (10, 20)
+    with pytest.raises(ValueError):
+        action_pose(GRID, 0, 224, 0, depth)
+
+
+def test_yaw_quaternion_round_trip():
+    for yaw in np.linspace(-math.pi + 1e-6, math.pi, 17):
+        q = yaw_quaternion(float(yaw))
+        assert math.isclose(sum(v * v for v in q), 1.0)
+        assert quaternion_yaw(*q) == pytest.approx(yaw, abs=1e-9)
