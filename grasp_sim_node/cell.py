@@ -37,12 +37,16 @@ class CellConfig:
     lift_height: float = 0.10  # an object whose base rises above this (m) is lifted
     push_length: float = 0.10
     settle_steps: int = 240  # upper bound; settling stops early once the scene is at rest
+    novelty_after: int = 0  # after this many grasp attempts switch to `novelty_set` (0 = never)
+    novelty_set: str = "mixed"
 
     def __post_init__(self) -> None:
         if self.object_set not in OBJECT_SETS:
             raise ValueError(f"object_set must be one of {OBJECT_SETS}, got {self.object_set!r}")
         if self.target_shape and self.target_shape not in SHAPES:
             raise ValueError(f"target_shape must be '' or one of {SHAPES}, got {self.target_shape!r}")
+        if self.novelty_set not in OBJECT_SETS:
+            raise ValueError(f"novelty_set must be one of {OBJECT_SETS}, got {self.novelty_set!r}")
         if not 1 <= self.num_objects <= 30:
             raise ValueError(f"num_objects must be in 1..30, got {self.num_objects}")
 
@@ -242,6 +246,11 @@ class GraspCell:
         self.settle()
         self._remove_lost_objects()
         scene_reset = not self.objects or self._consecutive_failures >= self.config.max_failures
+        cfg = self.config
+        if cfg.novelty_after and self.grasp_attempts == cfg.novelty_after and primitive == "grasp":
+            # The novelty switch is sharp: a fresh scene of the new set right after attempt N.
+            self.config = replace(cfg, object_set=cfg.novelty_set)
+            scene_reset = True
         if scene_reset:
             self.reset_scene()
         target = self.config.target_shape

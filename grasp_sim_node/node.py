@@ -84,6 +84,8 @@ class GraspSimNode(Node):
         declare(self, "object_set", "train", "which objects new scenes use", choices=OBJECT_SETS)
         declare(self, "target_shape", "", "shape that counts as the target ('' = untargeted)", choices=("",) + SHAPES)
         declare(self, "seed", 0, "seed of scenes and drops (same seed + same commands = same outcomes)", 0, 2**31 - 1, read_only=True)
+        declare(self, "novelty_after", 0, "grasp attempts after which scenes switch to novelty_set (0 = never)", 0, 10**9)
+        declare(self, "novelty_set", "mixed", "object set used after novelty_after attempts", choices=OBJECT_SETS)
         declare(self, "max_failures", 10, "consecutive failed grasps after which the scene is reset", 1, 1000)
         declare(self, "real_time_factor", 0.0, "0 = as fast as the CPU allows; 1 = paced to wall time", 0.0, 100.0)
         declare(self, "camera_rate", 1.0, "idle frames per wall second (0 = frames only after primitives)", 0.0, 30.0)
@@ -111,20 +113,21 @@ class GraspSimNode(Node):
             num_objects=self._param("num_objects"), object_set=self._param("object_set"),
             target_shape=self._param("target_shape"), seed=self._param("seed"),
             max_failures=self._param("max_failures"), workspace=workspace, camera=camera,
+            novelty_after=self._param("novelty_after"), novelty_set=self._param("novelty_set"),
         )
 
     def _on_set_parameters(self, parameters) -> SetParametersResult:
         changes = {}
         for param in parameters:
-            if param.name == "object_set":
-                reason = check_choice("object_set", param.value, OBJECT_SETS)
+            if param.name in ("object_set", "novelty_set"):
+                reason = check_choice(param.name, param.value, OBJECT_SETS)
             elif param.name == "target_shape":
                 reason = check_choice("target_shape", param.value, ("",) + SHAPES)
             else:
                 reason = None
             if reason:
                 return SetParametersResult(successful=False, reason=reason)
-            if param.name in ("object_set", "num_objects", "target_shape", "max_failures"):
+            if param.name in ("object_set", "num_objects", "target_shape", "max_failures", "novelty_after", "novelty_set"):
                 changes[param.name] = param.value
         if changes and hasattr(self, "cell"):
             with self._lock:

@@ -35,6 +35,8 @@ GRID_PARAMS = BOUND_PARAMS + ("resolution",)
 MAX_CELLS_PER_SIDE = 4096
 STATUS_TOPIC = "~/status"
 DROP_PREFIX = "dropped frame: "
+NO_CAMERA_INFO = "no camera_info received yet"
+NO_POSE = "no camera pose received yet"
 
 
 def grid_from(values: dict) -> HeightmapGrid:
@@ -69,8 +71,9 @@ class HeightmapNode(Node):
 
         self._colors: OrderedDict[int, Image] = OrderedDict()
         self._depths: OrderedDict[int, Image] = OrderedDict()
-        self._intrinsics, self._intrinsics_error = None, "no camera_info received yet"
-        self._pose, self._pose_error = None, "no camera pose received yet"
+        self._intrinsics, self._intrinsics_error = None, NO_CAMERA_INFO
+        self._pose, self._pose_error = None, NO_POSE
+        self._waiting: tuple[Image, Image] | None = None  # one frame that came before both
         self._counts = {"frames_processed": 0, "frames_dropped": 0, "frames_unpaired": 0,
                         "bad_camera_info": 0, "bad_pose": 0}
         self._last_drop = ""
@@ -125,6 +128,7 @@ class HeightmapNode(Node):
             self._intrinsics, self._intrinsics_error = None, str(error)
             self._counts["bad_camera_info"] += 1
             self._warn(str(error))
+        self._retry_waiting()
 
     def _on_pose(self, msg: PoseStamped) -> None:
         try:
@@ -133,6 +137,15 @@ class HeightmapNode(Node):
             self._pose, self._pose_error = None, str(error)
             self._counts["bad_pose"] += 1
             self._warn(str(error))
+        self._retry_waiting()
+
+    def _retry_waiting(self) -> None:
+        """The first frames may beat CameraInfo or the latched pose (the sim sends the pose
+        after the images): the latest such frame waits for them instead of being lost."""
+        if self._waiting is not None and self._intrinsics is not None and self._pose is not None:
+            color, depth = self._waiting
+            self._waiting = None
+            self._process(color, depth)
 
     def _on_color(self, msg: Image) -> None:
         self._offer(msg, self._colors, self._depths)
@@ -165,6 +178,13 @@ class HeightmapNode(Node):
     # --- one frame -----------------------------------------------------------------------------
     def _process(self, color_msg: Image, depth_msg: Image) -> None:
         start = time.perf_counter()
+        never_received = (self._intrinsics is None and self._intrinsics_error == NO_CAMERA_INFO) or (
+            self._pose is None and self._pose_error == NO_POSE)
+        if never_received:
+            if self._waiting is not None:
+                self._drop("a newer frame arrived while waiting for the first camera_info and pose")
+            self._waiting = (color_msg, depth_msg)
+            return
         try:
             if self._intrinsics is None:
                 raise FrameError(self._intrinsics_error)

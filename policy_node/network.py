@@ -94,6 +94,21 @@ def padded_side(height: int, width: int, multiple: int = 4) -> int:
     return side
 
 
+def upsample_crop(q: torch.Tensor, scale: int, crop: tuple[int, int, int, int]) -> torch.Tensor:
+    """Bilinear x`scale` upsampling of q, cropped to (top, left, height, width) at the upsampled scale.
+
+    Only the low-resolution cells under the crop (plus one cell of margin, so no output pixel sees the
+    edge clamping) are upsampled: identical to upsampling everything and cropping, at half the cost.
+    """
+    top, left, height, width = crop
+    low_h, low_w = q.shape[2:]
+    r0, c0 = max(0, top // scale - 1), max(0, left // scale - 1)
+    r1, c1 = min(low_h, -(-(top + height) // scale) + 1), min(low_w, -(-(left + width) // scale) + 1)
+    up = F.interpolate(q[:, :, r0:r1, c0:c1], scale_factor=scale, mode="bilinear", align_corners=False)
+    dr, dc = top - r0 * scale, left - c0 * scale
+    return up[:, :, dr: dr + height, dc: dc + width]
+
+
 class ResidualBlock(nn.Module):
     def __init__(self, channels: int) -> None:
         super().__init__()
@@ -177,9 +192,7 @@ class PixelQNetwork(nn.Module):
         rotated = rotate(padded, angles).contiguous(memory_format=torch.channels_last)
         q = self.trunk(rotated)  # (N, primitives, P/2, P/2) in each image's action frame
         q = rotate(q.contiguous(), -angles)  # back to world-aligned cells (fp32)
-        q = F.interpolate(q, scale_factor=2 * self.cfg.input_downsample, mode="bilinear", align_corners=False)
-        top, left, height, width = crop
-        return q[:, :, top: top + height, left: left + width]
+        return upsample_crop(q, 2 * self.cfg.input_downsample, crop)
 
     def forward(self, x: torch.Tensor, rotations: torch.Tensor) -> torch.Tensor:
         """Q maps (N, num_primitives, H, W) of image x[n] at rotation index rotations[n]."""

@@ -200,3 +200,30 @@ def test_yaw_quaternion_round_trip():
         q = yaw_quaternion(float(yaw))
         assert math.isclose(sum(v * v for v in q), 1.0)
         assert quaternion_yaw(*q) == pytest.approx(yaw, abs=1e-9)
+
+
+def test_cropped_upsampling_equals_upsample_then_crop():
+    from policy_node.network import upsample_crop
+    q = torch.randn(2, 2, 30, 30)
+    for scale, crop in [(4, (12, 12, 96, 96)), (2, (1, 3, 44, 37)), (4, (0, 0, 120, 120))]:
+        full = F.interpolate(q, scale_factor=scale, mode="bilinear", align_corners=False)
+        top, left, h, w = crop
+        torch.testing.assert_close(upsample_crop(q, scale, crop), full[:, :, top:top + h, left:left + w])
+
+
+def test_precision_choices():
+    from policy_node.network import autocast, cpu_has_native_bf16, resolve_precision
+    cpu = torch.device("cpu")
+    assert resolve_precision("fp32", cpu) is None
+    assert resolve_precision("bf16", cpu) is torch.bfloat16
+    assert resolve_precision("auto", cpu) is (torch.bfloat16 if cpu_has_native_bf16() else None)
+    with pytest.raises(ValueError):
+        resolve_precision("fp8", cpu)
+    net = PixelQNetwork(NetworkConfig()).eval()
+    x = torch.randn(1, 4, 64, 64)
+    with torch.inference_mode():
+        exact = net.q_maps(x)
+        with autocast(cpu, torch.bfloat16):
+            fast = net.q_maps(x).float()
+    assert fast.dtype == torch.float32 and fast.shape == exact.shape
+    assert float((fast - exact).abs().max()) <= 0.02 * float(exact.abs().max()) + 1e-4

@@ -141,3 +141,13 @@ def test_targeted_outcome_marks_target_hit(cell):
     (x, y, _), top = top_of(cell, obj)
     outcome = cell.grasp(x, y, top, 0.0)
     assert outcome.target_shape == "cube" and outcome.target_hit
+
+
+def test_novelty_schedule_switches_sets_after_n_attempts():
+    cell = GraspCell(CellConfig(seed=2, novelty_after=2, novelty_set="novel"))
+    first = cell.grasp(0.3, -0.2, 0.0, 0.0)
+    assert not first.scene_reset or {o.shape for o in cell.objects} != {"novel"}
+    second = cell.grasp(0.3, -0.2, 0.0, 0.0)
+    assert second.scene_reset and cell.config.object_set == "novel"
+    assert {o.shape for o in cell.objects} == {"novel"}
+    cell.close()
