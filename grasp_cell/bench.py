@@ -14,6 +14,7 @@ SECTIONS = (
     ("sim", "grasp_sim_node.bench"),
     ("heightmap", "heightmap_node.bench"),
     ("policy", "policy_node.bench"),
+    ("transport", "grasp_cell.transport_bench"),
 )
 
 

@@ -11,7 +11,7 @@ def build_parser() -> argparse.ArgumentParser:
     commands = parser.add_subparsers(dest="command", required=True)
 
     bench = commands.add_parser("bench", help="performance figures as JSON on stdout")
-    bench.add_argument("--only", nargs="*", choices=("sim", "heightmap", "policy"), help="sections to run")
+    bench.add_argument("--only", nargs="*", choices=("sim", "heightmap", "policy", "transport"), help="sections to run")
     bench.set_defaults(handler="grasp_cell.bench")
 
     run = commands.add_parser("run", help="the whole cell in one command, with a progress bar")

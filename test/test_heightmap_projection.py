@@ -9,6 +9,7 @@ from cell_contract.grid import HeightmapGrid, Workspace
 from cell_contract.images import depth_to_metres
 from heightmap_node.projection import (
     CameraPose,
+    back_project,
     FrameError,
     Projector,
     camera_rays,
@@ -240,6 +241,20 @@ def test_projector_follows_a_new_pose_and_rejects_bad_frames():
         CameraPose.from_arrays((0.0, np.nan, 0.0), TOP_DOWN)
     with pytest.raises(FrameError, match="zero norm"):
         CameraPose.from_arrays((0.0, 0.0, 0.0), (0.0, 0.0, 0.0, 0.0))
+
+
+def test_point_cloud_is_the_reference_back_projection_of_valid_pixels():
+    intrinsics = default_intrinsics(64, 48)
+    pose = look_at((0.9, 0.1, 0.5), (0.5, 0.0, 0.0))
+    color, depth = render(intrinsics, pose, [Box((0.5, 0.0, 0.03), (0.05, 0.05, 0.06))], table_extent=(0.3, 0.7, -0.2, 0.2))
+    assert np.isnan(depth).any()
+    projector = Projector(GRID)
+    xyz, rgb = projector.points(color, depth, intrinsics, pose)
+    valid = np.isfinite(depth.reshape(-1))
+    assert np.array_equal(xyz, back_project(depth, camera_rays(intrinsics, pose.rotation()), pose.position)[valid])
+    assert np.array_equal(rgb, color.reshape(-1, 3)[valid])
+    inside, _ = projector.points(color, depth, intrinsics, pose, workspace_only=True)
+    assert 0 < len(inside) < len(xyz) and np.all(WS.contains_points(inside))
 
 
 def test_depth_window_is_a_superset_of_the_box():

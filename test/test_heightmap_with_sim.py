@@ -3,6 +3,7 @@
 
 import numpy as np
 import pytest
+from diagnostic_msgs.msg import DiagnosticArray
 from sensor_msgs.msg import Image
 from visualization_msgs.msg import Marker, MarkerArray
 
@@ -23,6 +24,7 @@ def test_scene_objects_show_up_as_raised_cells(tmp_path):
         try:
             probe.subscribe(names.SCENE, MarkerArray, latched=True)
             probe.subscribe(names.HEIGHTMAP_DEPTH, Image)
+            probe.subscribe("/heightmap_node/status", DiagnosticArray, latched=True)
             assert probe.wait_for(lambda: probe.messages[names.SCENE], 90), "no scene from grasp_sim_node"
             scene = probe.messages[names.SCENE][-1]
             scene_stamp = max(to_nanoseconds(m.header.stamp) for m in scene.markers)
@@ -30,6 +32,10 @@ def test_scene_objects_show_up_as_raised_cells(tmp_path):
                              if to_nanoseconds(m.header.stamp) >= scene_stamp]
             assert probe.wait_for(after, 60), (tmp_path / "heightmap.log").read_text()[-2000:]
             heights = image_to_numpy(after()[0])
+            probe.spin(1.5)  # the status follows at most a second later
+            status = {kv.key: kv.value for kv in probe.messages["/heightmap_node/status"][-1].status[0].values}
+            # The sim sends the latched pose after its first images: that frame waits, it is not lost.
+            assert status["frames_dropped"] == "0", status
         finally:
             probe.close()
 
