@@ -2,24 +2,49 @@
 
 Starts grasp_sim_node, heightmap_node and policy_node as processes on a private DDS
 domain, runs N grasp attempts, stops everything cleanly and leaves in runs/<name>/:
-attempts.csv, metrics.csv, learning_curve.png, summary.json, checkpoints/ and logs/.
+attempts.csv and metrics.csv (the policy's), outcomes.csv (every outcome the sim
+published), learning_curve.png, summary.json, checkpoints/ and logs/.
 """
 
 from __future__ import annotations
 
+import csv
 import json
 import os
 import threading
 import time
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 from tqdm import tqdm
 
 from cell_contract.dds import cell_environment, private_domain_id
+from cell_contract.outcome import OUTCOME_KEYS
 
 from .launcher import CellProcesses
 from .monitor import OutcomeMonitor
-from .plots import plot_learning_curve, read_grasp_successes
+from .plots import plot_learning_curve
+
+STALL_TIMEOUT_S = 180.0  # no outcome for this long = the cell is stuck; stop and say so
+_ENV_PREFIXES = ("ROS_", "RMW_", "FASTRTPS")
+
+
+@dataclass
+class RunSpec:
+    name: str
+    attempts: int
+    out: Path = Path("runs")
+    node_params: dict[str, dict] = field(default_factory=dict)
+    params_file: str | None = None
+    record: bool = False
+    resume: bool = False
+    domain_id: int | None = None
+    progress_position: int = 0
+
+    @property
+    def run_dir(self) -> Path:
+        return Path(self.out) / self.name
+
 
 class BackgroundRecorder:
     """A BagRecorder spinning on its own thread while the run goes on."""
@@ -42,44 +67,54 @@ class BackgroundRecorder:
         return self.recorder.close()
 
 
-STALL_TIMEOUT_S = 180.0  # no outcome for this long = the cell is stuck; stop and say so
+def write_outcomes_csv(outcomes, path: Path) -> None:
+    temporary = path.with_suffix(".csv.tmp")
+    with open(temporary, "w", newline="") as handle:
+        writer = csv.writer(handle)
+        writer.writerow(["primitive", "executed", "message", "stamp_ns", *OUTCOME_KEYS])
+        for o in outcomes:
+            values = o.to_values()
+            writer.writerow([o.primitive, int(o.executed), o.message, o.stamp_ns, *(values[k] for k in OUTCOME_KEYS)])
+    temporary.replace(path)
 
 
-def node_parameters(args, run_dir: Path) -> dict[str, dict]:
-    return {
-        "grasp_sim_node": {"seed": args.seed, "object_set": args.object_set, "camera_rate": 0.0},
-        "heightmap_node": {},
-        "policy_node": {"seed": args.seed, "replay": args.replay, "run_dir": str(run_dir),
-                        "resume": str(bool(args.resume)).lower()},
-    }
+def read_outcomes_csv(path: Path) -> list[dict]:
+    with open(path, newline="") as handle:
+        return list(csv.DictReader(handle))
 
 
-def run_cell(args) -> dict:
-    name = args.name or f"{args.replay}-seed{args.seed}-{time.strftime('%Y%m%d-%H%M%S')}"
-    run_dir = Path(args.out) / name
-    if run_dir.exists() and not args.resume and any(run_dir.iterdir()):
+def grasp_successes(outcome_rows: list[dict]) -> list[float]:
+    """0/1 per executed grasp attempt, in order."""
+    return [1.0 if r["success"] == "true" else 0.0 for r in outcome_rows
+            if r["primitive"] == "grasp" and r["executed"] == "1"]
+
+
+def run_cell(spec: RunSpec, show_progress: bool = True) -> dict:
+    run_dir = spec.run_dir
+    if run_dir.exists() and not spec.resume and any(run_dir.iterdir()):
         raise SystemExit(f"{run_dir} exists; pass --resume to continue it or --name for a new run")
     run_dir.mkdir(parents=True, exist_ok=True)
-    domain = args.domain_id if args.domain_id is not None else private_domain_id()
-    os.environ.update({k: v for k, v in cell_environment(domain).items() if k.startswith(("ROS_", "RMW_", "FASTRTPS"))})
+    domain = spec.domain_id if spec.domain_id is not None else private_domain_id()
+    os.environ.update({k: v for k, v in cell_environment(domain).items() if k.startswith(_ENV_PREFIXES)})
+    previous = read_outcomes_csv(run_dir / "outcomes.csv") if spec.resume and (run_dir / "outcomes.csv").exists() else []
 
-    cell = CellProcesses(domain, run_dir / "logs", node_parameters(args, run_dir), args.params)
+    cell = CellProcesses(domain, run_dir / "logs", spec.node_params, spec.params_file)
     monitor = OutcomeMonitor(domain)
-    recording = BackgroundRecorder(run_dir / "bag", domain) if getattr(args, "record", False) else None
+    recording = BackgroundRecorder(run_dir / "bag", domain) if spec.record else None
     start = time.monotonic()
     last_progress = start
     error = None
     cell.start()
     try:
-        with tqdm(total=args.attempts, unit="grasp", desc=name, dynamic_ncols=True) as bar:
-            while monitor.grasps < args.attempts:
+        with tqdm(total=spec.attempts, unit="grasp", desc=spec.name, dynamic_ncols=True, position=spec.progress_position,
+                  disable=not show_progress, leave=True) as bar:
+            while monitor.grasps < spec.attempts:
                 monitor.spin_for(0.2)
                 if monitor.grasps > bar.n:
                     bar.update(monitor.grasps - bar.n)
                     last_progress = time.monotonic()
-                    elapsed = time.monotonic() - start
                     bar.set_postfix(success50=f"{monitor.recent_success:.2f}", pushes=monitor.pushes,
-                                    att_s=f"{monitor.grasps / elapsed:.2f}")
+                                    att_s=f"{monitor.grasps / (time.monotonic() - start):.2f}")
                 dead = cell.dead()
                 if dead:
                     error = f"{dead[0]} exited:\n{cell.log_tail(dead[0])}"
@@ -91,32 +126,61 @@ def run_cell(args) -> dict:
         error = "interrupted"
     finally:
         wall = time.monotonic() - start
-        monitor.close()
         exit_codes = cell.stop()
+        monitor.spin_for(0.5)  # outcomes already on the wire
+        monitor.close()
         bag_counts = recording.stop() if recording else None
 
+    write_outcomes_csv(monitor.outcomes, run_dir / "outcomes.csv.new")
+    rows = previous + read_outcomes_csv(run_dir / "outcomes.csv.new")
+    (run_dir / "outcomes.csv.new").unlink()
+    _write_rows(rows, run_dir / "outcomes.csv")
+    successes = grasp_successes(rows)
+    if successes:
+        plot_learning_curve(successes, run_dir / "learning_curve.png", title=f"grasp success: {spec.name}")
     summary = {
-        "run_dir": str(run_dir), "attempts": monitor.grasps, "successes": monitor.successes,
-        "success_rate": round(monitor.successes / monitor.grasps, 4) if monitor.grasps else None,
-        "pushes": monitor.pushes, "rejected": monitor.rejected, "wall_s": round(wall, 1),
-        "attempts_per_s": round(monitor.grasps / wall, 3) if wall > 0 else None,
-        "replay": args.replay, "seed": args.seed, "object_set": args.object_set,
-        "domain_id": domain, "exit_codes": exit_codes, "error": error,
+        "name": spec.name, "run_dir": str(run_dir), "attempts": len(successes),
+        "success_rate": round(sum(successes) / len(successes), 4) if successes else None,
+        "pushes": sum(1 for r in rows if r["primitive"] == "push" and r["executed"] == "1"),
+        "rejected": sum(1 for r in rows if r["executed"] != "1"),
+        "wall_s": round(wall, 1), "attempts_per_s": round(monitor.grasps / wall, 3) if wall > 0 else None,
+        "node_params": spec.node_params, "domain_id": domain, "exit_codes": exit_codes, "error": error,
         "bag": {"path": str(run_dir / "bag"), "messages": bag_counts} if recording else None,
     }
-    attempts_csv = run_dir / "attempts.csv"
-    if attempts_csv.exists():
-        successes = read_grasp_successes(attempts_csv)
-        if successes:
-            plot_learning_curve(successes, run_dir / "learning_curve.png", title=f"grasp success: {name}")
     temporary = run_dir / "summary.json.tmp"
-    temporary.write_text(json.dumps(summary, indent=2))
+    temporary.write_text(json.dumps(summary, indent=2, default=str))
     temporary.replace(run_dir / "summary.json")
     return summary
 
 
+def _write_rows(rows: list[dict], path: Path) -> None:
+    if not rows:
+        return
+    temporary = path.with_suffix(".csv.tmp")
+    with open(temporary, "w", newline="") as handle:
+        writer = csv.DictWriter(handle, fieldnames=list(rows[0]))
+        writer.writeheader()
+        writer.writerows(rows)
+    temporary.replace(path)
+
+
+def spec_from_args(args) -> RunSpec:
+    name = args.name or f"{args.replay}-seed{args.seed}-{time.strftime('%Y%m%d-%H%M%S')}"
+    run_dir = Path(args.out) / name
+    return RunSpec(
+        name=name, attempts=args.attempts, out=Path(args.out), params_file=args.params, record=args.record,
+        resume=args.resume, domain_id=args.domain_id,
+        node_params={
+            "grasp_sim_node": {"seed": args.seed, "object_set": args.object_set, "camera_rate": 0.0},
+            "heightmap_node": {},
+            "policy_node": {"seed": args.seed, "replay": args.replay, "run_dir": str(run_dir.resolve()),
+                            "resume": str(bool(args.resume)).lower()},
+        },
+    )
+
+
 def main(args) -> int:
-    summary = run_cell(args)
+    summary = run_cell(spec_from_args(args))
     print(json.dumps({k: summary[k] for k in ("run_dir", "attempts", "success_rate", "pushes", "wall_s",
                                               "attempts_per_s", "error")}, indent=2))
     return 1 if summary["error"] else 0

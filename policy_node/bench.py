@@ -3,7 +3,7 @@
 `bench_figures()` returns a JSON-able dict (wired into `grasp_cell bench`); `python -m policy_node.bench`
 prints it. Figures are medians over `repeats` runs after warm-up, on a synthetic 224 x 224 tabletop with
 8 objects, the default agent (small network, 16 rotations, `tail` replay with batch 4), on
-`threads` torch threads.
+`threads` torch threads. Run: `.venv/bin/python -m policy_node.bench` (or `grasp_cell bench`).
 """
 
 from __future__ import annotations
@@ -49,12 +49,24 @@ def _median_ms(samples) -> dict:
             "p90": round(samples[int(0.9 * (len(samples) - 1))], 2), "unit": "ms"}
 
 
-def bench_figures(repeats: int = 20, threads: int = 2, device: str = "cpu", network: str = "small") -> dict:
-    """Decision ms, update ms and bytes per experience of the policy core, with their references."""
+def _fp32_decisions(network: str, device: str, repeats: int, scenes) -> list[float]:
+    agent = DQNAgent(AgentConfig(network=network, device=device, precision="fp32", seed=0), eval_mode=True)
+    for k in range(3):
+        agent.decide(scenes[k])
+    return [agent.decide(scenes[k % len(scenes)]).decision_ms for k in range(repeats)]
+
+
+def bench_figures(repeats: int = 20, threads: int = 2, device: str = "cpu", network: str = "small",
+                  precision: str = "auto") -> dict:
+    """Decision ms, update ms and bytes per experience of the policy core, with their references.
+
+    `precision` 'auto' uses bf16 convolutions where the CPU has native bf16 (see network.resolve_precision);
+    the fp32 decision time is then reported as well.
+    """
     previous_threads = torch.get_num_threads()
     torch.set_num_threads(threads)
     try:
-        agent = DQNAgent(AgentConfig(network=network, device=device, seed=0))
+        agent = DQNAgent(AgentConfig(network=network, device=device, precision=precision, seed=0))
         scenes = [synthetic_tabletop(seed) for seed in range(8)]
         for k in range(3):  # warm-up (allocator, oneDNN kernels) and a few experiences to replay
             d = agent.decide(scenes[k])
@@ -71,6 +83,7 @@ def bench_figures(repeats: int = 20, threads: int = 2, device: str = "cpu", netw
             agent._gradient_step([s], [d.primitive_index], [d.rotation], [d.row], [d.col], [0.0])
             online.append((time.perf_counter() - start) * 1e3)
         sizes = [encode_state(s).nbytes for s in scenes]
+        fp32 = _fp32_decisions(network, device, max(5, repeats // 2), scenes) if agent.compute_dtype is not None else None
     finally:
         torch.set_num_threads(previous_threads)
 
@@ -92,12 +105,19 @@ def bench_figures(repeats: int = 20, threads: int = 2, device: str = "cpu", netw
     size = {"value": int(np.median(sizes)), "max": int(max(sizes)), "unit": "bytes", "reference": EXPERIENCE_BUDGET_BYTES,
             "comparison": "<=", "ok": max(sizes) <= EXPERIENCE_BUDGET_BYTES,
             "reference_name": "issue 4: <= 100 KB per experience (compressed heightmaps; s' shared with the next s)"}
+    figures = {"decision_ms": dec}
+    if fp32 is not None:
+        dec32 = _median_ms(fp32)
+        dec32.update(reference=DECISION_TARGET_MS, comparison="<=", ok=dec32["value"] <= DECISION_TARGET_MS,
+                     reference_name="the same decision with precision=fp32 (no bf16 autocast)")
+        figures["decision_ms_fp32"] = dec32
     return {
-        "decision_ms": dec,
+        **figures,
         "update_ms": upd,
         "online_update_ms": onl,
         "replay_bytes_per_experience": size,
         "setup": {"threads": threads, "device": str(agent.device), "network": network, "rotations": cfg.num_rotations,
+                  "precision": "bf16" if agent.compute_dtype is torch.bfloat16 else "fp32",
                   "heightmap": [224, 224], "repeats": repeats, "replay": cfg.replay, "batch_size": cfg.batch_size,
                   "parameters": sum(p.numel() for p in agent.net.parameters()), "torch": str(torch.__version__),
                   "cpu": platform.processor() or platform.machine()},
@@ -110,8 +130,9 @@ def main(argv=None) -> int:
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--device", default="cpu")
     parser.add_argument("--network", default="small", choices=("small", "large"))
+    parser.add_argument("--precision", default="auto", choices=("auto", "fp32", "bf16"))
     args = parser.parse_args(argv)
-    print(json.dumps(bench_figures(args.repeats, args.threads, args.device, args.network), indent=2))
+    print(json.dumps(bench_figures(args.repeats, args.threads, args.device, args.network, args.precision), indent=2))
     return 0
 
 

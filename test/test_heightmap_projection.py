@@ -246,7 +246,7 @@ def test_projector_follows_a_new_pose_and_rejects_bad_frames():
 def test_point_cloud_is_the_reference_back_projection_of_valid_pixels():
     intrinsics = default_intrinsics(64, 48)
     pose = look_at((0.9, 0.1, 0.5), (0.5, 0.0, 0.0))
-    color, depth = render(intrinsics, pose, [Box((0.5, 0.0, 0.03), (0.05, 0.05, 0.06))], table_extent=(0.3, 0.7, -0.2, 0.2))
+    color, depth = render(intrinsics, pose, [Box((0.5, 0.0, 0.03), (0.05, 0.05, 0.06))], table_extent=(0.2, 0.8, -0.3, 0.3))
     assert np.isnan(depth).any()
     projector = Projector(GRID)
     xyz, rgb = projector.points(color, depth, intrinsics, pose)

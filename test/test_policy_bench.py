@@ -1,0 +1,20 @@
+"""bench_figures: structure and references (speed itself is reported, never asserted)."""
+
+import json
+
+from policy_node.bench import DECISION_TARGET_MS, bench_figures, synthetic_tabletop
+from policy_node.state import encode_state
+
+
+def test_bench_figures_are_json_and_carry_their_references():
+    figures = bench_figures(repeats=2)
+    json.dumps(figures)
+    for key in ("decision_ms", "update_ms", "online_update_ms", "replay_bytes_per_experience"):
+        assert figures[key]["value"] > 0 and "reference_name" in figures[key]
+    assert figures["decision_ms"]["reference"] == DECISION_TARGET_MS
+    assert figures["replay_bytes_per_experience"]["reference"] == 100_000
+    assert figures["setup"]["threads"] == 2 and figures["setup"]["rotations"] == 16
+
+
+def test_synthetic_tabletop_compresses_like_a_rendered_scene():
+    assert encode_state(synthetic_tabletop(0)).nbytes < 100_000
