@@ -16,12 +16,13 @@ def build_parser() -> argparse.ArgumentParser:
 
     run = commands.add_parser("run", help="the whole cell in one command, with a progress bar")
     run.add_argument("--attempts", type=int, default=200, help="grasp attempts to run (default 200)")
-    run.add_argument("--replay", default="tail", help="replay strategy: none|uniform|prioritized|tail|tail_prioritized")
-    run.add_argument("--seed", type=int, default=0)
+    run.add_argument("--replay", help="replay strategy: none|uniform|prioritized|tail|tail_prioritized (default: the "
+                     "policy's parameter, tail)")
+    run.add_argument("--seed", type=int, help="seed of the sim and the policy (default: their parameters, 0)")
     run.add_argument("--params", help="ROS parameter YAML file (node name -> ros__parameters)")
     run.add_argument("--out", default="runs", help="directory that holds run directories (default runs/)")
     run.add_argument("--name", help="run directory name (default: replay-seed-timestamp)")
-    run.add_argument("--object-set", default="train", choices=("train", "novel", "mixed"))
+    run.add_argument("--object-set", choices=("train", "novel", "mixed"), help="default: the sim's parameter, train")
     run.add_argument("--domain-id", type=int, help="DDS domain (default: a private one)")
     run.add_argument("--resume", action="store_true", help="resume from the run directory's checkpoint")
     run.add_argument("--record", action="store_true", help="also record a rosbag2 (MCAP) bag into the run directory")

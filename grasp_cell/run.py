@@ -165,16 +165,20 @@ def _write_rows(rows: list[dict], path: Path) -> None:
 
 
 def spec_from_args(args) -> RunSpec:
-    name = args.name or f"{args.replay}-seed{args.seed}-{time.strftime('%Y%m%d-%H%M%S')}"
+    name = args.name or f"{args.replay or 'run'}-seed{args.seed or 0}-{time.strftime('%Y%m%d-%H%M%S')}"
     run_dir = Path(args.out) / name
+
+    def given(**values):  # flags the user gave win over the YAML; others leave the YAML alone
+        return {k: v for k, v in values.items() if v is not None}
+
     return RunSpec(
         name=name, attempts=args.attempts, out=Path(args.out), params_file=args.params, record=args.record,
         resume=args.resume, domain_id=args.domain_id,
         node_params={
-            "grasp_sim_node": {"seed": args.seed, "object_set": args.object_set, "camera_rate": 0.0},
+            "grasp_sim_node": given(seed=args.seed, object_set=args.object_set, camera_rate=0.0),
             "heightmap_node": {},
-            "policy_node": {"seed": args.seed, "replay": args.replay, "run_dir": str(run_dir.resolve()),
-                            "resume": str(bool(args.resume)).lower()},
+            "policy_node": given(seed=args.seed, replay=args.replay, run_dir=str(run_dir.resolve()),
+                                 resume=str(bool(args.resume)).lower()),
         },
     )
 
