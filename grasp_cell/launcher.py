@@ -18,6 +18,7 @@ NODE_MODULES = {
     "grasp_sim_node": "grasp_sim_node.node",
     "heightmap_node": "heightmap_node.node",
     "policy_node": "policy_node.node",
+    "scripted_policy": "grasp_cell.scripted_policy",  # the study's floors, in place of policy_node
 }
 REPO = Path(__file__).resolve().parents[1]
 

@@ -61,8 +61,9 @@ class CameraPose:
         return CameraPose(tuple(p), tuple((q / scale) / (norm / scale)))
 
     def __post_init__(self) -> None:
-        # + 0.0 turns -0.0 into 0.0, so no computed z is ever -0.0 (the packed keys need it).
-        object.__setattr__(self, "position", tuple(float(v) + 0.0 for v in self.position))
+        # A coordinate that is 0 in float32 becomes +0.0 (never -0.0), so no computed z is ever
+        # -0.0: the packed keys order -0.0 below +0.0, where a sort sees a tie.
+        object.__setattr__(self, "position", tuple(float(v) if np.float32(v) != 0 else 0.0 for v in self.position))
         object.__setattr__(self, "quaternion", tuple(float(v) for v in self.quaternion))
 
     def rotation(self) -> np.ndarray:
@@ -117,7 +118,8 @@ def camera_rays(intrinsics, rotation: np.ndarray) -> np.ndarray:
 def back_project(depth: np.ndarray, rays: np.ndarray, position) -> np.ndarray:
     """(N, 3) float32 world points p = d * ray + t of every pixel (NaN where depth is NaN)."""
     t = np.asarray(position, dtype=np.float32)
-    return depth.reshape(-1, 1).astype(np.float32) * rays.T + t
+    with np.errstate(invalid="ignore", over="ignore"):  # inf depth on a zero ray component
+        return depth.reshape(-1, 1).astype(np.float32) * rays.T + t
 
 
 def valid_depth(depth: np.ndarray) -> np.ndarray:

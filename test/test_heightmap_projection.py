@@ -307,6 +307,7 @@ def random_frames(draw):
     depth[holes < 0.1] = np.nan
     depth[(holes >= 0.1) & (holes < 0.15)] = 0.0  # the core itself must ignore d <= 0
     depth[(holes >= 0.15) & (holes < 0.17)] = -0.3
+    depth[(holes >= 0.17) & (holes < 0.18)] = np.inf
     color = rng.integers(0, 256, (height, width, 3), dtype=np.uint8)
     return color, depth, intrinsics, pose, HeightmapGrid(workspace, res)
 
