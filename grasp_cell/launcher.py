@@ -33,15 +33,18 @@ def ros_args(params: dict | None = None, params_file: str | None = None) -> list
 
 
 class CellProcesses:
-    """The nodes of one cell, each a subprocess logging to `log_dir/<node>.log`."""
+    """The nodes named in `node_params` (name -> parameters), each a subprocess logging to
+    `log_dir/<node>.log`."""
 
-    def __init__(self, domain_id: int, log_dir: Path, node_params: dict[str, dict], params_file: str | None = None,
-                 nodes=tuple(NODE_MODULES)):
+    def __init__(self, domain_id: int, log_dir: Path, node_params: dict[str, dict], params_file: str | None = None):
         self.domain_id = domain_id
         self.log_dir = Path(log_dir)
         self.node_params = node_params
         self.params_file = params_file
-        self.nodes = nodes
+        self.nodes = tuple(node_params)  # the nodes to start: grasp_sim_node, heightmap_node, a policy
+        unknown = set(self.nodes) - set(NODE_MODULES)
+        if unknown:
+            raise ValueError(f"unknown nodes {sorted(unknown)}; known: {sorted(NODE_MODULES)}")
         self.processes: dict[str, subprocess.Popen] = {}
         self.env = cell_environment(domain_id)
         self.env["PYTHONPATH"] = str(REPO) + os.pathsep + self.env.get("PYTHONPATH", "")

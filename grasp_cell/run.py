@@ -175,7 +175,7 @@ def spec_from_args(args) -> RunSpec:
         name=name, attempts=args.attempts, out=Path(args.out), params_file=args.params, record=args.record,
         resume=args.resume, domain_id=args.domain_id,
         node_params={
-            "grasp_sim_node": given(seed=args.seed, object_set=args.object_set, camera_rate=0.0),
+            "grasp_sim_node": given(seed=args.seed, object_set=args.object_set, camera_rate=0.5),
             "heightmap_node": {},
             "policy_node": given(seed=args.seed, replay=args.replay, run_dir=str(run_dir.resolve()),
                                  resume=str(bool(args.resume)).lower()),

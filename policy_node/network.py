@@ -170,15 +170,21 @@ class PixelQNetwork(nn.Module):
     def _check(self, x: torch.Tensor) -> None:
         if x.ndim != 4 or x.shape[1] != self.cfg.in_channels:
             raise ValueError(f"input must be (N, {self.cfg.in_channels}, H, W), got {tuple(x.shape)}")
-        step = 2 * self.cfg.input_downsample
-        if x.shape[2] % step or x.shape[3] % step:
-            raise ValueError(f"heightmap {x.shape[2]}x{x.shape[3]} must be a multiple of {step} on both axes")
+        if x.shape[2] < 4 or x.shape[3] < 4:
+            raise ValueError(f"heightmap {x.shape[2]}x{x.shape[3]} is too small")
 
     def prepare(self, x: torch.Tensor) -> tuple[torch.Tensor, tuple[int, int, int, int]]:
-        """Downsample and zero-pad x (N, C, H, W) to the square (N, C, P, P) that is rotated."""
+        """Downsample and zero-pad x (N, C, H, W) to the square (N, C, P, P) that is rotated.
+
+        A grid whose sides are not multiples of 2 * input_downsample is first padded at the bottom and
+        right (the rotation centre moves with it, which is harmless: the same centre rotates back).
+        """
         self._check(x)
         height, width = x.shape[2:]
         down = self.cfg.input_downsample
+        step = 2 * down
+        if height % step or width % step:
+            x = F.pad(x, (0, (-width) % step, 0, (-height) % step))
         small = F.avg_pool2d(x, down) if down > 1 else x
         h, w = small.shape[2:]
         side = padded_side(h, w)

@@ -29,7 +29,7 @@ def test_primitive_channels_follow_the_contract():
     assert PRIMITIVES[GRASP] == "grasp" and PRIMITIVES[PUSH] == "push"
 
 
-@pytest.mark.parametrize("size", [(224, 224), (64, 64), (64, 96)])
+@pytest.mark.parametrize("size", [(224, 224), (64, 64), (64, 96), (66, 71)])
 def test_shapes(size):
     net = PixelQNetwork(NetworkConfig()).eval()
     x = torch.randn(1, 4, *size)
@@ -57,8 +57,8 @@ def test_target_mask_channel_and_input_checks():
         assert net.q_maps(torch.randn(1, 5, 64, 64)).shape == (2, 16, 64, 64)
     with pytest.raises(ValueError, match="5"):
         net.q_maps(torch.randn(1, 4, 64, 64))
-    with pytest.raises(ValueError, match="multiple of 4"):
-        net.q_maps(torch.randn(1, 5, 66, 64))
+    with pytest.raises(ValueError, match="too small"):
+        net.q_maps(torch.randn(1, 5, 2, 64))
     with pytest.raises(ValueError, match="one rotation per image"):
         net(torch.randn(2, 5, 64, 64), torch.tensor([1]))
 
@@ -146,19 +146,19 @@ class DepthCopy(nn.Module):
         return torch.cat([q, q], 1)
 
 
-def test_rotating_back_keeps_every_rotation_aligned_with_the_world_grid():
-    row0, col0 = 57, 170
-    depth = gaussian(GRID.shape, row0, col0, 4.0)
-    x = torch.zeros(1, 4, *GRID.shape)
+@pytest.mark.parametrize("shape, row0, col0", [((224, 224), 57, 170), ((66, 71), 20, 50)])
+def test_rotating_back_keeps_every_rotation_aligned_with_the_world_grid(shape, row0, col0):
+    depth = gaussian(shape, row0, col0, 4.0)
+    x = torch.zeros(1, 4, *shape)
     x[0, 3] = torch.from_numpy(depth)
     net = PixelQNetwork(NetworkConfig(), trunk=DepthCopy()).eval()
     with torch.inference_mode():
         q = net.q_maps(x)[GRASP]  # (16, H, W)
     for r in range(16):
-        row, col = np.unravel_index(int(q[r].argmax()), GRID.shape)
+        row, col = np.unravel_index(int(q[r].argmax()), shape)
         assert abs(row - row0) <= 1 and abs(col - col0) <= 1, f"rotation {r} drifted to {(row, col)}"
     # corners stay covered in every rotation thanks to the diagonal padding
-    corner = gaussian(GRID.shape, 3, 3, 3.0)
+    corner = gaussian(shape, 3, 3, 3.0)
     x[0, 3] = torch.from_numpy(corner)
     with torch.inference_mode():
         q = net.q_maps(x)[GRASP]
