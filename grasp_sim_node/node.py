@@ -177,6 +177,8 @@ class GraspSimNode(Node):
                     f"{'success' if outcome.success else 'fail'} {outcome.object_shape} "
                     f"({outcome.objects_remaining} left{', scene reset' if outcome.scene_reset else ''})")
             except Exception as error:  # keep serving: a failed primitive must not kill the cell
+                if self._stop.is_set() or not rclpy.ok():
+                    return  # shutting down mid-primitive: nothing left to publish to
                 self.get_logger().error(f"{primitive} failed: {error!r}")
             finally:
                 self._busy.clear()
