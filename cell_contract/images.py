@@ -42,10 +42,11 @@ def image_to_numpy(msg: Image) -> np.ndarray:
         raise ImageFormatError(f"step {step} < width*channels*itemsize {row_bytes}")
     if len(msg.data) < step * height:
         raise ImageFormatError(f"data has {len(msg.data)} bytes, expected step*height = {step * height}")
-    raw = np.frombuffer(bytes(msg.data[: step * height]), dtype=np.uint8).reshape(height, step)
-    raw = raw[:, :row_bytes]
+    raw = np.frombuffer(msg.data, dtype=np.uint8, count=step * height)
+    if step != row_bytes:  # drop row padding (one copy, then contiguous)
+        raw = raw.reshape(height, step)[:, :row_bytes].reshape(-1)
     order = ">" if msg.is_bigendian else "<"
-    array = raw.copy().view(dtype.newbyteorder(order)).astype(dtype, copy=False)
+    array = raw.view(dtype.newbyteorder(order)).astype(dtype, copy=True)  # the one copy we own
     if channels == 1:
         return array.reshape(height, width)
     return array.reshape(height, width, channels)
