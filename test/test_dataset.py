@@ -1,0 +1,60 @@
+"""A recorded run read back as transitions (s, action, outcome, s'): grasp_cell run --record
+with the scripted floor policy, then grasp_cell dataset on its bag."""
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from grasp_cell.dataset import load_bag, save_npz
+from grasp_cell.run import RunSpec, grasp_successes, read_outcomes_csv, run_cell
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture(scope="module")
+def recorded_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("runs")
+    spec = RunSpec(name="bagged", attempts=6, out=out, record=True, node_params={
+        "grasp_sim_node": {"seed": 4, "camera_rate": 0.5}, "heightmap_node": {},
+        "scripted_policy": {"mode": "heuristic"}})
+    summary = run_cell(spec, show_progress=False)
+    assert summary["error"] is None, summary["error"]
+    return spec.run_dir, summary
+
+
+def test_bag_becomes_transitions_matching_the_outcomes(recorded_run, tmp_path):
+    run_dir, summary = recorded_run
+    assert (run_dir / "bag" / "metadata.yaml").is_file()
+    dataset = load_bag([run_dir / "bag"])
+    outcomes = grasp_successes(read_outcomes_csv(run_dir / "outcomes.csv"))
+    grasps = [t for t in dataset.transitions if t.primitive == "grasp"]
+    assert len(grasps) >= 6
+    assert [float(t.outcome.success) for t in grasps][:6] == outcomes[:6]
+    for t in grasps:
+        assert t.color.shape == (224, 224, 3) and t.depth.shape == (224, 224)
+        assert np.nanmax(t.depth) > 0.01  # objects stand on the table in s
+    complete = [t for t in grasps if t.next_depth is not None]
+    assert len(complete) >= 5
+    lifted = [t for t in complete if t.outcome.success and not t.outcome.scene_reset]
+    for t in lifted:  # a lifted object leaves s': fewer raised cells there than in s
+        assert (np.nan_to_num(t.next_depth) > 0.01).sum() < (np.nan_to_num(t.depth) > 0.01).sum()
+    summary_printout = dataset.summary()
+    assert summary_printout["grasp_attempts"] == len(grasps)
+    npz = save_npz(dataset, tmp_path / "transitions.npz")
+    with np.load(npz, allow_pickle=False) as arrays:
+        assert arrays["depth"].shape == (len(complete), 224, 224)
+        assert arrays["success"].dtype == bool
+
+
+def test_dataset_cli_prints_a_summary(recorded_run, tmp_path):
+    run_dir, _ = recorded_run
+    result = subprocess.run([sys.executable, "-m", "grasp_cell.cli", "dataset", str(run_dir / "bag"),
+                             "--npz", str(tmp_path / "d.npz")], cwd=REPO, capture_output=True, text=True, timeout=120)
+    assert result.returncode == 0, result.stderr[-2000:]
+    printed = json.loads(result.stdout[: result.stdout.rindex("}") + 1])
+    assert printed["grasp_attempts"] >= 6 and "grasp_success_rate" in printed
+    assert (tmp_path / "d.npz").is_file()
