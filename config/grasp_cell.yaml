@@ -1,0 +1,48 @@
+# Parameters of the whole cell, for `grasp_cell run --params config/grasp_cell.yaml`,
+# `ros2 launch grasp_cell grasp_cell.launch.py params:=...` and `--ros-args --params-file`.
+# Values here are the defaults; edit a copy. Every parameter is documented in msgs_doc/.
+/**:
+  ros__parameters:
+    # One workspace for every node (metres, world frame, half-open intervals).
+    workspace_x_min: 0.276
+    workspace_x_max: 0.724
+    workspace_y_min: -0.224
+    workspace_y_max: 0.224
+    workspace_z_min: -0.0001
+    workspace_z_max: 0.4
+
+grasp_sim_node:
+  ros__parameters:
+    seed: 0
+    num_objects: 8
+    object_set: train        # train | novel | mixed
+    novelty_after: 0         # grasp attempts before switching to novelty_set (0 = never)
+    novelty_set: mixed
+    target_shape: ""         # "" = untargeted; cube | cuboid | cylinder | triangular_prism | half_cylinder | novel
+    max_failures: 10
+    real_time_factor: 0.0    # 0 = as fast as possible, 1 = wall-clock pace
+    camera_rate: 1.0         # idle frames per wall second
+    camera_width: 640
+    camera_height: 480
+    camera_fov_deg: 45.0
+
+heightmap_node:
+  ros__parameters:
+    resolution: 0.002
+    cloud_workspace_only: false
+
+policy_node:
+  ros__parameters:
+    seed: 0
+    replay: tail             # none | uniform | prioritized | tail | tail_prioritized
+    tail_length: 64
+    tail_fraction: 0.5
+    batch_size: 4
+    gamma: 0.5
+    lr: 0.0001
+    epsilon_start: 0.5
+    epsilon_end: 0.05
+    epsilon_decay_steps: 400
+    checkpoint_every: 50
+    device: auto             # auto = CUDA when available
+    eval: false
