@@ -42,7 +42,7 @@ policy_node:
     lr: 0.0001
     epsilon_start: 0.5
     epsilon_end: 0.05
-    epsilon_decay_steps: 400
+    epsilon_decay_steps: 400.0
     checkpoint_every: 50
     device: auto             # auto = CUDA when available
     eval: false
