@@ -27,7 +27,7 @@ def colcon_install(tmp_path_factory):
             target.parent.mkdir(parents=True, exist_ok=True)
             shutil.copy2(source, target)
     env = dict(os.environ, PATH=f"{Path(sys.executable).parent}{os.pathsep}{os.environ['PATH']}")
-    result = subprocess.run([colcon, "build", "--event-handlers", "console_cohesion-"], cwd=workspace,
+    result = subprocess.run([colcon, "build", "--event-handlers", "console_direct-"], cwd=workspace,
                             env=env, capture_output=True, text=True, timeout=300)
     assert result.returncode == 0, result.stdout[-3000:] + result.stderr[-3000:]
     return workspace / "install" / "grasp_cell"
