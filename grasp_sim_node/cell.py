@@ -107,6 +107,11 @@ class GraspCell:
                 for listener in self.clock.listeners:
                     listener(self.sim_time)
 
+    def idle(self, seconds: float) -> None:
+        """Let time pass with the scene at rest, without stepping physics: idle frames then
+        never change what a seed and a command sequence produce, however the wall clock runs."""
+        self.clock.steps += max(1, int(round(seconds * 240)))
+
     def settle(self) -> None:
         """Step until every object is at rest (or settle_steps pass)."""
         for _ in range(0, self.config.settle_steps, 12):

@@ -203,12 +203,12 @@ class GraspSimNode(Node):
             self._idle_timer = self.create_timer(1.0 / rate, lambda: self._on_idle(1.0 / rate))
 
     def _on_idle(self, period: float) -> None:
-        """While no primitive runs, the world keeps time: step it and show a frame."""
+        """While no primitive runs, sim time goes on (the scene is at rest) and a frame is shown."""
         if self._busy.is_set() or not self._lock.acquire(blocking=False):
             return
         try:
             self._pace_origin = None
-            self.cell.step(max(1, int(round(period * 240))))
+            self.cell.idle(period)
             self._publish_state()
         finally:
             self._lock.release()

@@ -85,6 +85,7 @@ class AgentConfig:
     mask_empty_cells: bool = True  # grasp only on object cells, push only near objects
     min_object_height: float = 0.01  # m above the table: an object cell
     push_reach_cells: int = 10  # pushes start within this many cells of an object cell
+    avoid_radius_cells: int = 4  # decide(avoid=...): half-size of the square skipped around a failed action
     # replay
     replay: str = "tail"  # one of replay.REPLAY_STRATEGIES
     batch_size: int = 4  # experiences replayed per update
@@ -98,7 +99,8 @@ class AgentConfig:
     seed: int = 0
     device: str = "auto"  # 'auto' = CUDA when available
     precision: str = "auto"  # 'auto' = bf16 convolutions on CPUs with native bf16 (AMX), else fp32; 'fp32'; 'bf16'
-    threads: int = 0  # torch intra-op threads; 0 = leave as is
+    threads: int = 0  # torch intra-op threads for decisions; 0 = every core this process may use
+    learn_threads: int = 0  # ... for updates; 0 = every core but one (in the cell the sim runs meanwhile)
 
     def __post_init__(self) -> None:
         if self.replay not in REPLAY_STRATEGIES:
@@ -110,6 +112,8 @@ class AgentConfig:
         for name in ("epsilon_start", "epsilon_end", "tail_fraction"):
             if not 0.0 <= getattr(self, name) <= 1.0:
                 raise ValueError(f"{name} must be in [0, 1], got {getattr(self, name)}")
+        if self.threads < 0 or self.learn_threads < 0:
+            raise ValueError("threads and learn_threads must be >= 0 (0 = automatic)")
         if self.lr <= 0 or self.gamma < 0 or self.gamma >= 1 or self.batch_size < 0 or self.tail_length < 1:
             raise ValueError("need lr > 0, 0 <= gamma < 1, batch_size >= 0, tail_length >= 1")
         NetworkConfig.preset(self.network)  # validates the name
@@ -194,6 +198,29 @@ class LearnStats:
     replay_size: int
 
 
+def available_cores() -> int:
+    try:
+        return len(os.sched_getaffinity(0))
+    except (AttributeError, OSError):
+        return os.cpu_count() or 1
+
+
+def resolve_threads(threads: int, learn_threads: int) -> tuple[int, int]:
+    """(decision, learning) torch thread counts; 0 = automatic (see AgentConfig).
+
+    Why two: an update overlaps the sim's next primitive, and an OpenMP team that shares a core with a
+    busy process stalls at every barrier (measured here on 2 cores beside one busy process: update
+    742 ms on 2 threads vs 92 ms on 1); the decision runs while the sim waits for it, so it gets them all.
+    """
+    cores = available_cores()
+    return (threads if threads > 0 else cores), (learn_threads if learn_threads > 0 else max(1, cores - 1))
+
+
+def _use_threads(count: int) -> None:
+    if torch.get_num_threads() != count:
+        torch.set_num_threads(count)  # ~0.1 ms
+
+
 def executed_pixel_loss(q: torch.Tensor, primitives: torch.Tensor, rows: torch.Tensor, cols: torch.Tensor,
                         labels: torch.Tensor, huber_delta: float = 1.0) -> tuple[torch.Tensor, torch.Tensor]:
     """Mean Huber loss between Q at each sample's executed (primitive, row, col) and its label.
@@ -231,8 +258,7 @@ class DQNAgent:
     def __init__(self, config: AgentConfig = AgentConfig(), eval_mode: bool = False) -> None:
         self.config = config
         self.eval_mode = bool(eval_mode)
-        if config.threads > 0:
-            torch.set_num_threads(config.threads)
+        self.decide_threads, self.learn_threads = resolve_threads(config.threads, config.learn_threads)
         self.device = resolve_device(config.device)
         self.compute_dtype = resolve_precision(config.precision, self.device)  # None = fp32
         with torch.random.fork_rng(devices=[]):
@@ -269,23 +295,42 @@ class DQNAgent:
         with autocast(self.device, self.compute_dtype):
             return self.net.q_maps(self._input([obs])).float()
 
-    def _masked(self, q: torch.Tensor, obs: Observation) -> tuple[torch.Tensor, np.ndarray]:
-        masks = valid_masks(obs.depth, self.config)
+    def _masked(self, q: torch.Tensor, masks: np.ndarray, avoid=()) -> torch.Tensor:
+        """q with invalid actions (and the `avoid` squares) set to -inf."""
         allowed = torch.from_numpy(masks).to(q.device)[:, None]  # (2, 1, H, W)
-        return q.masked_fill(~allowed, -math.inf), masks
+        if avoid:
+            allowed = allowed.expand(-1, q.shape[1], -1, -1).clone()
+            radius = self.config.avoid_radius_cells
+            for p, rot, row, col in avoid:
+                rotations = {rot, symmetric_rotation(rot, self.config.num_rotations)} if p == GRASP else {rot}
+                r0, r1 = max(0, row - radius), row + radius + 1
+                c0, c1 = max(0, col - radius), col + radius + 1
+                for r in rotations:
+                    allowed[p, r, r0:r1, c0:c1] = False
+            if not bool(allowed.any()):  # everything avoided: fall back to the plain masks
+                allowed = torch.from_numpy(masks).to(q.device)[:, None]
+        return q.masked_fill(~allowed, -math.inf)
 
     def max_q(self, obs: Observation) -> float:
         """max over valid actions of Q(obs, .)."""
-        masked, _ = self._masked(self.q_maps(obs), obs)
-        return float(masked.max())
+        return float(self._masked(self.q_maps(obs), valid_masks(obs.depth, self.config)).max())
 
-    def decide(self, obs: Observation, explore: bool | None = None) -> Decision:
-        """Choose the next action for state `obs` (epsilon-greedy in training, greedy in eval)."""
+    def decide(self, obs: Observation, explore: bool | None = None, avoid=()) -> Decision:
+        """Choose the next action for state `obs` (epsilon-greedy in training, greedy in eval).
+
+        `avoid`: (primitive index, rotation, row, col) of actions that already failed on this unchanged
+        scene; the greedy choice skips a square of +-avoid_radius_cells around each, at that rotation (and,
+        for a grasp, its symmetric one). Without it a frozen greedy policy repeats a failed grasp forever on a
+        scene it did not change. max_q stays the unmasked-by-avoid maximum (it is a value of the state).
+        """
+        _use_threads(self.decide_threads)
         start = time.perf_counter()
         q = self.q_maps(obs)
-        masked, masks = self._masked(q, obs)
+        masks = valid_masks(obs.depth, self.config)
+        state_masked = self._masked(q, masks)
+        max_q = float(state_masked.max())
+        masked = self._masked(q, masks, avoid) if avoid else state_masked
         flat = int(torch.argmax(masked))
-        max_q = float(masked.reshape(-1)[flat])
         _, r, h, w = q.shape
         p, rot, row, col = np.unravel_index(flat, (2, r, h, w))
         epsilon = self.current_epsilon()
@@ -332,6 +377,7 @@ class DQNAgent:
         if self.eval_mode:
             return None
         cfg = self.config
+        _use_threads(self.learn_threads)
         start = time.perf_counter()
         d = t.decision
         y = dqn_label(t.reward, t.next_value, cfg.gamma, t.future)

@@ -17,7 +17,7 @@ import time
 import numpy as np
 import torch
 
-from .agent import AgentConfig, DQNAgent, Transition
+from .agent import AgentConfig, DQNAgent, Transition, resolve_threads
 from .state import Observation, encode_state
 
 DECISION_TARGET_MS = 100.0  # issue 4: full decision (both primitives, all rotations, arg-max) on 2 threads
@@ -50,10 +50,23 @@ def _median_ms(samples) -> dict:
 
 
 def _fp32_decisions(network: str, device: str, repeats: int, scenes) -> list[float]:
-    agent = DQNAgent(AgentConfig(network=network, device=device, precision="fp32", seed=0), eval_mode=True)
+    agent = DQNAgent(AgentConfig(network=network, device=device, precision="fp32", seed=0,
+                                 threads=torch.get_num_threads()), eval_mode=True)
     for k in range(3):
         agent.decide(scenes[k])
     return [agent.decide(scenes[k % len(scenes)]).decision_ms for k in range(repeats)]
+
+
+def _updates_on(threads: int, network: str, device: str, precision: str, repeats: int, scenes) -> list[float]:
+    agent = DQNAgent(AgentConfig(network=network, device=device, precision=precision, seed=0, learn_threads=threads))
+    times = []
+    for k in range(repeats + 3):
+        s, s_next = scenes[k % len(scenes)], scenes[(k + 1) % len(scenes)]
+        d = agent.decide(s)
+        stats = agent.learn(Transition(s, d, float(k % 2), bool(k % 2), s_next, d.max_q))
+        if k >= 3:
+            times.append(stats.update_ms)
+    return times
 
 
 def bench_figures(repeats: int = 20, threads: int = 2, device: str = "cpu", network: str = "small",
@@ -66,7 +79,8 @@ def bench_figures(repeats: int = 20, threads: int = 2, device: str = "cpu", netw
     previous_threads = torch.get_num_threads()
     torch.set_num_threads(threads)
     try:
-        agent = DQNAgent(AgentConfig(network=network, device=device, precision=precision, seed=0))
+        agent = DQNAgent(AgentConfig(network=network, device=device, precision=precision, seed=0,
+                                     threads=threads, learn_threads=threads))
         scenes = [synthetic_tabletop(seed) for seed in range(8)]
         for k in range(3):  # warm-up (allocator, oneDNN kernels) and a few experiences to replay
             d = agent.decide(scenes[k])
@@ -84,6 +98,9 @@ def bench_figures(repeats: int = 20, threads: int = 2, device: str = "cpu", netw
             online.append((time.perf_counter() - start) * 1e3)
         sizes = [encode_state(s).nbytes for s in scenes]
         fp32 = _fp32_decisions(network, device, max(5, repeats // 2), scenes) if agent.compute_dtype is not None else None
+        cell_threads = resolve_threads(0, 0)[1]
+        cell_updates = (_updates_on(cell_threads, network, device, precision, max(5, repeats // 2), scenes)
+                        if cell_threads != threads else None)
     finally:
         torch.set_num_threads(previous_threads)
 
@@ -111,9 +128,16 @@ def bench_figures(repeats: int = 20, threads: int = 2, device: str = "cpu", netw
         dec32.update(reference=DECISION_TARGET_MS, comparison="<=", ok=dec32["value"] <= DECISION_TARGET_MS,
                      reference_name="the same decision with precision=fp32 (no bf16 autocast)")
         figures["decision_ms_fp32"] = dec32
+    figures["update_ms"] = upd
+    if cell_updates is not None:
+        cell = _median_ms(cell_updates)
+        cell.update(reference=round(ATTEMPT_BUDGET_MS, 1), comparison="<=",
+                    ok=cell["value"] + dec["value"] <= ATTEMPT_BUDGET_MS, learn_threads=cell_threads,
+                    reference_name=f"update_ms on the cell's default learn_threads ({cell_threads}: every core but one, "
+                                   "since updates overlap the sim's next primitive)")
+        figures["update_ms_cell_threads"] = cell
     return {
         **figures,
-        "update_ms": upd,
         "online_update_ms": onl,
         "replay_bytes_per_experience": size,
         "setup": {"threads": threads, "device": str(agent.device), "network": network, "rotations": cfg.num_rotations,

@@ -21,6 +21,8 @@ import math
 
 import numpy as np
 
+from cell_contract.geometry import quaternion_to_yaw as quaternion_yaw  # noqa: F401  (re-exported)
+from cell_contract.geometry import yaw_to_quaternion as yaw_quaternion  # noqa: F401  (re-exported)
 from cell_contract.grid import HeightmapGrid
 from cell_contract.names import PRIMITIVES
 
@@ -76,13 +78,3 @@ def action_pose(grid: HeightmapGrid, rotation: int, row: int, col: int, depth_he
     x, y = grid.cell_center(row, col)
     z = height_at(depth_heightmap, row, col) + grid.workspace.z_min
     return float(x), float(y), float(z), rotation_yaw(rotation, num_rotations)
-
-
-def yaw_quaternion(yaw: float) -> tuple[float, float, float, float]:
-    """(x, y, z, w) of a rotation by `yaw` about +z."""
-    return 0.0, 0.0, math.sin(0.5 * yaw), math.cos(0.5 * yaw)
-
-
-def quaternion_yaw(x: float, y: float, z: float, w: float) -> float:
-    """Yaw about +z of a quaternion (the heading of its x axis projected on the table)."""
-    return math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))

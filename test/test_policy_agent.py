@@ -272,3 +272,32 @@ def test_plain_pickle_is_not_a_checkpoint(tmp_path):
     path.write_bytes(pickle.dumps({"format": "grasp_cell.policy/1"}))
     with pytest.raises(CheckpointError):
         DQNAgent.load(path)
+
+
+def test_thread_counts():
+    from policy_node.agent import available_cores, resolve_threads
+    cores = available_cores()
+    assert resolve_threads(0, 0) == (cores, max(1, cores - 1))
+    assert resolve_threads(3, 2) == (3, 2)
+    with pytest.raises(ValueError):
+        AgentConfig(learn_threads=-1)
+    agent = DQNAgent(small_config(threads=2, learn_threads=1))
+    agent.decide(scene(1))
+    assert torch.get_num_threads() == 2
+    run_steps(agent, [1, 2])
+    assert torch.get_num_threads() == 1
+    torch.set_num_threads(2)
+
+
+def test_avoid_skips_actions_that_already_failed_here():
+    agent = DQNAgent(small_config(), eval_mode=True)
+    obs = scene(8)
+    first = agent.decide(obs)
+    avoid = [(first.primitive_index, first.rotation, first.row, first.col)]
+    second = agent.decide(obs, avoid=avoid)
+    same_place = abs(second.row - first.row) <= 4 and abs(second.col - first.col) <= 4
+    same_rotation = second.rotation in (first.rotation, (first.rotation + 8) % 16) if first.primitive == "grasp" \
+        else second.rotation == first.rotation
+    assert not (second.primitive == first.primitive and same_place and same_rotation)
+    assert second.max_q == pytest.approx(first.max_q)  # the state's value is unchanged
+    assert second.q_value <= first.q_value

@@ -227,3 +227,10 @@ def test_precision_choices():
             fast = net.q_maps(x).float()
     assert fast.dtype == torch.float32 and fast.shape == exact.shape
     assert float((fast - exact).abs().max()) <= 0.02 * float(exact.abs().max()) + 1e-4
+
+
+def test_large_preset_runs():
+    net = PixelQNetwork(NetworkConfig.preset("large", in_channels=5)).eval()
+    with torch.inference_mode():
+        q = net.q_maps(torch.randn(1, 5, 32, 36))
+    assert q.shape == (2, 16, 32, 36) and torch.isfinite(q).all()

@@ -1,8 +1,6 @@
 """Replay memory (compression, sharing, eviction, files) and each sampling strategy's distribution."""
 
-import io
 import os
-import zipfile
 
 import numpy as np
 import pytest
