@@ -14,7 +14,7 @@ $(STAMP): requirements.txt setup.py package.xml
 	touch $(STAMP)
 
 demo: $(STAMP)
-	$(BIN)/grasp_cell run --attempts 30 --name demo
+	$(BIN)/grasp_cell run --attempts 30
 
 test: $(STAMP)
 	$(BIN)/python -m pytest -q test

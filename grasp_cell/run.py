@@ -183,8 +183,28 @@ def spec_from_args(args) -> RunSpec:
     )
 
 
+def report(summary: dict) -> str:
+    """What the cell did, for a person: attempts, lifts per shape, speed, the files left behind."""
+    run_dir = Path(summary["run_dir"])
+    rows = read_outcomes_csv(run_dir / "outcomes.csv") if (run_dir / "outcomes.csv").exists() else []
+    lifted: dict[str, int] = {}
+    for row in rows:
+        if row["primitive"] == "grasp" and row["success"] == "true":
+            lifted[row["object_shape"]] = lifted.get(row["object_shape"], 0) + 1
+    rate = summary["success_rate"]
+    lines = [
+        f"{summary['attempts']} grasp attempts and {summary['pushes']} pushes in {summary['wall_s']} s "
+        f"({summary['attempts_per_s']} attempts/s): {sum(lifted.values())} objects lifted"
+        + (f" ({100 * rate:.0f} %)" if rate is not None else ""),
+        "lifted by shape: " + (", ".join(f"{k} {v}" for k, v in sorted(lifted.items())) or "none"),
+        f"in {run_dir}/: " + ", ".join(sorted(p.name + ("/" if p.is_dir() else "") for p in run_dir.iterdir())),
+    ]
+    if summary["error"]:
+        lines.append(f"error: {summary['error']}")
+    return "\n".join(lines)
+
+
 def main(args) -> int:
     summary = run_cell(spec_from_args(args))
-    print(json.dumps({k: summary[k] for k in ("run_dir", "attempts", "success_rate", "pushes", "wall_s",
-                                              "attempts_per_s", "error")}, indent=2))
+    print(report(summary))
     return 1 if summary["error"] else 0

@@ -1,0 +1,43 @@
+"""`grasp_cell run`: the whole cell (real sim, heightmap and policy nodes over DDS) in one
+command; 20 attempts leave every file, and --resume continues from the checkpoint."""
+
+import csv
+import json
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def run(out: Path, *flags: str) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "grasp_cell.cli", "run", "--out", str(out), "--name", "cli", *flags],
+                          cwd=REPO, capture_output=True, text=True, timeout=400)
+
+
+def test_run_then_resume(tmp_path):
+    first = run(tmp_path, "--attempts", "20", "--seed", "3")
+    assert first.returncode == 0, first.stdout[-2000:] + first.stderr[-3000:]
+    run_dir = tmp_path / "cli"
+    assert "20 grasp attempts" in first.stdout and "lifted by shape" in first.stdout
+    for name in ("attempts.csv", "metrics.csv", "outcomes.csv", "learning_curve.png", "summary.json"):
+        assert (run_dir / name).is_file(), name
+    assert any((run_dir / "checkpoints").iterdir())
+    with open(run_dir / "attempts.csv") as handle:
+        rows = list(csv.DictReader(handle))
+    for column in ("attempt", "primitive", "x", "y", "yaw", "success", "reward", "epsilon", "loss"):
+        assert column in rows[0], column
+    assert "tqdm" not in first.stdout and "grasp/s" in first.stderr  # the progress bar
+
+    refused = run(tmp_path, "--attempts", "5")
+    assert refused.returncode != 0 and "exists" in (refused.stderr + refused.stdout)
+
+    second = run(tmp_path, "--attempts", "5", "--seed", "3", "--resume")
+    assert second.returncode == 0, second.stdout[-2000:] + second.stderr[-3000:]
+    summary = json.loads((run_dir / "summary.json").read_text())
+    assert summary["attempts"] >= 25  # outcomes.csv holds both legs
+    log = (run_dir / "logs" / "policy_node.log").read_text()
+    assert "loaded checkpoint" in log
+    resumed_at = [int(n) for n in re.findall(r"(\d+) attempts so far", log)][-1]
+    assert resumed_at >= 15  # at most the attempts since the last checkpoint are lost
