@@ -54,6 +54,8 @@ def build_parser() -> argparse.ArgumentParser:
     dataset = commands.add_parser("dataset", help="turn recorded bags into (s, a, outcome, s') transitions")
     dataset.add_argument("bags", nargs="+", help="bag directories (MCAP or sqlite3)")
     dataset.add_argument("--npz", help="also export the transitions as a compressed .npz")
+    dataset.add_argument("--prefill", metavar="DIR", help="write a policy checkpoint whose replay memory holds the "
+                         "transitions (start policy_node with -p init_checkpoint:=DIR)")
     dataset.set_defaults(handler="grasp_cell.dataset")
     return parser
 

@@ -17,6 +17,7 @@ import numpy as np
 
 from cell_contract import names
 from cell_contract.geometry import quaternion_to_yaw
+from cell_contract.grid import HeightmapGrid, Workspace
 from cell_contract.outcome import Outcome, outcome_from_values
 
 HEIGHTMAP_TOPICS = (names.HEIGHTMAP_COLOR, names.HEIGHTMAP_DEPTH)
@@ -40,6 +41,7 @@ class Transition:
 class Dataset:
     transitions: list[Transition] = field(default_factory=list)
     rejected: int = 0
+    grid: HeightmapGrid | None = None  # from /heightmap/metadata, when the bag has it
 
     def summary(self) -> dict:
         grasps = [t for t in self.transitions if t.primitive == "grasp"]
@@ -87,7 +89,8 @@ def load_bag(paths) -> Dataset:
 
     colors, depths = {}, {}
     commands, outcomes = [], []  # (log time, ...)
-    wanted = set(HEIGHTMAP_TOPICS) | {names.GRASP_COMMAND, names.PUSH_COMMAND, names.OUTCOME}
+    wanted = set(HEIGHTMAP_TOPICS) | {names.GRASP_COMMAND, names.PUSH_COMMAND, names.OUTCOME, names.HEIGHTMAP_METADATA}
+    grid = None
     with AnyReader([Path(p) for p in paths]) as reader:
         connections = [c for c in reader.connections if c.topic in wanted]
         for connection, log_time, raw in reader.messages(connections=connections):
@@ -96,6 +99,9 @@ def load_bag(paths) -> Dataset:
                 colors[_stamp_ns(msg.header)] = (log_time, msg)
             elif connection.topic == names.HEIGHTMAP_DEPTH:
                 depths[_stamp_ns(msg.header)] = (log_time, msg)
+            elif connection.topic == names.HEIGHTMAP_METADATA:
+                o, res = msg.origin.position, msg.resolution
+                grid = HeightmapGrid(Workspace(o.x, o.x + msg.width * res, o.y, o.y + msg.height * res, o.z, o.z + 1.0), res)
             elif connection.topic == names.OUTCOME:
                 for status in msg.status:
                     values = {kv.key: kv.value for kv in status.values}
@@ -114,7 +120,7 @@ def load_bag(paths) -> Dataset:
     def state(stamp):
         return _image_array(colors[stamp][1]), _image_array(depths[stamp][1])
 
-    dataset = Dataset()
+    dataset = Dataset(grid=grid)
     used = set()
     for log_time, primitive, msg in sorted(commands, key=lambda c: c[0]):
         outcome_index = next((i for i, (t, o) in enumerate(outcomes)
@@ -150,9 +156,47 @@ def save_npz(dataset: Dataset, path: Path) -> Path:
     return path
 
 
+def prefill_checkpoint(dataset: Dataset, directory: Path, config=None) -> tuple[Path, int]:
+    """A fresh policy_node checkpoint whose replay memory holds the dataset's transitions.
+
+    Start the policy from it with `-p init_checkpoint:=DIR` (offline data, then online
+    training). Rewards and labels follow the policy's own rules (policy_node.rewards), with
+    max Q(s') from the fresh network, as the online loop would have labelled them.
+    """
+    from policy_node.agent import AgentConfig, DQNAgent
+    from policy_node.geometry import primitive_index, yaw_to_rotation
+    from policy_node.rewards import change_detected, compute_reward, label
+    from policy_node.state import Observation
+
+    if dataset.grid is None:
+        raise ValueError("the bag has no /heightmap/metadata: cannot map commands to heightmap cells")
+    agent = DQNAgent(config or AgentConfig())
+    added = 0
+    for t in dataset.transitions:
+        if t.next_depth is None:
+            continue
+        row, col = (int(v) for v in dataset.grid.cell_of(t.x, t.y))
+        if not dataset.grid.in_grid(row, col):
+            continue
+        state, next_state = Observation(t.color, t.depth), Observation(t.next_color, t.next_depth)
+        result = compute_reward(t.primitive, True, t.outcome.success, change_detected(t.depth, t.next_depth),
+                                targeted=bool(t.outcome.target_shape), target_hit=t.outcome.target_hit,
+                                scene_reset=t.outcome.scene_reset)
+        next_value = agent.max_q(next_state) if result.future else 0.0
+        agent.memory.add(state, primitive_index(t.primitive), yaw_to_rotation(t.yaw), row, col, result.reward,
+                         label(result.reward, next_value, agent.config.gamma, result.future),
+                         next_state=next_state, next_value=next_value, future=result.future,
+                         scene_reset=t.outcome.scene_reset)
+        added += 1
+    return agent.save(directory), added
+
+
 def main(args) -> int:
     dataset = load_bag(args.bags)
     print(json.dumps(dataset.summary(), indent=2))
     if args.npz:
         print(f"wrote {save_npz(dataset, Path(args.npz))}")
+    if args.prefill:
+        path, added = prefill_checkpoint(dataset, Path(args.prefill))
+        print(f"wrote {path} with {added} experiences; start the policy with -p init_checkpoint:={args.prefill}")
     return 0

@@ -58,3 +58,30 @@ def test_dataset_cli_prints_a_summary(recorded_run, tmp_path):
     printed = json.loads(result.stdout[: result.stdout.rindex("}") + 1])
     assert printed["grasp_attempts"] >= 6 and "grasp_success_rate" in printed
     assert (tmp_path / "d.npz").is_file()
+
+
+def test_bag_prefills_the_policy_replay_memory(recorded_run, tmp_path):
+    from grasp_cell.dataset import prefill_checkpoint
+    from node_process import node_process
+    from policy_node.agent import DQNAgent
+
+    run_dir, _ = recorded_run
+    dataset = load_bag([run_dir / "bag"])
+    assert dataset.grid is not None and dataset.grid.shape == (224, 224)
+    path, added = prefill_checkpoint(dataset, tmp_path / "prefill")
+    complete = [t for t in dataset.transitions if t.next_depth is not None]
+    assert added == len(complete) >= 5
+    agent = DQNAgent.load(tmp_path / "prefill")[0]
+    assert len(agent.memory) == added
+    rewards = sorted(s.reward for s in agent.memory.get(list(range(added))))
+    assert rewards.count(1.0) == sum(t.outcome.success for t in complete if t.primitive == "grasp")
+
+    log = tmp_path / "policy.log"
+    params = {"run_dir": str(tmp_path / "policy_run"), "init_checkpoint": str(tmp_path / "prefill")}
+    with node_process("policy_node.node", params=params, log_path=log):
+        import time
+
+        deadline = time.monotonic() + 60
+        while time.monotonic() < deadline and "loaded checkpoint" not in log.read_text():
+            time.sleep(0.2)
+    assert f"{added} experiences" in log.read_text(), log.read_text()[-1500:]
