@@ -202,7 +202,7 @@ def main(args) -> int:
         for spec, result in zip(todo, pool.map(_execute, todo)):
             if result.get("error"):
                 errors.append(f"{spec.name}: {result['error'][:500]}")
-    summary = summarise(protocol, specs, out, time.monotonic() - start)
+    summarise(protocol, specs, out, time.monotonic() - start)
     print((out / "summary.md").read_text())
     for error in errors:
         print(f"run failed: {error}")

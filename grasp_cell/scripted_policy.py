@@ -7,7 +7,6 @@ Same DDS contract as policy_node: heightmaps in, grasp commands out, outcomes ba
 from __future__ import annotations
 
 import numpy as np
-import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseStamped
 from nav_msgs.msg import MapMetaData
