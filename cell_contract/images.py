@@ -3,10 +3,10 @@ are not in the pip wheels, so the cell carries its own, validated, conversions).
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import numpy as np
 from sensor_msgs.msg import CameraInfo, Image, PointCloud2, PointField
+
+from .geometry import PinholeIntrinsics  # noqa: F401  (re-exported: part of this module's API)
 
 # encoding -> (numpy dtype, channels)
 ENCODINGS: dict[str, tuple[np.dtype, int]] = {
@@ -97,19 +97,6 @@ def depth_to_metres(image: np.ndarray, encoding: str) -> np.ndarray:
         depth[image == 0] = np.nan
         return depth
     raise ImageFormatError(f"{encoding!r} is not a depth encoding ({', '.join(DEPTH_ENCODINGS)})")
-
-
-@dataclass(frozen=True)
-class PinholeIntrinsics:
-    width: int
-    height: int
-    fx: float
-    fy: float
-    cx: float
-    cy: float
-
-    def k_matrix(self) -> np.ndarray:
-        return np.array([[self.fx, 0.0, self.cx], [0.0, self.fy, self.cy], [0.0, 0.0, 1.0]])
 
 
 def camera_info_from_intrinsics(intr: PinholeIntrinsics, stamp=None, frame_id: str = "") -> CameraInfo:

@@ -10,19 +10,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .projection import CameraPose, camera_rays, rotation_to_quaternion
+from cell_contract.geometry import PinholeIntrinsics, optical_rotation, rotation_to_quaternion
+
+from .projection import CameraPose, camera_rays
 
 
-@dataclass(frozen=True)
-class Intrinsics:
-    """Duck-type twin of cell_contract.images.PinholeIntrinsics (kept ROS-free here)."""
-
-    width: int
-    height: int
-    fx: float
-    fy: float
-    cx: float
-    cy: float
+Intrinsics = PinholeIntrinsics  # the cell's camera model, ROS-free
 
 
 @dataclass(frozen=True)
@@ -42,15 +35,8 @@ def default_intrinsics(width: int = 640, height: int = 480, fov_x_deg: float = 6
 
 def look_at(eye, target, up=(0.0, 0.0, 1.0)) -> CameraPose:
     """Optical-frame pose (z forward, x right, y down) at `eye` looking at `target`."""
-    eye, target, up = (np.asarray(v, dtype=np.float64) for v in (eye, target, up))
-    z = target - eye
-    z /= np.linalg.norm(z)
-    x = np.cross(z, up)
-    if np.linalg.norm(x) < 1e-9:
-        raise ValueError("up is parallel to the viewing direction")
-    x /= np.linalg.norm(x)
-    y = np.cross(z, x)
-    return CameraPose.from_arrays(eye, rotation_to_quaternion(np.stack([x, y, z], axis=1)))
+    return CameraPose.from_arrays(np.asarray(eye, dtype=np.float64),
+                                  rotation_to_quaternion(optical_rotation(eye, target, up)))
 
 
 def _box_hits(origin: np.ndarray, rays: np.ndarray, box: Box) -> np.ndarray:

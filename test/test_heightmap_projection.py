@@ -5,20 +5,27 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+from cell_contract.geometry import rotation_to_quaternion
 from cell_contract.grid import HeightmapGrid, Workspace
 from cell_contract.images import depth_to_metres
 from heightmap_node.projection import (
     CameraPose,
-    back_project,
     FrameError,
     Projector,
+    back_project,
     camera_rays,
     depth_window,
     quaternion_to_rotation,
-    rotation_to_quaternion,
 )
 from heightmap_node.reference import reference_heightmaps
-from heightmap_node.synthetic import Box, Intrinsics, default_intrinsics, look_at, render, to_16uc1
+from heightmap_node.synthetic import (
+    Box,
+    Intrinsics,
+    default_intrinsics,
+    look_at,
+    render,
+    to_16uc1,
+)
 
 GRID = HeightmapGrid()
 WS = GRID.workspace
