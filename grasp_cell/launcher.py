@@ -13,6 +13,7 @@ import time
 from pathlib import Path
 
 from cell_contract.dds import cell_environment
+from cell_contract.processes import stop_process_group
 
 NODE_MODULES = {
     "grasp_sim_node": "grasp_sim_node.node",
@@ -68,18 +69,13 @@ class CellProcesses:
         return path.read_text(errors="replace")[-chars:] if path.exists() else ""
 
     def stop(self, timeout: float = 20.0) -> dict[str, int]:
-        """SIGINT everyone (the policy checkpoints on the way out), SIGKILL what lingers."""
+        """SIGINT everyone at once (the policy checkpoints on the way out), SIGKILL what lingers."""
         for proc in self.processes.values():
             if proc.poll() is None:
                 os.killpg(proc.pid, signal.SIGINT)
         deadline = time.monotonic() + timeout
-        for proc in self.processes.values():
-            try:
-                proc.wait(timeout=max(0.1, deadline - time.monotonic()))
-            except subprocess.TimeoutExpired:
-                os.killpg(proc.pid, signal.SIGKILL)
-                proc.wait()
-        return {name: proc.returncode for name, proc in self.processes.items()}
+        return {name: stop_process_group(proc, max(0.1, deadline - time.monotonic()))
+                for name, proc in self.processes.items()}
 
     def __enter__(self) -> "CellProcesses":
         return self.start()

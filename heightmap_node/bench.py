@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import json
 import os
-import signal
 import subprocess
 import sys
 import time
@@ -23,6 +22,7 @@ from pathlib import Path
 import numpy as np
 
 from cell_contract.grid import HeightmapGrid
+from cell_contract.processes import stop_process_group
 
 from .projection import Projector
 from .reference import reference_heightmaps
@@ -153,13 +153,7 @@ def node_figures(frames: int = 30, warmup: int = 3, timeout: float = 60.0) -> di
                 os.environ.pop(key, None)
             else:
                 os.environ[key] = value
-        if process.poll() is None:
-            os.killpg(process.pid, signal.SIGINT)
-            try:
-                process.wait(timeout=10)
-            except subprocess.TimeoutExpired:
-                os.killpg(process.pid, signal.SIGKILL)
-                process.wait()
+        stop_process_group(process)
     lat = np.asarray(latencies)
     return {
         "heightmap_node_frames": f"{len(lat)}/{frames} answered, {color.shape[1]}x{color.shape[0]} rgb8 + 32FC1",

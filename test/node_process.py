@@ -3,12 +3,13 @@
 from __future__ import annotations
 
 import os
-import signal
 import subprocess
 import sys
 import time
 from contextlib import contextmanager
 from pathlib import Path
+
+from cell_contract.processes import stop_process_group
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -28,13 +29,7 @@ def node_process(module: str, *args: str, params: dict | None = None, log_path: 
     try:
         yield process
     finally:
-        if process.poll() is None:
-            os.killpg(process.pid, signal.SIGINT)
-            try:
-                process.wait(timeout=10)
-            except subprocess.TimeoutExpired:
-                os.killpg(process.pid, signal.SIGKILL)
-                process.wait()
+        stop_process_group(process)
         if log_path:
             out.close()
 
