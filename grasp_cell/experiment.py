@@ -15,7 +15,8 @@ import platform
 import shutil
 import subprocess
 import time
-from concurrent.futures import ThreadPoolExecutor
+import threading
+from concurrent.futures import ThreadPoolExecutor, wait
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
@@ -91,10 +92,12 @@ def _finished(spec: RunSpec) -> bool:
     return not summary.get("error") and summary.get("attempts", 0) >= spec.attempts
 
 
-def _execute(spec: RunSpec) -> dict:
+def _execute(spec: RunSpec, stop: threading.Event) -> dict:
+    if stop.is_set():
+        return {"error": "interrupted before it started"}
     if spec.run_dir.exists():  # an unfinished run starts over: its partial outcomes are not comparable
         shutil.rmtree(spec.run_dir)
-    return run_cell(spec)
+    return run_cell(spec, stop=stop)
 
 
 def summarise(protocol: Protocol, specs, out: Path, wall_s: float) -> dict:
@@ -198,10 +201,19 @@ def main(args) -> int:
         spec.progress_position = position % max(1, args.parallel)
     start = time.monotonic()
     errors = []
+    stop = threading.Event()  # Ctrl-C: every running cell stops cleanly, unstarted runs are skipped
     with ThreadPoolExecutor(max_workers=max(1, args.parallel)) as pool:
-        for spec, result in zip(todo, pool.map(_execute, todo)):
-            if result.get("error"):
-                errors.append(f"{spec.name}: {result['error'][:500]}")
+        futures = [pool.submit(_execute, spec, stop) for spec in todo]
+        try:
+            for spec, future in zip(todo, futures):
+                result = future.result()
+                if result.get("error"):
+                    errors.append(f"{spec.name}: {result['error'][:500]}")
+        except KeyboardInterrupt:
+            stop.set()
+            print("interrupted: stopping the running cells; finished runs are kept, rerun to resume", flush=True)
+            wait(futures)
+            errors.append("interrupted")
     summarise(protocol, specs, out, time.monotonic() - start)
     print((out / "summary.md").read_text())
     for error in errors:

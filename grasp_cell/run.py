@@ -89,7 +89,8 @@ def grasp_successes(outcome_rows: list[dict]) -> list[float]:
             if r["primitive"] == "grasp" and r["executed"] == "1"]
 
 
-def run_cell(spec: RunSpec, show_progress: bool = True) -> dict:
+def run_cell(spec: RunSpec, show_progress: bool = True, stop: threading.Event | None = None) -> dict:
+    """Run one cell for spec.attempts grasps; `stop` (set from another thread) ends it early."""
     run_dir = spec.run_dir
     if run_dir.exists() and not spec.resume and any(run_dir.iterdir()):
         raise SystemExit(f"{run_dir} exists; pass --resume to continue it or --name for a new run")
@@ -109,6 +110,9 @@ def run_cell(spec: RunSpec, show_progress: bool = True) -> dict:
         with tqdm(total=spec.attempts, unit="grasp", desc=spec.name, dynamic_ncols=True, position=spec.progress_position,
                   disable=not show_progress, leave=True) as bar:
             while monitor.grasps < spec.attempts:
+                if stop is not None and stop.is_set():
+                    error = "interrupted"
+                    break
                 monitor.spin_for(0.2)
                 if monitor.grasps > bar.n:
                     bar.update(monitor.grasps - bar.n)

@@ -31,7 +31,7 @@ class CellConfig:
     seed: int = 0
     workspace: Workspace = Workspace()
     camera: CameraConfig = CameraConfig()
-    drop_spread: float = 0.06  # objects fall within this radius of a random cluster centre
+    drop_spread: float = 0.08  # objects fall within this radius of a random cluster centre
     drop_margin: float = 0.10  # keep the cluster centre this far inside the workspace
     max_failures: int = 10  # consecutive failed grasps before the scene counts as stuck
     lift_height: float = 0.10  # an object whose base rises above this (m) is lifted

@@ -61,9 +61,10 @@ def _extrusion(polygon: list[tuple[float, float]], length: float, axis: str):
     return vertices, indices
 
 
-def _triangle_footprint(side: float) -> list[tuple[float, float]]:
-    radius = side / math.sqrt(3.0)
-    return [(radius * math.cos(a), radius * math.sin(a)) for a in (0.0, 2 * math.pi / 3, 4 * math.pi / 3)]
+def _triangle_section(side: float) -> list[tuple[float, float]]:
+    """Equilateral triangle in (y, z), base down, centred at mid-height."""
+    height = side * math.sqrt(3) / 2
+    return [(-side / 2, -height / 2), (side / 2, -height / 2), (0.0, height / 2)]
 
 
 def _half_disc(radius: float, segments: int = 12) -> list[tuple[float, float]]:
@@ -88,9 +89,11 @@ def _shape_geometry(shape: str, rng: np.random.Generator):
                 dict(shapeType=p.GEOM_CYLINDER, radius=radius, length=height),
                 (2 * radius, 2 * radius, height))
     if shape == "triangular_prism":
-        side, height = 0.05 * s, 0.035 * s
-        vertices, indices = _extrusion(_triangle_footprint(side), height, "z")
-        return _mesh(vertices), _mesh(vertices, indices), (side * math.sqrt(3) / 2, side, height)
+        # Lying on a rectangular face, axis along x: the two triangular ends are the only
+        # parallel faces, as on a real wedge; standing on a triangle it has none to grip.
+        side, length = 0.04 * s, 0.05 * s
+        vertices, indices = _extrusion(_triangle_section(side), length, "x")
+        return _mesh(vertices), _mesh(vertices, indices), (length, side, side * math.sqrt(3) / 2)
     if shape == "half_cylinder":
         radius, length = 0.025 * s, 0.05 * s
         vertices, indices = _extrusion(_half_disc(radius), length, "x")
