@@ -26,6 +26,9 @@ POLICY_METRICS = "/policy/metrics"
 
 PRIMITIVES = ("grasp", "push")
 
+# Topics published TRANSIENT_LOCAL (latched): late joiners get the last value.
+LATCHED_TOPICS = frozenset({CAMERA_POSE, SCENE, HEIGHTMAP_METADATA})
+
 # ROS 2 type of every topic the cell publishes (for recorders and tools that need the name).
 TOPIC_TYPES = {
     CLOCK: "rosgraph_msgs/msg/Clock",

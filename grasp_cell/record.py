@@ -16,7 +16,7 @@ from pathlib import Path
 import rclpy
 from rclpy.context import Context
 from rclpy.executors import SingleThreadedExecutor
-from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness, QosReliability, QosTime
 from rosbags.rosbag2 import StoragePlugin, Writer
 from rosbags.typesys import Stores, get_typestore
@@ -69,35 +69,47 @@ class BagRecorder:
         self.node = rclpy.create_node("grasp_cell_recorder", context=self.context)
         self.executor = SingleThreadedExecutor(context=self.context)
         self.executor.add_node(self.node)
+        self._subscribed: set[str] = set()
+        # The cell's own topics are subscribed at once (their types and durability are the
+        # contract's), so nothing published before discovery of the graph settles is missed;
+        # any other topic is subscribed as soon as it has a publisher to take its type from.
+        for topic in self.topics:
+            if topic in names.TOPIC_TYPES:
+                self._subscribe(topic, names.TOPIC_TYPES[topic], topic in names.LATCHED_TOPICS)
         self.node.create_timer(0.2, self._subscribe_new_topics)
+
+    def _subscribe(self, topic: str, type_name: str, latched: bool) -> None:
+        qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1 if latched else 100,
+                         reliability=ReliabilityPolicy.RELIABLE,
+                         durability=DurabilityPolicy.TRANSIENT_LOCAL if latched else DurabilityPolicy.VOLATILE)
+        self.node.create_subscription(message_class(type_name), topic,
+                                      lambda data, t=topic, n=type_name: self._write(t, n, data), qos, raw=True)
+        self._subscribed.add(topic)
 
     def _subscribe_new_topics(self) -> None:
         graph = dict(self.node.get_topic_names_and_types())
         for topic in self.topics:
-            if topic in self._connections or topic not in graph:
+            if topic in self._subscribed or topic not in graph:
                 continue
             publishers = self.node.get_publishers_info_by_topic(topic)
-            if not publishers:
-                continue
-            type_name = names.TOPIC_TYPES.get(topic, graph[topic][0])
-            offered = publishers[0].qos_profile
-            qos = QoSProfile(
-                history=HistoryPolicy.KEEP_LAST, depth=max(50, offered.depth),
-                reliability=offered.reliability,
-                durability=(DurabilityPolicy.TRANSIENT_LOCAL if offered.durability == DurabilityPolicy.TRANSIENT_LOCAL
-                            else DurabilityPolicy.VOLATILE),
-            )
-            with self._lock:
-                self._connections[topic] = self._writer.add_connection(
-                    topic, type_name, typestore=TYPESTORE, offered_qos_profiles=[_bag_qos(offered)])
-            self.node.create_subscription(message_class(type_name), topic,
-                                          lambda data, t=topic: self._write(t, data), qos, raw=True)
+            if publishers:
+                latched = publishers[0].qos_profile.durability == DurabilityPolicy.TRANSIENT_LOCAL
+                self._subscribe(topic, graph[topic][0], latched)
 
-    def _write(self, topic: str, data: bytes) -> None:
+    def _connection(self, topic: str, type_name: str):
+        """The bag connection of `topic`, created at its first message with the publisher's QoS."""
+        if topic not in self._connections:
+            publishers = self.node.get_publishers_info_by_topic(topic)
+            offered = [_bag_qos(p.qos_profile) for p in publishers[:1]]
+            self._connections[topic] = self._writer.add_connection(
+                topic, type_name, typestore=TYPESTORE, offered_qos_profiles=offered)
+        return self._connections[topic]
+
+    def _write(self, topic: str, type_name: str, data: bytes) -> None:
         with self._lock:
             if self._writer is None:
                 return
-            self._writer.write(self._connections[topic], time.time_ns(), data)
+            self._writer.write(self._connection(topic, type_name), time.time_ns(), data)
             self.counts[topic] += 1
 
     def spin_for(self, seconds: float) -> None:
