@@ -146,10 +146,10 @@ class GraspSimNode(Node):
         if msg.header.frame_id not in ("", names.WORLD_FRAME):
             reason = f"frame_id {msg.header.frame_id!r} is not {names.WORLD_FRAME!r}"
         yaw = quaternion_to_yaw(*q) if reason is None else math.nan
-        if reason is None and self._busy.is_set():
-            reason = "busy: a primitive is still executing"
         if reason is None:
             reason = self.cell.check_command(*xyz, yaw)
+        if reason is None and self._busy.is_set():  # a bad command is told what is wrong with it, busy or not
+            reason = "busy: a primitive is still executing"
         if reason is not None:
             self.get_logger().warn(f"rejected {primitive}: {reason}", throttle_duration_sec=1.0)
             with self._lock:
