@@ -40,7 +40,23 @@ def run_bench(only: list[str] | None = None) -> dict:
     return report
 
 
+def run_soak(attempts: int, replay_capacity: int) -> dict:
+    """Only the soak section (grasp_cell/soak.py): minutes to hours, so never part of the default bench."""
+    from .soak import bench_figures
+
+    report = run_bench(only=["none"])  # machine and start time only
+    start = time.perf_counter()
+    report["soak"] = bench_figures(attempts=attempts, replay_capacity=replay_capacity)
+    report["soak"]["bench_wall_s"] = round(time.perf_counter() - start, 1)
+    return report
+
+
 def main(args) -> int:
+    if getattr(args, "soak", False):
+        report = run_soak(args.soak_attempts, args.soak_replay_capacity)
+        json.dump(report, sys.stdout, indent=2)
+        sys.stdout.write("\n")
+        return 1 if report["soak"]["error"] or report["soak"]["leaked_processes"] else 0
     report = run_bench(args.only)
     json.dump(report, sys.stdout, indent=2)
     sys.stdout.write("\n")

@@ -12,6 +12,11 @@ def build_parser() -> argparse.ArgumentParser:
 
     bench = commands.add_parser("bench", help="performance figures as JSON on stdout")
     bench.add_argument("--only", nargs="*", choices=("sim", "heightmap", "policy", "transport"), help="sections to run")
+    bench.add_argument("--soak", action="store_true", help="only the soak: the whole cell for --soak-attempts grasp "
+                       "attempts, node RSS / file descriptors sampled from /proc, leaked processes checked")
+    bench.add_argument("--soak-attempts", type=int, default=5000, help="soak length in grasp attempts (default 5000)")
+    bench.add_argument("--soak-replay-capacity", type=int, default=1000,
+                       help="the policy's replay_capacity during the soak (default 1000: fills early)")
     bench.set_defaults(handler="grasp_cell.bench")
 
     run = commands.add_parser("run", help="the whole cell in one command, with a progress bar")

@@ -218,8 +218,20 @@ class PolicyNode(Node):
             z_max = max(self.grid.workspace.z_max, z0 + 1e-3)
             grid = HeightmapGrid(Workspace(x0, x0 + msg.width * res, y0, y0 + msg.height * res, z0, z_max), res)
         except (ValueError, TypeError) as error:
-            self.get_logger().warn(f"ignoring unusable /heightmap/metadata: {error}")
+            self.get_logger().warn(f"ignoring unusable /heightmap/metadata: {error}", throttle_duration_sec=5.0)
             return
+        if grid.shape != self.grid.shape:
+            # states of another size cannot share the replay memory (minibatches), nor be acted on in this grid
+            stored = self.agent.memory.get([len(self.agent.memory) - 1])[0].state.shape if len(self.agent.memory) else None
+            if stored is not None and stored != grid.shape:
+                self.get_logger().warn(f"ignoring /heightmap/metadata: a {grid.height}x{grid.width} grid does not fit the "
+                                       f"{stored[0]}x{stored[1]} states in the replay memory", throttle_duration_sec=5.0)
+                return
+            self._images = {"color": {}, "depth": {}}  # validated against the old grid: forget them
+            self.latest = None
+            if self.pending is not None and self.phase != DONE:
+                self.pending, self.outcome = None, None
+                self._set_phase(WAIT_STATE)
         if grid != self.grid:
             self.get_logger().info(f"heightmap grid: {grid.height}x{grid.width} at {res:.4g} m from ({x0:.3f}, {y0:.3f})")
         self.grid = grid
@@ -264,7 +276,7 @@ class PolicyNode(Node):
             try:
                 outcome = from_status(status, stamp)
             except ValueError as error:
-                self.get_logger().warn(f"ignoring malformed outcome: {error}")
+                self.get_logger().warn(f"ignoring malformed outcome: {error}", throttle_duration_sec=5.0)
                 continue
             self._handle_outcome(outcome)
 
@@ -318,7 +330,8 @@ class PolicyNode(Node):
         x, y, _, _ = self.pending.pose
         if outcome.primitive != self.pending.decision.primitive or not (
                 math.isclose(outcome.x, x, abs_tol=1e-4) and math.isclose(outcome.y, y, abs_tol=1e-4)):
-            self.get_logger().warn(f"outcome for another command ({outcome.primitive} at ({outcome.x:.3f}, {outcome.y:.3f})); ignored")
+            self.get_logger().warn(f"outcome for another command ({outcome.primitive} at ({outcome.x:.3f}, {outcome.y:.3f})); ignored",
+                                   throttle_duration_sec=5.0)
             return
         if not outcome.executed:
             self.counts["rejected"] += 1
@@ -484,7 +497,9 @@ class PolicyNode(Node):
         if after <= 0 or waited < after or now - self._last_reset_request < after:
             return
         if self._reset_future is not None and not self._reset_future.done():
-            return
+            # unanswered for request_frame_after s: the server that took it is gone (a killed sim); ask again
+            self.reset_client.remove_pending_request(self._reset_future)
+            self._reset_future = None
         if not self.reset_client.service_is_ready():
             return
         self._last_reset_request = now

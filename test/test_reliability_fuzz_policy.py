@@ -9,17 +9,17 @@ far in the future or at 0, WARN rejections, absurd counters, NaN z/yaw, unknown 
 decide -> learn -> decide path runs on hostile states (NaN/inf/negative/huge heights) too, not only the
 validation in front of it.
 
-Pacing: every round publishes one message per topic, waits until the node's readers acknowledged them
-(wait_for_all_acked) and then until the node answered a parameter-service call, which is served by the
-same single-threaded executor as the subscriptions. So at most two rounds are ever queued per reader
-(depth 5 for images, 20 for outcomes; the latched metadata reader keeps 1, which is what
-transient-local depth 1 means: the newest metadata wins either way).
+Pacing: every round publishes one message per topic (the images are 224 x 224, 150-200 KB), then waits
+until the node answered a parameter-service call made after them. The service is served by the same
+single-threaded executor as the subscriptions, and in one executor cycle rclpy takes ready subscription
+messages before it serves ready services, so the node is never more than about one round behind: the
+readers (depth 5 for images, 20 for outcomes, 1 for the latched metadata) are not overrun.
+(wait_for_all_acked cannot pace: Fast DDS acknowledges on its 3 s heartbeat.)
 """
 
 from __future__ import annotations
 
 import math
-import re
 
 import numpy as np
 from builtin_interfaces.msg import Time
@@ -27,13 +27,13 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import PoseStamped
 from nav_msgs.msg import MapMetaData
 from rcl_interfaces.srv import GetParameters
-from rclpy.duration import Duration
 from sensor_msgs.msg import Image
 
 from cell_contract import names
-from cell_contract.grid import HeightmapGrid, Workspace
+from cell_contract.grid import HeightmapGrid
 from cell_contract.images import numpy_to_image
 from cell_contract.outcome import OUTCOME_KEYS, Outcome, to_status
+from cell_contract.qos import stream_qos
 from cell_contract.sim_time import to_nanoseconds, to_time_msg
 from fuzz_messages import fuzz_image, fuzz_outcome
 from node_process import node_process
@@ -178,7 +178,7 @@ def test_thousand_fuzzed_messages_per_subscription_then_a_normal_step(tmp_path):
             commands: list[tuple[str, PoseStamped]] = []
             for topic, primitive in ((names.GRASP_COMMAND, "grasp"), (names.PUSH_COMMAND, "push")):
                 probe.node.create_subscription(PoseStamped, topic, lambda m, p=primitive: commands.append((p, m)),
-                                               probe_qos())
+                                               stream_qos(1000))
             probe.subscribe(names.POLICY_METRICS, DiagnosticArray, depth=200)
             color_pub = probe.publisher(names.HEIGHTMAP_COLOR, Image)
             depth_pub = probe.publisher(names.HEIGHTMAP_DEPTH, Image)
@@ -191,9 +191,8 @@ def test_thousand_fuzzed_messages_per_subscription_then_a_normal_step(tmp_path):
             assert parameters.wait_for_service(timeout_sec=30)
 
             def barrier() -> None:
-                """Everything published so far reached the node, and the node is back in its executor."""
-                for pub in publishers:
-                    assert pub.wait_for_all_acked(Duration(seconds=20)), "the node stopped acknowledging"
+                """The node's executor served a call made after this round's messages: it is not stuck in a
+                callback and at most this round waits in its readers."""
                 future = parameters.call_async(GetParameters.Request(names=["outcome_timeout"]))
                 assert probe.wait_for(future.done, 30), f"the node stopped answering: {log.read_text()[-2000:]}"
 
@@ -276,8 +275,3 @@ def test_thousand_fuzzed_messages_per_subscription_then_a_normal_step(tmp_path):
         finally:
             probe.close()
 
-
-def probe_qos():
-    from cell_contract.qos import EVENT_QUEUE_DEPTH, stream_qos
-
-    return stream_qos(EVENT_QUEUE_DEPTH * 50)
