@@ -18,11 +18,15 @@ SECTIONS = (
 )
 
 
-def run_bench(only: list[str] | None = None) -> dict:
-    report = {
+def report_header() -> dict:
+    return {
         "machine": {"cpus": os.cpu_count(), "python": platform.python_version(), "platform": platform.platform()},
         "started": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
     }
+
+
+def run_bench(only: list[str] | None = None) -> dict:
+    report = report_header()
     for section, module_name in SECTIONS:
         if only and section not in only:
             continue
@@ -44,7 +48,7 @@ def run_soak(attempts: int, replay_capacity: int) -> dict:
     """Only the soak section (grasp_cell/soak.py): minutes to hours, so never part of the default bench."""
     from .soak import bench_figures
 
-    report = run_bench(only=["none"])  # machine and start time only
+    report = report_header()
     start = time.perf_counter()
     report["soak"] = bench_figures(attempts=attempts, replay_capacity=replay_capacity)
     report["soak"]["bench_wall_s"] = round(time.perf_counter() - start, 1)
