@@ -2,14 +2,15 @@
 
 Stamp rules (DESIGN.md): a command's state s is the heightmap pair whose stamp equals the
 command's header stamp (the policy stamps a command with the state it decided on), else the
-last pair logged before the command; its outcome is the next outcome with the same
-primitive; s' is the first heightmap pair stamped at or after the outcome's stamp.
+last pair logged before the command; its outcome is the first unused outcome with the same
+primitive and the same x, y (outcomes echo the command); s' is the first heightmap pair stamped at or after the outcome's stamp.
 """
 
 from __future__ import annotations
 
 import bisect
 import json
+import math
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -123,8 +124,12 @@ def load_bag(paths) -> Dataset:
     dataset = Dataset(grid=grid)
     used = set()
     for log_time, primitive, msg in sorted(commands, key=lambda c: c[0]):
-        outcome_index = next((i for i, (t, o) in enumerate(outcomes)
-                              if i not in used and t >= log_time and o.primitive == primitive), None)
+        # The outcome echoes the command's pose; log times alone can invert under load (the
+        # recorder's callbacks for two topics run in either order).
+        p = msg.pose.position
+        outcome_index = next((i for i, (_, o) in enumerate(outcomes)
+                              if i not in used and o.primitive == primitive
+                              and math.isclose(o.x, p.x, abs_tol=1e-9) and math.isclose(o.y, p.y, abs_tol=1e-9)), None)
         if outcome_index is None:
             continue
         used.add(outcome_index)
