@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from grasp_cell.dataset import load_bag, save_npz
-from grasp_cell.run import RunSpec, grasp_successes, read_outcomes_csv, run_cell
+from grasp_cell.run import RunSpec, read_outcomes_csv, run_cell
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -30,10 +30,14 @@ def test_bag_becomes_transitions_matching_the_outcomes(recorded_run, tmp_path):
     run_dir, summary = recorded_run
     assert (run_dir / "bag" / "metadata.yaml").is_file()
     dataset = load_bag([run_dir / "bag"])
-    outcomes = grasp_successes(read_outcomes_csv(run_dir / "outcomes.csv"))
+    rows = [r for r in read_outcomes_csv(run_dir / "outcomes.csv") if r["primitive"] == "grasp" and r["executed"] == "1"]
+    success_by_attempt = {int(r["attempt"]): r["success"] == "true" for r in rows}
     grasps = [t for t in dataset.transitions if t.primitive == "grasp"]
-    assert len(grasps) >= 6
-    assert [float(t.outcome.success) for t in grasps][:6] == outcomes[:6]
+    # A command sent before the recorder matched its publisher is not in the bag (DDS volatile
+    # topics, as with ros2 bag record): allow the first one to be missing, nothing else.
+    assert len(grasps) >= 5
+    for t in grasps:
+        assert t.outcome.success == success_by_attempt[t.outcome.attempt], t.outcome
     for t in grasps:
         assert t.color.shape == (224, 224, 3) and t.depth.shape == (224, 224)
         assert np.nanmax(t.depth) > 0.01  # objects stand on the table in s
@@ -56,7 +60,7 @@ def test_dataset_cli_prints_a_summary(recorded_run, tmp_path):
                              "--npz", str(tmp_path / "d.npz")], cwd=REPO, capture_output=True, text=True, timeout=120)
     assert result.returncode == 0, result.stderr[-2000:]
     printed = json.loads(result.stdout[: result.stdout.rindex("}") + 1])
-    assert printed["grasp_attempts"] >= 6 and "grasp_success_rate" in printed
+    assert printed["grasp_attempts"] >= 5 and "grasp_success_rate" in printed
     assert (tmp_path / "d.npz").is_file()
 
 
