@@ -23,8 +23,12 @@ def run_node(node_factory, args=None, description: str = "") -> int:
         print(description.strip() or node_factory.__doc__ or "")
         print("\nROS arguments: --ros-args -p name:=value | --params-file FILE (see msgs_doc/)")
         return 0
+    # rclpy's own SIGINT/SIGTERM handler shuts the context down (spin ends, the finally block
+    # below runs) and then chains to the Python handler found at init: make that a no-op, so no
+    # late KeyboardInterrupt can land in the middle of on_shutdown (a checkpoint being written).
+    for signum in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(signum, lambda *_: None)
     rclpy.init(args=argv)
-    signal.signal(signal.SIGTERM, lambda *_: (_ for _ in ()).throw(KeyboardInterrupt()))
     node = None
     try:
         node = node_factory()
