@@ -129,11 +129,11 @@ class GraspSimNode(Node):
                 return SetParametersResult(successful=False, reason=reason)
             if param.name in ("object_set", "num_objects", "target_shape", "max_failures", "novelty_after", "novelty_set"):
                 changes[param.name] = param.value
-        if changes and hasattr(self, "cell"):
+        if changes:
             with self._lock:
                 self.cell.reconfigure(**changes)
             self.get_logger().info(f"reconfigured {changes} (scene contents change at the next reset)")
-        if any(p.name == "camera_rate" for p in parameters) and hasattr(self, "cell"):
+        if any(p.name == "camera_rate" for p in parameters):
             self._restart_idle_timer(next(p.value for p in parameters if p.name == "camera_rate"))
         return SetParametersResult(successful=True)
 
