@@ -39,6 +39,9 @@ class CellConfig:
     settle_steps: int = 240  # upper bound; settling stops early once the scene is at rest
     novelty_after: int = 0  # after this many grasp attempts switch to `novelty_set` (0 = never)
     novelty_set: str = "mixed"
+    # PyBullet never frees the shapes of removed bodies (about 80 kB per mesh object), so
+    # the world is rebuilt in a fresh client every this many scenes to bound memory.
+    rebuild_world_every: int = 100
 
     def __post_init__(self) -> None:
         if self.object_set not in OBJECT_SETS:
@@ -61,15 +64,10 @@ class StepCounter:
 class GraspCell:
     def __init__(self, config: CellConfig = CellConfig()):
         self.config = config
-        self.client = p.connect(p.DIRECT)
-        p.setAdditionalSearchPath(pybullet_data.getDataPath(), physicsClientId=self.client)
-        p.setGravity(0, 0, -9.81, physicsClientId=self.client)
-        p.setTimeStep(TIME_STEP, physicsClientId=self.client)
-        self.table = p.loadURDF("plane.urdf", physicsClientId=self.client)  # table top at z = 0
-        p.changeDynamics(self.table, -1, lateralFriction=0.8, physicsClientId=self.client)
-        self.arm = PandaArm(self.client)
-        self.camera = RGBDCamera(self.client, config.camera)
-        self.factory = ObjectFactory(self.client)
+        self.client = -1
+        self.world_builds = 0
+        self._novel_scaling: dict[int, float] = {}
+        self._build_world()
         self.rng = np.random.default_rng(config.seed)
         self.clock = StepCounter()
         self.objects: list[SceneObject] = []
@@ -79,6 +77,20 @@ class GraspCell:
         self._next_object_id = 0
         self.reset_scene()
 
+    def _build_world(self) -> None:
+        """A fresh PyBullet client with the table, the arm and the camera (no objects)."""
+        self.close()
+        self.client = p.connect(p.DIRECT)
+        p.setAdditionalSearchPath(pybullet_data.getDataPath(), physicsClientId=self.client)
+        p.setGravity(0, 0, -9.81, physicsClientId=self.client)
+        p.setTimeStep(TIME_STEP, physicsClientId=self.client)
+        self.table = p.loadURDF("plane.urdf", physicsClientId=self.client)  # table top at z = 0
+        p.changeDynamics(self.table, -1, lateralFriction=0.8, physicsClientId=self.client)
+        self.arm = PandaArm(self.client)
+        self.camera = RGBDCamera(self.client, self.config.camera)
+        self.factory = ObjectFactory(self.client, self._novel_scaling)
+        self.world_builds += 1
+
     # --- configuration -------------------------------------------------------------------
     def reconfigure(self, **changes) -> None:
         """Change config fields (validated); scene-shaping ones apply at the next reset."""
@@ -87,7 +99,7 @@ class GraspCell:
             self.camera = RGBDCamera(self.client, self.config.camera)
 
     def close(self) -> None:
-        if p.isConnected(self.client):
+        if self.client >= 0 and p.isConnected(self.client):
             p.disconnect(self.client)
 
     # --- time ----------------------------------------------------------------------------
@@ -129,8 +141,12 @@ class GraspCell:
     # --- scene ---------------------------------------------------------------------------
     def reset_scene(self) -> None:
         """Remove every object and drop `num_objects` new ones into a cluster."""
-        for obj in self.objects:
-            p.removeBody(obj.body, physicsClientId=self.client)
+        every = self.config.rebuild_world_every
+        if every and self.scene_count and self.scene_count % every == 0:
+            self._build_world()  # drops every object with the old client
+        else:
+            for obj in self.objects:
+                p.removeBody(obj.body, physicsClientId=self.client)
         self.objects = []
         self.arm.go_home()
         ws, cfg = self.config.workspace, self.config

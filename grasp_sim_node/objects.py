@@ -112,9 +112,10 @@ def _mesh(vertices, indices=None):
 class ObjectFactory:
     """Creates scene objects of a set ('train', 'novel' or 'mixed') in one PyBullet client."""
 
-    def __init__(self, client: int):
+    def __init__(self, client: int, novel_scaling: dict[int, float] | None = None):
         self.client = client
-        self._novel_scaling: dict[int, float] = {}
+        # mesh id -> scale that fits it into the size range; shared across world rebuilds
+        self._novel_scaling = {} if novel_scaling is None else novel_scaling
 
     def create(self, object_set: str, object_id: int, position, yaw: float, rng: np.random.Generator) -> SceneObject:
         if object_set not in OBJECT_SETS:

@@ -151,3 +151,26 @@ def test_novelty_schedule_switches_sets_after_n_attempts():
     assert second.scene_reset and cell.config.object_set == "novel"
     assert {o.shape for o in cell.objects} == {"novel"}
     cell.close()
+
+
+def test_world_rebuild_keeps_the_cell_working_and_deterministic():
+    """Every `rebuild_world_every` scenes the client is replaced (PyBullet never frees the
+    shapes of removed bodies); scenes, sensing and outcomes carry on, still seeded."""
+    def run():
+        cell = GraspCell(CellConfig(seed=4, num_objects=3, object_set="mixed", rebuild_world_every=2))
+        outcomes = []
+        for _ in range(3):
+            cell.reset_scene()
+            obj = cell.objects[0]
+            (x, y, _), top = top_of(cell, obj)
+            outcomes.append((cell.grasp(x, y, top, 0.0).success, len(cell.objects)))
+        rgb, depth = cell.render()
+        assert rgb.shape[:2] == depth.shape and np.isfinite(depth).all()
+        assert p.getNumBodies(physicsClientId=cell.client) == 2 + len(cell.objects)  # table, arm, objects
+        builds = cell.world_builds
+        cell.close()
+        return builds, outcomes
+
+    builds, outcomes = run()
+    assert builds == 2  # built once, rebuilt at the reset that starts scene 3
+    assert run() == (builds, outcomes)
