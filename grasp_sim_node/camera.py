@@ -51,15 +51,21 @@ class RGBDCamera:
         """Optical frame in `world`: position, quaternion (x, y, z, w)."""
         return tuple(float(v) for v in self.config.eye), rotation_to_quaternion(self.rotation)
 
-    def render(self) -> tuple[np.ndarray, np.ndarray]:
-        """(H, W, 3) uint8 RGB and (H, W) float32 depth in metres along optical z (NaN = no hit)."""
+    def render(self, segmentation: bool = False):
+        """(H, W, 3) uint8 RGB and (H, W) float32 depth in metres along optical z (NaN = no hit);
+        with `segmentation`, also (H, W) int32 PyBullet body ids (-1 = no body)."""
         c = self.config
-        _, _, rgba, zbuffer, _ = p.getCameraImage(
+        flags = 0 if segmentation else p.ER_NO_SEGMENTATION_MASK
+        _, _, rgba, zbuffer, seg = p.getCameraImage(
             c.width, c.height, self._view, self._projection,
-            renderer=p.ER_TINY_RENDERER, flags=p.ER_NO_SEGMENTATION_MASK, physicsClientId=self.client,
+            renderer=p.ER_TINY_RENDERER, flags=flags, physicsClientId=self.client,
         )
         rgb = np.asarray(rgba, dtype=np.uint8).reshape(c.height, c.width, 4)[:, :, :3].copy()
         zbuffer = np.asarray(zbuffer, dtype=np.float64).reshape(c.height, c.width)
         depth = (c.far * c.near / (c.far - (c.far - c.near) * zbuffer)).astype(np.float32)
         depth[zbuffer >= 1.0] = np.nan
-        return rgb, depth
+        if not segmentation:
+            return rgb, depth
+        bodies = np.asarray(seg, dtype=np.int64).reshape(c.height, c.width)
+        bodies = np.where(bodies >= 0, bodies & ((1 << 24) - 1), -1).astype(np.int32)  # low 24 bits: body id
+        return rgb, depth, bodies

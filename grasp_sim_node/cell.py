@@ -18,7 +18,7 @@ from cell_contract.outcome import Outcome
 
 from .arm import PandaArm, hand_orientation
 from .camera import CameraConfig, RGBDCamera
-from .objects import OBJECT_SETS, SHAPES, ObjectFactory, SceneObject
+from .objects import NOVEL_SHAPE, OBJECT_SETS, SHAPES, ObjectFactory, SceneObject
 
 TIME_STEP = 1.0 / 240.0
 
@@ -156,7 +156,8 @@ class GraspCell:
         )
         for _ in range(3):  # refill what bounced off the workspace while dropping
             for _ in range(cfg.num_objects - len(self.objects)):
-                self._drop_object(centre)
+                # targeted mode: every scene holds at least one object of the target shape
+                self._drop_object(centre, cfg.target_shape if self._targets_left() == 0 else None)
             self.settle()
             self._remove_lost_objects()
             if len(self.objects) == cfg.num_objects:
@@ -164,13 +165,25 @@ class GraspCell:
         self.scene_count += 1
         self._consecutive_failures = 0
 
-    def _drop_object(self, centre) -> None:
+    def _targets_left(self) -> int | None:
+        """Objects of the target shape in the scene (None when untargeted)."""
+        target = self.config.target_shape
+        return sum(o.shape == target for o in self.objects) if target else None
+
+    def _drop_object(self, centre, shape: str | None = None) -> None:
+        """Drop one object of the current set near `centre` (of `shape` when given)."""
         radius = self.config.drop_spread * math.sqrt(self.rng.random())
         angle = self.rng.uniform(0, 2 * math.pi)
         position = (centre[0] + radius * math.cos(angle), centre[1] + radius * math.sin(angle),
                     self.rng.uniform(0.06, 0.10))
-        obj = self.factory.create(self.config.object_set, self._next_object_id, position,
-                                  self.rng.uniform(0, 2 * math.pi), self.rng)
+        yaw = self.rng.uniform(0, 2 * math.pi)
+        if shape is None:
+            obj = self.factory.create(self.config.object_set, self._next_object_id, position, yaw, self.rng)
+        elif shape == NOVEL_SHAPE:
+            obj = self.factory.create("novel", self._next_object_id, position, yaw, self.rng)
+        else:
+            obj = self.factory.create_training(shape, self._next_object_id, position,
+                                               p.getQuaternionFromEuler((0.0, 0.0, yaw)), self.rng)
         self._next_object_id += 1
         self.objects.append(obj)
         self.step(30)  # let each fall before the next, so none spawns inside another
@@ -266,7 +279,8 @@ class GraspCell:
         self.arm.go_home()
         self.settle()
         self._remove_lost_objects()
-        scene_reset = not self.objects or self._consecutive_failures >= self.config.max_failures
+        scene_reset = (not self.objects or self._consecutive_failures >= self.config.max_failures
+                       or self._targets_left() == 0)  # targeted: nothing left to find
         cfg = self.config
         if cfg.novelty_after and self.grasp_attempts == cfg.novelty_after and primitive == "grasp":
             # The novelty switch is sharp: a fresh scene of the new set right after attempt N.
@@ -292,3 +306,16 @@ class GraspCell:
     # --- sensing -------------------------------------------------------------------------
     def render(self) -> tuple[np.ndarray, np.ndarray]:
         return self.camera.render()
+
+    def render_labelled(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """RGB, depth and (H, W) int32 object ids (-1: table, arm or nothing), the sim's ground
+        truth for training and scoring a shape identifier."""
+        rgb, depth, bodies = self.camera.render(segmentation=True)
+        object_ids = np.full(bodies.shape, -1, dtype=np.int32)
+        for obj in self.objects:
+            object_ids[bodies == obj.body] = obj.object_id
+        return rgb, depth, object_ids
+
+    def shape_of(self) -> dict[int, str]:
+        """object id -> shape name of the objects in the scene."""
+        return {o.object_id: o.shape for o in self.objects}

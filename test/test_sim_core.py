@@ -174,3 +174,26 @@ def test_world_rebuild_keeps_the_cell_working_and_deterministic():
     builds, outcomes = run()
     assert builds == 2  # built once, rebuilt at the reset that starts scene 3
     assert run() == (builds, outcomes)
+
+
+def test_targeted_scenes_always_hold_the_target_and_reset_when_it_is_gone():
+    cell = GraspCell(CellConfig(seed=5, num_objects=4, object_set="novel", target_shape="cylinder"))
+    assert [o.shape for o in cell.objects].count("cylinder") == 1  # the novel set has none of its own
+    target = next(o for o in cell.objects if o.shape == "cylinder")
+    for obj in [o for o in cell.objects if o is not target]:
+        p.removeBody(obj.body, physicsClientId=cell.client)
+    cell.objects = [target]
+    cell.settle()
+    (x, y, _), top = top_of(cell, target)
+    outcome = cell.grasp(x, y, top, 0.0)
+    assert outcome.success and outcome.target_hit and outcome.scene_reset
+    assert any(o.shape == "cylinder" for o in cell.objects)
+    cell.close()
+
+
+def test_labelled_render_marks_each_object_pixel_with_its_id(cell):
+    rgb, depth, object_ids = cell.render_labelled()
+    assert object_ids.shape == depth.shape and object_ids.dtype == np.int32
+    seen = set(np.unique(object_ids)) - {-1}
+    assert seen and seen <= {o.object_id for o in cell.objects}
+    assert np.nanmedian(depth[object_ids >= 0]) < np.nanmedian(depth[object_ids < 0])  # objects are nearer
