@@ -13,9 +13,8 @@ from dataclasses import dataclass
 import numpy as np
 import pybullet as p
 
-TRAINING_SHAPES = ("cube", "cuboid", "cylinder", "triangular_prism", "half_cylinder")
-NOVEL_SHAPE = "novel"
-SHAPES = TRAINING_SHAPES + (NOVEL_SHAPE,)
+from cell_contract.shapes import NOVEL_SHAPE, SHAPES, TRAINING_SHAPES  # noqa: F401  (SHAPES re-exported)
+
 OBJECT_SETS = ("train", "novel", "mixed")
 NOVEL_MESH_IDS = tuple(range(0, 1000, 10))  # random_urdfs/000, 010, ..., 990
 NOVEL_MAX_FOOTPRINT = 0.05  # metres, largest horizontal extent after scaling
