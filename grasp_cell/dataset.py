@@ -17,6 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from cell_contract import names
+from cell_contract.files import atomic_write
 from cell_contract.geometry import quaternion_to_yaw
 from cell_contract.grid import HeightmapGrid, Workspace
 from cell_contract.outcome import Outcome, outcome_from_values
@@ -154,11 +155,7 @@ def load_bag(paths) -> Dataset:
 
 def save_npz(dataset: Dataset, path: Path) -> Path:
     """Atomic .npz export (arrays only: loads with allow_pickle=False)."""
-    path = Path(path)
-    temporary = path.with_name(path.name + ".tmp.npz")
-    np.savez_compressed(temporary, **dataset.to_arrays())
-    temporary.replace(path)
-    return path
+    return atomic_write(path, lambda handle: np.savez_compressed(handle, **dataset.to_arrays()))
 
 
 def prefill_checkpoint(dataset: Dataset, directory: Path, config=None) -> tuple[Path, int]:

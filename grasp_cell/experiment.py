@@ -23,6 +23,8 @@ from pathlib import Path
 import numpy as np
 import yaml
 
+from cell_contract.files import atomic_savefig, atomic_write_json
+
 from .plots import sliding_mean
 from .run import RunSpec, grasp_successes, read_outcomes_csv, run_cell
 from .study_stats import percent, run_statistics, strategy_summary
@@ -120,17 +122,11 @@ def summarise(protocol: Protocol, specs, out: Path, wall_s: float) -> dict:
                      "machine": f"{platform.machine()}, {os.cpu_count()} CPUs, {platform.platform()}"},
         "strategies": {s: strategy_summary(runs) for s, runs in per_strategy.items()},
     }
-    _write_json(summary, out / "summary.json")
+    atomic_write_json(out / "summary.json", summary)
     (out / "summary.md").write_text(summary_markdown(summary))
     if curves:
         plot_study(curves, protocol, out / "success_vs_attempts.png")
     return summary
-
-
-def _write_json(data: dict, path: Path) -> None:
-    temporary = path.with_suffix(".json.tmp")
-    temporary.write_text(json.dumps(data, indent=2))
-    temporary.replace(path)
 
 
 def summary_markdown(summary: dict) -> str:
@@ -183,10 +179,8 @@ def plot_study(curves: dict[str, list[np.ndarray]], protocol: Protocol, png: Pat
     axes.legend(loc="lower right", fontsize=8)
     axes.set_title("success vs attempts: mean over seeds, band = min..max")
     figure.tight_layout()
-    temporary = png.with_suffix(".tmp.png")
-    figure.savefig(temporary)
+    atomic_savefig(figure, png)
     plt.close(figure)
-    temporary.replace(png)
 
 
 def main(args) -> int:

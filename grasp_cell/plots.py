@@ -7,6 +7,8 @@ from pathlib import Path
 
 import numpy as np
 
+from cell_contract.files import atomic_savefig
+
 
 def sliding_mean(values, window: int) -> np.ndarray:
     """Mean over the last `window` values at every index (shorter at the start)."""
@@ -42,9 +44,6 @@ def plot_learning_curve(successes, png: Path, window: int = 50, title: str = "gr
     axes.set_title(title)
     axes.legend(loc="lower right")
     figure.tight_layout()
-    png = Path(png)
-    temporary = png.with_suffix(".tmp.png")
-    figure.savefig(temporary)
+    atomic_savefig(figure, png)
     plt.close(figure)
-    temporary.replace(png)
-    return png
+    return Path(png)

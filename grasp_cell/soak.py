@@ -14,13 +14,14 @@ process group) is left. The figures come back as a dict (JSON on stdout from the
 from __future__ import annotations
 
 import csv
-import json
 import os
 import signal
 import sys
 import threading
 import time
 from pathlib import Path
+
+from cell_contract.files import atomic_write_json
 
 from .launcher import NODE_MODULES
 from .run import RunSpec, run_cell
@@ -252,7 +253,5 @@ def bench_figures(attempts: int = 5000, replay_capacity: int = 1000, sample_ever
     figures["rss_timeline_file"] = str(run_dir / "soak.json")
     timeline = [{"t_s": round(s["t"] - start, 1), **{n: _mb(v["rss_kb"]) for n, v in s["nodes"].items()},
                  **{f"{n}_fds": v["fds"] for n, v in s["nodes"].items()}} for s in sampler.samples]
-    temporary = run_dir / "soak.json.tmp"
-    temporary.write_text(json.dumps(dict(figures, rss_timeline_mb=timeline), indent=2, default=str))
-    temporary.replace(run_dir / "soak.json")
+    atomic_write_json(run_dir / "soak.json", dict(figures, rss_timeline_mb=timeline), default=str)
     return figures

@@ -35,6 +35,8 @@ class CellConfig:
     drop_margin: float = 0.10  # keep the cluster centre this far inside the workspace
     max_failures: int = 10  # consecutive failed grasps before the scene counts as stuck
     lift_height: float = 0.10  # an object whose base rises above this (m) is lifted
+    grasp_depth: float = 0.02  # the grasp point goes this far below the commanded top surface
+    min_grasp_height: float = 0.005  # ... but never lower than this above the table (m): flat objects need it
     push_length: float = 0.10
     settle_steps: int = 240  # upper bound; settling stops early once the scene is at rest
     novelty_after: int = 0  # after this many grasp attempts switch to `novelty_set` (0 = never)
@@ -224,14 +226,14 @@ class GraspCell:
     def grasp(self, x: float, y: float, z: float, yaw: float) -> Outcome:
         """Approach from above, descend, close, lift; the lifted object leaves the scene.
 
-        `z` is the top surface at the grasp point (as a heightmap gives it); the fingertips
-        go 2 cm below it, never closer than 1.5 cm to the table.
+        `z` is the top surface at the grasp point (as a heightmap gives it); the grasp point goes
+        `grasp_depth` below it, never lower than `min_grasp_height` above the table.
         """
         reason = self.check_command(x, y, z, yaw)
         if reason:
             return self.rejected("grasp", reason, x, y, z, yaw)
         orientation = hand_orientation(yaw)
-        grasp_z = max(z - 0.02, 0.015)
+        grasp_z = max(z - self.config.grasp_depth, self.config.min_grasp_height)
         arm = self.arm
         arm.set_fingers(0.04, 0, self.step)
         arm.teleport_to((x, y, grasp_z + 0.12), orientation)

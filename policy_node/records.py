@@ -13,9 +13,12 @@ Pure Python; the node writes through these so a test can read the same files bac
 from __future__ import annotations
 
 import csv
+import io
 import os
 from collections import deque
 from pathlib import Path
+
+from cell_contract.files import atomic_write_text
 
 ATTEMPT_FIELDS = (
     "action", "attempt", "primitive", "executed", "x", "y", "z", "yaw", "rotation", "row", "col", "explored",
@@ -47,12 +50,7 @@ class AttemptLog:
                     except (KeyError, TypeError, ValueError):
                         continue  # a torn last line from a crash
         self.rows_kept = kept
-        tmp = self.path.with_name(f".{self.path.name}.tmp")
-        with open(tmp, "w", newline="") as handle:
-            writer = csv.DictWriter(handle, fieldnames=ATTEMPT_FIELDS, extrasaction="ignore")
-            writer.writeheader()
-            writer.writerows(kept)
-        os.replace(tmp, self.path)
+        atomic_write_text(self.path, _csv_text(ATTEMPT_FIELDS, kept))
         self._handle = open(self.path, "a", newline="")
         self._writer = csv.DictWriter(self._handle, fieldnames=ATTEMPT_FIELDS, extrasaction="ignore")
 
@@ -122,10 +120,12 @@ def metrics_rows(algo: str, outcomes, block: int) -> list[dict]:
 
 
 def write_metrics_csv(path: str | os.PathLike, algo: str, outcomes, block: int) -> None:
-    path = Path(path)
-    tmp = path.with_name(f".{path.name}.tmp")
-    with open(tmp, "w", newline="") as handle:
-        writer = csv.DictWriter(handle, fieldnames=METRICS_FIELDS)
-        writer.writeheader()
-        writer.writerows(metrics_rows(algo, list(outcomes), block))
-    os.replace(tmp, path)
+    atomic_write_text(path, _csv_text(METRICS_FIELDS, metrics_rows(algo, list(outcomes), block)))
+
+
+def _csv_text(fields, rows) -> str:
+    buffer = io.StringIO()
+    writer = csv.DictWriter(buffer, fieldnames=fields, extrasaction="ignore")
+    writer.writeheader()
+    writer.writerows(rows)
+    return buffer.getvalue()

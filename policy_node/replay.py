@@ -34,6 +34,8 @@ from typing import ClassVar
 
 import numpy as np
 
+from cell_contract.files import atomic_write  # noqa: F401  (re-exported: the agent writes checkpoints with it)
+
 from .state import MAX_STATE_BYTES, EncodedState, Observation, decode_state, encode_state
 
 FORMAT = "grasp_cell.replay/1"
@@ -273,28 +275,6 @@ class ReplayMemory:
         return memory
 
 
-def atomic_write(path: Path, write) -> None:
-    """Call write(file) on a temporary sibling of `path`, fsync it, then os.replace it over `path`."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    try:
-        with open(tmp, "wb") as f:
-            write(f)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
-    try:  # make the rename itself durable
-        fd = os.open(path.parent, os.O_RDONLY)
-        try:
-            os.fsync(fd)
-        finally:
-            os.close(fd)
-    except OSError:
-        pass
 
 
 # -- sampling strategies ---------------------------------------------------------------------------

@@ -1,0 +1,84 @@
+"""Atomic file writes: a reader (or a crash) sees the old file or the new one, never half of one.
+
+Every file the cell writes for later use (checkpoints, replay memories, CSVs, summaries, plots)
+goes through `atomic_write`: written to a temporary sibling, fsynced, renamed over the target, and
+the rename made durable. A process killed mid-write leaves only a `.NAME.tmp-PID` sibling, which
+`remove_stale_temporaries` clears once that process is gone.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+from pathlib import Path
+from typing import BinaryIO, Callable
+
+_TEMPORARY = re.compile(r"^\..+\.tmp-(\d+)$")
+
+
+def temporary_sibling(path: Path) -> Path:
+    return path.with_name(f".{path.name}.tmp-{os.getpid()}")
+
+
+def atomic_write(path: str | os.PathLike, write: Callable[[BinaryIO], None]) -> Path:
+    """Call write(binary file) on a temporary sibling of `path`, fsync it, then rename it over `path`."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = temporary_sibling(path)
+    try:
+        with open(tmp, "wb") as handle:
+            write(handle)
+            handle.flush()
+            os.fsync(handle.fileno())
+        os.replace(tmp, path)
+    finally:
+        if tmp.exists():
+            tmp.unlink()
+    try:  # make the rename itself durable
+        fd = os.open(path.parent, os.O_RDONLY)
+        try:
+            os.fsync(fd)
+        finally:
+            os.close(fd)
+    except OSError:
+        pass
+    return path
+
+
+def atomic_write_text(path: str | os.PathLike, text: str) -> Path:
+    return atomic_write(path, lambda handle: handle.write(text.encode()))
+
+
+def atomic_write_json(path: str | os.PathLike, data, **dump_options) -> Path:
+    return atomic_write_text(path, json.dumps(data, indent=2, **dump_options) + "\n")
+
+
+def atomic_savefig(figure, path: str | os.PathLike, **savefig_options) -> Path:
+    """A matplotlib figure saved atomically (the format follows the file name)."""
+    fmt = Path(path).suffix.lstrip(".") or "png"
+    return atomic_write(path, lambda handle: figure.savefig(handle, format=fmt, **savefig_options))
+
+
+def _pid_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+def remove_stale_temporaries(directory: str | os.PathLike) -> list[Path]:
+    """Delete the temporaries that killed writers left in `directory` (not those of live processes)."""
+    removed = []
+    directory = Path(directory)
+    if not directory.is_dir():
+        return removed
+    for entry in directory.iterdir():
+        match = _TEMPORARY.match(entry.name)
+        if match and entry.is_file() and not _pid_alive(int(match.group(1))):
+            entry.unlink(missing_ok=True)
+            removed.append(entry)
+    return removed
