@@ -40,6 +40,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
+from cell_contract.files import remove_stale_temporaries
 from cell_contract.names import PRIMITIVES
 
 from .geometry import GRASP, PUSH, NUM_ROTATIONS, symmetric_rotation
@@ -439,6 +440,7 @@ class DQNAgent:
         for old in directory.glob("replay-*.npz"):
             if old.name != replay_name:
                 old.unlink(missing_ok=True)
+        remove_stale_temporaries(directory)  # what a writer killed mid-write (kill -9) left behind
         return path
 
     @staticmethod

@@ -286,6 +286,7 @@ def test_kill9_during_a_checkpoint_write_leaves_the_previous_checkpoint(tmp_path
     again, extra = DQNAgent.load(directory)
     assert extra == {"attempts": 4} and again.steps == 4 and len(again.memory) == 4
     assert len(list(directory.glob("replay-*.npz"))) == 1
+    assert not [p for p in directory.iterdir() if ".tmp-" in p.name], "the killed writer's temporary is cleared"
 
 
 def test_a_failing_checkpoint_write_leaves_the_previous_checkpoint(tmp_path, monkeypatch):
