@@ -46,3 +46,5 @@ policy_node:
     checkpoint_every: 50
     device: auto             # auto = CUDA when available
     eval: false
+    target_shape: ""         # targeted reward (+1 target / -1 other); the sim's target_shape wins when it has one
+    identifier: ""           # shape identifier file (grasp_cell identify): 5-channel network with the target mask

@@ -1,9 +1,11 @@
-"""`grasp_cell`: the umbrella command (run, experiment, bench, record, dataset)."""
+"""`grasp_cell`: the umbrella command (run, experiment, bench, record, dataset, baselines)."""
 
 from __future__ import annotations
 
 import argparse
 import sys
+
+from cell_contract.shapes import SHAPES
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -31,6 +33,15 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--domain-id", type=int, help="DDS domain (default: a private one)")
     run.add_argument("--resume", action="store_true", help="resume from the run directory's checkpoint")
     run.add_argument("--record", action="store_true", help="also record a rosbag2 (MCAP) bag into the run directory")
+    run.add_argument("--target-shape", choices=SHAPES,
+                     help="targeted mode: the sim keeps one such object in every scene, the policy is rewarded +1 for it "
+                     "and -1 for another object; implies grasp-only (see --pushes)")
+    run.add_argument("--identifier", help="shape identifier file (grasp_cell identify): the policy's observations carry "
+                     "the target mask from it (5-channel network)")
+    run.add_argument("--pushes", action="store_true", help="targeted mode: keep pushes (by default a targeted run is "
+                     "grasp-only: with one target per scene a push series is worth as much as the target grasp)")
+    run.add_argument("--eval-from", metavar="CHECKPOINT_DIR", help="test a frozen policy: start from this checkpoint, "
+                     "greedy, no learning")
     run.set_defaults(handler="grasp_cell.run")
 
     experiment = commands.add_parser("experiment", help="the replay-tail study (strategies x seeds, floors, novelty)")
@@ -62,6 +73,64 @@ def build_parser() -> argparse.ArgumentParser:
     dataset.add_argument("--prefill", metavar="DIR", help="write a policy checkpoint whose replay memory holds the "
                          "transitions (start policy_node with -p init_checkpoint:=DIR)")
     dataset.set_defaults(handler="grasp_cell.dataset")
+
+    baselines = commands.add_parser("baselines", help="SB3 DQN / DDPG and the cell's pixel DQN on GraspCell-v0, "
+                                    "success ratio at checkpoints (the shape report's protocol)")
+    baselines.add_argument("--algo", required=True, choices=("dqn", "ddpg", "cell_dqn"),
+                           help="dqn: SB3 DQN (discrete, CnnPolicy); ddpg: SB3 DDPG (continuous, CnnPolicy); "
+                           "cell_dqn: policy_node's pixel-wise DQN")
+    baselines.add_argument("--timesteps", type=int, default=2000, help="training attempts, one per env step (default 2000)")
+    baselines.add_argument("--target-shape", default="cube", help="shape rewarded +1 (others -1); '' = untargeted (default cube)")
+    baselines.add_argument("--object-set", default="mixed", choices=("train", "novel", "mixed"), help="default mixed")
+    baselines.add_argument("--num-objects", type=int, default=8, help="objects per scene (default 8)")
+    baselines.add_argument("--max-actions", type=int, default=5, help="attempts per episode (default 5)")
+    baselines.add_argument("--target-mask", default="none",
+                           help="observation target-mask channel: none | truth | identifier:<path> (default none)")
+    baselines.add_argument("--eval-every", type=int, default=0, help="evaluate every K attempts (default timesteps/4)")
+    baselines.add_argument("--eval-episodes", type=int, default=20, help="test episodes per run (default 20)")
+    baselines.add_argument("--eval-runs", type=int, default=3, help="test runs per checkpoint (default 3)")
+    baselines.add_argument("--seed", type=int, default=0)
+    baselines.add_argument("--out", default="results/baselines", help="CSV / JSON / PNG directory (default results/baselines)")
+    baselines.add_argument("--model-dir", default="runs/baselines", help="where trained models go ('' = not saved)")
+    baselines.add_argument("--threads", type=int, default=1, help="torch threads (default 1)")
+    baselines.add_argument("--no-progress", action="store_true", help="no progress bar")
+    baselines.set_defaults(handler="grasp_cell.baselines")
+
+    identify = commands.add_parser("identify", help="train the shape identifier on sim ground truth and score it on "
+                                   "held-out scenes (plain and recoloured)")
+    identify.add_argument("--weights", default="runs/identifier/shape_identifier.pt",
+                          help="identifier file to write (default runs/identifier/shape_identifier.pt)")
+    identify.add_argument("--metrics", default="results/identifier/metrics.json",
+                          help="held-out metrics JSON (default results/identifier/metrics.json)")
+    identify.add_argument("--train-scenes", type=int, help="training scenes (default 240)")
+    identify.add_argument("--heldout-scenes", type=int, help="held-out scenes, another sim seed (default 60)")
+    identify.add_argument("--steps", type=int, help="optimizer steps (default 2000)")
+    identify.add_argument("--object-set", choices=("train", "novel", "mixed"), help="default mixed")
+    identify.add_argument("--num-objects", type=int, help="objects per scene (default 8)")
+    identify.add_argument("--recolour-probability", type=float,
+                          help="per object and training sample: replace its hue (default 0.5)")
+    identify.add_argument("--seed", type=int, help="network init and augmentation seed (default 0)")
+    identify.add_argument("--threads", type=int, help="torch threads (default: torch's)")
+    identify.add_argument("--quiet", action="store_true", help="no progress bars")
+    identify.add_argument("--rescore", action="store_true", help="no training: score the existing --weights file again on "
+                          "its protocol's held-out scenes and refresh those entries of --metrics")
+    identify.add_argument("--min-blob-cells", type=int, help="target_mask drops same-class fragments smaller than this "
+                          "(default 100); with --rescore: change an existing file's setting, written to --weights-out")
+    identify.add_argument("--weights-out", help="with --rescore --min-blob-cells: where the changed file goes")
+    identify.set_defaults(handler="grasp_cell.identifier")
+
+    targeted = commands.add_parser("targeted-metrics", help="the shape report's success ratio and time to grasp "
+                                   "from a targeted run directory (outcomes.csv)")
+    targeted.add_argument("run_dir", help="run directory of `grasp_cell run --target-shape ...`")
+    targeted.add_argument("--episodes", type=int, default=50, help="episodes per test run / block (default 50)")
+    targeted.add_argument("--tests", type=int, default=0,
+                          help="score only the first TESTS blocks as test runs (a frozen-policy run; 0 = every block)")
+    targeted.add_argument("--ts", type=int, help="the `ts` column: training attempts of the tested policy "
+                          "(default: grasp attempts so far at each block's end, a training curve)")
+    targeted.add_argument("--algo", default="DQN-targeted", help="the `algo` column (default DQN-targeted)")
+    targeted.add_argument("--out", help="directory for success.csv, episodes.csv, targeted.json and the PNG "
+                          "(default: the run directory)")
+    targeted.set_defaults(handler="grasp_cell.targeted_metrics")
     return parser
 
 

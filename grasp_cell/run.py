@@ -3,7 +3,9 @@
 Starts grasp_sim_node, heightmap_node and policy_node as processes on a private DDS
 domain, runs N grasp attempts, stops everything cleanly and leaves in runs/<name>/:
 attempts.csv and metrics.csv (the policy's), outcomes.csv (every outcome the sim
-published), learning_curve.png, summary.json, checkpoints/ and logs/.
+published), learning_curve.png, summary.json, checkpoints/ and logs/. A targeted run (the sim reported a
+target_shape) also gets the shape report's metrics (targeted_metrics): success.csv, episodes.csv,
+targeted.json, targeted_success.png, and summary.json["targeted"].
 """
 
 from __future__ import annotations
@@ -24,6 +26,7 @@ from cell_contract.outcome import OUTCOME_KEYS
 from .launcher import CellProcesses
 from .monitor import OutcomeMonitor
 from .plots import plot_learning_curve
+from .targeted_metrics import evaluate_run, headline
 
 STALL_TIMEOUT_S = 180.0  # no outcome for this long = the cell is stuck; stop and say so
 _ENV_PREFIXES = ("ROS_", "RMW_", "FASTRTPS")
@@ -150,7 +153,15 @@ def run_cell(spec: RunSpec, show_progress: bool = True, stop: threading.Event | 
         "wall_s": round(wall, 1), "attempts_per_s": round(monitor.grasps / wall, 3) if wall > 0 else None,
         "node_params": spec.node_params, "domain_id": domain, "exit_codes": exit_codes, "error": error,
         "bag": {"path": str(run_dir / "bag"), "messages": bag_counts} if recording else None,
+        "targeted": None,
     }
+    if any(r.get("target_shape") for r in rows):
+        policy = spec.node_params.get("policy_node", {})
+        try:
+            summary["targeted"] = evaluate_run(run_dir, algo=f"DQN-{policy.get('replay', 'tail')}-targeted"
+                                               + ("-eval" if policy.get("eval") == "true" else ""))
+        except (OSError, KeyError, ValueError) as exc:  # the run's own files come first; say why the metrics failed
+            summary["targeted"] = {"error": f"targeted metrics failed: {type(exc).__name__}: {exc}"}
     temporary = run_dir / "summary.json.tmp"
     temporary.write_text(json.dumps(summary, indent=2, default=str))
     temporary.replace(run_dir / "summary.json")
@@ -179,12 +190,34 @@ def spec_from_args(args) -> RunSpec:
         name=name, attempts=args.attempts, out=Path(args.out), params_file=args.params, record=args.record,
         resume=args.resume, domain_id=args.domain_id,
         node_params={
-            "grasp_sim_node": given(seed=args.seed, object_set=args.object_set, camera_rate=0.5),
+            "grasp_sim_node": given(seed=args.seed, object_set=args.object_set, camera_rate=0.5,
+                                    target_shape=getattr(args, "target_shape", None)),
             "heightmap_node": {},
             "policy_node": given(seed=args.seed, replay=args.replay, run_dir=str(run_dir.resolve()),
-                                 resume=str(bool(args.resume)).lower()),
+                                 resume=str(bool(args.resume)).lower(), **targeted_policy_params(args)),
         },
     )
+
+
+def targeted_policy_params(args) -> dict:
+    """The policy's side of --target-shape / --identifier / --pushes / --eval-from (only what was given).
+
+    A targeted run is grasp-only unless --pushes: the sim resets a scene once its last target is lifted, so
+    that grasp's label is r = 1 with no future term, while a series of scene-changing pushes is worth
+    0.5 / (1 - gamma) = 1.0 at gamma 0.5: pushes tie with the target grasp and crowd it out.
+    """
+    params = {}
+    target = getattr(args, "target_shape", None)
+    if target:
+        params["target_shape"] = target
+        if not getattr(args, "pushes", False):
+            params["grasp_only"] = "true"
+    if getattr(args, "identifier", None):
+        params["identifier"] = str(Path(args.identifier).expanduser().resolve())
+    if getattr(args, "eval_from", None):
+        params["init_checkpoint"] = str(Path(args.eval_from).expanduser().resolve())
+        params["eval"] = "true"
+    return params
 
 
 def report(summary: dict) -> str:
@@ -203,6 +236,9 @@ def report(summary: dict) -> str:
         "lifted by shape: " + (", ".join(f"{k} {v}" for k, v in sorted(lifted.items())) or "none"),
         f"in {run_dir}/: " + ", ".join(sorted(p.name + ("/" if p.is_dir() else "") for p in run_dir.iterdir())),
     ]
+    targeted = summary.get("targeted")
+    if targeted:
+        lines.append(targeted["error"] if "error" in targeted else headline(targeted))
     if summary["error"]:
         lines.append(f"error: {summary['error']}")
     return "\n".join(lines)

@@ -29,6 +29,7 @@ from cell_contract.images import ImageFormatError, color_to_rgb, image_to_numpy,
 from cell_contract.node_main import run_node
 from cell_contract.outcome import Outcome, from_status
 from cell_contract.params import check_choice, declare
+from cell_contract.shapes import SHAPES
 from cell_contract.qos import EVENT_QUEUE_DEPTH, latched_qos, stream_qos
 from cell_contract.sim_time import to_nanoseconds, to_time_msg
 
@@ -38,12 +39,16 @@ from .network import PRECISIONS
 from .records import AttemptLog, SuccessTracker, write_metrics_csv
 from .replay import REPLAY_STRATEGIES
 from .rewards import change_detected, compute_reward
+from .shape_identifier import IdentifierError, ShapeIdentifier, TargetConditioner, effective_target, load_identifier
 from .state import Observation
 from .visual import q_map_picture
 
 WAIT_STATE, WAIT_SIM, WAIT_OUTCOME, WAIT_NEXT_STATE, DONE = "wait_state", "wait_sim", "wait_outcome", "wait_next_state", "done"
 MAX_PENDING_IMAGES = 8  # unpaired heightmap images kept per topic
-RUNTIME_PARAMETERS = ("target_shape", "eval", "max_attempts", "checkpoint_every", "outcome_timeout", "state_timeout",
+# The identifier runs on one torch thread: ~10 ms per 224 x 224 mask on this 2-core machine, where two threads
+# beside a busy sim stall at OpenMP barriers (measured 88 ms). The decision keeps its own thread setting.
+IDENTIFIER_THREADS = 1
+RUNTIME_PARAMETERS = ("target_shape", "identifier", "eval", "max_attempts", "checkpoint_every", "outcome_timeout", "state_timeout",
                       "request_frame_after", "epsilon_start", "epsilon_end", "epsilon_decay_steps", "lr")
 
 
@@ -69,6 +74,9 @@ class PolicyNode(Node):
                                   self._p("resolution"))
         self.agent, extra = self._make_agent()
         self.agent.eval_mode = bool(self._p("eval"))
+        self.conditioner = TargetConditioner(self.agent.config.use_target_mask, self._load_identifier(self._p("identifier")))
+        self._sim_target = ""  # target_shape of the sim's latest outcome ('' = untargeted or none yet)
+        self._described = None  # (target, identifier) last logged, see _describe_conditioning
         self.actions = int(extra.get("actions", 0))  # transitions recorded (grasps + pushes + rejections)
         self.counts = {k: int(extra.get(k, 0)) for k in ("attempts", "pushes", "rejected", "timeouts", "lost_states", "resets_requested")}
         self.attempt_log = AttemptLog(self.run_dir / "attempts.csv", keep_actions=self.actions if extra else None)
@@ -104,6 +112,7 @@ class PolicyNode(Node):
         self.get_logger().info(
             f"policy ready: replay {self.agent.config.replay}, {'eval' if self.agent.eval_mode else 'train'}, "
             f"device {self.agent.device}, {self.counts['attempts']} attempts so far, run_dir {self.run_dir}")
+        self._describe_conditioning()
 
     # --- parameters ------------------------------------------------------------------------
     def _declare_parameters(self) -> None:
@@ -114,7 +123,9 @@ class PolicyNode(Node):
         declare(self, "init_checkpoint", "", "checkpoint directory to start from (e.g. a trained policy to evaluate)", read_only=True)
         declare(self, "eval", False, "greedy actions, no learning, no checkpoints (measure a frozen policy)")
         declare(self, "target_shape", "", "targeted mode: +1 when this shape is lifted, -1 for another ('' = untargeted; "
-                "the outcome's target_shape wins when set)")
+                "the outcome's target_shape wins when set)", choices=("",) + SHAPES)
+        declare(self, "identifier", "", "shape identifier file (grasp_cell identify): given at start, the network takes a "
+                "5th input channel, the target's mask from it ('' = none: 4 channels)")
         declare(self, "max_attempts", 0, "stop acting after this many grasp attempts (0 = never)", 0, 10**9)
         declare(self, "checkpoint_every", 50, "grasp attempts between checkpoints (0 = only at shutdown)", 0, 10**6)
         declare(self, "metrics_block", 50, "grasp attempts per metrics.csv row", 1, 10**6, read_only=True)
@@ -169,7 +180,8 @@ class PolicyNode(Node):
                 "replay_relabel", "lr", "optimizer", "weight_decay", "gamma", "epsilon_start", "epsilon_end",
                 "epsilon_decay_steps", "grasp_only", "grasp_symmetry", "mask_empty_cells", "min_object_height",
                 "push_reach_cells", "avoid_radius_cells", "network", "precision", "device", "threads", "learn_threads", "seed")
-        return AgentConfig(**{k: self._p(k) for k in keys})
+        # the mask channel is architecture: it follows the configuration, not whether the file loads
+        return AgentConfig(**{k: self._p(k) for k in keys}, use_target_mask=bool(self._p("identifier")))
 
     def _make_agent(self) -> tuple[DQNAgent, dict]:
         config = self._agent_config()
@@ -202,13 +214,66 @@ class PolicyNode(Node):
                     self.agent.epsilon = EpsilonSchedule(values["epsilon_start"], values["epsilon_end"], values["epsilon_decay_steps"])
             elif param.name == "eval" and hasattr(self, "agent"):
                 self.agent.eval_mode = bool(param.value)
+            elif param.name == "target_shape":
+                reason = check_choice("target_shape", param.value, ("",) + SHAPES)
+                if reason:
+                    return SetParametersResult(successful=False, reason=reason)
+            elif param.name == "identifier" and hasattr(self, "conditioner"):
+                reason = self._swap_identifier(str(param.value))
+                if reason:
+                    return SetParametersResult(successful=False, reason=reason)
             elif param.name in ("replay", "optimizer", "network", "precision"):
                 choices = {"replay": REPLAY_STRATEGIES, "optimizer": OPTIMIZERS, "network": ("small", "large"),
                            "precision": PRECISIONS}[param.name]
                 reason = check_choice(param.name, param.value, choices)
                 if reason:
                     return SetParametersResult(successful=False, reason=reason)
+        if hasattr(self, "conditioner") and any(p.name in ("target_shape", "identifier") for p in parameters):
+            values = {p.name: str(p.value) for p in parameters}
+            self._describe_conditioning(values.get("target_shape"), values.get("identifier"))
         return SetParametersResult(successful=True)
+
+    # --- targeted mode (logic in shape_identifier.TargetConditioner) ----------------------
+    def _load_identifier(self, path: str) -> ShapeIdentifier | None:
+        if not path:
+            return None
+        try:
+            identifier = load_identifier(path, threads=IDENTIFIER_THREADS)
+        except IdentifierError as error:
+            self.get_logger().error(f"identifier unusable, the target mask channel stays all zeros: {error}")
+            return None
+        accuracy = identifier.metadata.get("heldout_blob_accuracy")
+        self.get_logger().info(f"identifier loaded from {path} (held-out blob accuracy {accuracy})")
+        return identifier
+
+    def _swap_identifier(self, path: str) -> str | None:
+        """Load another identifier at runtime; the reason it cannot be, or None."""
+        if not self.agent.config.use_target_mask:
+            return ("the policy started without an identifier, so its network has no mask channel; "
+                    "restart it with identifier:=FILE")
+        if not path:
+            self.conditioner.identifier = None
+            return None
+        try:
+            self.conditioner.identifier = load_identifier(path, threads=IDENTIFIER_THREADS)
+        except IdentifierError as error:
+            return str(error)
+        return None
+
+    def _target(self, parameter_target: str | None = None) -> str:
+        """The target the reward and the mask follow (the sim's when it has one, see effective_target)."""
+        own = self._p("target_shape") if parameter_target is None else parameter_target
+        return effective_target(own, self._sim_target)
+
+    def _describe_conditioning(self, parameter_target: str | None = None, identifier_path: str | None = None) -> None:
+        """Log what the observations are conditioned on, once per change of target or identifier."""
+        target = self._target(parameter_target)
+        path = self._p("identifier") if identifier_path is None else identifier_path
+        if self._described == (target, path, self.conditioner.identifier is not None):
+            return
+        self._described = (target, path, self.conditioner.identifier is not None)
+        level, message = self.conditioner.describe(target, path)
+        (self.get_logger().warn if level == "warn" else self.get_logger().info)(message)
 
     # --- inputs ----------------------------------------------------------------------------
     def _on_metadata(self, msg: MapMetaData) -> None:
@@ -268,6 +333,9 @@ class PolicyNode(Node):
             self.get_logger().warn(f"heightmap {observation.shape} does not match the grid {self.grid.shape}; "
                                    "waiting for /heightmap/metadata", throttle_duration_sec=5.0)
             return None
+        observation, problem = self.conditioner.condition(observation, self._target())
+        if problem:
+            self.get_logger().warn(problem, throttle_duration_sec=5.0)
         return observation
 
     def _on_outcome(self, msg: DiagnosticArray) -> None:
@@ -278,7 +346,20 @@ class PolicyNode(Node):
             except ValueError as error:
                 self.get_logger().warn(f"ignoring malformed outcome: {error}", throttle_duration_sec=5.0)
                 continue
+            self._note_sim_target(outcome.target_shape)
             self._handle_outcome(outcome)
+
+    def _note_sim_target(self, target: str) -> None:
+        if target not in ("",) + SHAPES:
+            self.get_logger().warn(f"outcome names an unknown target_shape {target!r}; ignored", throttle_duration_sec=5.0)
+            return
+        own = self._p("target_shape")
+        if target and own and target != own:
+            self.get_logger().warn(f"target_shape {own!r} differs from the sim's {target!r}: the sim's wins (reward and "
+                                   "mask)", throttle_duration_sec=30.0)
+        if target != self._sim_target:
+            self._sim_target = target
+            self._describe_conditioning()
 
     # --- the loop --------------------------------------------------------------------------
     def _set_phase(self, phase: str) -> None:
@@ -356,7 +437,7 @@ class PolicyNode(Node):
             changed = change_detected(pending.state.depth, next_obs.depth)
         else:
             changed = bool(outcome.executed and outcome.success)  # s' lost: the sim's own verdict
-        target = outcome.target_shape or self._p("target_shape")
+        target = self._target()
         # the sim judges target_hit when it knows the target; else compare the lifted object's shape
         target_hit = outcome.target_hit if outcome.target_shape else (bool(target) and outcome.object_shape == target)
         result = compute_reward(d.primitive, outcome.executed, outcome.success, changed, bool(target),
@@ -416,7 +497,7 @@ class PolicyNode(Node):
             "action": self.actions, "attempt": self.counts["attempts"], "primitive": d.primitive,
             "executed": outcome.executed, "x": x, "y": y, "z": z, "yaw": yaw, "rotation": d.rotation,
             "row": d.row, "col": d.col, "explored": d.explored, "q_value": d.q_value, "success": outcome.success,
-            "reward": result.reward, "label": stats.label if stats else "", "target_shape": outcome.target_shape or self._p("target_shape"),
+            "reward": result.reward, "label": stats.label if stats else "", "target_shape": self._target(),
             "target_hit": target_hit, "changed": result.changed, "scene_reset": outcome.scene_reset,
             "epsilon": d.epsilon, "loss": stats.loss if stats else "", "replay_loss": stats.replay_loss if stats else "",
             "replay_size": len(self.agent.memory), "replay": self.agent.config.replay, "decision_ms": d.decision_ms,
@@ -424,7 +505,7 @@ class PolicyNode(Node):
         })
         if stats is not None:
             self.last_loss = stats.loss
-        self._publish_metrics(d)
+        self._publish_metrics(d, int(pending.state.mask.sum()) if pending.state.mask is not None else -1)
 
     def _after_attempt(self, outcome: Outcome) -> None:
         if not (outcome.executed and outcome.primitive == "grasp"):
@@ -514,7 +595,7 @@ class PolicyNode(Node):
         picture = q_map_picture(d.q_map(), d.row, d.col, self.pending.pose[3])
         self.q_map_pub.publish(numpy_to_image(picture, "rgb8", to_time_msg(obs.stamp_ns * 1e-9), names.WORLD_FRAME))
 
-    def _publish_metrics(self, d: Decision) -> None:
+    def _publish_metrics(self, d: Decision, mask_cells: int = -1) -> None:
         stats = self.last_stats
         values = {
             "attempt": self.counts["attempts"], "actions": self.actions, "pushes": self.counts["pushes"],
@@ -525,7 +606,8 @@ class PolicyNode(Node):
             "decision_ms": d.decision_ms, "update_ms": stats.update_ms if stats else math.nan,
             "mode": "eval" if self.agent.eval_mode else "train", "steps": self.agent.steps,
             "rejected": self.counts["rejected"], "timeouts": self.counts["timeouts"],
-            "lost_states": self.counts["lost_states"], "target_shape": self._p("target_shape"),
+            "lost_states": self.counts["lost_states"], "target_shape": self._target(),
+            "target_mask_cells": mask_cells,
         }
         status = DiagnosticStatus(name="policy_node", hardware_id="policy_node", message=self.phase)
         status.level = DiagnosticStatus.WARN if self.counts["timeouts"] or self.counts["lost_states"] else DiagnosticStatus.OK

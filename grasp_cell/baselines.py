@@ -1,0 +1,600 @@
+"""`grasp_cell baselines`: SB3 DQN and DDPG (the shape report's two agents) and the cell's own pixel-wise
+DQN, trained on `GraspCell-v0` at equal attempt budgets and scored in the report's protocol.
+
+Budget: one attempt = one env step = one primitive; every algorithm gets `timesteps` training attempts.
+Evaluation (the report's "average success ratio"): at every `eval_every` training attempts and at the
+end, the frozen policy (greedy / deterministic) plays `eval_runs` test runs of `eval_episodes` episodes
+each on a separate eval env; a run's success ratio = episodes whose target was lifted / episodes. Test
+run r always starts from `reset(seed=EVAL_SEED_BASE + r)`, so every checkpoint and every algorithm
+meets the same first scenes. Evaluation attempts do not count against the training budget.
+
+Outputs in `out` (each file written to a temporary name and renamed into place, rewritten after every
+checkpoint so a stopped run keeps what it measured):
+
+- `success_<algo>.csv`: `algo,ts,#episodes,success`, one row per test run (the report's format);
+- `time_to_grasp_<algo>.csv`: `algo,ts,run,episode,sim_seconds,actions`, one row per successful test
+  episode (sim seconds from the settled scene to the settled lift, and attempts used);
+- `train_<algo>.csv`: every training attempt (`step,episode,reward,success,lifted,object_shape,actions`);
+- `summary.json`: per algorithm: settings, hyperparameters, wall time, and per checkpoint the mean / std
+  success ratio over test runs and the mean time to grasp (merged with the other algorithms' entries);
+- `success_ratio.png`: success ratio vs training attempts of every algorithm with a CSV in `out`.
+
+Models go to `model_dir` (default runs/baselines, git-ignored), never to `out`.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import math
+import os
+import platform
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from policy_node.replay import atomic_write
+
+ALGOS = ("dqn", "ddpg", "cell_dqn")
+ALGO_LABELS = {"dqn": "DQN", "ddpg": "DDPG", "cell_dqn": "CellDQN"}
+SUCCESS_HEADER = ("algo", "ts", "#episodes", "success")
+TIME_HEADER = ("algo", "ts", "run", "episode", "sim_seconds", "actions")
+TRAIN_HEADER = ("step", "episode", "reward", "success", "lifted", "object_shape", "actions")
+EVAL_SEED_BASE = 10_000  # test run r resets with seed EVAL_SEED_BASE + r (the same scenes for every algo)
+PLOT_NAME = "success_ratio.png"
+
+
+# -- settings and hyperparameters (every one named, CleanRL style) ---------------------------------
+
+
+@dataclass
+class BaselineConfig:
+    algo: str = "dqn"
+    timesteps: int = 2000  # training attempts (env steps)
+    target_shape: str = "cube"  # "" = untargeted (reward 1 for any lift)
+    object_set: str = "mixed"
+    num_objects: int = 8
+    max_actions: int = 5  # attempts per episode
+    target_mask: str = "none"  # the env's target-mask channel: none | truth | identifier:<path>
+    observation_size: int = 64  # SB3 image side; the pixel DQN always sees the full 224 grid
+    grid_size: int = 16  # SB3 DQN: coarse cells per side
+    num_rotations: int = 8  # SB3 DQN: gripper angles over half a turn
+    eval_every: int = 0  # 0 = timesteps // 4
+    eval_episodes: int = 20
+    eval_runs: int = 3
+    seed: int = 0
+    out: str = "results/baselines"
+    model_dir: str = "runs/baselines"  # "" = do not save the trained model
+    threads: int = 1  # torch threads; 1 avoids OpenMP stalls beside the sim on a small machine
+    progress: bool = True
+
+    def __post_init__(self) -> None:
+        if self.algo not in ALGOS:
+            raise ValueError(f"algo must be one of {ALGOS}, got {self.algo!r}")
+        if self.timesteps < 1 or self.eval_episodes < 1 or self.eval_runs < 1 or self.eval_every < 0:
+            raise ValueError("need timesteps >= 1, eval_episodes >= 1, eval_runs >= 1, eval_every >= 0")
+        if self.threads < 1:
+            raise ValueError("threads must be >= 1")
+
+    @property
+    def checkpoint_every(self) -> int:
+        return self.eval_every or max(1, self.timesteps // 4)
+
+    def checkpoints(self) -> list[int]:
+        """Training attempts at which the policy is evaluated (always including the last)."""
+        points = list(range(self.checkpoint_every, self.timesteps + 1, self.checkpoint_every))
+        return points if points and points[-1] == self.timesteps else points + [self.timesteps]
+
+
+@dataclass
+class SB3DQNHyperparameters:
+    learning_rate: float = 1e-4
+    buffer_size: int = 5000  # holds a whole 2000-attempt run; 64x64x4 uint8 images: ~160 MB with next_obs
+    learning_starts: int = 100  # random attempts before the first update (short runs must learn early)
+    batch_size: int = 32
+    tau: float = 1.0  # hard target updates
+    gamma: float = 0.5  # the cell's future discount (policy_node AgentConfig.gamma)
+    train_freq: int = 1  # one gradient step per attempt: attempts are the expensive part
+    gradient_steps: int = 1
+    target_update_interval: int = 100
+    exploration_fraction: float = 0.5  # epsilon decays over the first half of training
+    exploration_initial_eps: float = 1.0
+    exploration_final_eps: float = 0.05
+    max_grad_norm: float = 10.0
+    optimize_memory_usage: bool = False
+
+
+@dataclass
+class SB3DDPGHyperparameters:
+    learning_rate: float = 1e-4  # actor and critic (SB3 uses one rate for both)
+    buffer_size: int = 5000
+    learning_starts: int = 100
+    batch_size: int = 64
+    tau: float = 0.005
+    gamma: float = 0.5
+    train_freq: int = 1
+    gradient_steps: int = 1
+    action_noise_sigma: float = 0.3  # Gaussian exploration noise on the [-1, 1] actions
+    net_arch: list[int] = field(default_factory=lambda: [256, 256])  # MLP heads after NatureCNN
+    optimize_memory_usage: bool = False
+
+
+@dataclass
+class CellDQNHyperparameters:
+    """Overrides of policy_node AgentConfig; everything else keeps the node's defaults."""
+
+    network: str = "small"
+    num_rotations: int = 16
+    lr: float = 1e-4
+    gamma: float = 0.5
+    epsilon_start: float = 0.5
+    epsilon_end: float = 0.05
+    epsilon_decay_steps: float = 400.0
+    replay: str = "tail"
+    batch_size: int = 4
+    tail_length: int = 64
+    replay_capacity: int = 5000
+
+
+# -- episodes and evaluation ------------------------------------------------------------------------
+
+
+@dataclass
+class EpisodeResult:
+    success: bool  # target (or, untargeted, any object) lifted
+    lifted_other: bool  # a wrong object was lifted (targeted mode)
+    sim_seconds: float
+    actions: int
+
+
+class Actor:
+    """A policy that plays one env step from the current (obs, info)."""
+
+    def begin_episode(self) -> None:
+        pass
+
+    def step(self, env, obs, info):
+        raise NotImplementedError
+
+
+class SB3Actor(Actor):
+    def __init__(self, model) -> None:
+        self.model = model
+
+    def step(self, env, obs, info):
+        action, _ = self.model.predict(obs, deterministic=True)
+        return env.step(action)
+
+
+class CellDQNActor(Actor):
+    """The pixel-wise DQN acting greedily; failed actions on an unchanged scene are avoided, as in the node."""
+
+    def __init__(self, agent) -> None:
+        self.agent = agent
+        self.avoid: list[tuple[int, int, int, int]] = []
+
+    def begin_episode(self) -> None:
+        self.avoid = []
+
+    def step(self, env, obs, info):
+        state = cell_observation(info)
+        decision = self.agent.decide(state, avoid=tuple(self.avoid))
+        result = step_decision(env, decision, state.depth, self.agent.config.num_rotations)
+        self.avoid = update_avoid(self.avoid, decision, result[4])
+        return result
+
+
+def play_episode(env, actor: Actor, seed: int | None = None) -> EpisodeResult:
+    obs, info = env.reset(seed=seed)
+    actor.begin_episode()
+    while True:
+        obs, _, terminated, truncated, info = actor.step(env, obs, info)
+        if terminated or truncated:
+            return EpisodeResult(bool(info["success"]), bool(info["lifted"] and not info["success"]),
+                                 float(info["sim_seconds"]), int(info["actions"]))
+
+
+def evaluate(env, actor: Actor, episodes: int, runs: int) -> list[list[EpisodeResult]]:
+    """`runs` test runs of `episodes` episodes; run r starts from reset(seed=EVAL_SEED_BASE + r)."""
+    return [[play_episode(env, actor, EVAL_SEED_BASE + run if episode == 0 else None) for episode in range(episodes)]
+            for run in range(runs)]
+
+
+# -- the pixel-wise DQN on the env ------------------------------------------------------------------
+
+
+def cell_observation(info: dict):
+    """policy_node Observation of an env info (full-resolution heightmaps, NaN = empty, optional mask)."""
+    from policy_node.state import Observation
+
+    from .envs.grasp_cell_env import frame_from_info
+
+    frame = frame_from_info(info)
+    return Observation(frame.color, frame.depth, frame.target_mask)
+
+
+def step_decision(env, decision, depth: np.ndarray, num_rotations: int):
+    """Execute a pixel DQN decision: its (rotation, row, col) -> world pose exactly as the node maps it
+    (cell centre, the height at that cell, rotation index -> yaw), through the env's world-action step."""
+    from policy_node.geometry import action_pose
+
+    x, y, z, yaw = action_pose(env.unwrapped.grid, decision.rotation, decision.row, decision.col, depth,
+                               num_rotations)
+    return env.unwrapped.step_world(decision.primitive, x, y, yaw, z=z)
+
+
+def update_avoid(avoid: list, decision, info: dict) -> list:
+    """Failed actions that left the scene unchanged are skipped next time; any change clears the list."""
+    from policy_node.geometry import primitive_index
+
+    if info["changed"] or info["success"] or info["lifted"]:
+        return []
+    return avoid + [(primitive_index(decision.primitive), decision.rotation, decision.row, decision.col)]
+
+
+# -- output files ------------------------------------------------------------------------------------
+
+
+def write_csv(path: Path, header, rows) -> None:
+    buffer = io.StringIO()
+    writer = csv.writer(buffer, lineterminator="\n")
+    writer.writerow(header)
+    writer.writerows(rows)
+    atomic_write(path, lambda f: f.write(buffer.getvalue().encode()))
+
+
+def write_json(path: Path, data: dict) -> None:
+    atomic_write(path, lambda f: f.write((json.dumps(data, indent=2, sort_keys=True) + "\n").encode()))
+
+
+def checkpoint_summary(ts: int, results: list[list[EpisodeResult]]) -> dict:
+    ratios = [sum(e.success for e in run) / len(run) for run in results]
+    successes = [e for run in results for e in run if e.success]
+    wrong = [e for run in results for e in run if e.lifted_other]
+    return {
+        "ts": ts,
+        "runs": len(results),
+        "episodes_per_run": len(results[0]),
+        "success_ratios": ratios,
+        "success_mean": float(np.mean(ratios)),
+        "success_std": float(np.std(ratios)),
+        "wrong_object_ratio": len(wrong) / sum(len(run) for run in results),
+        "successful_episodes": len(successes),
+        "time_to_grasp_sim_s_mean": float(np.mean([e.sim_seconds for e in successes])) if successes else None,
+        "actions_per_grasp_mean": float(np.mean([e.actions for e in successes])) if successes else None,
+    }
+
+
+class ResultWriter:
+    """Collects checkpoints and training attempts, rewrites every output file at each checkpoint."""
+
+    def __init__(self, config: BaselineConfig, hyperparameters: dict, env_options: dict) -> None:
+        self.config = config
+        self.label = ALGO_LABELS[config.algo]
+        self.out = Path(config.out)
+        self.out.mkdir(parents=True, exist_ok=True)
+        self.hyperparameters = hyperparameters
+        self.env_options = env_options
+        self.success_rows: list[tuple] = []
+        self.time_rows: list[tuple] = []
+        self.train_rows: list[tuple] = []
+        self.checkpoints: list[dict] = []
+        self.started = time.perf_counter()
+        self.eval_seconds = 0.0
+        self.train_episodes = 0
+        self.gradient_updates = 0  # set by the trainer: optimizer steps taken (0 = it never learnt)
+
+    def record_attempt(self, step: int, reward: float, info: dict, episode_over: bool) -> None:
+        self.train_rows.append((step, self.train_episodes, reward, int(info["success"]), int(info["lifted"]),
+                                info["object_shape"], info["actions"]))
+        self.train_episodes += int(episode_over)
+
+    def record_checkpoint(self, ts: int, results: list[list[EpisodeResult]], eval_seconds: float) -> dict:
+        self.eval_seconds += eval_seconds
+        for run, episodes in enumerate(results):
+            self.success_rows.append((self.label, ts, len(episodes), round(sum(e.success for e in episodes) / len(episodes), 4)))
+            for index, e in enumerate(episodes):
+                if e.success:
+                    self.time_rows.append((self.label, ts, run, index, round(e.sim_seconds, 4), e.actions))
+        summary = checkpoint_summary(ts, results)
+        self.checkpoints.append(summary)
+        self.flush()
+        return summary
+
+    def flush(self) -> None:
+        algo = self.config.algo
+        write_csv(self.out / f"success_{algo}.csv", SUCCESS_HEADER, self.success_rows)
+        write_csv(self.out / f"time_to_grasp_{algo}.csv", TIME_HEADER, self.time_rows)
+        write_csv(self.out / f"train_{algo}.csv", TRAIN_HEADER, self.train_rows)
+        summary_path = self.out / "summary.json"
+        summary = {}
+        if summary_path.is_file():
+            try:
+                summary = json.loads(summary_path.read_text())
+            except ValueError:
+                summary = {}  # a foreign or broken file is replaced, not merged
+        wall = time.perf_counter() - self.started
+        train_lifts = [row for row in self.train_rows if row[4]]
+        summary[algo] = {
+            "label": self.label,
+            "config": asdict(self.config),
+            "env": self.env_options,
+            "hyperparameters": self.hyperparameters,
+            "attempts": len(self.train_rows),
+            "train_episodes": self.train_episodes,
+            "train_target_lifts": sum(row[3] for row in self.train_rows),
+            "train_wrong_lifts": sum(1 for row in train_lifts if not row[3]),
+            "gradient_updates": int(self.gradient_updates),
+            "wall_seconds": round(wall, 1),
+            "eval_wall_seconds": round(self.eval_seconds, 1),
+            "machine": {"cores": os.cpu_count(), "torch_threads": self.config.threads, "python": platform.python_version(),
+                        "torch": torch.__version__},
+            "checkpoints": self.checkpoints,
+        }
+        write_json(summary_path, summary)
+        plot_success_ratio(self.out)
+
+
+def read_success_csvs(out: Path) -> dict[str, dict[int, list[float]]]:
+    """algo label -> ts -> success ratios of the test runs, from every success_*.csv in `out`."""
+    curves: dict[str, dict[int, list[float]]] = {}
+    for path in sorted(Path(out).glob("success_*.csv")):
+        with open(path, newline="") as handle:
+            for row in csv.DictReader(handle):
+                curves.setdefault(row["algo"], {}).setdefault(int(row["ts"]), []).append(float(row["success"]))
+    return curves
+
+
+def plot_success_ratio(out: Path) -> Path | None:
+    """Success ratio (mean +- std over test runs) vs training attempts, every algorithm side by side."""
+    curves = read_success_csvs(out)
+    if not curves:
+        return None
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    figure, axes = plt.subplots(figsize=(7, 4), dpi=110)
+    all_ts = sorted({ts for curve in curves.values() for ts in curve})
+    spacing = min(np.diff(all_ts)) if len(all_ts) > 1 else max(all_ts[0], 1)
+    offset_step = 0.06 * spacing  # nudge the algorithms apart so their error bars do not overlap
+    for k, (label, curve) in enumerate(sorted(curves.items())):
+        ts = np.array(sorted(curve), dtype=float)
+        means = np.array([np.mean(curve[t]) for t in sorted(curve)])
+        stds = np.array([np.std(curve[t]) for t in sorted(curve)])
+        shift = (k - (len(curves) - 1) / 2) * offset_step
+        axes.errorbar(ts + shift, means, yerr=stds, marker="o", capsize=3, label=label)
+    axes.set_xlabel("training attempts (env steps)")
+    axes.set_ylabel("success ratio (target lifted / test episodes)")
+    axes.set_ylim(-0.02, 1.02)
+    axes.grid(alpha=0.3)
+    axes.set_title("GraspCell-v0: average success ratio vs timesteps")
+    axes.legend(loc="best")
+    figure.tight_layout()
+    png = Path(out) / PLOT_NAME
+    buffer = io.BytesIO()
+    figure.savefig(buffer, format="png")
+    plt.close(figure)
+    atomic_write(png, lambda f: f.write(buffer.getvalue()))
+    return png
+
+
+# -- training ----------------------------------------------------------------------------------------
+
+
+def env_options(config: BaselineConfig) -> dict:
+    """GraspCell-v0 options of an algorithm: its action type and observation size."""
+    options = {
+        "reward": "targeted" if config.target_shape else "grasp",
+        "target_shape": config.target_shape or "cube",
+        "object_set": config.object_set,
+        "num_objects": config.num_objects,
+        "max_actions": config.max_actions,
+        "target_mask": config.target_mask,
+        "action_type": "continuous" if config.algo == "ddpg" else "discrete",
+        "observation_size": config.observation_size,
+        "grid_size": config.grid_size,
+        "num_rotations": config.num_rotations,
+    }
+    if config.algo == "cell_dqn":
+        options["observation_size"] = 224  # it reads the full heightmaps from info; no resize work
+    return options
+
+
+def make_env(options: dict):
+    import gymnasium
+
+    from . import envs  # noqa: F401  (registers GraspCell-v0)
+
+    return gymnasium.make(envs.ENV_ID, **options)
+
+
+class _Progress:
+    """A tqdm bar over training attempts (SB3's own bar needs `rich`, which the cell does not ship)."""
+
+    def __init__(self, total: int, label: str, enabled: bool) -> None:
+        from tqdm import tqdm
+
+        self.bar = tqdm(total=total, desc=label, unit="attempt", disable=not enabled, dynamic_ncols=True)
+        self.lifts = 0
+        self.targets = 0
+
+    def update(self, info: dict) -> None:
+        self.lifts += int(info["lifted"])
+        self.targets += int(info["success"])
+        self.bar.update(1)
+        if self.bar.n % 10 == 0:
+            self.bar.set_postfix(target=self.targets, lifted=self.lifts, refresh=False)
+
+    def close(self) -> None:
+        self.bar.close()
+
+
+def train_sb3(config: BaselineConfig, writer: ResultWriter, train_env, eval_env, hp=None):
+    from stable_baselines3 import DDPG, DQN
+    from stable_baselines3.common.callbacks import BaseCallback
+    from stable_baselines3.common.noise import NormalActionNoise
+
+    if config.algo == "dqn":
+        hp = hp or SB3DQNHyperparameters()
+        model = DQN("CnnPolicy", train_env, learning_rate=hp.learning_rate, buffer_size=hp.buffer_size,
+                    learning_starts=hp.learning_starts, batch_size=hp.batch_size, tau=hp.tau, gamma=hp.gamma,
+                    train_freq=hp.train_freq, gradient_steps=hp.gradient_steps,
+                    target_update_interval=hp.target_update_interval, exploration_fraction=hp.exploration_fraction,
+                    exploration_initial_eps=hp.exploration_initial_eps,
+                    exploration_final_eps=hp.exploration_final_eps, max_grad_norm=hp.max_grad_norm,
+                    optimize_memory_usage=hp.optimize_memory_usage, seed=config.seed, device="auto", verbose=0)
+    else:
+        hp = hp or SB3DDPGHyperparameters()
+        dims = train_env.action_space.shape[0]
+        noise = NormalActionNoise(np.zeros(dims), hp.action_noise_sigma * np.ones(dims))
+        model = DDPG("CnnPolicy", train_env, learning_rate=hp.learning_rate, buffer_size=hp.buffer_size,
+                     learning_starts=hp.learning_starts, batch_size=hp.batch_size, tau=hp.tau, gamma=hp.gamma,
+                     train_freq=hp.train_freq, gradient_steps=hp.gradient_steps, action_noise=noise,
+                     policy_kwargs={"net_arch": list(hp.net_arch)},
+                     optimize_memory_usage=hp.optimize_memory_usage, seed=config.seed, device="auto", verbose=0)
+    writer.hyperparameters = asdict(hp)
+    checkpoints = set(config.checkpoints())
+    progress = _Progress(config.timesteps, writer.label, config.progress)
+
+    class CheckpointCallback(BaseCallback):
+        """Logs each attempt; evaluates the frozen policy at every checkpoint."""
+
+        def _on_step(self) -> bool:
+            info = self.locals["infos"][0]
+            done = bool(self.locals["dones"][0])
+            writer.record_attempt(self.num_timesteps, float(self.locals["rewards"][0]), info, done)
+            progress.update(info)
+            if self.num_timesteps in checkpoints:
+                start = time.perf_counter()
+                results = evaluate(eval_env, SB3Actor(self.model), config.eval_episodes, config.eval_runs)
+                summary = writer.record_checkpoint(self.num_timesteps, results, time.perf_counter() - start)
+                progress.bar.write(f"{writer.label} ts={self.num_timesteps}: success {summary['success_mean']:.3f} "
+                                   f"+- {summary['success_std']:.3f}")
+            return True
+
+    try:
+        model.learn(total_timesteps=config.timesteps, callback=CheckpointCallback(), log_interval=None)
+    finally:
+        progress.close()
+        writer.gradient_updates = model._n_updates  # SB3 counts its own gradient steps
+    return model
+
+
+def train_cell_dqn(config: BaselineConfig, writer: ResultWriter, train_env, eval_env, hp=None):
+    """The node's learning loop on the env: decide on s, act, reward, learn once max Q(s') is known."""
+    from policy_node.agent import AgentConfig, DQNAgent, Transition
+
+    hp = hp or CellDQNHyperparameters()
+    writer.hyperparameters = asdict(hp)
+    agent = DQNAgent(AgentConfig(
+        network=hp.network, num_rotations=hp.num_rotations, lr=hp.lr, gamma=hp.gamma,
+        epsilon_start=hp.epsilon_start, epsilon_end=hp.epsilon_end, epsilon_decay_steps=hp.epsilon_decay_steps,
+        replay=hp.replay, batch_size=hp.batch_size, tail_length=hp.tail_length, replay_capacity=hp.replay_capacity,
+        use_target_mask=config.target_mask != "none", grasp_only="push" not in train_env.unwrapped.primitives,
+        seed=config.seed, threads=config.threads, learn_threads=config.threads))
+    checkpoints = set(config.checkpoints())
+    progress = _Progress(config.timesteps, writer.label, config.progress)
+    obs, info = train_env.reset(seed=config.seed)
+    state, avoid = cell_observation(info), []
+    pending: Transition | None = None  # waits for the next decision's max Q(s'), as in the node
+    try:
+        for step in range(1, config.timesteps + 1):
+            decision = agent.decide(state, avoid=tuple(avoid))
+            if pending is not None:
+                pending.next_value = decision.max_q
+                agent.learn(pending)
+                pending = None
+            obs, reward, terminated, truncated, info = step_decision(train_env, decision, state.depth, hp.num_rotations)
+            next_state = cell_observation(info)
+            transition = Transition(state, decision, reward, info["future"], next_state, 0.0, info["scene_reset"])
+            episode_over = terminated or truncated
+            if episode_over or not info["future"]:
+                # The next decision will be on another scene (or s' needs no value): learn now.
+                if info["future"]:
+                    transition.next_value = agent.max_q(next_state)
+                agent.learn(transition)
+            else:
+                pending = transition
+            writer.record_attempt(step, reward, info, episode_over)
+            progress.update(info)
+            avoid = update_avoid(avoid, decision, info)
+            if episode_over:
+                obs, info = train_env.reset()
+                next_state, avoid = cell_observation(info), []
+            state = next_state
+            if step in checkpoints:
+                if pending is not None:  # the checkpoint must see every training attempt learnt
+                    pending.next_value = agent.max_q(pending.next_state)
+                    agent.learn(pending)
+                    pending = None
+                start = time.perf_counter()
+                agent.eval_mode = True  # greedy, no learning, no epsilon steps
+                try:
+                    results = evaluate(eval_env, CellDQNActor(agent), config.eval_episodes, config.eval_runs)
+                finally:
+                    agent.eval_mode = False
+                summary = writer.record_checkpoint(step, results, time.perf_counter() - start)
+                progress.bar.write(f"{writer.label} ts={step}: success {summary['success_mean']:.3f} "
+                                   f"+- {summary['success_std']:.3f}")
+    finally:
+        progress.close()
+        writer.gradient_updates = agent.updates + agent.replay_updates
+    return agent
+
+
+def save_model(config: BaselineConfig, model) -> Path | None:
+    if not config.model_dir:
+        return None
+    directory = Path(config.model_dir) / f"{config.algo}-seed{config.seed}"
+    directory.mkdir(parents=True, exist_ok=True)
+    if config.algo == "cell_dqn":
+        return model.save(directory)
+    path = directory / "model.zip"
+    temporary = directory / f".model.zip.tmp-{os.getpid()}"
+    model.save(temporary)  # SB3 writes a zip; rename it into place so a crash leaves no half file
+    os.replace(temporary, path)
+    return path
+
+
+def run_baseline(config: BaselineConfig, hyperparameters=None) -> dict:
+    """Train one algorithm for config.timesteps attempts with checkpoint evaluations; returns its summary.
+
+    `hyperparameters`: an SB3DQNHyperparameters / SB3DDPGHyperparameters / CellDQNHyperparameters matching
+    config.algo (None = the defaults above)."""
+    expected = {"dqn": SB3DQNHyperparameters, "ddpg": SB3DDPGHyperparameters, "cell_dqn": CellDQNHyperparameters}
+    if hyperparameters is not None and not isinstance(hyperparameters, expected[config.algo]):
+        raise TypeError(f"{config.algo} takes {expected[config.algo].__name__}, got {type(hyperparameters).__name__}")
+    torch.set_num_threads(config.threads)
+    options = env_options(config)
+    writer = ResultWriter(config, {}, options)
+    train_env, eval_env = make_env(options), make_env(options)
+    try:
+        trainer = train_cell_dqn if config.algo == "cell_dqn" else train_sb3
+        model = trainer(config, writer, train_env, eval_env, hyperparameters)
+        writer.flush()
+        save_model(config, model)
+    finally:
+        train_env.close()
+        eval_env.close()
+    return json.loads((Path(config.out) / "summary.json").read_text())[config.algo]
+
+
+def main(args) -> int:
+    config = BaselineConfig(
+        algo=args.algo, timesteps=args.timesteps, target_shape=args.target_shape, object_set=args.object_set,
+        num_objects=args.num_objects, max_actions=args.max_actions, target_mask=args.target_mask,
+        eval_every=args.eval_every, eval_episodes=args.eval_episodes, eval_runs=args.eval_runs, seed=args.seed,
+        out=args.out, model_dir=args.model_dir, threads=args.threads, progress=not args.no_progress)
+    summary = run_baseline(config)
+    last = summary["checkpoints"][-1]
+    ttg = last["time_to_grasp_sim_s_mean"]
+    print(f"{summary['label']}: {summary['attempts']} attempts, success {last['success_mean']:.3f} +- "
+          f"{last['success_std']:.3f} over {last['runs']} x {last['episodes_per_run']} test episodes, time to grasp "
+          f"{'n/a' if ttg is None else f'{ttg:.2f} sim s'}, wall {summary['wall_seconds']:.0f} s -> {config.out}")
+    return 0 if all(math.isfinite(c["success_mean"]) for c in summary["checkpoints"]) else 1

@@ -1,0 +1,481 @@
+"""`grasp_cell identify`: train the shape identifier from the sim's own ground truth and score it.
+
+1. Data. Two sim cells with different seeds (train, held-out), each showing scenes of `num_objects`
+   objects of `object_set` (default: 8 mixed, half training shapes, half held-out random_urdfs meshes).
+   From every scene `snapshots_per_scene` heightmap pairs: the scene as dropped, then after each of a few
+   random grasps / pushes at object cells (fewer objects, toppled and shoved ones, as the policy sees them).
+   Labels: `ground_truth.labelled_heightmaps` (which object each heightmap cell shows, and its shape: the
+   same ground truth the sim publishes as /grasp_cell/scene markers, cell-exact).
+2. Training: cross-entropy per cell on random crops, background down-weighted, random quarter-turns and
+   flips, and, with probability `recolour_probability` per object, its hue replaced by a random one.
+3. Scoring on the held-out scenes, twice: as rendered ("plain") and with every object recoloured to a random
+   hue ("recoloured"). Each training shape has one fixed colour in this sim, so on plain scenes colour alone
+   gives the training shapes away (the colour-only baseline below shows how far); the recoloured score is
+   what the network knows about geometry. Figures: per-cell accuracy over object cells, per-object (blob)
+   accuracy by majority vote, a blob confusion matrix, per-shape recall, the majority-class chance level,
+   the colour-only baseline, the target-mask IoU per shape and the identifier's time per 224 x 224 frame.
+
+Weights go to `--weights` (default runs/identifier/shape_identifier.pt, git-ignored); metrics to
+`--metrics` (default results/identifier/metrics.json). Both files are written atomically.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from dataclasses import asdict, dataclass, field, replace
+from pathlib import Path
+
+import cv2
+import numpy as np
+import torch
+import torch.nn.functional as F
+from tqdm import tqdm
+
+from cell_contract.grid import HeightmapGrid
+from cell_contract.shapes import SHAPES, TRAINING_SHAPES
+from grasp_sim_node.cell import CellConfig, GraspCell
+from grasp_sim_node.objects import SHAPE_COLOURS
+from heightmap_node.projection import Projector
+from policy_node.shape_identifier import (BACKGROUND, CLASSES, IdentifierConfig, ShapeIdentifier, ShapeSegmenter,
+                                          blob_labels, class_index, identifier_input, keep_blobs, load_identifier,
+                                          save_identifier)
+
+from .ground_truth import NO_OBJECT, labelled_heightmaps
+
+
+@dataclass
+class IdentifierProtocol:
+    """Every knob of data, training and scoring, named (stored in the weights file and metrics.json)."""
+
+    # data
+    object_set: str = "mixed"
+    num_objects: int = 8
+    train_scenes: int = 240
+    heldout_scenes: int = 60
+    snapshots_per_scene: int = 3  # the scene as dropped + after (snapshots - 1) random primitives
+    train_seed: int = 1001  # sim seed of the training scenes
+    heldout_seed: int = 2002  # sim seed of the held-out scenes (never seen in training)
+    # training
+    steps: int = 2000
+    batch_size: int = 8
+    crop_cells: int = 128  # square training crops (the net is fully convolutional; 224 at test time)
+    lr: float = 3e-3
+    lr_final_fraction: float = 0.05  # cosine decay to lr * this
+    weight_decay: float = 1e-4
+    background_weight: float = 0.2  # object cells are ~6 % of a heightmap
+    recolour_probability: float = 0.5  # per object and sample: hue replaced, so geometry must carry the label
+    # torch threads (0 = torch's default). One: on this 2-core machine, shared with other runs, a training step
+    # took 94 ms on 1 thread and 1056 ms on 2 (OpenMP barriers stall when a core is busy elsewhere)
+    torch_threads: int = 1
+    seed: int = 0  # network init, crops and augmentation
+    # scoring
+    min_blob_cells: int = 20  # scoring only: objects with fewer visible cells are not scored per blob (nor shapes for IoU)
+    colour_baseline_tolerance: float = 0.06  # chromaticity distance to a training shape's colour
+    architecture: IdentifierConfig = field(default_factory=IdentifierConfig)
+
+    def to_dict(self) -> dict:
+        data = asdict(self)
+        data["architecture"] = self.architecture.to_dict()
+        return data
+
+    @classmethod
+    def from_dict(cls, data: dict) -> "IdentifierProtocol":
+        values = dict(data)
+        values["architecture"] = IdentifierConfig.from_dict(values.get("architecture", {}))
+        return cls(**values)
+
+
+@dataclass
+class LabelledSet:
+    """Heightmap samples with their per-cell ground truth."""
+
+    color: np.ndarray  # (N, H, W, 3) uint8
+    depth: np.ndarray  # (N, H, W) float32, NaN = empty
+    labels: np.ndarray  # (N, H, W) uint8 class index (CLASSES)
+    object_ids: np.ndarray  # (N, H, W) int32, NO_OBJECT = none
+
+    def __len__(self) -> int:
+        return len(self.color)
+
+
+# -- data -------------------------------------------------------------------------------------------
+
+
+def class_labels(object_ids: np.ndarray, shapes: dict[int, str]) -> np.ndarray:
+    """(H, W) uint8 class index per cell from object ids and their shapes."""
+    labels = np.full(object_ids.shape, BACKGROUND, dtype=np.uint8)
+    for object_id, shape in shapes.items():
+        labels[object_ids == object_id] = class_index(shape)
+    return labels
+
+
+def _random_primitive(cell: GraspCell, object_ids: np.ndarray, depth: np.ndarray, grid: HeightmapGrid,
+                      rng: np.random.Generator) -> None:
+    """A grasp or push at a random object cell: the scene changes as it does under the policy."""
+    rows, cols = np.nonzero(object_ids != NO_OBJECT)
+    if rows.size == 0:
+        cell.reset_scene()
+        return
+    k = int(rng.integers(rows.size))
+    x, y = grid.cell_center(rows[k], cols[k])
+    z = float(np.nan_to_num(depth[rows[k], cols[k]])) + grid.workspace.z_min
+    yaw = float(rng.uniform(-math.pi, math.pi))
+    if rng.random() < 0.5:
+        cell.grasp(float(x), float(y), z, yaw)
+    else:
+        cell.push(float(x) - 0.05 * math.cos(yaw), float(y) - 0.05 * math.sin(yaw), 0.02, yaw)  # through it
+
+
+def generate_set(scenes: int, seed: int, protocol: IdentifierProtocol, progress: bool = True,
+                 desc: str = "scenes") -> LabelledSet:
+    """`scenes` x `snapshots_per_scene` labelled heightmap samples from a sim cell seeded with `seed`."""
+    grid = HeightmapGrid()
+    projector = Projector(grid)
+    rng = np.random.default_rng(seed)
+    cell = GraspCell(CellConfig(seed=seed, object_set=protocol.object_set, num_objects=protocol.num_objects))
+    samples = []
+    try:
+        for scene in tqdm(range(scenes), desc=desc, unit="scene", disable=not progress, dynamic_ncols=True, mininterval=1.0):
+            if scene:
+                cell.reset_scene()
+            for snapshot in range(protocol.snapshots_per_scene):
+                hm = labelled_heightmaps(cell, projector, grid)
+                samples.append((hm.color, hm.depth, class_labels(hm.object_ids, hm.shapes), hm.object_ids))
+                if snapshot + 1 < protocol.snapshots_per_scene:
+                    _random_primitive(cell, hm.object_ids, hm.depth, grid, rng)
+    finally:
+        cell.close()
+    color, depth, labels, ids = (np.stack(part) for part in zip(*samples))
+    return LabelledSet(color, depth.astype(np.float32), labels, ids.astype(np.int32))
+
+
+def recolour_objects(color: np.ndarray, object_ids: np.ndarray, rng: np.random.Generator,
+                     probability: float = 1.0) -> np.ndarray:
+    """A copy of `color` in which each object, with `probability`, gets a random hue (saturation and value
+    scaled randomly too; the shading within the object is kept)."""
+    present = [i for i in np.unique(object_ids) if i != NO_OBJECT]
+    chosen = [i for i in present if rng.random() < probability]
+    if not chosen:
+        return color.copy()
+    hsv = cv2.cvtColor(color, cv2.COLOR_RGB2HSV).astype(np.float32)
+    for object_id in chosen:
+        cells = object_ids == object_id
+        hsv[cells, 0] = rng.uniform(0, 180)  # OpenCV hue is 0..179
+        hsv[cells, 1] = np.clip(np.maximum(hsv[cells, 1], 60) * rng.uniform(0.6, 1.3), 0, 255)
+        hsv[cells, 2] = np.clip(hsv[cells, 2] * rng.uniform(0.75, 1.2), 0, 255)
+    return cv2.cvtColor(hsv.astype(np.uint8), cv2.COLOR_HSV2RGB)
+
+
+# -- training ---------------------------------------------------------------------------------------
+
+
+def _crop_origin(labels: np.ndarray, crop: int, rng: np.random.Generator) -> tuple[int, int]:
+    """Top-left corner of a crop that holds object cells when the sample has any."""
+    height, width = labels.shape
+    rows, cols = np.nonzero(labels != BACKGROUND)
+    if rows.size:
+        k = int(rng.integers(rows.size))
+        r0 = int(rows[k]) - int(rng.integers(crop))
+        c0 = int(cols[k]) - int(rng.integers(crop))
+    else:
+        r0, c0 = int(rng.integers(height)), int(rng.integers(width))
+    return int(np.clip(r0, 0, height - crop)), int(np.clip(c0, 0, width - crop))
+
+
+def training_batch(data: LabelledSet, protocol: IdentifierProtocol, rng: np.random.Generator) -> tuple[torch.Tensor, torch.Tensor]:
+    """(N, 4, crop, crop) inputs and (N, crop, crop) int64 labels, augmented."""
+    crop = min(protocol.crop_cells, data.labels.shape[1], data.labels.shape[2])
+    inputs, targets = [], []
+    for index in rng.integers(len(data), size=protocol.batch_size):
+        color = recolour_objects(data.color[index], data.object_ids[index], rng, protocol.recolour_probability)
+        r0, c0 = _crop_origin(data.labels[index], crop, rng)
+        window = (slice(r0, r0 + crop), slice(c0, c0 + crop))
+        x = identifier_input(color[window], data.depth[index][window])
+        y = torch.from_numpy(data.labels[index][window].astype(np.int64))
+        turns = int(rng.integers(4))  # the top-down heightmap has no preferred orientation
+        x, y = torch.rot90(x, turns, (1, 2)), torch.rot90(y, turns, (0, 1))
+        if rng.random() < 0.5:
+            x, y = torch.flip(x, (2,)), torch.flip(y, (1,))
+        inputs.append(x)
+        targets.append(y)
+    return torch.stack(inputs), torch.stack(targets)
+
+
+def train_identifier(data: LabelledSet, protocol: IdentifierProtocol, progress: bool = True) -> tuple[ShapeSegmenter, list[float]]:
+    """Train a ShapeSegmenter on `data`; returns it and the loss of every step."""
+    use_threads(protocol.torch_threads)
+    torch.manual_seed(protocol.seed)
+    rng = np.random.default_rng(protocol.seed)
+    model = ShapeSegmenter(protocol.architecture)
+    optimizer = torch.optim.AdamW(model.parameters(), lr=protocol.lr, weight_decay=protocol.weight_decay)
+    final = protocol.lr_final_fraction
+    schedule = torch.optim.lr_scheduler.LambdaLR(
+        optimizer, lambda step: final + (1 - final) * 0.5 * (1 + math.cos(math.pi * min(step, protocol.steps) / protocol.steps)))
+    weights = torch.ones(len(CLASSES))
+    weights[BACKGROUND] = protocol.background_weight
+    losses = []
+    model.train()
+    with tqdm(range(protocol.steps), desc="train identifier", unit="step", disable=not progress, dynamic_ncols=True, mininterval=1.0) as bar:
+        for step in bar:
+            x, y = training_batch(data, protocol, rng)
+            loss = F.cross_entropy(model(x), y, weight=weights)
+            optimizer.zero_grad(set_to_none=True)
+            loss.backward()
+            optimizer.step()
+            schedule.step()
+            losses.append(float(loss.detach()))
+            if step % 20 == 0:
+                bar.set_postfix(loss=f"{np.mean(losses[-20:]):.3f}")
+    model.eval()
+    return model, losses
+
+
+# -- scoring ----------------------------------------------------------------------------------------
+
+
+def _chromaticity(rgb: np.ndarray) -> np.ndarray:
+    rgb = np.asarray(rgb, dtype=np.float64)
+    return rgb[..., :2] / np.maximum(rgb.sum(-1, keepdims=True), 1e-6)
+
+
+REFERENCE_CHROMATICITY = {shape: _chromaticity(np.array(SHAPE_COLOURS[shape][:3])) for shape in TRAINING_SHAPES}
+
+
+def colour_only_label(mean_rgb: np.ndarray, tolerance: float) -> int:
+    """The baseline that knows only the sim's colour table: the training shape of the nearest reference
+    chromaticity when within `tolerance`, else 'novel'."""
+    chroma = _chromaticity(mean_rgb)
+    shape, distance = min(((s, float(np.linalg.norm(chroma - c))) for s, c in REFERENCE_CHROMATICITY.items()),
+                          key=lambda item: item[1])
+    return class_index(shape if distance <= tolerance else "novel")
+
+
+def evaluate(identifier: ShapeIdentifier, data: LabelledSet, protocol: IdentifierProtocol,
+             recolour_seed: int | None = None) -> dict:
+    """Held-out scores of `identifier` on `data` (recoloured per object when `recolour_seed` is given)."""
+    rng = np.random.default_rng(recolour_seed) if recolour_seed is not None else None
+    n = len(CLASSES)
+    cell_confusion = np.zeros((n, n), dtype=np.int64)  # object cells only: truth x prediction
+    blob_confusion = np.zeros((n, n), dtype=np.int64)
+    colour_baseline_hits = blobs = 0
+    mask_iou = {shape: [] for shape in SHAPES}
+    mask_components = {shape: [0, 0] for shape in SHAPES}  # [components, those that are an object of the shape]
+    for k in range(len(data)):
+        color = data.color[k] if rng is None else recolour_objects(data.color[k], data.object_ids[k], rng, 1.0)
+        predicted = identifier.predict(color, data.depth[k])
+        truth = data.labels[k].astype(np.int64)
+        ids = data.object_ids[k]
+        on_objects = ids != NO_OBJECT
+        np.add.at(cell_confusion, (truth[on_objects], predicted[on_objects]), 1)
+        for object_id, label in blob_labels(predicted, ids, protocol.min_blob_cells).items():
+            cells = ids == object_id
+            true_class = int(truth[cells][0])
+            blob_confusion[true_class, label] += 1
+            blobs += 1
+            colour_baseline_hits += colour_only_label(color[cells].mean(0), protocol.colour_baseline_tolerance) == true_class
+        for shape in SHAPES:
+            truth_mask = truth == class_index(shape)
+            made = identifier.target_mask(color, data.depth[k], shape)
+            if truth_mask.sum() >= protocol.min_blob_cells:
+                mask_iou[shape].append(float((made & truth_mask).sum() / max(1, (made | truth_mask).sum())))
+            found, right = mask_component_hits(made, ids, truth, class_index(shape))
+            mask_components[shape][0] += found
+            mask_components[shape][1] += right
+    blob_truth = blob_confusion.sum(1)
+    majority = int(np.argmax(blob_truth))
+    return {
+        "samples": len(data),
+        "object_cells": int(cell_confusion.sum()),
+        "cell_accuracy_on_objects": _ratio(np.trace(cell_confusion), cell_confusion.sum()),
+        "blobs": int(blobs),
+        "blob_accuracy": _ratio(np.trace(blob_confusion), blobs),
+        "blob_chance_majority_class": _ratio(blob_truth[majority], blobs),
+        "blob_majority_class": CLASSES[majority],
+        "blob_colour_only_baseline": _ratio(colour_baseline_hits, blobs),
+        "blob_recall": {CLASSES[c]: _ratio(blob_confusion[c, c], blob_truth[c]) for c in range(1, n) if blob_truth[c]},
+        "blob_confusion": {"rows_truth_columns_predicted": list(CLASSES),
+                           "counts": blob_confusion[1:].tolist()},  # row 0 (background objects) is empty
+        "target_mask_iou_mean": {s: round(float(np.mean(v)), 4) for s, v in mask_iou.items() if v},
+        # what the policy acts on: of the connected components of target_mask(shape), the share that are
+        # (mostly) an object of that shape; the rest are other objects or table the policy may grasp wrongly
+        "target_mask_component_precision": {s: _ratio(right, found) for s, (found, right) in mask_components.items()},
+        "target_mask_components": {s: found for s, (found, _) in mask_components.items()},
+    }
+
+
+def mask_component_hits(mask: np.ndarray, object_ids: np.ndarray, truth: np.ndarray, target: int) -> tuple[int, int]:
+    """(components of `mask`, components whose cells mostly show one object of class `target`)."""
+    if not mask.any():
+        return 0, 0
+    count, components = cv2.connectedComponents(mask.astype(np.uint8), connectivity=8)
+    right = 0
+    for component in range(1, count):
+        cells = components == component
+        ids, votes = np.unique(object_ids[cells], return_counts=True)
+        owner = ids[np.argmax(votes)]
+        right += bool(owner != NO_OBJECT and truth[object_ids == owner][0] == target)
+    return count - 1, right
+
+
+def _ratio(hits, total) -> float | None:
+    return round(float(hits) / float(total), 4) if total else None
+
+
+def time_per_frame_ms(identifier: ShapeIdentifier, data: LabelledSet, repeats: int = 20) -> dict:
+    """Median wall time of predict() and target_mask() on one full heightmap (this machine, as loaded)."""
+    color, depth = data.color[0], data.depth[0]
+    identifier.target_mask(color, depth, "cube")  # warm-up
+    times = {"predict": [], "target_mask": []}
+    for _ in range(repeats):
+        start = time.perf_counter()
+        identifier.predict(color, depth)
+        times["predict"].append(time.perf_counter() - start)
+        start = time.perf_counter()
+        identifier.target_mask(color, depth, "cube")
+        times["target_mask"].append(time.perf_counter() - start)
+    return {k: round(1e3 * float(np.median(v)), 2) for k, v in times.items()} | {"threads": torch.get_num_threads(),
+                                                                                  "size": list(depth.shape)}
+
+
+def write_json(path: Path, data: dict) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    temporary = path.with_name(f".{path.name}.tmp")
+    temporary.write_text(json.dumps(data, indent=2) + "\n")
+    temporary.replace(path)
+
+
+def confusion_summary(scores: dict) -> str:
+    """The blob confusion matrix as a small text table (rows: truth, columns: predicted)."""
+    classes = scores["blob_confusion"]["rows_truth_columns_predicted"]
+    short = [c[:6] for c in classes]
+    lines = ["truth \\ pred  " + " ".join(f"{s:>6}" for s in short)]
+    for name, row in zip(classes[1:], scores["blob_confusion"]["counts"]):
+        lines.append(f"{name[:12]:<13} " + " ".join(f"{v:>6d}" for v in row))
+    return "\n".join(lines)
+
+
+def use_threads(count: int) -> None:
+    if count > 0 and torch.get_num_threads() != count:
+        torch.set_num_threads(count)
+
+
+def run_protocol(protocol: IdentifierProtocol, weights: Path, progress: bool = True) -> dict:
+    """Generate, train, score and save; returns the metrics."""
+    use_threads(protocol.torch_threads)
+    start = time.monotonic()
+    train = generate_set(protocol.train_scenes, protocol.train_seed, protocol, progress, "train scenes")
+    heldout = generate_set(protocol.heldout_scenes, protocol.heldout_seed, protocol, progress, "held-out scenes")
+    generated = time.monotonic()
+    model, losses = train_identifier(train, protocol, progress)
+    trained = time.monotonic()
+    identifier = ShapeIdentifier(model)
+    metrics = {
+        "protocol": protocol.to_dict(),
+        "classes": list(CLASSES),
+        "heldout_plain": evaluate(identifier, heldout, protocol),
+        "heldout_recoloured": evaluate(identifier, heldout, protocol, recolour_seed=protocol.heldout_seed),
+        "train_plain": evaluate(identifier, LabelledSet(*(a[:len(heldout)] for a in (train.color, train.depth, train.labels,
+                                                                                     train.object_ids))), protocol),
+        "final_loss_mean_last_100": round(float(np.mean(losses[-100:])), 4),
+        "target_mask_min_blob_cells_sweep": min_blob_sweep(identifier, heldout),
+        "time_per_frame_ms": time_per_frame_ms(identifier, heldout),
+        "wall_s": {"data": round(generated - start, 1), "training": round(trained - generated, 1),
+                   "scoring": round(time.monotonic() - trained, 1)},
+        "weights_file": str(weights),
+        "torch_version": str(torch.__version__),
+    }
+    save_identifier(weights, identifier, {"protocol": protocol.to_dict(),
+                                          "heldout_blob_accuracy": metrics["heldout_plain"]["blob_accuracy"],
+                                          "heldout_recoloured_blob_accuracy": metrics["heldout_recoloured"]["blob_accuracy"]})
+    return metrics
+
+
+MIN_BLOB_SWEEP = (20, 50, 100, 150, 200)  # target_mask fragment thresholds scored side by side
+
+
+def min_blob_sweep(identifier: ShapeIdentifier, data: LabelledSet, values=MIN_BLOB_SWEEP) -> dict:
+    """Per target shape and fragment threshold: component precision, the share of samples showing that
+    shape (>= 20 cells) whose mask finds it, and the share of all samples whose mask holds a wrong component."""
+    predictions = [identifier.predict(data.color[k], data.depth[k]) for k in range(len(data))]
+    sweep = {}
+    for shape in SHAPES:
+        target = class_index(shape)
+        sweep[shape] = {}
+        for min_cells in values:
+            found = right = shown = shown_found = with_wrong = 0
+            for k, predicted in enumerate(predictions):
+                mask = keep_blobs(predicted == target, min_cells)
+                f, r = mask_component_hits(mask, data.object_ids[k], data.labels[k], target)
+                found, right = found + f, right + r
+                visible = int((data.labels[k] == target).sum()) >= 20
+                shown, shown_found, with_wrong = shown + visible, shown_found + (visible and r > 0), with_wrong + (f > r)
+            sweep[shape][str(min_cells)] = {"component_precision": _ratio(right, found),
+                                            "target_found": _ratio(shown_found, shown),
+                                            "samples_with_a_wrong_component": _ratio(with_wrong, len(predictions))}
+    return sweep
+
+
+def rescore(weights: Path, metrics_path: Path, progress: bool = True, min_blob_cells: int | None = None,
+            weights_out: Path | None = None) -> dict:
+    """Score an existing identifier file again on its protocol's held-out scenes (regenerated: the sim is
+    seeded) and refresh those entries of the metrics file, keeping the training record. With
+    `min_blob_cells`, the target-mask threshold is changed first and the file written to `weights_out`
+    (same weights, new post-processing)."""
+    identifier = load_identifier(weights)
+    protocol = IdentifierProtocol.from_dict(identifier.metadata["protocol"])
+    if min_blob_cells is not None:
+        if weights_out is None:
+            raise SystemExit("--min-blob-cells with --rescore needs --weights-out (the file it changes is not overwritten)")
+        identifier.model.config = replace(identifier.model.config, min_blob_cells=int(min_blob_cells))
+        identifier.config = identifier.model.config
+        protocol = replace(protocol, architecture=identifier.config)
+        save_identifier(weights_out, identifier, {"protocol": protocol.to_dict(), "derived_from": str(weights)})
+        identifier = load_identifier(weights_out)
+    use_threads(protocol.torch_threads)
+    start = time.monotonic()
+    heldout = generate_set(protocol.heldout_scenes, protocol.heldout_seed, protocol, progress, "held-out scenes")
+    metrics = json.loads(metrics_path.read_text()) if metrics_path.is_file() else {"protocol": protocol.to_dict()}
+    metrics["scored_file"] = str(weights_out or weights)
+    metrics["scored_min_blob_cells"] = identifier.config.min_blob_cells
+    metrics["heldout_plain"] = evaluate(identifier, heldout, protocol)
+    metrics["heldout_recoloured"] = evaluate(identifier, heldout, protocol, recolour_seed=protocol.heldout_seed)
+    metrics["target_mask_min_blob_cells_sweep"] = min_blob_sweep(identifier, heldout)
+    metrics["time_per_frame_ms"] = time_per_frame_ms(identifier, heldout)
+    metrics["rescored_wall_s"] = round(time.monotonic() - start, 1)
+    return metrics
+
+
+def main(args) -> int:
+    weights, metrics_path = Path(args.weights), Path(args.metrics)
+    if args.rescore:
+        metrics = rescore(weights, metrics_path, not args.quiet, args.min_blob_cells,
+                          Path(args.weights_out) if args.weights_out else None)
+        write_json(metrics_path, metrics)
+        print_metrics(metrics, weights, metrics_path)
+        return 0
+    overrides = {k: v for k, v in {
+        "train_scenes": args.train_scenes, "heldout_scenes": args.heldout_scenes, "steps": args.steps,
+        "object_set": args.object_set, "num_objects": args.num_objects, "recolour_probability": args.recolour_probability,
+        "seed": args.seed, "torch_threads": args.threads,
+    }.items() if v is not None}
+    if args.min_blob_cells is not None:
+        overrides["architecture"] = IdentifierConfig(min_blob_cells=args.min_blob_cells)
+    protocol = IdentifierProtocol(**overrides)
+    metrics = run_protocol(protocol, weights, progress=not args.quiet)
+    write_json(metrics_path, metrics)
+    print_metrics(metrics, weights, metrics_path)
+    return 0
+
+
+def print_metrics(metrics: dict, weights: Path, metrics_path: Path) -> None:
+    for name in ("heldout_plain", "heldout_recoloured"):
+        s = metrics[name]
+        print(f"{name}: cells on objects {s['cell_accuracy_on_objects']}, blobs {s['blob_accuracy']} of {s['blobs']} "
+              f"(chance {s['blob_chance_majority_class']} = always {s['blob_majority_class']}; colour-only baseline "
+              f"{s['blob_colour_only_baseline']}); target-mask IoU {s['target_mask_iou_mean']}, component precision "
+              f"{s['target_mask_component_precision']}")
+    print("held-out blob confusion (plain):\n" + confusion_summary(metrics["heldout_plain"]))
+    print("held-out blob confusion (recoloured):\n" + confusion_summary(metrics["heldout_recoloured"]))
+    print(f"time per 224x224 frame: {metrics['time_per_frame_ms']}; weights {weights}; metrics {metrics_path}")

@@ -1,0 +1,138 @@
+"""The shape identifier: it learns shapes from the sim's ground truth (real PyBullet scenes, real torch
+training), its files round-trip, and bad files are refused with a reason."""
+
+import pickle
+
+import numpy as np
+import pytest
+import torch
+
+from grasp_cell.identifier import (IdentifierProtocol, colour_only_label, evaluate, generate_set, mask_component_hits,
+                                   recolour_objects, train_identifier)
+from policy_node.shape_identifier import (BACKGROUND, CLASSES, IdentifierConfig, IdentifierError, ShapeIdentifier,
+                                          ShapeSegmenter, blob_labels, class_index, keep_blobs, load_identifier,
+                                          save_identifier)
+
+# A short protocol: 8 training-set objects per scene, separate sim seeds for training and held-out scenes.
+SHORT = IdentifierProtocol(object_set="train", num_objects=8, train_scenes=8, heldout_scenes=3, snapshots_per_scene=1,
+                           train_seed=11, heldout_seed=12, steps=150, batch_size=4, crop_cells=96, lr=5e-3,
+                           recolour_probability=0.0)
+
+
+@pytest.fixture(scope="module")
+def short_training():
+    train = generate_set(SHORT.train_scenes, SHORT.train_seed, SHORT, progress=False)
+    heldout = generate_set(SHORT.heldout_scenes, SHORT.heldout_seed, SHORT, progress=False)
+    model, losses = train_identifier(train, SHORT, progress=False)
+    return ShapeIdentifier(model), heldout, losses
+
+
+def test_the_identifier_beats_chance_on_held_out_scenes(short_training):
+    identifier, heldout, losses = short_training
+    assert np.mean(losses[-20:]) < 0.5 * np.mean(losses[:5]), "training lowers the loss"
+    scores = evaluate(identifier, heldout, SHORT)
+    assert scores["blobs"] >= 15, "enough held-out objects to score"
+    chance = scores["blob_chance_majority_class"]  # always answering the most frequent shape
+    assert scores["blob_accuracy"] >= chance + 0.25, scores
+    assert scores["cell_accuracy_on_objects"] >= 0.5, scores
+    # the blob confusion matrix accounts for every scored object
+    assert sum(map(sum, scores["blob_confusion"]["counts"])) == scores["blobs"]
+
+
+def test_the_class_map_and_target_mask_have_the_heightmap_shape(short_training):
+    identifier, heldout, _ = short_training
+    classes = identifier.predict(heldout.color[0], heldout.depth[0])
+    assert classes.shape == heldout.depth[0].shape and classes.min() >= 0 and classes.max() < len(CLASSES)
+    mask = identifier.target_mask(heldout.color[0], heldout.depth[0], "cube")
+    assert mask.dtype == bool and mask.shape == heldout.depth[0].shape
+    assert not (mask & (classes != class_index("cube"))).any(), "the mask only holds cells labelled with the target"
+    with pytest.raises(ValueError, match="unknown shape"):
+        identifier.target_mask(heldout.color[0], heldout.depth[0], "sphere")
+
+
+def test_recolouring_changes_only_object_cells_and_defeats_the_colour_table():
+    rng = np.random.default_rng(0)
+    color = np.full((20, 20, 3), 120, np.uint8)
+    color[5:10, 5:10] = (217, 38, 38)  # the cube's colour
+    ids = np.full((20, 20), -1, np.int32)
+    ids[5:10, 5:10] = 3
+    recoloured = recolour_objects(color, ids, rng, 1.0)
+    assert (recoloured[ids < 0] == color[ids < 0]).all()
+    assert colour_only_label(color[ids == 3].mean(0), 0.06) == class_index("cube")
+    hues = [colour_only_label(recolour_objects(color, ids, rng, 1.0)[ids == 3].mean(0), 0.06) for _ in range(20)]
+    assert sum(h == class_index("cube") for h in hues) < 10, "a random hue is rarely still the cube's colour"
+
+
+def test_blob_labels_are_majority_votes_and_small_fragments_are_dropped():
+    classes = np.zeros((10, 10), np.int64)
+    ids = np.full((10, 10), -1)
+    ids[0:4, 0:4] = 7
+    classes[0:4, 0:4] = class_index("cube")
+    classes[0, 0:3] = class_index("cylinder")  # 3 of 16 cells disagree
+    assert blob_labels(classes, ids) == {7: class_index("cube")}
+    assert blob_labels(classes, ids, min_cells=17) == {}
+    mask = np.zeros((10, 10), bool)
+    mask[0:4, 0:4] = True
+    mask[8, 8] = True  # a one-cell fragment
+    kept = keep_blobs(mask, 5)
+    assert kept[0:4, 0:4].all() and not kept[8, 8]
+
+
+def test_target_mask_components_are_scored_against_the_objects_they_cover():
+    truth = np.zeros((12, 12), np.uint8)
+    ids = np.full((12, 12), -1, np.int32)
+    ids[0:4, 0:4], truth[0:4, 0:4] = 1, class_index("cube")
+    ids[6:10, 6:10], truth[6:10, 6:10] = 2, class_index("cuboid")
+    mask = np.zeros((12, 12), bool)
+    mask[0:4, 0:3] = True  # most of the cube
+    mask[6:9, 6:9] = True  # part of the cuboid: a wrong component
+    mask[11, 0:3] = True  # table: wrong
+    assert mask_component_hits(mask, ids, truth, class_index("cube")) == (3, 1)
+    assert mask_component_hits(np.zeros_like(mask), ids, truth, class_index("cube")) == (0, 0)
+
+
+def test_identifier_files_round_trip(tmp_path):
+    torch.manual_seed(3)
+    model = ShapeSegmenter(IdentifierConfig(stem_width=8, trunk_width=16, dilations=(1, 2), min_blob_cells=5))
+    path = save_identifier(tmp_path / "id.pt", model, {"heldout_blob_accuracy": 0.5})
+    assert [p.name for p in tmp_path.iterdir()] == ["id.pt"], "no temporary file is left behind"
+    loaded = load_identifier(path)
+    assert loaded.config == model.config and loaded.metadata == {"heldout_blob_accuracy": 0.5}
+    rng = np.random.default_rng(1)
+    color = rng.integers(0, 256, (40, 48, 3), dtype=np.uint8)
+    depth = rng.uniform(0, 0.05, (40, 48)).astype(np.float32)
+    depth[0, :5] = np.nan
+    np.testing.assert_array_equal(loaded.predict(color, depth), ShapeIdentifier(model).predict(color, depth))
+
+
+def test_corrupt_foreign_and_unsafe_files_are_refused(tmp_path):
+    good = save_identifier(tmp_path / "good.pt", ShapeSegmenter(), {})
+    data = good.read_bytes()
+    cases = {  # file content -> what the error says
+        "missing.pt": (None, "no identifier file"),
+        "truncated.pt": (data[: len(data) // 2], "corrupt or truncated"),
+        "garbage.pt": (b"\x00not a torch file" * 50, "corrupt or truncated|not a shape identifier"),
+    }
+    for name, (content, reason) in cases.items():
+        if content is not None:
+            (tmp_path / name).write_bytes(content)
+        with pytest.raises(IdentifierError, match=reason):
+            load_identifier(tmp_path / name)
+    torch.save({"format": "grasp_cell.policy/1", "network": {}}, tmp_path / "checkpoint.pt")
+    with pytest.raises(IdentifierError, match="foreign file"):
+        load_identifier(tmp_path / "checkpoint.pt")
+    payload = torch.load(good, weights_only=True)
+    torch.save(dict(payload, classes=["background", "sphere"]), tmp_path / "classes.pt")
+    with pytest.raises(IdentifierError, match="trained for classes"):
+        load_identifier(tmp_path / "classes.pt")
+    torch.save(dict(payload, weights={"stem.weight": torch.zeros(1)}), tmp_path / "weights.pt")
+    with pytest.raises(IdentifierError, match="weights unusable"):
+        load_identifier(tmp_path / "weights.pt")
+    torch.save(dict(payload, evil=pickle.loads(pickle.dumps(IdentifierProtocol()))), tmp_path / "code.pt")
+    with pytest.raises(IdentifierError, match="safe loader"):
+        load_identifier(tmp_path / "code.pt")
+
+
+def test_class_names():
+    assert CLASSES[BACKGROUND] == "background" and CLASSES[1:] == ("cube", "cuboid", "cylinder", "triangular_prism",
+                                                                   "half_cylinder", "novel")
