@@ -48,6 +48,7 @@ def test_episodes_end_at_a_lift_or_a_reset(tmp_path):
     assert [e.grasps for e in episodes] == [2, 1, 1, 10]
     assert [e.rejected for e in episodes] == [0, 0, 1, 0]
     assert [e.lifted_shape for e in episodes] == ["cube", "cylinder", "cube", ""]
+    assert [e.scene_reset for e in episodes] == [True, False, False, True]
     assert episodes[0].sim_s == pytest.approx(7.0)  # from the first state (9 s) to the lift (16 s)
     assert episodes[2].sim_s == pytest.approx(3.0)
     assert [e.end_attempt for e in episodes] == [2, 3, 4, 14]
@@ -86,6 +87,7 @@ def test_evaluate_run_writes_the_csv_and_the_summary(tmp_path):
     assert lines[1:] == [f"DQN-tail-targeted,{ts},4,0.75" for ts in (8, 16, 24)]  # two grasps per episode
     assert summary["success_ratio_mean"] == 0.75 and summary["test_runs"] == 3 and summary["episodes"] == 12
     assert summary["episodes_ended_by"] == {"target": 9, "other": 3, "reset": 0}
+    assert summary["other_lifts_that_left_no_target"] == 0 and summary["success_ratio_counting_those"] == 0.75
     assert summary["time_to_grasp"]["actions"]["mean"] == 2.0 and summary["time_to_grasp"]["sim_s"]["mean"] == 4.0
     assert json.loads((tmp_path / "targeted.json").read_text())["success_ratio_mean"] == 0.75
     assert (tmp_path / "targeted_success.png").stat().st_size > 1000
@@ -110,3 +112,15 @@ def test_run_flags_start_a_targeted_cell(tmp_path):
     assert "target_shape" not in plain.node_params["grasp_sim_node"] and "identifier" not in plain.node_params["policy_node"]
     with pytest.raises(SystemExit):
         build_parser().parse_args(["run", "--target-shape", "sphere"])
+
+
+def test_a_wrong_lift_that_leaves_no_target_is_reported_as_a_likely_double_lift(tmp_path):
+    s = Stream()
+    s.add(lifted="novel", reset=True)  # the scene held its last cube no more: it came up under the novel object
+    s.add(lifted="cube", reset=True)
+    s.add(lifted="cuboid")
+    s.rows(tmp_path)
+    summary = evaluate_run(tmp_path, episodes_per_test=3)
+    assert summary["episodes_ended_by"] == {"target": 1, "other": 2, "reset": 0}
+    assert summary["other_lifts_that_left_no_target"] == 1
+    assert summary["success_ratio_counting_those"] == pytest.approx(2 / 3, abs=1e-4)
