@@ -18,7 +18,9 @@ REPO = Path(__file__).resolve().parents[1]
 @pytest.fixture(scope="module")
 def recorded_run(tmp_path_factory):
     out = tmp_path_factory.mktemp("runs")
-    spec = RunSpec(name="bagged", attempts=6, out=out, record=True, node_params={
+    # 8 attempts: the first command may precede the recorder and the last s' the stop, and
+    # the tests below need >= 5 complete transitions whatever the scenes turn out to be
+    spec = RunSpec(name="bagged", attempts=8, out=out, record=True, node_params={
         "grasp_sim_node": {"seed": 4, "camera_rate": 0.5}, "heightmap_node": {},
         "scripted_policy": {"mode": "heuristic"}})
     summary = run_cell(spec, show_progress=False)
