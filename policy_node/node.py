@@ -273,7 +273,10 @@ class PolicyNode(Node):
             return
         self._described = (target, path, self.conditioner.identifier is not None)
         level, message = self.conditioner.describe(target, path)
-        (self.get_logger().warn if level == "warn" else self.get_logger().info)(message)
+        if level == "warn":  # rclpy refuses two severities from one call site, so two calls
+            self.get_logger().warn(message)
+        else:
+            self.get_logger().info(message)
 
     # --- inputs ----------------------------------------------------------------------------
     def _on_metadata(self, msg: MapMetaData) -> None:
