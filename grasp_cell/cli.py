@@ -34,7 +34,7 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--resume", action="store_true", help="resume from the run directory's checkpoint")
     run.add_argument("--record", action="store_true", help="also record a rosbag2 (MCAP) bag into the run directory")
     run.add_argument("--target-shape", choices=SHAPES,
-                     help="targeted mode: the sim keeps one such object in every scene, the policy is rewarded +1 for it "
+                     help="targeted mode: the sim keeps at least one such object in every scene, the policy gets +1 for it "
                      "and -1 for another object; implies grasp-only (see --pushes)")
     run.add_argument("--identifier", help="shape identifier file (grasp_cell identify): the policy's observations carry "
                      "the target mask from it (5-channel network)")
