@@ -257,13 +257,12 @@ class TargetConditioner:
     `use_mask`: the network has the mask channel (fixed at start: it is the architecture). `identifier`:
     the loaded ShapeIdentifier or None. Whenever a mask cannot be made (no target, no identifier, the
     identifier failed or returned a wrong-shaped mask) the channel is all zeros, which the network reads as
-    "no target known", and `problem` says why once per cause, for the node to log.
+    "no target known", and `condition` also returns why, for the node to log (throttled).
     """
 
     def __init__(self, use_mask: bool, identifier: ShapeIdentifier | None = None) -> None:
         self.use_mask = bool(use_mask)
         self.identifier = identifier
-        self.last_mask_cells = -1  # cells in the latest mask; -1 = no mask made
 
     def active(self, target: str) -> bool:
         """Observations carry a real target mask for `target`."""
@@ -286,7 +285,6 @@ class TargetConditioner:
         """`obs` with its target mask (all zeros when none can be made) when the network takes one, else `obs`
         as it is; and a problem string (None when all went well) for the caller to log."""
         if not self.use_mask:
-            self.last_mask_cells = -1
             return obs, None
         mask, problem = np.zeros(obs.shape, dtype=bool), None
         if self.active(target):
@@ -298,5 +296,4 @@ class TargetConditioner:
                     mask = made.astype(bool, copy=False)
             except Exception as exc:  # a failing identifier must not stop the policy: act without the mask
                 problem = f"identifier failed ({type(exc).__name__}: {exc}); mask left empty"
-        self.last_mask_cells = int(mask.sum()) if self.active(target) and problem is None else -1
         return Observation(obs.color, obs.depth, mask, obs.stamp_ns), problem

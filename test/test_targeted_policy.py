@@ -79,7 +79,7 @@ def test_observations_carry_the_target_mask_as_the_fifth_channel():
     conditioner = TargetConditioner(True, identifier)
     obs, problem = conditioner.condition(scene(), "cube")
     assert problem is None and identifier.calls == ["cube"]
-    assert obs.mask.sum() == 25 and obs.stamp_ns == 5 and conditioner.last_mask_cells == 25
+    assert obs.mask.sum() == 25 and obs.stamp_ns == 5
     x = batch_inputs([obs], use_target_mask=True)
     assert x.shape == (1, 5, 32, 32)
     np.testing.assert_array_equal(x[0, 4].numpy() > 0.5, obs.mask)
