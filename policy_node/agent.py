@@ -30,7 +30,6 @@ from __future__ import annotations
 import json
 import math
 import os
-import pickle
 import time
 from dataclasses import asdict, dataclass, field, fields, replace
 from pathlib import Path
@@ -45,6 +44,7 @@ from cell_contract.names import PRIMITIVES
 
 from .geometry import GRASP, PUSH, NUM_ROTATIONS, symmetric_rotation
 from .network import PRECISIONS, NetworkConfig, PixelQNetwork, autocast, resolve_device, resolve_precision
+from .payloads import load_payload
 from .replay import REPLAY_STRATEGIES, ReplayFormatError, ReplayMemory, atomic_write, make_sampler
 from .rewards import label as dqn_label
 from .state import Observation, batch_inputs, input_channels
@@ -449,22 +449,8 @@ class DQNAgent:
         path = Path(directory)
         if path.is_dir():
             path = path / CHECKPOINT_FILE
-        if not path.is_file():
-            raise CheckpointError(f"no checkpoint at {path}")
-        try:
-            payload = torch.load(path, map_location="cpu", weights_only=True)
-        except pickle.UnpicklingError as exc:
-            raise CheckpointError(f"{path}: refused by the safe loader (weights_only): not a grasp_cell "
-                                  f"checkpoint ({str(exc).splitlines()[0]})") from None
-        except Exception as exc:  # RuntimeError (zip reader), EOFError, IndexError (broken pickle stream), ...
-            raise CheckpointError(f"{path}: corrupt or truncated checkpoint ({type(exc).__name__}: "
-                                  f"{str(exc).splitlines()[0] if str(exc) else ''})") from None
-        if not isinstance(payload, dict) or payload.get("format") != CHECKPOINT_FORMAT:
-            found = payload.get("format") if isinstance(payload, dict) else type(payload).__name__
-            raise CheckpointError(f"{path}: foreign file (format {found!r}, expected {CHECKPOINT_FORMAT!r})")
-        missing = [k for k in ("config", "network", "optimizer", "counters", "rng", "replay", "extra") if k not in payload]
-        if missing:
-            raise CheckpointError(f"{path}: checkpoint lacks {missing}")
+        payload = load_payload(path, CHECKPOINT_FORMAT, ("config", "network", "optimizer", "counters", "rng", "replay", "extra"),
+                               CheckpointError, not_a="grasp_cell checkpoint", kind="checkpoint")
         payload["path"] = str(path)
         return payload
 

@@ -34,7 +34,6 @@ from __future__ import annotations
 
 import json
 import os
-import pickle
 from dataclasses import asdict, dataclass, fields
 from pathlib import Path
 
@@ -46,6 +45,7 @@ import torch.nn.functional as F
 
 from cell_contract.shapes import SHAPES
 
+from .payloads import load_payload
 from .replay import atomic_write
 from .state import COLOR_MEAN, COLOR_STD, DEPTH_CLIP_M, DEPTH_SCALE_M, Observation
 
@@ -213,22 +213,8 @@ def save_identifier(path: str | os.PathLike, model: ShapeSegmenter | ShapeIdenti
 def load_identifier(path: str | os.PathLike, device: str = "cpu", threads: int = 0) -> ShapeIdentifier:
     """The identifier stored at `path`; IdentifierError with the reason when the file is unusable."""
     path = Path(path).expanduser()
-    if not path.is_file():
-        raise IdentifierError(f"no identifier file at {path}")
-    try:
-        payload = torch.load(path, map_location="cpu", weights_only=True)
-    except pickle.UnpicklingError as exc:
-        raise IdentifierError(f"{path}: refused by the safe loader (weights_only): not a shape identifier "
-                              f"({str(exc).splitlines()[0]})") from None
-    except Exception as exc:  # zip reader RuntimeError, EOFError, broken pickle stream, ...
-        detail = str(exc).splitlines()[0] if str(exc) else ""
-        raise IdentifierError(f"{path}: corrupt or truncated identifier file ({type(exc).__name__}: {detail})") from None
-    if not isinstance(payload, dict) or payload.get("format") != IDENTIFIER_FORMAT:
-        found = payload.get("format") if isinstance(payload, dict) else type(payload).__name__
-        raise IdentifierError(f"{path}: foreign file (format {found!r}, expected {IDENTIFIER_FORMAT!r})")
-    missing = [k for k in ("classes", "config", "weights", "metadata") if k not in payload]
-    if missing:
-        raise IdentifierError(f"{path}: identifier file lacks {missing}")
+    payload = load_payload(path, IDENTIFIER_FORMAT, ("classes", "config", "weights", "metadata"), IdentifierError,
+                           not_a="shape identifier", kind="identifier file")
     if tuple(payload["classes"]) != CLASSES:
         raise IdentifierError(f"{path}: trained for classes {list(payload['classes'])}, this code uses {list(CLASSES)}")
     try:
