@@ -21,6 +21,7 @@ NODE_MODULES = {
     "policy_node": "policy_node.node",
     "scripted_policy": "grasp_cell.scripted_policy",  # the study's floors, in place of policy_node
 }
+POLICY_NODES = ("policy_node", "scripted_policy")  # the nodes that send commands
 REPO = Path(__file__).resolve().parents[1]
 
 
@@ -50,9 +51,12 @@ class CellProcesses:
         self.env = cell_environment(domain_id)
         self.env["PYTHONPATH"] = str(REPO) + os.pathsep + self.env.get("PYTHONPATH", "")
 
-    def start(self) -> "CellProcesses":
+    def start(self, only: tuple[str, ...] | None = None) -> "CellProcesses":
+        """Start the nodes (or those of them in `only`) that are not running yet."""
         self.log_dir.mkdir(parents=True, exist_ok=True)
         for name in self.nodes:
+            if name in self.processes or (only is not None and name not in only):
+                continue
             command = [sys.executable, "-m", NODE_MODULES[name],
                        *ros_args(self.node_params.get(name), self.params_file)]
             log = open(self.log_dir / f"{name}.log", "ab")

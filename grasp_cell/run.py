@@ -13,6 +13,7 @@ from __future__ import annotations
 import csv
 import json
 import os
+import sys
 import threading
 import time
 from dataclasses import dataclass, field
@@ -23,11 +24,14 @@ from tqdm import tqdm
 from cell_contract.dds import cell_environment, private_domain_id
 from cell_contract.outcome import OUTCOME_KEYS
 
-from .launcher import CellProcesses
+from cell_contract import names
+
+from .launcher import POLICY_NODES, CellProcesses
 from .monitor import OutcomeMonitor
 from .plots import plot_learning_curve
 from .targeted_metrics import evaluate_run, headline
 
+GRAPH_TIMEOUT_S = 30.0  # for the monitor (and recorder) to discover the sim's and heightmap's publishers
 STALL_TIMEOUT_S = 180.0  # no outcome for this long = the cell is stuck; stop and say so
 _ENV_PREFIXES = ("ROS_", "RMW_", "FASTRTPS")
 
@@ -92,6 +96,24 @@ def grasp_successes(outcome_rows: list[dict]) -> list[float]:
             if r["primitive"] == "grasp" and r["executed"] == "1"]
 
 
+def _wait_for_listeners(cell: CellProcesses, monitor: OutcomeMonitor, recording: "BackgroundRecorder | None") -> str | None:
+    """Block until the monitor (and recorder) see the running nodes' publishers; the reason if not."""
+    watched = [(monitor.node, names.OUTCOME)] if "grasp_sim_node" in cell.processes else []
+    if recording:
+        topics = {"grasp_sim_node": (names.OUTCOME, names.COLOR_IMAGE, names.DEPTH_IMAGE),
+                  "heightmap_node": (names.HEIGHTMAP_COLOR, names.HEIGHTMAP_DEPTH)}
+        watched += [(recording.recorder.node, t) for node in cell.processes for t in topics.get(node, ())]
+    deadline = time.monotonic() + GRAPH_TIMEOUT_S
+    while time.monotonic() < deadline:
+        missing = [topic for node, topic in watched if node.count_publishers(topic) == 0]
+        if not missing:
+            return None
+        if cell.dead():
+            return None  # the run loop reports it with the node's log
+        time.sleep(0.1)
+    return f"no publisher of {missing} seen after {GRAPH_TIMEOUT_S:.0f} s; early outcomes may be missed"
+
+
 def run_cell(spec: RunSpec, show_progress: bool = True, stop: threading.Event | None = None) -> dict:
     """Run one cell for spec.attempts grasps; `stop` (set from another thread) ends it early."""
     run_dir = spec.run_dir
@@ -102,12 +124,22 @@ def run_cell(spec: RunSpec, show_progress: bool = True, stop: threading.Event | 
     os.environ.update({k: v for k, v in cell_environment(domain).items() if k.startswith(_ENV_PREFIXES)})
     previous = read_outcomes_csv(run_dir / "outcomes.csv") if spec.resume and (run_dir / "outcomes.csv").exists() else []
 
-    cell = CellProcesses(domain, run_dir / "logs", spec.node_params, spec.params_file)
+    node_params = {name: dict(params) for name, params in spec.node_params.items()}
+    if spec.record:  # the recorder must hear every command, as the sim does
+        for name in set(node_params) & set(POLICY_NODES):
+            node_params[name].setdefault("command_listeners", 2)
+    cell = CellProcesses(domain, run_dir / "logs", node_params, spec.params_file)
     monitor = OutcomeMonitor(domain)
     recording = BackgroundRecorder(run_dir / "bag", domain) if spec.record else None
     start = time.monotonic()
     last_progress = start
     error = None
+    # The policy starts last, once the monitor and recorder hear the sim: DDS drops what a
+    # volatile topic published before a subscriber matched, so early attempts would go unseen.
+    cell.start(only=tuple(n for n in cell.nodes if n not in POLICY_NODES))
+    warning = _wait_for_listeners(cell, monitor, recording)
+    if warning:
+        print(f"grasp_cell run: {warning}", file=sys.stderr)
     cell.start()
     try:
         with tqdm(total=spec.attempts, unit="grasp", desc=spec.name, dynamic_ncols=True, position=spec.progress_position,
@@ -151,7 +183,7 @@ def run_cell(spec: RunSpec, show_progress: bool = True, stop: threading.Event | 
         "pushes": sum(1 for r in rows if r["primitive"] == "push" and r["executed"] == "1"),
         "rejected": sum(1 for r in rows if r["executed"] != "1"),
         "wall_s": round(wall, 1), "attempts_per_s": round(monitor.grasps / wall, 3) if wall > 0 else None,
-        "node_params": spec.node_params, "domain_id": domain, "exit_codes": exit_codes, "error": error,
+        "node_params": node_params, "domain_id": domain, "exit_codes": exit_codes, "error": error,
         "bag": {"path": str(run_dir / "bag"), "messages": bag_counts} if recording else None,
         "targeted": None,
     }

@@ -37,6 +37,9 @@ class ScriptedPolicy(Node):
         seed = declare(self, "seed", 0, "seed of the random rule", 0, 2**31 - 1, read_only=True)
         if self.mode not in MODES:
             raise ValueError(f"mode must be one of {MODES}")
+        self.command_listeners = declare(self, "command_listeners", 1, "act only once this many subscribers listen to "
+                                         "the command topic (the sim, plus e.g. a bag recorder)", 1, 64,
+                                         read_only=True)
         self.rng = np.random.default_rng(seed)
         self.grid: HeightmapGrid | None = None
         self.z_min = 0.0
@@ -62,6 +65,8 @@ class ScriptedPolicy(Node):
     def _on_depth(self, msg: Image) -> None:
         if self.grid is None or self.waiting_since is not None:
             return
+        if self.command_pub.get_subscription_count() < self.command_listeners:
+            return  # a command nobody hears is lost: act on a later heightmap
         if to_nanoseconds(msg.header.stamp) < self.awaiting_after_ns:
             return
         try:

@@ -130,6 +130,8 @@ class PolicyNode(Node):
         declare(self, "checkpoint_every", 50, "grasp attempts between checkpoints (0 = only at shutdown)", 0, 10**6)
         declare(self, "metrics_block", 50, "grasp attempts per metrics.csv row", 1, 10**6, read_only=True)
         declare(self, "algo_name", "", "metrics.csv `algo` column ('' = DQN-<replay>)", read_only=True)
+        declare(self, "command_listeners", 1, "send a command only once this many subscribers listen to it: the sim, "
+                "plus e.g. a bag recorder that must see every command", 1, 64)
         declare(self, "outcome_timeout", 30.0, "wall seconds to wait for a command's outcome before re-synchronising", 0.5, 3600.0)
         declare(self, "state_timeout", 10.0, "wall seconds to wait for s' after an outcome", 0.5, 3600.0)
         declare(self, "request_frame_after", 5.0, "wall seconds without a usable heightmap before asking the sim for a "
@@ -394,7 +396,7 @@ class PolicyNode(Node):
     def _send(self) -> None:
         """Publish the pending command once the sim listens (a command nobody hears is lost)."""
         publisher = self.grasp_pub if self.pending.decision.primitive == "grasp" else self.push_pub
-        if publisher.get_subscription_count() == 0:
+        if publisher.get_subscription_count() < self._p("command_listeners"):
             return  # the watchdog retries
         x, y, z, yaw = self.pending.pose
         msg = PoseStamped()

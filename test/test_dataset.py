@@ -18,8 +18,8 @@ REPO = Path(__file__).resolve().parents[1]
 @pytest.fixture(scope="module")
 def recorded_run(tmp_path_factory):
     out = tmp_path_factory.mktemp("runs")
-    # 8 attempts: the first command may precede the recorder and the last s' the stop, and
-    # the tests below need >= 5 complete transitions whatever the scenes turn out to be
+    # 8 attempts: the last outcome or s' may race the stop, and the tests below need >= 5
+    # complete transitions whatever the scenes turn out to be
     spec = RunSpec(name="bagged", attempts=8, out=out, record=True, node_params={
         "grasp_sim_node": {"seed": 4, "camera_rate": 0.5}, "heightmap_node": {},
         "scripted_policy": {"mode": "heuristic"}})
@@ -35,9 +35,10 @@ def test_bag_becomes_transitions_matching_the_outcomes(recorded_run, tmp_path):
     rows = [r for r in read_outcomes_csv(run_dir / "outcomes.csv") if r["primitive"] == "grasp" and r["executed"] == "1"]
     success_by_attempt = {int(r["attempt"]): r["success"] == "true" for r in rows}
     grasps = [t for t in dataset.transitions if t.primitive == "grasp"]
-    # A command sent before the recorder matched its publisher is not in the bag (DDS volatile
-    # topics, as with ros2 bag record): allow the first one to be missing, nothing else.
-    assert len(grasps) >= 5
+    # The run starts the policy once the recorder hears the sim, and the policy sends only
+    # when the recorder listens too: every attempt is in the bag from #1 on (the last one's
+    # outcome may race the stop).
+    assert sorted(t.outcome.attempt for t in grasps)[:7] == list(range(1, 8)), [t.outcome.attempt for t in grasps]
     for t in grasps:
         assert t.outcome.success == success_by_attempt[t.outcome.attempt], t.outcome
     for t in grasps:
