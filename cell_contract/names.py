@@ -14,6 +14,7 @@ SCENE = "/grasp_cell/scene"
 GRASP_COMMAND = "/grasp_cell/cmd/grasp"
 PUSH_COMMAND = "/grasp_cell/cmd/push"
 OUTCOME = "/grasp_cell/outcome"
+TARGET_SHAPE = "/grasp_cell/target_shape"  # the target in force, latched ('' = untargeted)
 RESET_SCENE_SERVICE = "/grasp_cell/reset_scene"
 
 HEIGHTMAP_COLOR = "/heightmap/color"
@@ -27,7 +28,7 @@ POLICY_METRICS = "/policy/metrics"
 PRIMITIVES = ("grasp", "push")
 
 # Topics published TRANSIENT_LOCAL (latched): late joiners get the last value.
-LATCHED_TOPICS = frozenset({CAMERA_POSE, SCENE, HEIGHTMAP_METADATA})
+LATCHED_TOPICS = frozenset({CAMERA_POSE, SCENE, HEIGHTMAP_METADATA, TARGET_SHAPE})
 
 # ROS 2 type of every topic the cell publishes (for recorders and tools that need the name).
 TOPIC_TYPES = {
@@ -42,6 +43,7 @@ TOPIC_TYPES = {
     GRASP_COMMAND: "geometry_msgs/msg/PoseStamped",
     PUSH_COMMAND: "geometry_msgs/msg/PoseStamped",
     OUTCOME: "diagnostic_msgs/msg/DiagnosticArray",
+    TARGET_SHAPE: "std_msgs/msg/String",
     HEIGHTMAP_COLOR: "sensor_msgs/msg/Image",
     HEIGHTMAP_DEPTH: "sensor_msgs/msg/Image",
     HEIGHTMAP_METADATA: "nav_msgs/msg/MapMetaData",

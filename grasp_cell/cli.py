@@ -36,6 +36,9 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--target-shape", choices=SHAPES,
                      help="targeted mode: the sim keeps at least one such object in every scene, the policy gets +1 for it "
                      "and -1 for another object; implies grasp-only (see --pushes)")
+    run.add_argument("--retarget", action="store_true", help="targeted mode: every new scene draws its own target "
+                     "among the object set's shapes (needs --target-shape, which only switches targeted mode on); trains one network "
+                     "for any target")
     run.add_argument("--identifier", help="shape identifier file (grasp_cell identify): the policy's observations carry "
                      "the target mask from it (5-channel network)")
     run.add_argument("--pushes", action="store_true", help="targeted mode: keep pushes (by default a targeted run is "

@@ -26,7 +26,7 @@ from cell_contract import names
 DEFAULT_TOPICS = (
     names.CLOCK, names.COLOR_IMAGE, names.DEPTH_IMAGE, names.COLOR_CAMERA_INFO, names.DEPTH_CAMERA_INFO,
     names.CAMERA_POSE, names.JOINT_STATES, names.SCENE, names.GRASP_COMMAND, names.PUSH_COMMAND, names.OUTCOME,
-    names.HEIGHTMAP_COLOR, names.HEIGHTMAP_DEPTH, names.HEIGHTMAP_METADATA, names.POLICY_METRICS,
+    names.TARGET_SHAPE, names.HEIGHTMAP_COLOR, names.HEIGHTMAP_DEPTH, names.HEIGHTMAP_METADATA, names.POLICY_METRICS,
 )
 STORAGES = {"mcap": StoragePlugin.MCAP, "sqlite3": StoragePlugin.SQLITE3}
 TYPESTORE = get_typestore(Stores.ROS2_JAZZY)

@@ -212,6 +212,8 @@ def _write_rows(rows: list[dict], path: Path) -> None:
 
 
 def spec_from_args(args) -> RunSpec:
+    if getattr(args, "retarget", False) and not getattr(args, "target_shape", None):
+        raise SystemExit("--retarget needs --target-shape (targeted mode)")
     name = args.name or f"{args.replay or 'run'}-seed{args.seed or 0}-{time.strftime('%Y%m%d-%H%M%S')}"
     run_dir = Path(args.out) / name
 
@@ -223,7 +225,8 @@ def spec_from_args(args) -> RunSpec:
         resume=args.resume, domain_id=args.domain_id,
         node_params={
             "grasp_sim_node": given(seed=args.seed, object_set=args.object_set, camera_rate=0.5,
-                                    target_shape=getattr(args, "target_shape", None)),
+                                    target_shape=getattr(args, "target_shape", None),
+                                    retarget_each_scene="true" if getattr(args, "retarget", False) else None),
             "heightmap_node": {},
             "policy_node": given(seed=args.seed, replay=args.replay, run_dir=str(run_dir.resolve()),
                                  resume=str(bool(args.resume)).lower(), **targeted_policy_params(args)),
@@ -241,7 +244,8 @@ def targeted_policy_params(args) -> dict:
     params = {}
     target = getattr(args, "target_shape", None)
     if target:
-        params["target_shape"] = target
+        if not getattr(args, "retarget", False):  # retargeting: the sim's /grasp_cell/target_shape alone
+            params["target_shape"] = target
         if not getattr(args, "pushes", False):
             params["grasp_only"] = "true"
     if getattr(args, "identifier", None):

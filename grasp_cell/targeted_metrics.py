@@ -150,6 +150,10 @@ def summarize(episodes: list[Episode], rows: list[dict]) -> dict:
     # target behind: almost always the target came up in the same grasp, under the object named (a double
     # lift). Counted as failures above (another object was lifted); this is the ratio if they counted.
     double = sum(e.end == "other" and e.scene_reset for e in episodes)
+    by_target = {}
+    for shape in sorted({e.target_shape for e in episodes}):
+        mine = [e for e in episodes if e.target_shape == shape]
+        by_target[shape] = {"episodes": len(mine), "success_ratio": round(sum(e.hit for e in mine) / len(mine), 4)}
     return {
         "target_shapes": sorted({e.target_shape for e in episodes}),
         "episodes": len(episodes),
@@ -164,6 +168,7 @@ def summarize(episodes: list[Episode], rows: list[dict]) -> dict:
         "other_lifts_that_left_no_target": double,
         "success_ratio_counting_those": round((ends["target"] + double) / len(episodes), 4) if episodes else None,
         "lifted_by_shape": dict(sorted(lifted.items())),
+        "success_by_target": by_target,  # several when the sim retargets each scene
         "time_to_grasp": time_to_grasp(episodes),
     }
 

@@ -18,7 +18,7 @@ from cell_contract.outcome import Outcome
 
 from .arm import PandaArm, hand_orientation
 from .camera import CameraConfig, RGBDCamera
-from .objects import NOVEL_SHAPE, OBJECT_SETS, SHAPES, ObjectFactory, SceneObject
+from .objects import NOVEL_SHAPE, OBJECT_SETS, TARGET_SHAPES_OF_SET, SHAPES, ObjectFactory, SceneObject
 
 TIME_STEP = 1.0 / 240.0
 
@@ -28,6 +28,9 @@ class CellConfig:
     num_objects: int = 8
     object_set: str = "train"  # train | novel | mixed
     target_shape: str = ""  # "" = untargeted
+    # targeted: every new scene draws its own target among the object set's shapes, so one
+    # network learns to follow the target (mask) rather than one shape's look
+    retarget_each_scene: bool = False
     seed: int = 0
     workspace: Workspace = Workspace()
     camera: CameraConfig = CameraConfig()
@@ -77,6 +80,7 @@ class GraspCell:
         self.scene_count = 0
         self._consecutive_failures = 0
         self._next_object_id = 0
+        self.target_shape = config.target_shape  # the target in force ('' = untargeted)
         self.reset_scene()
 
     def _build_world(self) -> None:
@@ -97,6 +101,8 @@ class GraspCell:
     def reconfigure(self, **changes) -> None:
         """Change config fields (validated); scene-shaping ones apply at the next reset."""
         self.config = replace(self.config, **changes)
+        if not self.config.target_shape or not self.config.retarget_each_scene:
+            self.target_shape = self.config.target_shape  # a fixed target applies at once
         if "camera" in changes:
             self.camera = RGBDCamera(self.client, self.config.camera)
 
@@ -152,6 +158,9 @@ class GraspCell:
         self.objects = []
         self.arm.go_home()
         ws, cfg = self.config.workspace, self.config
+        if cfg.target_shape and cfg.retarget_each_scene:
+            shapes = TARGET_SHAPES_OF_SET[cfg.object_set]
+            self.target_shape = shapes[int(self.rng.integers(len(shapes)))]
         centre = (
             self.rng.uniform(ws.x_min + cfg.drop_margin, ws.x_max - cfg.drop_margin),
             self.rng.uniform(ws.y_min + cfg.drop_margin, ws.y_max - cfg.drop_margin),
@@ -159,7 +168,7 @@ class GraspCell:
         for _ in range(3):  # refill what bounced off the workspace while dropping
             for _ in range(cfg.num_objects - len(self.objects)):
                 # targeted mode: every scene holds at least one object of the target shape
-                self._drop_object(centre, cfg.target_shape if self._targets_left() == 0 else None)
+                self._drop_object(centre, self.target_shape if self._targets_left() == 0 else None)
             self.settle()
             self._remove_lost_objects()
             if len(self.objects) == cfg.num_objects:
@@ -169,7 +178,7 @@ class GraspCell:
 
     def _targets_left(self) -> int | None:
         """Objects of the target shape in the scene (None when untargeted)."""
-        target = self.config.target_shape
+        target = self.target_shape
         return sum(o.shape == target for o in self.objects) if target else None
 
     def _drop_object(self, centre, shape: str | None = None) -> None:
@@ -281,6 +290,7 @@ class GraspCell:
         self.arm.go_home()
         self.settle()
         self._remove_lost_objects()
+        target = self.target_shape  # the attempt's target, before a reset may draw the next
         scene_reset = (not self.objects or self._consecutive_failures >= self.config.max_failures
                        or self._targets_left() == 0)  # targeted: nothing left to find
         cfg = self.config
@@ -290,18 +300,18 @@ class GraspCell:
             scene_reset = True
         if scene_reset:
             self.reset_scene()
-        target = self.config.target_shape
         return self._outcome(
-            primitive, executed=True, success=success,
+            primitive, executed=True, target_shape=target, success=success,
             object_id=obj.object_id if obj else -1, object_shape=obj.shape if obj else "",
             target_hit=bool(primitive == "grasp" and obj is not None and target and obj.shape == target),
             scene_reset=scene_reset, x=x, y=y, z=z, yaw=yaw,
         )
 
-    def _outcome(self, primitive: str, executed: bool, **values) -> Outcome:
+    def _outcome(self, primitive: str, executed: bool, target_shape: str | None = None, **values) -> Outcome:
         return Outcome(
             primitive=primitive, executed=executed, attempt=self.grasp_attempts,
-            target_shape=self.config.target_shape, objects_remaining=len(self.objects),
+            target_shape=self.target_shape if target_shape is None else target_shape,
+            objects_remaining=len(self.objects),
             stamp_ns=self.sim_time_ns, **values,
         )
 

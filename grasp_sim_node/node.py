@@ -18,6 +18,7 @@ from rcl_interfaces.msg import SetParametersResult
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import CameraInfo, Image, JointState
+from std_msgs.msg import String
 from std_srvs.srv import Trigger
 from visualization_msgs.msg import Marker, MarkerArray
 
@@ -59,6 +60,8 @@ class GraspSimNode(Node):
         self.joint_pub = self.create_publisher(JointState, names.JOINT_STATES, stream)
         self.scene_pub = self.create_publisher(MarkerArray, names.SCENE, latched)
         self.outcome_pub = self.create_publisher(DiagnosticArray, names.OUTCOME, stream_qos(EVENT_QUEUE_DEPTH))
+        self.target_pub = self.create_publisher(String, names.TARGET_SHAPE, latched)
+        self._published_target = None
         command_qos = stream_qos(EVENT_QUEUE_DEPTH)
         self.create_subscription(PoseStamped, names.GRASP_COMMAND, lambda m: self._on_command("grasp", m), command_qos)
         self.create_subscription(PoseStamped, names.PUSH_COMMAND, lambda m: self._on_command("push", m), command_qos)
@@ -83,6 +86,8 @@ class GraspSimNode(Node):
         declare(self, "num_objects", 8, "objects dropped into each new scene", 1, 30)
         declare(self, "object_set", "train", "which objects new scenes use", choices=OBJECT_SETS)
         declare(self, "target_shape", "", "shape that counts as the target ('' = untargeted)", choices=("",) + SHAPES)
+        declare(self, "retarget_each_scene", False, "targeted: each new scene draws its target among the object set's "
+                "shapes (published on /grasp_cell/target_shape); trains one network for any target")
         declare(self, "seed", 0, "seed of scenes and drops (same seed + same commands = same outcomes)", 0, 2**31 - 1, read_only=True)
         declare(self, "novelty_after", 0, "grasp attempts after which scenes switch to novelty_set (0 = never)", 0, 10**9)
         declare(self, "novelty_set", "mixed", "object set used after novelty_after attempts", choices=OBJECT_SETS)
@@ -111,7 +116,8 @@ class GraspSimNode(Node):
         )
         return CellConfig(
             num_objects=self._param("num_objects"), object_set=self._param("object_set"),
-            target_shape=self._param("target_shape"), seed=self._param("seed"),
+            target_shape=self._param("target_shape"), retarget_each_scene=self._param("retarget_each_scene"),
+            seed=self._param("seed"),
             max_failures=self._param("max_failures"), workspace=workspace, camera=camera,
             novelty_after=self._param("novelty_after"), novelty_set=self._param("novelty_set"),
         )
@@ -127,7 +133,8 @@ class GraspSimNode(Node):
                 reason = None
             if reason:
                 return SetParametersResult(successful=False, reason=reason)
-            if param.name in ("object_set", "num_objects", "target_shape", "max_failures", "novelty_after", "novelty_set"):
+            if param.name in ("object_set", "num_objects", "target_shape", "retarget_each_scene", "max_failures",
+                              "novelty_after", "novelty_set"):
                 changes[param.name] = param.value
         if changes:
             with self._lock:
@@ -235,6 +242,9 @@ class GraspSimNode(Node):
         cell = self.cell
         stamp = to_time_msg(cell.sim_time_ns * 1e-9)
         self.clock_pub.publish(Clock(clock=stamp))
+        if cell.target_shape != self._published_target:  # before the frame: a policy masks it by this target
+            self.target_pub.publish(String(data=cell.target_shape))
+            self._published_target = cell.target_shape
         rgb, depth = cell.render()
         optical = names.CAMERA_OPTICAL_FRAME
         info = camera_info_from_intrinsics(cell.camera.intrinsics, stamp, optical)

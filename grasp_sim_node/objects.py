@@ -16,6 +16,9 @@ import pybullet as p
 from cell_contract.shapes import NOVEL_SHAPE, SHAPES, TRAINING_SHAPES  # noqa: F401  (SHAPES re-exported)
 
 OBJECT_SETS = ("train", "novel", "mixed")
+# The targets a retargeting scene draws from: the set's named shapes (the novel meshes share one
+# label, which only the all-novel set offers as a target).
+TARGET_SHAPES_OF_SET = {"train": TRAINING_SHAPES, "novel": (NOVEL_SHAPE,), "mixed": TRAINING_SHAPES}
 NOVEL_MESH_IDS = tuple(range(0, 1000, 10))  # random_urdfs/000, 010, ..., 990
 NOVEL_MAX_FOOTPRINT = 0.05  # metres, largest horizontal extent after scaling
 NOVEL_MAX_HEIGHT = 0.05

@@ -21,6 +21,7 @@ from nav_msgs.msg import MapMetaData
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.node import Node
 from sensor_msgs.msg import Image
+from std_msgs.msg import String
 from std_srvs.srv import Trigger
 
 from cell_contract import names
@@ -75,7 +76,8 @@ class PolicyNode(Node):
         self.agent, extra = self._make_agent()
         self.agent.eval_mode = bool(self._p("eval"))
         self.conditioner = TargetConditioner(self.agent.config.use_target_mask, self._load_identifier(self._p("identifier")))
-        self._sim_target = ""  # target_shape of the sim's latest outcome ('' = untargeted or none yet)
+        self._sim_target = ""  # the sim's target in force ('' = untargeted or none known yet)
+        self._sim_target_topic = False  # the sim publishes it on /grasp_cell/target_shape (else: from outcomes)
         self._described = None  # (target, identifier) last logged, see _describe_conditioning
         self.actions = int(extra.get("actions", 0))  # transitions recorded (grasps + pushes + rejections)
         self.counts = {k: int(extra.get(k, 0)) for k in ("attempts", "pushes", "rejected", "timeouts", "lost_states", "resets_requested")}
@@ -95,6 +97,7 @@ class PolicyNode(Node):
         self.create_subscription(Image, names.HEIGHTMAP_DEPTH, lambda m: self._on_image("depth", m), stream)
         self.create_subscription(MapMetaData, names.HEIGHTMAP_METADATA, self._on_metadata, latched_qos())
         self.create_subscription(DiagnosticArray, names.OUTCOME, self._on_outcome, event)
+        self.create_subscription(String, names.TARGET_SHAPE, self._on_target_shape, latched_qos())
         self.reset_client = self.create_client(Trigger, names.RESET_SCENE_SERVICE)
         self.add_on_set_parameters_callback(self._on_set_parameters)
 
@@ -351,12 +354,17 @@ class PolicyNode(Node):
             except ValueError as error:
                 self.get_logger().warn(f"ignoring malformed outcome: {error}", throttle_duration_sec=5.0)
                 continue
-            self._note_sim_target(outcome.target_shape)
+            if not self._sim_target_topic:  # an outcome names its attempt's target, not the next scene's
+                self._note_sim_target(outcome.target_shape)
             self._handle_outcome(outcome)
+
+    def _on_target_shape(self, msg: String) -> None:
+        self._sim_target_topic = True
+        self._note_sim_target(msg.data)
 
     def _note_sim_target(self, target: str) -> None:
         if target not in ("",) + SHAPES:
-            self.get_logger().warn(f"outcome names an unknown target_shape {target!r}; ignored", throttle_duration_sec=5.0)
+            self.get_logger().warn(f"the sim names an unknown target_shape {target!r}; ignored", throttle_duration_sec=5.0)
             return
         own = self._p("target_shape")
         if target and own and target != own:

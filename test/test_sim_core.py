@@ -191,6 +191,33 @@ def test_targeted_scenes_always_hold_the_target_and_reset_when_it_is_gone():
     cell.close()
 
 
+def test_retargeting_draws_each_scene_its_own_target_and_the_outcome_keeps_the_attempts():
+    cell = GraspCell(CellConfig(seed=3, num_objects=3, object_set="train", target_shape="cube", retarget_each_scene=True))
+    targets = []
+    for _ in range(12):
+        cell.reset_scene()
+        targets.append(cell.target_shape)
+        assert cell.target_shape in TRAINING_SHAPES
+        assert any(o.shape == cell.target_shape for o in cell.objects)
+    assert len(set(targets)) >= 3  # drawn, not fixed
+    # The grasp that lifts the last target resets the scene, which draws the next target: the
+    # outcome still names (and judges by) the target the attempt was made for.
+    before = cell.target_shape
+    target = next(o for o in cell.objects if o.shape == before)
+    for obj in [o for o in cell.objects if o is not target]:
+        p.removeBody(obj.body, physicsClientId=cell.client)
+    cell.objects = [target]
+    cell.settle()
+    (x, y, _), top = top_of(cell, target)
+    outcome = cell.grasp(x, y, top, 0.0)
+    assert outcome.scene_reset and outcome.success
+    assert outcome.target_shape == before and outcome.target_hit
+    assert any(o.shape == cell.target_shape for o in cell.objects)
+    cell.reconfigure(retarget_each_scene=False, target_shape="cylinder")  # a fixed target applies at once
+    assert cell.target_shape == "cylinder"
+    cell.close()
+
+
 def test_labelled_render_marks_each_object_pixel_with_its_id(cell):
     rgb, depth, object_ids = cell.render_labelled()
     assert object_ids.shape == depth.shape and object_ids.dtype == np.int32

@@ -8,6 +8,7 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import PoseStamped
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import CameraInfo, Image, JointState
+from std_msgs.msg import String
 from std_srvs.srv import Trigger
 from visualization_msgs.msg import MarkerArray
 
@@ -22,7 +23,7 @@ TOPICS = {
     names.CLOCK: (Clock, False), names.COLOR_IMAGE: (Image, False), names.DEPTH_IMAGE: (Image, False),
     names.COLOR_CAMERA_INFO: (CameraInfo, False), names.DEPTH_CAMERA_INFO: (CameraInfo, False),
     names.CAMERA_POSE: (PoseStamped, True), names.JOINT_STATES: (JointState, False),
-    names.SCENE: (MarkerArray, True), names.OUTCOME: (DiagnosticArray, False),
+    names.SCENE: (MarkerArray, True), names.OUTCOME: (DiagnosticArray, False), names.TARGET_SHAPE: (String, True),
 }
 
 
@@ -78,6 +79,7 @@ def test_every_topic_has_the_contract_types_and_sizes(sim):
     assert pose.header.frame_id == names.WORLD_FRAME and abs(pose.pose.position.z - 0.7) < 1e-6
     markers = [m for m in sim.messages[names.SCENE][-1].markers if m.ns]
     assert len(markers) == 8 and all(m.text and m.header.frame_id == "world" for m in markers)
+    assert [m.data for m in sim.messages[names.TARGET_SHAPE]] == [""]  # untargeted, published once
     clocks = [to_nanoseconds(c.clock) for c in sim.messages[names.CLOCK]]
     assert clocks == sorted(clocks) and clocks[-1] > 0
 

@@ -124,3 +124,21 @@ def test_a_wrong_lift_that_leaves_no_target_is_reported_as_a_likely_double_lift(
     assert summary["episodes_ended_by"] == {"target": 1, "other": 2, "reset": 0}
     assert summary["other_lifts_that_left_no_target"] == 1
     assert summary["success_ratio_counting_those"] == pytest.approx(2 / 3, abs=1e-4)
+
+
+def test_retargeting_runs_report_success_per_target(tmp_path):
+    s = Stream("cube")
+    s.add(lifted="cube", reset=True).add(lifted="cuboid")
+    s.target = "cylinder"  # the next scene drew another target
+    s.add().add(lifted="cylinder", reset=True)
+    s.rows(tmp_path)
+    summary = evaluate_run(tmp_path, episodes_per_test=3)
+    assert summary["target_shapes"] == ["cube", "cylinder"]
+    assert summary["success_by_target"] == {"cube": {"episodes": 2, "success_ratio": 0.5},
+                                            "cylinder": {"episodes": 1, "success_ratio": 1.0}}
+    args = build_parser().parse_args(["run", "--target-shape", "cube", "--retarget", "--out", str(tmp_path), "--name", "r"])
+    spec = spec_from_args(args)
+    assert spec.node_params["grasp_sim_node"]["retarget_each_scene"] == "true"
+    assert "target_shape" not in spec.node_params["policy_node"], "the policy follows the sim's target topic"
+    with pytest.raises(SystemExit):
+        spec_from_args(build_parser().parse_args(["run", "--retarget"]))

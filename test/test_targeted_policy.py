@@ -9,6 +9,7 @@ import torch
 from diagnostic_msgs.msg import DiagnosticArray
 from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
 from rcl_interfaces.srv import SetParameters
+from std_msgs.msg import String
 
 from cell_contract import names
 from node_process import node_process, wait_for
@@ -159,6 +160,11 @@ def test_policy_node_with_an_identifier_makes_5_channel_decisions_and_takes_runt
             ok, reason = set_parameter(probe, "identifier", str(corrupt))
             assert not ok and "corrupt or truncated" in reason
             assert wait_for(lambda: "'cylinder'" in log.read_text(), 10.0, spin=lambda: probe.spin(0.1))
+            # a sim that retargets each scene publishes its target in force: it wins
+            target_pub = probe.publisher(names.TARGET_SHAPE, String, latched=True)
+            target_pub.publish(String(data="half_cylinder"))
+            assert wait_for(lambda: "differs from the sim's 'half_cylinder'" in log.read_text(), 10.0,
+                            spin=lambda: probe.spin(0.1))
             probe.spin(1.0)
             assert process.poll() is None, "the node keeps running"
         text = log.read_text()
