@@ -8,6 +8,8 @@ the rename made durable. A process killed mid-write leaves only a `.NAME.tmp-PID
 
 from __future__ import annotations
 
+import csv
+import io
 import json
 import os
 import re
@@ -52,6 +54,20 @@ def atomic_write_text(path: str | os.PathLike, text: str) -> Path:
 
 def atomic_write_json(path: str | os.PathLike, data, **dump_options) -> Path:
     return atomic_write_text(path, json.dumps(data, indent=2, **dump_options) + "\n")
+
+
+def atomic_write_csv(path: str | os.PathLike, fieldnames, rows) -> Path:
+    """A CSV with a header row; `rows` are dicts (keys beyond `fieldnames` ignored) or sequences."""
+    buffer = io.StringIO()
+    rows = list(rows)
+    if rows and isinstance(rows[0], dict):
+        writer = csv.DictWriter(buffer, fieldnames=list(fieldnames), extrasaction="ignore", lineterminator="\n")
+        writer.writeheader()
+    else:
+        writer = csv.writer(buffer, lineterminator="\n")
+        writer.writerow(list(fieldnames))
+    writer.writerows(rows)
+    return atomic_write_text(path, buffer.getvalue())
 
 
 def atomic_savefig(figure, path: str | os.PathLike, **savefig_options) -> Path:

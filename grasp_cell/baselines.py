@@ -25,7 +25,6 @@ Models go to `model_dir` (default runs/baselines, git-ignored), never to `out`.
 from __future__ import annotations
 
 import csv
-import io
 import json
 import math
 import os
@@ -37,7 +36,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from policy_node.replay import atomic_write
+from cell_contract.files import atomic_savefig, atomic_write_csv, atomic_write_json, temporary_sibling
 
 ALGOS = ("dqn", "ddpg", "cell_dqn")
 ALGO_LABELS = {"dqn": "DQN", "ddpg": "DDPG", "cell_dqn": "CellDQN"}
@@ -239,18 +238,6 @@ def update_avoid(avoid: list, decision, info: dict) -> list:
 # -- output files ------------------------------------------------------------------------------------
 
 
-def write_csv(path: Path, header, rows) -> None:
-    buffer = io.StringIO()
-    writer = csv.writer(buffer, lineterminator="\n")
-    writer.writerow(header)
-    writer.writerows(rows)
-    atomic_write(path, lambda f: f.write(buffer.getvalue().encode()))
-
-
-def write_json(path: Path, data: dict) -> None:
-    atomic_write(path, lambda f: f.write((json.dumps(data, indent=2, sort_keys=True) + "\n").encode()))
-
-
 def checkpoint_summary(ts: int, results: list[list[EpisodeResult]]) -> dict:
     ratios = [sum(e.success for e in run) / len(run) for run in results]
     successes = [e for run in results for e in run if e.success]
@@ -307,9 +294,9 @@ class ResultWriter:
 
     def flush(self) -> None:
         algo = self.config.algo
-        write_csv(self.out / f"success_{algo}.csv", SUCCESS_HEADER, self.success_rows)
-        write_csv(self.out / f"time_to_grasp_{algo}.csv", TIME_HEADER, self.time_rows)
-        write_csv(self.out / f"train_{algo}.csv", TRAIN_HEADER, self.train_rows)
+        atomic_write_csv(self.out / f"success_{algo}.csv", SUCCESS_HEADER, self.success_rows)
+        atomic_write_csv(self.out / f"time_to_grasp_{algo}.csv", TIME_HEADER, self.time_rows)
+        atomic_write_csv(self.out / f"train_{algo}.csv", TRAIN_HEADER, self.train_rows)
         summary_path = self.out / "summary.json"
         summary = {}
         if summary_path.is_file():
@@ -335,7 +322,7 @@ class ResultWriter:
                         "torch": torch.__version__},
             "checkpoints": self.checkpoints,
         }
-        write_json(summary_path, summary)
+        atomic_write_json(summary_path, summary, sort_keys=True)
         plot_success_ratio(self.out)
 
 
@@ -377,10 +364,8 @@ def plot_success_ratio(out: Path) -> Path | None:
     axes.legend(loc="best")
     figure.tight_layout()
     png = Path(out) / PLOT_NAME
-    buffer = io.BytesIO()
-    figure.savefig(buffer, format="png")
+    atomic_savefig(figure, png)
     plt.close(figure)
-    atomic_write(png, lambda f: f.write(buffer.getvalue()))
     return png
 
 
@@ -556,7 +541,7 @@ def save_model(config: BaselineConfig, model) -> Path | None:
     if config.algo == "cell_dqn":
         return model.save(directory)
     path = directory / "model.zip"
-    temporary = directory / f".model.zip.tmp-{os.getpid()}"
+    temporary = temporary_sibling(path)
     model.save(temporary)  # SB3 writes a zip; rename it into place so a crash leaves no half file
     os.replace(temporary, path)
     return path

@@ -33,6 +33,7 @@ import torch
 import torch.nn.functional as F
 from tqdm import tqdm
 
+from cell_contract.files import atomic_write_json
 from cell_contract.grid import HeightmapGrid
 from cell_contract.shapes import SHAPES, TRAINING_SHAPES
 from grasp_sim_node.cell import CellConfig, GraspCell
@@ -339,13 +340,6 @@ def time_per_frame_ms(identifier: ShapeIdentifier, data: LabelledSet, repeats: i
                                                                                   "size": list(depth.shape)}
 
 
-def write_json(path: Path, data: dict) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    temporary = path.with_name(f".{path.name}.tmp")
-    temporary.write_text(json.dumps(data, indent=2) + "\n")
-    temporary.replace(path)
-
-
 def confusion_summary(scores: dict) -> str:
     """The blob confusion matrix as a small text table (rows: truth, columns: predicted)."""
     classes = scores["blob_confusion"]["rows_truth_columns_predicted"]
@@ -452,7 +446,7 @@ def main(args) -> int:
     if args.rescore:
         metrics = rescore(weights, metrics_path, not args.quiet, args.min_blob_cells,
                           Path(args.weights_out) if args.weights_out else None)
-        write_json(metrics_path, metrics)
+        atomic_write_json(metrics_path, metrics)
         print_metrics(metrics, weights, metrics_path)
         return 0
     overrides = {k: v for k, v in {
@@ -464,7 +458,7 @@ def main(args) -> int:
         overrides["architecture"] = IdentifierConfig(min_blob_cells=args.min_blob_cells)
     protocol = IdentifierProtocol(**overrides)
     metrics = run_protocol(protocol, weights, progress=not args.quiet)
-    write_json(metrics_path, metrics)
+    atomic_write_json(metrics_path, metrics)
     print_metrics(metrics, weights, metrics_path)
     return 0
 

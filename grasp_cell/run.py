@@ -10,8 +10,6 @@ targeted.json, targeted_success.png, and summary.json["targeted"].
 
 from __future__ import annotations
 
-import csv
-import json
 import os
 import sys
 import threading
@@ -22,6 +20,7 @@ from pathlib import Path
 from tqdm import tqdm
 
 from cell_contract.dds import cell_environment, private_domain_id
+from cell_contract.files import atomic_write_csv, atomic_write_json
 from cell_contract.outcome import OUTCOME_KEYS
 
 from cell_contract import names
@@ -29,7 +28,7 @@ from cell_contract import names
 from .launcher import POLICY_NODES, CellProcesses
 from .monitor import OutcomeMonitor
 from .plots import plot_learning_curve
-from .targeted_metrics import evaluate_run, headline
+from .targeted_metrics import evaluate_run, headline, read_rows
 
 GRAPH_TIMEOUT_S = 30.0  # for the monitor (and recorder) to discover the sim's and heightmap's publishers
 STALL_TIMEOUT_S = 180.0  # no outcome for this long = the cell is stuck; stop and say so
@@ -75,19 +74,14 @@ class BackgroundRecorder:
 
 
 def write_outcomes_csv(outcomes, path: Path) -> None:
-    temporary = path.with_suffix(".csv.tmp")
-    with open(temporary, "w", newline="") as handle:
-        writer = csv.writer(handle)
-        writer.writerow(["primitive", "executed", "message", "stamp_ns", *OUTCOME_KEYS])
-        for o in outcomes:
-            values = o.to_values()
-            writer.writerow([o.primitive, int(o.executed), o.message, o.stamp_ns, *(values[k] for k in OUTCOME_KEYS)])
-    temporary.replace(path)
+    rows = []
+    for o in outcomes:
+        values = o.to_values()
+        rows.append([o.primitive, int(o.executed), o.message, o.stamp_ns, *(values[k] for k in OUTCOME_KEYS)])
+    atomic_write_csv(path, ["primitive", "executed", "message", "stamp_ns", *OUTCOME_KEYS], rows)
 
 
-def read_outcomes_csv(path: Path) -> list[dict]:
-    with open(path, newline="") as handle:
-        return list(csv.DictReader(handle))
+read_outcomes_csv = read_rows
 
 
 def grasp_successes(outcome_rows: list[dict]) -> list[float]:
@@ -194,21 +188,13 @@ def run_cell(spec: RunSpec, show_progress: bool = True, stop: threading.Event | 
                                                + ("-eval" if policy.get("eval") == "true" else ""))
         except (OSError, KeyError, ValueError) as exc:  # the run's own files come first; say why the metrics failed
             summary["targeted"] = {"error": f"targeted metrics failed: {type(exc).__name__}: {exc}"}
-    temporary = run_dir / "summary.json.tmp"
-    temporary.write_text(json.dumps(summary, indent=2, default=str))
-    temporary.replace(run_dir / "summary.json")
+    atomic_write_json(run_dir / "summary.json", summary, default=str)
     return summary
 
 
 def _write_rows(rows: list[dict], path: Path) -> None:
-    if not rows:
-        return
-    temporary = path.with_suffix(".csv.tmp")
-    with open(temporary, "w", newline="") as handle:
-        writer = csv.DictWriter(handle, fieldnames=list(rows[0]))
-        writer.writeheader()
-        writer.writerows(rows)
-    temporary.replace(path)
+    if rows:
+        atomic_write_csv(path, list(rows[0]), rows)
 
 
 def spec_from_args(args) -> RunSpec:

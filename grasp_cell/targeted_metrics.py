@@ -29,12 +29,13 @@ the first state in attempts.csv is used when present, else its time is left out.
 from __future__ import annotations
 
 import csv
-import json
 import math
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
+
+from cell_contract.files import atomic_savefig, atomic_write_csv, atomic_write_json
 
 SUCCESS_FIELDS = ("algo", "ts", "#episodes", "success")
 REPORT_BEST = 0.69  # the shape report: DQN after 50,000-75,000 steps
@@ -64,6 +65,7 @@ def _true(text) -> bool:
 
 
 def read_rows(path: Path) -> list[dict]:
+    """A CSV file as dicts (outcomes.csv, attempts.csv: what `grasp_cell run` wrote)."""
     with open(path, newline="") as handle:
         return list(csv.DictReader(handle))
 
@@ -173,21 +175,6 @@ def summarize(episodes: list[Episode], rows: list[dict]) -> dict:
     }
 
 
-def write_csv(path: Path, rows: list[dict], fields) -> None:
-    temporary = path.with_name(f".{path.name}.tmp")
-    with open(temporary, "w", newline="") as handle:
-        writer = csv.DictWriter(handle, fieldnames=list(fields))
-        writer.writeheader()
-        writer.writerows(rows)
-    temporary.replace(path)
-
-
-def write_json(path: Path, data: dict) -> None:
-    temporary = path.with_name(f".{path.name}.tmp")
-    temporary.write_text(json.dumps(data, indent=2) + "\n")
-    temporary.replace(path)
-
-
 def plot_curve(episodes: list[Episode], rows: list[dict], png: Path, window: int, title: str) -> Path:
     """Target success over grasp attempts: sliding mean over `window` episodes and the block rows."""
     import matplotlib
@@ -213,10 +200,8 @@ def plot_curve(episodes: list[Episode], rows: list[dict], png: Path, window: int
     axes.set_title(title)
     axes.legend(loc="lower right", fontsize=8)
     figure.tight_layout()
-    temporary = png.with_name(f".{png.stem}.tmp.png")
-    figure.savefig(temporary)
+    atomic_savefig(figure, png)
     plt.close(figure)
-    temporary.replace(png)
     return png
 
 
@@ -238,10 +223,10 @@ def evaluate_run(run_dir: Path, episodes_per_test: int = 50, algo: str = "DQN-ta
         "rejected": len(outcomes) - len(executed),
         **summarize(episodes, rows),
     }
-    write_csv(out / "success.csv", rows, SUCCESS_FIELDS)
-    write_csv(out / "episodes.csv", [{**asdict(e), "hit": int(e.hit)} for e in episodes],
-              [*Episode.__dataclass_fields__, "hit"])
-    write_json(out / "targeted.json", summary)
+    atomic_write_csv(out / "success.csv", SUCCESS_FIELDS, rows)
+    atomic_write_csv(out / "episodes.csv", [*Episode.__dataclass_fields__, "hit"],
+                     [{**asdict(e), "hit": int(e.hit)} for e in episodes])
+    atomic_write_json(out / "targeted.json", summary)
     plot_curve(episodes, rows, out / "targeted_success.png", curve_window, f"targeted success: {run_dir.name}")
     return summary
 

@@ -27,3 +27,14 @@ def test_atomic_write_and_stale_temporary_cleanup(tmp_path):
 class _RaisingText(str):
     def encode(self, *args, **kwargs):
         raise RuntimeError("writer failed mid-way")
+
+
+def test_csv_from_dicts_or_sequences(tmp_path):
+    from cell_contract.files import atomic_write_csv
+
+    atomic_write_csv(tmp_path / "d.csv", ["a", "b"], [{"a": 1, "b": 2, "extra": 3}])
+    atomic_write_csv(tmp_path / "s.csv", ["a", "b"], [[1, 2]])
+    atomic_write_csv(tmp_path / "e.csv", ["a", "b"], [])
+    assert (tmp_path / "d.csv").read_text() == (tmp_path / "s.csv").read_text() == "a,b\n1,2\n"
+    assert (tmp_path / "e.csv").read_text() == "a,b\n"
+    assert not [p for p in tmp_path.iterdir() if ".tmp-" in p.name]
