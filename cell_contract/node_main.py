@@ -36,6 +36,11 @@ def run_node(node_factory, args=None, description: str = "") -> int:
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
+        # rclpy's handler resets SIGINT/SIGTERM to the default once it has fired, so a second
+        # signal (a supervisor stopping the group, then each process) would kill the process in
+        # the middle of on_shutdown's checkpoint. Ignore both from here; SIGKILL still works.
+        for signum in (signal.SIGINT, signal.SIGTERM):
+            signal.signal(signum, signal.SIG_IGN)
         if node is not None:
             shutdown = getattr(node, "on_shutdown", None)
             if shutdown is not None:

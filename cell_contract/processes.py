@@ -7,12 +7,14 @@ import signal
 import subprocess
 
 
-def stop_process_group(process: subprocess.Popen, timeout: float = 10.0) -> int:
-    """SIGINT the process group of `process` (started with start_new_session=True), wait up to
-    `timeout` seconds, then SIGKILL it; returns the exit code."""
+def stop_process_group(process: subprocess.Popen, timeout: float = 10.0, interrupt: bool = True) -> int:
+    """SIGINT the process group of `process` (started with start_new_session=True) unless
+    `interrupt` is False (the caller already did), wait up to `timeout` seconds, then SIGKILL
+    it; returns the exit code."""
     if process.poll() is None:
         try:
-            os.killpg(process.pid, signal.SIGINT)
+            if interrupt:
+                os.killpg(process.pid, signal.SIGINT)
             process.wait(timeout=timeout)
         except subprocess.TimeoutExpired:
             os.killpg(process.pid, signal.SIGKILL)

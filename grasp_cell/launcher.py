@@ -78,7 +78,7 @@ class CellProcesses:
             if proc.poll() is None:
                 os.killpg(proc.pid, signal.SIGINT)
         deadline = time.monotonic() + timeout
-        return {name: stop_process_group(proc, max(0.1, deadline - time.monotonic()))
+        return {name: stop_process_group(proc, max(0.1, deadline - time.monotonic()), interrupt=False)
                 for name, proc in self.processes.items()}
 
     def __enter__(self) -> "CellProcesses":

@@ -24,6 +24,8 @@ def test_run_then_resume(tmp_path):
     for name in ("attempts.csv", "metrics.csv", "outcomes.csv", "learning_curve.png", "summary.json"):
         assert (run_dir / name).is_file(), name
     assert any((run_dir / "checkpoints").iterdir())
+    # every node stopped cleanly: no second signal cut the policy's shutdown checkpoint short
+    assert set(json.loads((run_dir / "summary.json").read_text())["exit_codes"].values()) == {0}
     with open(run_dir / "attempts.csv") as handle:
         rows = list(csv.DictReader(handle))
     for column in ("attempt", "primitive", "x", "y", "yaw", "success", "reward", "epsilon", "loss"):
