@@ -90,6 +90,22 @@ def test_observation_holds_colour_depth_and_the_ground_truth_target_mask():
         env.close()
 
 
+def test_retargeting_env_masks_each_scenes_own_target():
+    env = make(reward="targeted", target_mask="truth", retarget_each_scene=True, observation_size=32)
+    try:
+        targets = []
+        for seed in range(6):
+            obs, info = env.reset(seed=seed)
+            targets.append(env.target_shape)
+            assert info["target_shape"] == env.target_shape
+            labelled = labelled_heightmaps(env.cell, env.projector, env.grid)
+            assert labelled.shape_mask(env.target_shape).any()  # the scene holds its target
+            assert np.array_equal(frame_from_info(info).target_mask, labelled.shape_mask(env.target_shape))
+        assert len(set(targets)) >= 2
+    finally:
+        env.close()
+
+
 def test_targeted_rewards_on_real_physics():
     env = make(reward="targeted", target_shape="cube", max_actions=3)
     try:

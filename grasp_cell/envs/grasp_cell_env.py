@@ -110,6 +110,13 @@ class GraspCellEnv(gymnasium.Env):
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 4}
 
+    @property
+    def target_shape(self) -> str:
+        """The target in force: the cell's (it draws one per scene when retargeting), '' untargeted."""
+        if not self.targeted:
+            return ""
+        return self.cell.target_shape if self.cell is not None else self._fixed_target
+
     def __init__(
         self,
         action_type: str = "discrete",
@@ -117,6 +124,7 @@ class GraspCellEnv(gymnasium.Env):
         target_mask: str = "none",  # "none" | "truth" (sim ground truth) | "identifier:<path>"
         reward: str = "grasp",  # "grasp" | "targeted"
         target_shape: str = "cube",  # the shape that earns +1 (reward="targeted")
+        retarget_each_scene: bool = False,  # targeted: each new scene (episode reset) draws its own target
         object_set: str = "train",  # train | novel | mixed
         num_objects: int = 8,
         max_actions: int = 5,  # attempts per episode before truncation
@@ -156,7 +164,7 @@ class GraspCellEnv(gymnasium.Env):
         self.target_mask_mode = target_mask
         self.reward_mode = reward
         self.targeted = reward == "targeted"
-        self.target_shape = target_shape if self.targeted else ""
+        self._fixed_target = target_shape if self.targeted else ""
         self.max_actions = int(max_actions)
         self.grid_size = int(grid_size)
         self.num_rotations = int(num_rotations)
@@ -168,7 +176,8 @@ class GraspCellEnv(gymnasium.Env):
 
         base = cell_config or CellConfig()
         self.cell_config = replace(base, object_set=object_set, num_objects=num_objects,
-                                   target_shape=self.target_shape, max_failures=NEVER_STUCK)
+                                   target_shape=self._fixed_target, max_failures=NEVER_STUCK,
+                                   retarget_each_scene=bool(retarget_each_scene))
         self.grid = HeightmapGrid(self.cell_config.workspace, HEIGHTMAP_RESOLUTION_M)
         self.projector = Projector(self.grid)
         self.identifier = (load_target_identifier(target_mask[len(IDENTIFIER_PREFIX):])
@@ -295,7 +304,7 @@ class GraspCellEnv(gymnasium.Env):
             "lifted": bool(lifted),
             "target_hit": bool(outcome.target_hit),
             "object_shape": outcome.object_shape,
-            "target_shape": self.target_shape,
+            "target_shape": outcome.target_shape,  # the attempt's (a reset may have drawn the next)
             "primitive": primitive,
             "executed": bool(outcome.executed),
             "message": outcome.message,
