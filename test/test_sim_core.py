@@ -28,6 +28,17 @@ def isolate(cell: GraspCell, shape: str = "cube", xy=(0.5, 0.0), yaw: float = 0.
     return obj
 
 
+def grasp_the_last_of(cell: GraspCell, shape: str):
+    """Leave only the scene's first object of `shape` (as it lies) and grasp it at its centre."""
+    target = next(o for o in cell.objects if o.shape == shape)
+    for obj in [o for o in cell.objects if o is not target]:
+        p.removeBody(obj.body, physicsClientId=cell.client)
+    cell.objects = [target]
+    cell.settle()
+    (x, y, _), top = top_of(cell, target)
+    return cell.grasp(x, y, top, 0.0)
+
+
 def top_of(cell, obj):
     position, _ = cell.object_pose(obj)
     low, high = p.getAABB(obj.body, physicsClientId=cell.client)
@@ -179,13 +190,7 @@ def test_world_rebuild_keeps_the_cell_working_and_deterministic():
 def test_targeted_scenes_always_hold_the_target_and_reset_when_it_is_gone():
     cell = GraspCell(CellConfig(seed=5, num_objects=4, object_set="novel", target_shape="cylinder"))
     assert [o.shape for o in cell.objects].count("cylinder") == 1  # the novel set has none of its own
-    target = next(o for o in cell.objects if o.shape == "cylinder")
-    for obj in [o for o in cell.objects if o is not target]:
-        p.removeBody(obj.body, physicsClientId=cell.client)
-    cell.objects = [target]
-    cell.settle()
-    (x, y, _), top = top_of(cell, target)
-    outcome = cell.grasp(x, y, top, 0.0)
+    outcome = grasp_the_last_of(cell, "cylinder")
     assert outcome.success and outcome.target_hit and outcome.scene_reset
     assert any(o.shape == "cylinder" for o in cell.objects)
     cell.close()
@@ -203,13 +208,7 @@ def test_retargeting_draws_each_scene_its_own_target_and_the_outcome_keeps_the_a
     # The grasp that lifts the last target resets the scene, which draws the next target: the
     # outcome still names (and judges by) the target the attempt was made for.
     before = cell.target_shape
-    target = next(o for o in cell.objects if o.shape == before)
-    for obj in [o for o in cell.objects if o is not target]:
-        p.removeBody(obj.body, physicsClientId=cell.client)
-    cell.objects = [target]
-    cell.settle()
-    (x, y, _), top = top_of(cell, target)
-    outcome = cell.grasp(x, y, top, 0.0)
+    outcome = grasp_the_last_of(cell, before)
     assert outcome.scene_reset and outcome.success
     assert outcome.target_shape == before and outcome.target_hit
     assert any(o.shape == cell.target_shape for o in cell.objects)
