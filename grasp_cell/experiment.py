@@ -13,7 +13,6 @@ import json
 import os
 import platform
 import shutil
-import subprocess
 import time
 import threading
 from concurrent.futures import ThreadPoolExecutor, wait
@@ -23,10 +22,10 @@ from pathlib import Path
 import numpy as np
 import yaml
 
-from cell_contract.files import atomic_savefig, atomic_write_json
+from cell_contract.files import atomic_savefig, atomic_write_json, atomic_write_text
 
 from .plots import sliding_mean
-from .run import RunSpec, grasp_successes, read_outcomes_csv, run_cell
+from .run import RunSpec, git_commit, grasp_successes, read_outcomes_csv, run_cell
 from .study_stats import percent, run_statistics, strategy_summary
 
 FLOORS = ("random", "heuristic")
@@ -57,14 +56,6 @@ def load_protocol(args) -> Protocol:
         if value is not None:
             values[key] = value
     return Protocol(**values)
-
-
-def _git_commit() -> str:
-    try:
-        return subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True,
-                              cwd=Path(__file__).resolve().parents[1]).stdout.strip()
-    except OSError:
-        return "unknown"
 
 
 def run_specs(protocol: Protocol, out: Path, record: bool) -> list[tuple[str, int, RunSpec]]:
@@ -115,15 +106,18 @@ def summarise(protocol: Protocol, specs, out: Path, wall_s: float) -> dict:
         stats["pushes"] = run_summary.get("pushes")
         stats["attempts_per_s"] = run_summary.get("attempts_per_s")
         stats["wall_s"] = run_summary.get("wall_s")
+        stats["commit"] = run_summary.get("commit")  # runs resumed later may come from other commits
         per_strategy.setdefault(strategy, {})[seed] = stats
         curves.setdefault(strategy, []).append(sliding_mean(successes, 50))
     summary = {
-        "protocol": {**asdict(protocol), "commit": _git_commit(), "wall_s": round(wall_s, 1),
+        "protocol": {**asdict(protocol), "commit": git_commit(), "wall_s": round(wall_s, 1),
+                     "runs_wall_s": round(sum(st["wall_s"] or 0.0 for runs in per_strategy.values()
+                                              for st in runs.values()), 1),
                      "machine": f"{platform.machine()}, {os.cpu_count()} CPUs, {platform.platform()}"},
         "strategies": {s: strategy_summary(runs) for s, runs in per_strategy.items()},
     }
     atomic_write_json(out / "summary.json", summary)
-    (out / "summary.md").write_text(summary_markdown(summary))
+    atomic_write_text(out / "summary.md", summary_markdown(summary))
     if curves:
         plot_study(curves, protocol, out / "success_vs_attempts.png")
     return summary
@@ -131,11 +125,13 @@ def summarise(protocol: Protocol, specs, out: Path, wall_s: float) -> dict:
 
 def summary_markdown(summary: dict) -> str:
     p = summary["protocol"]
+    commits = {run.get("commit") or "?" for st in summary["strategies"].values() for run in st["per_seed"].values()}
     lines = [
         f"# Replay-tail study: {p['attempts']} grasp attempts x seeds {p['seeds']}, novelty "
         f"({p['novelty_set']}) after attempt {p['novelty_after']}",
         "",
-        f"commit {p['commit']}, wall {p['wall_s']} s. Success in %, mean ± std over seeds.",
+        f"commit {p['commit']} (runs: {', '.join(sorted(commits)) or '?'}), {p.get('runs_wall_s')} s of cell time over "
+        f"the runs ({p['wall_s']} s in the last invocation). Success in %, mean ± std over seeds.",
         "",
         "| strategy | overall | after novelty | first 200 after novelty | last 500 | attempts to 80 % | pushes/run | attempts/s |",
         "|---|---|---|---|---|---|---|---|",

@@ -11,6 +11,7 @@ targeted.json, targeted_success.png, and summary.json["targeted"].
 from __future__ import annotations
 
 import os
+import subprocess
 import sys
 import threading
 import time
@@ -88,6 +89,15 @@ def grasp_successes(outcome_rows: list[dict]) -> list[float]:
     """0/1 per executed grasp attempt, in order."""
     return [1.0 if r["success"] == "true" else 0.0 for r in outcome_rows
             if r["primitive"] == "grasp" and r["executed"] == "1"]
+
+
+def git_commit() -> str:
+    """The repository's short HEAD, for the record ('unknown' outside a git checkout)."""
+    try:
+        return subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True,
+                              cwd=Path(__file__).resolve().parents[1]).stdout.strip() or "unknown"
+    except OSError:
+        return "unknown"
 
 
 def _wait_for_listeners(cell: CellProcesses, monitor: OutcomeMonitor, recording: "BackgroundRecorder | None") -> str | None:
@@ -177,7 +187,7 @@ def run_cell(spec: RunSpec, show_progress: bool = True, stop: threading.Event | 
         "pushes": sum(1 for r in rows if r["primitive"] == "push" and r["executed"] == "1"),
         "rejected": sum(1 for r in rows if r["executed"] != "1"),
         "wall_s": round(wall, 1), "attempts_per_s": round(monitor.grasps / wall, 3) if wall > 0 else None,
-        "node_params": node_params, "domain_id": domain, "exit_codes": exit_codes, "error": error,
+        "node_params": node_params, "domain_id": domain, "commit": git_commit(), "exit_codes": exit_codes, "error": error,
         "bag": {"path": str(run_dir / "bag"), "messages": bag_counts} if recording else None,
         "targeted": None,
     }
