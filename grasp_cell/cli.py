@@ -59,6 +59,8 @@ def build_parser() -> argparse.ArgumentParser:
     experiment.add_argument("--out", default="runs/study", help="study directory (default runs/study)")
     experiment.add_argument("--parallel", type=int, default=1, help="cells at once, each on its own DDS domain")
     experiment.add_argument("--record", action="store_true", help="bag every run")
+    experiment.add_argument("--summary-only", action="store_true", help="run nothing: tabulate and plot the runs of "
+                            "the protocol that have outcomes (e.g. a subset of seeds or strategies)")
     experiment.set_defaults(handler="grasp_cell.experiment")
 
     record = commands.add_parser("record", help="record the cell's topics into a rosbag2 bag")

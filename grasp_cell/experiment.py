@@ -184,6 +184,10 @@ def main(args) -> int:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     specs = run_specs(protocol, out, args.record)
+    if getattr(args, "summary_only", False):
+        summarise(protocol, specs, out, 0.0)
+        print((out / "summary.md").read_text())
+        return 0
     todo = [spec for _, _, spec in specs if not _finished(spec)]
     print(f"{len(specs)} runs, {len(specs) - len(todo)} already finished; {len(todo)} to go, "
           f"{args.parallel} at a time", flush=True)

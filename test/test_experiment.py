@@ -58,3 +58,18 @@ def test_resuming_skips_finished_runs(study):
     assert result.returncode == 0, result.stderr[-2000:]
     assert "4 already finished; 0 to go" in result.stdout
     assert (out / "tail-seed0" / "summary.json").stat().st_mtime_ns == stamp
+
+
+def test_summary_only_tabulates_a_subset_without_running(study):
+    out, flags, _ = study
+    stamp = (out / "tail-seed0" / "summary.json").stat().st_mtime_ns
+    # one more seed and one more strategy than were run: nothing starts, the table has what exists
+    result = experiment(out, "--attempts", "12", "--seeds", "0", "1", "--strategies", "tail", "uniform", "tail_prioritized",
+                        "--floors", "random", "--novelty-after", "6", "--summary-only")
+    assert result.returncode == 0, result.stderr[-2000:]
+    assert not (out / "tail-seed1").exists() and not (out / "tail_prioritized-seed0").exists()
+    assert (out / "tail-seed0" / "summary.json").stat().st_mtime_ns == stamp
+    summary = json.loads((out / "summary.json").read_text())
+    assert set(summary["strategies"]) == {"tail", "uniform", "random"}
+    assert summary["strategies"]["tail"]["per_seed"]["0"]["commit"]
+    assert "| tail |" in result.stdout
