@@ -14,6 +14,10 @@ OUTCOME_KEYS = (
     "attempt", "success", "object_id", "object_shape", "target_shape", "target_hit",
     "objects_remaining", "scene_reset", "x", "y", "z", "yaw",
 )
+# Keys added since: published and written always, read with their default when absent
+# (bags and CSVs recorded before them stay readable).
+OPTIONAL_OUTCOME_KEYS = ("lifted_shapes",)
+ALL_OUTCOME_KEYS = OUTCOME_KEYS + OPTIONAL_OUTCOME_KEYS
 
 
 @dataclass
@@ -33,11 +37,12 @@ class Outcome:
     y: float = math.nan
     z: float = math.nan
     yaw: float = math.nan
+    lifted_shapes: str = ""  # grasp: every lifted object's shape, highest (= object_shape) first, comma-separated
     stamp_ns: int = 0  # sim time when the scene settled
 
     def to_values(self) -> dict[str, str]:
         data = asdict(self)
-        return {key: _format(data[key]) for key in OUTCOME_KEYS}
+        return {key: _format(data[key]) for key in ALL_OUTCOME_KEYS}
 
 
 def _format(value) -> str:
@@ -69,7 +74,7 @@ def outcome_from_values(primitive: str, executed: bool, message: str, values: di
     missing = [k for k in OUTCOME_KEYS if k not in values]
     if missing:
         raise ValueError(f"outcome lacks keys {missing}")
-    parsed = {key: _parse(key, values[key]) for key in OUTCOME_KEYS}
+    parsed = {key: _parse(key, values[key]) for key in ALL_OUTCOME_KEYS if key in values}
     return Outcome(primitive=primitive, executed=executed, message=message, stamp_ns=stamp_ns, **parsed)
 
 

@@ -22,7 +22,7 @@ from tqdm import tqdm
 
 from cell_contract.dds import cell_environment, private_domain_id
 from cell_contract.files import atomic_write_csv, atomic_write_json
-from cell_contract.outcome import OUTCOME_KEYS
+from cell_contract.outcome import ALL_OUTCOME_KEYS
 
 from cell_contract import names
 
@@ -78,8 +78,8 @@ def write_outcomes_csv(outcomes, path: Path) -> None:
     rows = []
     for o in outcomes:
         values = o.to_values()
-        rows.append([o.primitive, int(o.executed), o.message, o.stamp_ns, *(values[k] for k in OUTCOME_KEYS)])
-    atomic_write_csv(path, ["primitive", "executed", "message", "stamp_ns", *OUTCOME_KEYS], rows)
+        rows.append([o.primitive, int(o.executed), o.message, o.stamp_ns, *(values[k] for k in ALL_OUTCOME_KEYS)])
+    atomic_write_csv(path, ["primitive", "executed", "message", "stamp_ns", *ALL_OUTCOME_KEYS], rows)
 
 
 read_outcomes_csv = read_rows

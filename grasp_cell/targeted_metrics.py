@@ -54,6 +54,7 @@ class Episode:
     rejected: int  # commands the sim rejected meanwhile (not actions)
     sim_s: float | None  # sim seconds from start to end; None when the start is unknown
     scene_reset: bool = False  # the sim reset the scene after the episode's last action
+    lifted_shapes: str | None = None  # every object the last grasp lifted, comma-separated (None: not recorded)
 
     @property
     def hit(self) -> bool:
@@ -103,7 +104,8 @@ def episodes_from_outcomes(rows: list[dict], first_start_ns: int | None = None) 
             index=len(episodes), target_shape=row["target_shape"], end=end,
             lifted_shape=row["object_shape"] if lifted else "", end_attempt=int(row["attempt"]),
             actions=actions, grasps=grasps, rejected=rejected,
-            sim_s=(stamp - start_ns) * 1e-9 if start_ns is not None else None, scene_reset=_true(row["scene_reset"])))
+            sim_s=(stamp - start_ns) * 1e-9 if start_ns is not None else None, scene_reset=_true(row["scene_reset"]),
+            lifted_shapes=row.get("lifted_shapes")))
         start_ns, actions, grasps, rejected = stamp, 0, 0, 0
     return episodes
 
@@ -148,10 +150,16 @@ def summarize(episodes: list[Episode], rows: list[dict]) -> dict:
     for e in episodes:
         if e.lifted_shape:
             lifted[e.lifted_shape] = lifted.get(e.lifted_shape, 0) + 1
-    # The sim names one lifted object, the highest. A wrong lift after which the scene was reset left no
-    # target behind: almost always the target came up in the same grasp, under the object named (a double
-    # lift). Counted as failures above (another object was lifted); this is the ratio if they counted.
-    double = sum(e.end == "other" and e.scene_reset for e in episodes)
+    # A grasp can lift two objects; the sim names the highest (object_shape, which target_hit judges) and,
+    # since lifted_shapes was added, all of them. Wrong lifts that brought the target up too count as
+    # failures above; this is the ratio if they counted. Runs without lifted_shapes: a wrong lift after
+    # which the scene was reset for want of a target is taken as one (almost always it is).
+    recorded = all(e.lifted_shapes is not None for e in episodes)
+    if recorded:
+        double = sum(e.end == "other" and e.target_shape in e.lifted_shapes.split(",") for e in episodes)
+    else:
+        double = sum(e.end == "other" and e.scene_reset for e in episodes)
+    multi = sum(len(e.lifted_shapes.split(",")) > 1 for e in episodes if e.lifted_shapes) if recorded else None
     by_target = {}
     for shape in sorted({e.target_shape for e in episodes}):
         mine = [e for e in episodes if e.target_shape == shape]
@@ -167,7 +175,9 @@ def summarize(episodes: list[Episode], rows: list[dict]) -> dict:
         "success_ratio_min": min(successes) if successes else None,
         "success_ratio_max": max(successes) if successes else None,
         "episodes_ended_by": ends,
-        "other_lifts_that_left_no_target": double,
+        "wrong_lifts_with_the_target_along": double,
+        "double_lifts_counted_from": "lifted_shapes" if recorded else "resets after a wrong lift",
+        "multi_object_lifts": multi,
         "success_ratio_counting_those": round((ends["target"] + double) / len(episodes), 4) if episodes else None,
         "lifted_by_shape": dict(sorted(lifted.items())),
         "success_by_target": by_target,  # several when the sim retargets each scene
@@ -241,8 +251,8 @@ def headline(summary: dict) -> str:
     return (f"targeted {', '.join(summary['target_shapes']) or '?'}: {summary['episodes']} episodes, success ratio "
             f"{fmt(summary['success_ratio_mean'])} (mean of {summary['test_runs']} blocks of "
             f"{fmt(summary['episodes_per_test'])} episodes; all episodes {fmt(summary['success_ratio_all_episodes'])}); "
-            f"ended by {summary['episodes_ended_by']} ({summary['other_lifts_that_left_no_target']} wrong lifts left no "
-            f"target: likely double lifts); per successful target grasp: {fmt(t['actions']['mean'])} actions, "
+            f"ended by {summary['episodes_ended_by']} ({summary['wrong_lifts_with_the_target_along']} wrong lifts brought "
+            f"the target up too); per successful target grasp: {fmt(t['actions']['mean'])} actions, "
             f"{fmt(t['sim_s']['mean'], ' sim s')} (medians {fmt(t['actions']['median'])}, {fmt(t['sim_s']['median'], ' s')})")
 
 

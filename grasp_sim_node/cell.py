@@ -259,7 +259,7 @@ class GraspCell:
         success = bool(lifted)
         self._consecutive_failures = 0 if success else self._consecutive_failures + 1
         picked = lifted[0] if lifted else None
-        return self._finish("grasp", success, picked, x, y, z, yaw)
+        return self._finish("grasp", success, picked, x, y, z, yaw, lifted_shapes=",".join(o.shape for o in lifted))
 
     def push(self, x: float, y: float, z: float, yaw: float) -> Outcome:
         """Closed fingers at height `z` (at least 1.5 cm), moved `push_length` along `yaw`."""
@@ -285,7 +285,8 @@ class GraspCell:
                 moved, moved_by = obj, shift
         return self._finish("push", moved is not None, moved, x, y, z, yaw)
 
-    def _finish(self, primitive: str, success: bool, obj: SceneObject | None, x, y, z, yaw) -> Outcome:
+    def _finish(self, primitive: str, success: bool, obj: SceneObject | None, x, y, z, yaw,
+                lifted_shapes: str = "") -> Outcome:
         """Home the arm, settle, tidy the scene, reset when empty or stuck; build the outcome."""
         self.arm.go_home()
         self.settle()
@@ -304,7 +305,7 @@ class GraspCell:
             primitive, executed=True, target_shape=target, success=success,
             object_id=obj.object_id if obj else -1, object_shape=obj.shape if obj else "",
             target_hit=bool(primitive == "grasp" and obj is not None and target and obj.shape == target),
-            scene_reset=scene_reset, x=x, y=y, z=z, yaw=yaw,
+            scene_reset=scene_reset, x=x, y=y, z=z, yaw=yaw, lifted_shapes=lifted_shapes,
         )
 
     def _outcome(self, primitive: str, executed: bool, target_shape: str | None = None, **values) -> Outcome:

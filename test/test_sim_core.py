@@ -209,7 +209,7 @@ def test_retargeting_draws_each_scene_its_own_target_and_the_outcome_keeps_the_a
     # outcome still names (and judges by) the target the attempt was made for.
     before = cell.target_shape
     outcome = grasp_the_last_of(cell, before)
-    assert outcome.scene_reset and outcome.success
+    assert outcome.scene_reset and outcome.success and outcome.lifted_shapes == before
     assert outcome.target_shape == before and outcome.target_hit
     assert any(o.shape == cell.target_shape for o in cell.objects)
     cell.reconfigure(retarget_each_scene=False, target_shape="cylinder")  # a fixed target applies at once

@@ -20,12 +20,13 @@ class Stream:
     def __init__(self, target="cube"):
         self.target, self.attempt, self.clock_ns, self.outcomes = target, 0, 10 * S, []
 
-    def add(self, primitive="grasp", lifted="", reset=False, executed=True, seconds=2.0):
+    def add(self, primitive="grasp", lifted="", reset=False, executed=True, seconds=2.0, along=()):
         self.clock_ns += int(seconds * S) if executed else 0
         self.attempt += primitive == "grasp" and executed
         self.outcomes.append(Outcome(primitive, executed, attempt=self.attempt, success=bool(lifted) if primitive == "grasp" else True,
                                      object_shape=lifted, target_shape=self.target, target_hit=lifted == self.target,
-                                     scene_reset=reset, stamp_ns=self.clock_ns, x=0.5, y=0.0, z=0.02, yaw=0.0))
+                                     scene_reset=reset, stamp_ns=self.clock_ns, x=0.5, y=0.0, z=0.02, yaw=0.0,
+                                     lifted_shapes=",".join(([lifted] if lifted else []) + list(along))))
         return self
 
     def rows(self, tmp_path):
@@ -87,7 +88,7 @@ def test_evaluate_run_writes_the_csv_and_the_summary(tmp_path):
     assert lines[1:] == [f"DQN-tail-targeted,{ts},4,0.75" for ts in (8, 16, 24)]  # two grasps per episode
     assert summary["success_ratio_mean"] == 0.75 and summary["test_runs"] == 3 and summary["episodes"] == 12
     assert summary["episodes_ended_by"] == {"target": 9, "other": 3, "reset": 0}
-    assert summary["other_lifts_that_left_no_target"] == 0 and summary["success_ratio_counting_those"] == 0.75
+    assert summary["wrong_lifts_with_the_target_along"] == 0 and summary["success_ratio_counting_those"] == 0.75
     assert summary["time_to_grasp"]["actions"]["mean"] == 2.0 and summary["time_to_grasp"]["sim_s"]["mean"] == 4.0
     assert json.loads((tmp_path / "targeted.json").read_text())["success_ratio_mean"] == 0.75
     assert (tmp_path / "targeted_success.png").stat().st_size > 1000
@@ -114,16 +115,31 @@ def test_run_flags_start_a_targeted_cell(tmp_path):
         build_parser().parse_args(["run", "--target-shape", "sphere"])
 
 
-def test_a_wrong_lift_that_leaves_no_target_is_reported_as_a_likely_double_lift(tmp_path):
+def test_wrong_lifts_that_brought_the_target_up_too_are_counted(tmp_path):
     s = Stream()
-    s.add(lifted="novel", reset=True)  # the scene held its last cube no more: it came up under the novel object
+    s.add(lifted="novel", reset=True, along=["cube"])  # the last cube came up under the novel object
     s.add(lifted="cube", reset=True)
+    s.add(lifted="cuboid", along=["cylinder"])  # two wrong objects: a double lift, no target along
     s.add(lifted="cuboid")
     s.rows(tmp_path)
-    summary = evaluate_run(tmp_path, episodes_per_test=3)
-    assert summary["episodes_ended_by"] == {"target": 1, "other": 2, "reset": 0}
-    assert summary["other_lifts_that_left_no_target"] == 1
-    assert summary["success_ratio_counting_those"] == pytest.approx(2 / 3, abs=1e-4)
+    summary = evaluate_run(tmp_path, episodes_per_test=4)
+    assert summary["episodes_ended_by"] == {"target": 1, "other": 3, "reset": 0}
+    assert summary["double_lifts_counted_from"] == "lifted_shapes"
+    assert summary["wrong_lifts_with_the_target_along"] == 1 and summary["multi_object_lifts"] == 2
+    assert summary["success_ratio_counting_those"] == pytest.approx(2 / 4, abs=1e-4)
+
+    # outcomes.csv from before lifted_shapes: a wrong lift followed by a reset for want of a target
+    legacy = tmp_path / "legacy"
+    legacy.mkdir()
+    with open(tmp_path / "outcomes.csv") as handle:
+        rows = list(csv.DictReader(handle))
+    with open(legacy / "outcomes.csv", "w", newline="") as handle:
+        writer = csv.DictWriter(handle, fieldnames=[k for k in rows[0] if k != "lifted_shapes"], extrasaction="ignore")
+        writer.writeheader()
+        writer.writerows(rows)
+    summary = evaluate_run(legacy, episodes_per_test=4)
+    assert summary["double_lifts_counted_from"] == "resets after a wrong lift"
+    assert summary["wrong_lifts_with_the_target_along"] == 1 and summary["multi_object_lifts"] is None
 
 
 def test_retargeting_runs_report_success_per_target(tmp_path):
