@@ -39,6 +39,8 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--retarget", action="store_true", help="targeted mode: every new scene draws its own target "
                      "among the object set's shapes (needs --target-shape, which only switches targeted mode on); trains one network "
                      "for any target")
+    run.add_argument("--random-colours", action="store_true", help="every object a random colour instead of its "
+                     "shape's own (tests whether a policy sees shapes or colours)")
     run.add_argument("--identifier", help="shape identifier file (grasp_cell identify): the policy's observations carry "
                      "the target mask from it (5-channel network)")
     run.add_argument("--pushes", action="store_true", help="targeted mode: keep pushes (by default a targeted run is "

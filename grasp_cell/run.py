@@ -222,7 +222,8 @@ def spec_from_args(args) -> RunSpec:
         node_params={
             "grasp_sim_node": given(seed=args.seed, object_set=args.object_set, camera_rate=0.5,
                                     target_shape=getattr(args, "target_shape", None),
-                                    retarget_each_scene="true" if getattr(args, "retarget", False) else None),
+                                    retarget_each_scene="true" if getattr(args, "retarget", False) else None,
+                                    random_colours="true" if getattr(args, "random_colours", False) else None),
             "heightmap_node": {},
             "policy_node": given(seed=args.seed, replay=args.replay, run_dir=str(run_dir.resolve()),
                                  resume=str(bool(args.resume)).lower(), **targeted_policy_params(args)),

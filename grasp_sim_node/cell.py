@@ -6,6 +6,7 @@ Seeded: one seed and one sequence of commands give one sequence of scenes and ou
 
 from __future__ import annotations
 
+import colorsys
 import math
 from dataclasses import dataclass, field, replace
 
@@ -31,6 +32,9 @@ class CellConfig:
     # targeted: every new scene draws its own target among the object set's shapes, so one
     # network learns to follow the target (mask) rather than one shape's look
     retarget_each_scene: bool = False
+    # every object gets a random colour instead of its shape's own: shape must then be seen, not
+    # read off the colour (each training shape otherwise has one fixed colour)
+    random_colours: bool = False
     seed: int = 0
     workspace: Workspace = Workspace()
     camera: CameraConfig = CameraConfig()
@@ -195,6 +199,11 @@ class GraspCell:
         else:
             obj = self.factory.create_training(shape, self._next_object_id, position,
                                                p.getQuaternionFromEuler((0.0, 0.0, yaw)), self.rng)
+        if self.config.random_colours:
+            hue, saturation, value = self.rng.uniform(0, 1), self.rng.uniform(0.4, 0.9), self.rng.uniform(0.45, 0.95)
+            colour = (*colorsys.hsv_to_rgb(hue, saturation, value), 1.0)
+            p.changeVisualShape(obj.body, -1, rgbaColor=colour, physicsClientId=self.client)
+            obj = replace(obj, colour=colour)
         self._next_object_id += 1
         self.objects.append(obj)
         self.step(30)  # let each fall before the next, so none spawns inside another

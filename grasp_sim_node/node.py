@@ -88,6 +88,7 @@ class GraspSimNode(Node):
         declare(self, "target_shape", "", "shape that counts as the target ('' = untargeted)", choices=("",) + SHAPES)
         declare(self, "retarget_each_scene", False, "targeted: each new scene draws its target among the object set's "
                 "shapes (published on /grasp_cell/target_shape); trains one network for any target")
+        declare(self, "random_colours", False, "every new object gets a random colour instead of its shape's own")
         declare(self, "seed", 0, "seed of scenes and drops (same seed + same commands = same outcomes)", 0, 2**31 - 1, read_only=True)
         declare(self, "novelty_after", 0, "grasp attempts after which scenes switch to novelty_set (0 = never)", 0, 10**9)
         declare(self, "novelty_set", "mixed", "object set used after novelty_after attempts", choices=OBJECT_SETS)
@@ -117,6 +118,7 @@ class GraspSimNode(Node):
         return CellConfig(
             num_objects=self._param("num_objects"), object_set=self._param("object_set"),
             target_shape=self._param("target_shape"), retarget_each_scene=self._param("retarget_each_scene"),
+            random_colours=self._param("random_colours"),
             seed=self._param("seed"),
             max_failures=self._param("max_failures"), workspace=workspace, camera=camera,
             novelty_after=self._param("novelty_after"), novelty_set=self._param("novelty_set"),
@@ -133,8 +135,8 @@ class GraspSimNode(Node):
                 reason = None
             if reason:
                 return SetParametersResult(successful=False, reason=reason)
-            if param.name in ("object_set", "num_objects", "target_shape", "retarget_each_scene", "max_failures",
-                              "novelty_after", "novelty_set"):
+            if param.name in ("object_set", "num_objects", "target_shape", "retarget_each_scene", "random_colours",
+                              "max_failures", "novelty_after", "novelty_set"):
                 changes[param.name] = param.value
         if changes:
             with self._lock:

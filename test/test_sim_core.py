@@ -223,3 +223,28 @@ def test_labelled_render_marks_each_object_pixel_with_its_id(cell):
     seen = set(np.unique(object_ids)) - {-1}
     assert seen and seen <= {o.object_id for o in cell.objects}
     assert np.nanmedian(depth[object_ids >= 0]) < np.nanmedian(depth[object_ids < 0])  # objects are nearer
+
+
+def test_random_colours_replace_the_shapes_own():
+    from grasp_sim_node.objects import SHAPE_COLOURS
+
+    plain = GraspCell(CellConfig(seed=6, num_objects=6, object_set="train"))
+    assert all(o.colour == SHAPE_COLOURS[o.shape] for o in plain.objects)
+    plain.close()
+    cell = GraspCell(CellConfig(seed=6, num_objects=6, object_set="train", random_colours=True))
+    assert not any(o.colour == SHAPE_COLOURS[o.shape] for o in cell.objects)
+    rgb, _, ids = cell.render_labelled()
+
+    def hue_direction(colour):  # shading scales and whitens a colour; the chroma direction stays
+        chroma = np.asarray(colour[:3], float) - np.mean(colour[:3])
+        return chroma / (np.linalg.norm(chroma) + 1e-9)
+
+    checked = 0
+    for obj in cell.objects:
+        pixels = rgb[ids == obj.object_id]
+        if len(pixels) > 50:
+            seen = hue_direction(pixels.mean(axis=0) / 255.0)
+            assert seen @ hue_direction(obj.colour) > seen @ hue_direction(SHAPE_COLOURS[obj.shape]), obj.name
+            checked += 1
+    assert checked >= 3
+    cell.close()
