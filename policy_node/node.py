@@ -364,7 +364,8 @@ class PolicyNode(Node):
 
     def _note_sim_target(self, target: str) -> None:
         if target not in ("",) + SHAPES:
-            self.get_logger().warn(f"the sim names an unknown target_shape {target!r}; ignored", throttle_duration_sec=5.0)
+            shown = target if len(target) <= 40 else f"{target[:40]}... ({len(target)} characters)"
+            self.get_logger().warn(f"the sim names an unknown target_shape {shown!r}; ignored", throttle_duration_sec=5.0)
             return
         own = self._p("target_shape")
         if target and own and target != own:

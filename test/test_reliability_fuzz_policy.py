@@ -1,5 +1,6 @@
-"""Malformed input never kills policy_node: >= 1000 fuzzed messages on each of its four subscriptions
-(/heightmap/color, /heightmap/depth, /heightmap/metadata, /grasp_cell/outcome), then it still runs a
+"""Malformed input never kills policy_node: >= 1000 fuzzed messages on each of its five subscriptions
+(/heightmap/color, /heightmap/depth, /heightmap/metadata, /grasp_cell/outcome, /grasp_cell/target_shape),
+then it still runs a
 normal step of its loop: valid metadata + a valid 224 x 224 heightmap pair -> a command for that state;
 a valid outcome + s' -> it learns (finite loss) and sends the next command.
 
@@ -28,12 +29,14 @@ from geometry_msgs.msg import PoseStamped
 from nav_msgs.msg import MapMetaData
 from rcl_interfaces.srv import GetParameters
 from sensor_msgs.msg import Image
+from std_msgs.msg import String
 
 from cell_contract import names
 from cell_contract.grid import HeightmapGrid
 from cell_contract.images import numpy_to_image
 from cell_contract.outcome import OUTCOME_KEYS, Outcome, to_status
 from cell_contract.qos import stream_qos
+from cell_contract.shapes import SHAPES
 from cell_contract.sim_time import to_nanoseconds, to_time_msg
 from fuzz_messages import fuzz_image, fuzz_outcome
 from node_process import node_process
@@ -46,7 +49,8 @@ HOSTILE_HEIGHTS = (np.nan, np.inf, -np.inf, -1.0, -1e30, 1e30, 3.4e38, 1e-45, 0.
 POLICY_PARAMS = {"outcome_timeout": 0.5, "state_timeout": 0.5, "request_frame_after": 0.0, "checkpoint_every": 0,
                  "threads": 1, "learn_threads": 1, "seed": 5}
 REJECTION_WARNINGS = ("ignoring unusable /heightmap/metadata", "ignoring malformed outcome", "dropping heightmap pair",
-                      "does not match the grid", "outcome for another command", "unexpected")
+                      "does not match the grid", "outcome for another command", "unexpected",
+                      "names an unknown target_shape")
 
 
 # --- generators --------------------------------------------------------------------------------------
@@ -79,6 +83,22 @@ def fuzz_metadata(rng: np.random.Generator) -> MapMetaData:
         q = msg.origin.orientation
         q.x, q.y, q.z, q.w = (float(v) for v in rng.choice([math.nan, 0.0, 7.0, -1.0], 4))
     return msg
+
+
+def fuzz_target(rng: np.random.Generator) -> str:
+    """Mostly names no shape (garbage, case, whitespace, huge, non-ASCII); now and then a real one."""
+    kind = rng.integers(6)
+    if kind == 0:
+        return str(rng.choice(("",) + SHAPES))
+    if kind == 1:
+        return str(rng.choice(SHAPES)).upper() + " " * int(rng.integers(0, 3))
+    if kind == 2:
+        return "x" * int(rng.integers(10_000, 100_000))
+    if kind == 3:
+        return "".join(chr(int(c)) for c in rng.integers(0x80, 0x2FFF, int(rng.integers(1, 40))))
+    if kind == 4:
+        return "cube,cylinder"
+    return "".join(chr(int(c)) for c in rng.integers(33, 127, int(rng.integers(1, 30))))
 
 
 def fuzz_stamp(rng: np.random.Generator, counter: int) -> Time:
@@ -184,7 +204,8 @@ def test_thousand_fuzzed_messages_per_subscription_then_a_normal_step(tmp_path):
             depth_pub = probe.publisher(names.HEIGHTMAP_DEPTH, Image)
             meta_pub = probe.publisher(names.HEIGHTMAP_METADATA, MapMetaData, latched=True)
             outcome_pub = probe.publisher(names.OUTCOME, DiagnosticArray)
-            publishers = (color_pub, depth_pub, meta_pub, outcome_pub)
+            target_pub = probe.publisher(names.TARGET_SHAPE, String, latched=True)
+            publishers = (color_pub, depth_pub, meta_pub, outcome_pub, target_pub)
             for pub in publishers:
                 assert probe.wait_for_subscribers(pub, 60), f"policy_node never subscribed: {log.read_text()[-2000:]}"
             parameters = probe.node.create_client(GetParameters, "/policy_node/get_parameters")
@@ -197,7 +218,7 @@ def test_thousand_fuzzed_messages_per_subscription_then_a_normal_step(tmp_path):
                 assert probe.wait_for(future.done, 30), f"the node stopped answering: {log.read_text()[-2000:]}"
 
             rng = np.random.default_rng(2024)
-            sent = dict.fromkeys(("color", "depth", "metadata", "outcome"), 0)
+            sent = dict.fromkeys(("color", "depth", "metadata", "outcome", "target_shape"), 0)
             answered = 0
             for i in range(MESSAGES_PER_TOPIC):
                 meta_pub.publish(fuzz_metadata(rng))
@@ -210,6 +231,8 @@ def test_thousand_fuzzed_messages_per_subscription_then_a_normal_step(tmp_path):
                 sent["depth"] += 1
                 outcome_pub.publish(fuzz_outcome(rng))
                 sent["outcome"] += 1
+                target_pub.publish(String(data=fuzz_target(rng)))
+                sent["target_shape"] += 1
                 if len(commands) > answered:  # the policy acted: answer its newest command with a hostile outcome
                     primitive, command = commands[-1]
                     answered = len(commands)
@@ -225,6 +248,7 @@ def test_thousand_fuzzed_messages_per_subscription_then_a_normal_step(tmp_path):
 
             # --- a normal step: the grid, a good state -> a command for it; outcome + s' -> learning -----
             meta_pub.publish(default_metadata())
+            target_pub.publish(String(data=""))  # untargeted again
             barrier()
             probe.spin(1.5)  # any command in flight times out (0.5 s) and is forgotten
             learned_before = len(probe.messages[names.POLICY_METRICS])
@@ -269,7 +293,7 @@ def test_thousand_fuzzed_messages_per_subscription_then_a_normal_step(tmp_path):
             rejections = sum(text.count(w) for w in REJECTION_WARNINGS)
             assert rejections > 0, "rejections are logged"
             # throttled: a flood of ~4000 bad messages must not become thousands of log lines
-            assert rejections < 400, f"{rejections} rejection lines for {4 * MESSAGES_PER_TOPIC} messages: not throttled"
+            assert rejections < 400, f"{rejections} rejection lines for {5 * MESSAGES_PER_TOPIC} messages: not throttled"
             print(f"fuzzed {sent} + {answered} hostile matching outcomes; {len(commands)} commands; "
                   f"{rejections} rejection lines; metrics: loss {values['loss']}")
         finally:
