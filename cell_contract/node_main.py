@@ -35,6 +35,13 @@ def run_node(node_factory, args=None, description: str = "") -> int:
         rclpy.spin(node)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
+    except Exception as error:
+        if rclpy.ok():
+            raise
+        # The signal shut the context down while a callback was still running: its next publish
+        # raises ("publisher's context is invalid"). That is the stop, not a failure.
+        if node is not None:
+            node.get_logger().info(f"stopped while a callback ran ({type(error).__name__}: {error})")
     finally:
         # rclpy's handler resets SIGINT/SIGTERM to the default once it has fired, so a second
         # signal (a supervisor stopping the group, then each process) would kill the process in
