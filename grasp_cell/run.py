@@ -20,11 +20,10 @@ from pathlib import Path
 
 from tqdm import tqdm
 
+from cell_contract import names
 from cell_contract.dds import cell_environment, private_domain_id
 from cell_contract.files import atomic_write_csv, atomic_write_json
 from cell_contract.outcome import ALL_OUTCOME_KEYS
-
-from cell_contract import names
 
 from .launcher import POLICY_NODES, CellProcesses
 from .monitor import OutcomeMonitor
@@ -74,12 +73,17 @@ class BackgroundRecorder:
         return self.recorder.close()
 
 
+OUTCOME_COLUMNS = ("primitive", "executed", "message", "stamp_ns", *ALL_OUTCOME_KEYS)
+
+
+def outcome_rows(outcomes) -> list[dict]:
+    """Outcomes as outcomes.csv rows: every value a string, as the file reads back."""
+    return [{"primitive": o.primitive, "executed": str(int(o.executed)), "message": o.message,
+             "stamp_ns": str(o.stamp_ns), **o.to_values()} for o in outcomes]
+
+
 def write_outcomes_csv(outcomes, path: Path) -> None:
-    rows = []
-    for o in outcomes:
-        values = o.to_values()
-        rows.append([o.primitive, int(o.executed), o.message, o.stamp_ns, *(values[k] for k in ALL_OUTCOME_KEYS)])
-    atomic_write_csv(path, ["primitive", "executed", "message", "stamp_ns", *ALL_OUTCOME_KEYS], rows)
+    atomic_write_csv(path, OUTCOME_COLUMNS, outcome_rows(outcomes))
 
 
 read_outcomes_csv = read_rows
@@ -174,9 +178,7 @@ def run_cell(spec: RunSpec, show_progress: bool = True, stop: threading.Event | 
         monitor.close()
         bag_counts = recording.stop() if recording else None
 
-    write_outcomes_csv(monitor.outcomes, run_dir / "outcomes.csv.new")
-    rows = previous + read_outcomes_csv(run_dir / "outcomes.csv.new")
-    (run_dir / "outcomes.csv.new").unlink()
+    rows = previous + outcome_rows(monitor.outcomes)
     _write_rows(rows, run_dir / "outcomes.csv")
     successes = grasp_successes(rows)
     if successes:

@@ -158,3 +158,10 @@ def test_retargeting_runs_report_success_per_target(tmp_path):
     assert "target_shape" not in spec.node_params["policy_node"], "the policy follows the sim's target topic"
     with pytest.raises(SystemExit):
         spec_from_args(build_parser().parse_args(["run", "--retarget"]))
+
+
+def test_outcome_rows_are_what_outcomes_csv_reads_back(tmp_path):
+    from grasp_cell.run import outcome_rows
+
+    s = Stream().add(lifted="cube", along=["novel"]).add(executed=False).add("push")
+    assert s.rows(tmp_path) == outcome_rows(s.outcomes)  # run_cell keeps them in memory, no round trip
