@@ -31,7 +31,7 @@ import json
 import math
 import os
 import time
-from dataclasses import asdict, dataclass, field, fields, replace
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
 import cv2
@@ -39,13 +39,13 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from cell_contract.files import remove_stale_temporaries
+from cell_contract.files import atomic_write, remove_stale_temporaries
 from cell_contract.names import PRIMITIVES
 
 from .geometry import GRASP, PUSH, NUM_ROTATIONS, symmetric_rotation
 from .network import PRECISIONS, NetworkConfig, PixelQNetwork, autocast, resolve_device, resolve_precision
-from .payloads import load_payload
-from .replay import REPLAY_STRATEGIES, ReplayFormatError, ReplayMemory, atomic_write, make_sampler
+from .payloads import config_from_dict, load_payload
+from .replay import REPLAY_STRATEGIES, ReplayFormatError, ReplayMemory, make_sampler
 from .rewards import label as dqn_label
 from .state import Observation, batch_inputs, input_channels
 
@@ -129,11 +129,7 @@ class AgentConfig:
 
     @classmethod
     def from_dict(cls, data: dict) -> "AgentConfig":
-        known = {f.name for f in fields(cls)}
-        unknown = sorted(set(data) - known)
-        if unknown:
-            raise ValueError(f"unknown agent config keys {unknown}")
-        return cls(**data)
+        return config_from_dict(cls, data, "agent")
 
 
 @dataclass(frozen=True)

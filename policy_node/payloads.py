@@ -8,6 +8,7 @@ the path and the reason, never a bare torch or pickle exception.
 from __future__ import annotations
 
 import pickle
+from dataclasses import fields
 from pathlib import Path
 
 import torch
@@ -37,3 +38,12 @@ def load_payload(path: Path, file_format: str, required: tuple[str, ...], error:
     if missing:
         raise error(f"{path}: {kind} lacks {missing}")
     return payload
+
+
+def config_from_dict(cls, data: dict, what: str):
+    """The dataclass `cls` from a stored dict; a key it does not know is a ValueError naming `what`
+    (a file from a newer or foreign layout), never silently dropped."""
+    unknown = sorted(set(data) - {f.name for f in fields(cls)})
+    if unknown:
+        raise ValueError(f"unknown {what} config keys {unknown}")
+    return cls(**data)

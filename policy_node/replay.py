@@ -34,7 +34,7 @@ from typing import ClassVar
 
 import numpy as np
 
-from cell_contract.files import atomic_write  # noqa: F401  (re-exported: the agent writes checkpoints with it)
+from cell_contract.files import atomic_write
 
 from .state import MAX_STATE_BYTES, EncodedState, Observation, decode_state, encode_state
 

@@ -34,7 +34,7 @@ from __future__ import annotations
 
 import json
 import os
-from dataclasses import asdict, dataclass, fields
+from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import cv2
@@ -43,10 +43,10 @@ import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
+from cell_contract.files import atomic_write
 from cell_contract.shapes import SHAPES
 
-from .payloads import load_payload
-from .replay import atomic_write
+from .payloads import config_from_dict, load_payload
 from .state import COLOR_MEAN, COLOR_STD, DEPTH_CLIP_M, DEPTH_SCALE_M, Observation
 
 CLASSES = ("background",) + SHAPES
@@ -84,14 +84,10 @@ class IdentifierConfig:
 
     @classmethod
     def from_dict(cls, data: dict) -> "IdentifierConfig":
-        known = {f.name for f in fields(cls)}
-        unknown = sorted(set(data) - known)
-        if unknown:
-            raise ValueError(f"unknown identifier config keys {unknown}")
         values = dict(data)
         if "dilations" in values:
             values["dilations"] = tuple(int(d) for d in values["dilations"])
-        return cls(**values)
+        return config_from_dict(cls, values, "identifier")
 
 
 class ShapeSegmenter(nn.Module):
