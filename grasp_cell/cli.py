@@ -65,6 +65,18 @@ def build_parser() -> argparse.ArgumentParser:
                             "the protocol that have outcomes (e.g. a subset of seeds or strategies)")
     experiment.set_defaults(handler="grasp_cell.experiment")
 
+    screen = commands.add_parser("screen", help="score learner settings offline on a finished run's experiences "
+                                 "(how well Q predicts each grasp before training on it)")
+    screen.add_argument("run", help="run directory (its checkpoints/ replay file), checkpoint directory or replay-*.npz")
+    screen.add_argument("--setting", action="append", metavar="NAME=VALUE,...",
+                        help="agent parameters to change, e.g. lr=3e-4,batch_size=8; repeat to compare several; "
+                        "an empty string = the recorded run's own config (default: only that)")
+    screen.add_argument("--experiences", type=int, default=0, help="replay only the first N experiences (0 = all)")
+    screen.add_argument("--window", type=int, default=500, help="experiences per scored window (default 500)")
+    screen.add_argument("--parallel", type=int, default=1, help="settings screened at once, one process (1 thread) each")
+    screen.add_argument("--out", help="also write the full report as JSON")
+    screen.set_defaults(handler="grasp_cell.learner_screen")
+
     record = commands.add_parser("record", help="record the cell's topics into a rosbag2 bag")
     record.add_argument("-o", "--output", default=None, help="bag directory (default: bag-<timestamp>)")
     record.add_argument("--storage", default="mcap", choices=("mcap", "sqlite3"))

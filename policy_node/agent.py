@@ -308,6 +308,14 @@ class DQNAgent:
                 allowed = torch.from_numpy(masks).to(q.device)[:, None]
         return q.masked_fill(~allowed, -math.inf)
 
+    @torch.inference_mode()
+    def q_value(self, obs: Observation, primitive: int, rotation: int, row: int, col: int) -> float:
+        """Q(obs, a) of one action, computing only its rotation (cheaper than `q_maps`)."""
+        self.net.eval()
+        with autocast(self.device, self.compute_dtype):
+            q = self.net(self._input([obs]), torch.tensor([rotation], device=self.device)).float()
+        return float(q[0, primitive, row, col])
+
     def max_q(self, obs: Observation) -> float:
         """max over valid actions of Q(obs, .)."""
         return float(self._masked(self.q_maps(obs), valid_masks(obs.depth, self.config)).max())
