@@ -37,9 +37,9 @@ policy_node:
     replay: tail             # none | uniform | prioritized | tail | tail_prioritized
     tail_length: 64
     tail_fraction: 0.5
-    batch_size: 4
+    batch_size: 8
     gamma: 0.5
-    lr: 0.0001
+    lr: 0.0003
     epsilon_start: 0.5
     epsilon_end: 0.05
     epsilon_decay_steps: 400.0

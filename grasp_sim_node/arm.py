@@ -3,6 +3,12 @@
 The hand points straight down for both primitives. The fingers close along the hand's
 y axis, which with a downward hand at euler (pi, 0, theta) points at world angle
 theta - pi/2; `hand_orientation(yaw)` turns a closing-direction yaw into that theta.
+
+The hand is symmetric under a half turn about its axis (two equal fingers), so a closing yaw and
+the same yaw + pi are one grasp (and one push). The wrist (joint 7, +-2.90 rad) reaches only about
+half of all hand yaws near the table; outside it the IK trades position for orientation, measured
+here at 20-150 mm off at 3-6 of the 16 rotations. `reachable_closing_yaw` picks the equivalent yaw
+the arm reaches best.
 """
 
 from __future__ import annotations
@@ -89,13 +95,34 @@ class PandaArm:
         )
         return list(solution[: len(ARM_JOINTS)])
 
-    def teleport_to(self, position, orientation) -> None:
-        """Place the arm at an IK solution instantly (the collision-free approach above the table)."""
+    def _ik_pose(self, position, orientation) -> list[float]:
+        """Joint angles of the IK solution teleport_to would use (a few rounds from the current state)."""
         for _ in range(3):  # IK from the current state converges in a few rounds
             joints = self.solve_ik(position, orientation)
             for joint, angle in zip(ARM_JOINTS, joints):
                 p.resetJointState(self.body, joint, angle, physicsClientId=self.client)
-        self._hold(joints, self._finger_target)
+        return joints
+
+    def reach_error(self, position, closing_yaw: float) -> float:
+        """Distance (m) between `position` and where the IK puts the tool for this hand pose; the arm is
+        left as it was."""
+        saved = [s[0] for s in p.getJointStates(self.body, ARM_JOINTS, physicsClientId=self.client)]
+        self._ik_pose(position, hand_orientation(closing_yaw))
+        error = float(np.linalg.norm(self.tool_pose()[0] - np.asarray(position, dtype=float)))
+        for joint, angle in zip(ARM_JOINTS, saved):
+            p.resetJointState(self.body, joint, angle, physicsClientId=self.client)
+        return error
+
+    def reachable_closing_yaw(self, position, closing_yaw: float) -> float:
+        """closing_yaw or closing_yaw + pi (the same parallel-jaw pose): the one the arm reaches best."""
+        flipped = math.remainder(closing_yaw + math.pi, 2 * math.pi)
+        if self.reach_error(position, flipped) + 1e-4 < self.reach_error(position, closing_yaw):
+            return flipped
+        return closing_yaw
+
+    def teleport_to(self, position, orientation) -> None:
+        """Place the arm at an IK solution instantly (the collision-free approach above the table)."""
+        self._hold(self._ik_pose(position, orientation), self._finger_target)
 
     def move_to(self, position, orientation, steps: int, step_fn) -> None:
         """Follow a straight Cartesian line to `position` over `steps` physics steps."""

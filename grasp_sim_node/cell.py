@@ -250,9 +250,9 @@ class GraspCell:
         reason = self.check_command(x, y, z, yaw)
         if reason:
             return self.rejected("grasp", reason, x, y, z, yaw)
-        orientation = hand_orientation(yaw)
         grasp_z = max(z - self.config.grasp_depth, self.config.min_grasp_height)
         arm = self.arm
+        orientation = hand_orientation(arm.reachable_closing_yaw((x, y, grasp_z), yaw))
         arm.set_fingers(0.04, 0, self.step)
         arm.teleport_to((x, y, grasp_z + 0.12), orientation)
         arm.move_to((x, y, grasp_z + 0.12), orientation, 12, self.step)
@@ -276,10 +276,11 @@ class GraspCell:
         if reason:
             return self.rejected("push", reason, x, y, z, yaw)
         before = {o.object_id: self.object_pose(o)[0] for o in self.objects}
-        orientation = hand_orientation(yaw + math.pi / 2)  # finger faces across the push
         push_z = min(max(z, 0.015), self.config.workspace.z_max)
         direction = np.array([math.cos(yaw), math.sin(yaw), 0.0])
         start = np.array([x, y, push_z])
+        # the closed fingers face across the push; either half turn of the hand pushes the same
+        orientation = hand_orientation(self.arm.reachable_closing_yaw(start, yaw + math.pi / 2))
         end = start + self.config.push_length * direction
         arm = self.arm
         arm.set_fingers(0.0, 0, self.step)

@@ -71,7 +71,7 @@ class AgentConfig:
     use_target_mask: bool = False  # extra input channel: the target shape's cells (targeted mode)
     # optimisation
     optimizer: str = "adam"  # 'adam' or 'sgd' (VPG: SGD, momentum 0.9, lr 1e-4)
-    lr: float = 1e-4
+    lr: float = 3e-4  # chosen with `grasp_cell screen` and the 2000-attempt study (msgs_doc/policy_node.md)
     momentum: float = 0.9  # sgd only
     weight_decay: float = 2e-5
     huber_delta: float = 1.0  # Huber / smooth-L1 threshold
@@ -89,7 +89,7 @@ class AgentConfig:
     avoid_radius_cells: int = 4  # decide(avoid=...): half-size of the square skipped around a failed action
     # replay
     replay: str = "tail"  # one of replay.REPLAY_STRATEGIES
-    batch_size: int = 4  # experiences replayed per update
+    batch_size: int = 8  # experiences replayed per update
     tail_length: int = 64  # the replay tail: the most recent experiences
     tail_fraction: float = 0.5  # tail_prioritized: share of draws from the tail
     priority_exponent: float = 2.0  # prioritized: power law over surprise rank (VPG: 2)

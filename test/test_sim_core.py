@@ -66,6 +66,33 @@ def test_grasp_centred_on_isolated_cube_succeeds(cell):
     assert outcome.attempt == 1
 
 
+WORKSPACE_POINTS = [(0.5, 0.0, 0.05), (0.38, -0.1, 0.03), (0.65, 0.15, 0.03), (0.29, -0.21, 0.01),
+                    (0.29, 0.21, 0.01), (0.71, -0.21, 0.01), (0.71, 0.21, 0.01), (0.3, 0.0, 0.005)]
+
+
+def test_the_arm_reaches_every_rotation_across_the_workspace(cell):
+    # The wrist (joint 7) cannot hold about half of all hand yaws; at those the IK missed the
+    # point by 20-150 mm (measured). The equivalent half-turned hand reaches it.
+    misses_without_the_flip = 0
+    for point in WORKSPACE_POINTS:
+        for rotation in range(16):
+            yaw = rotation * math.pi / 8
+            chosen = cell.arm.reachable_closing_yaw(point, yaw)
+            assert math.isclose(math.remainder(chosen - yaw, math.pi), 0.0, abs_tol=1e-9)  # same grasp
+            assert cell.arm.reach_error(point, chosen) < 0.012, (point, rotation)
+            misses_without_the_flip += cell.arm.reach_error(point, yaw) > 0.015
+    assert misses_without_the_flip >= 10  # the test would catch the fault it guards against
+
+
+@pytest.mark.parametrize("rotation", range(16))
+def test_an_isolated_cube_is_grasped_at_every_rotation(cell, rotation):
+    # lies 45 degrees round, so every closing yaw meets it within the 8 cm opening
+    obj = isolate(cell, "cube", xy=(0.38, -0.1), yaw=math.pi / 4)
+    (x, y, _), top = top_of(cell, obj)
+    outcome = cell.grasp(x, y, top, rotation * math.pi / 8)
+    assert outcome.success and outcome.yaw == pytest.approx(rotation * math.pi / 8)
+
+
 def test_grasp_closes_across_a_cuboid_when_yaw_is_its_short_axis(cell):
     # The cuboid lies along world y; closing along x (yaw 0) takes it across its 3 cm width.
     obj = isolate(cell, "cuboid", yaw=math.pi / 2)
