@@ -134,14 +134,12 @@ def screen_one(replay_file: str, base_config: dict, setting: dict, experiences: 
 
 def screen(path, settings: list[dict], experiences: int = 0, window: int = WINDOW, parallel: int = 1) -> dict:
     """Screen every setting (one process each, `parallel` at once) on one recorded run."""
-    import torch
-
-    from policy_node.agent import AgentConfig
+    from policy_node.agent import AgentConfig, DQNAgent
 
     replay_file, agent_pt = find_replay(path)
     base = AgentConfig().to_dict()
     if agent_pt is not None:  # the recorded run's own learner is the baseline an empty setting gives
-        base = torch.load(agent_pt, map_location="cpu", weights_only=True)["config"]
+        base = DQNAgent.read_checkpoint(agent_pt)["config"]  # validated, weights_only
     jobs = [(str(replay_file), base, setting, experiences, window, position) for position, setting in enumerate(settings)]
     if parallel <= 1 or len(jobs) == 1:
         results = [screen_one(*job) for job in jobs]
