@@ -9,7 +9,8 @@ PACKAGE = "grasp_cell"
 setup(
     name=PACKAGE,
     version="0.1.0",
-    packages=find_packages(include=["cell_contract*", "grasp_sim_node*", "heightmap_node*", "policy_node*", "grasp_cell*"]),
+    packages=find_packages(include=["cell_contract*", "grasp_sim_node*", "heightmap_node*", "policy_node*", "scripted_policy_node*",
+                                    "grasp_cell*"]),
     data_files=[
         ("share/ament_index/resource_index/packages", [f"resource/{PACKAGE}"]),
         (f"share/{PACKAGE}", ["package.xml"]),
@@ -27,6 +28,7 @@ setup(
             "grasp_sim_node = grasp_sim_node.node:main",
             "heightmap_node = heightmap_node.node:main",
             "policy_node = policy_node.node:main",
+            "scripted_policy_node = scripted_policy_node.node:main",
             "grasp_cell = grasp_cell.cli:main",
         ],
     },

@@ -1,4 +1,4 @@
-"""grasp_cell.baselines: SB3 DQN and the cell's pixel DQN end to end on real physics, tiny budgets."""
+"""grasp_cell.baselines.train: SB3 DQN and the cell's pixel DQN end to end on real physics, tiny budgets."""
 
 import csv
 import json
@@ -6,7 +6,7 @@ import json
 import pytest
 
 from grasp_cell import cli
-from grasp_cell.baselines import (PLOT_NAME, SUCCESS_HEADER, TIME_HEADER, BaselineConfig, CellDQNHyperparameters,
+from grasp_cell.baselines.train import (PLOT_NAME, SUCCESS_HEADER, TIME_HEADER, BaselineConfig, CellDQNHyperparameters,
                                   SB3DQNHyperparameters, plot_success_ratio, read_success_csvs, run_baseline)
 
 TINY_SCENE = {"object_set": "mixed", "num_objects": 3, "max_actions": 2, "target_shape": "cube"}
@@ -49,7 +49,7 @@ def test_cell_dqn_drives_the_env_with_world_actions(tmp_path):
         "baselines", "--algo", "cell_dqn", "--timesteps", "3", "--eval-every", "3", "--eval-episodes", "1",
         "--eval-runs", "1", "--num-objects", "3", "--max-actions", "2", "--out", str(tmp_path / "out"),
         "--model-dir", str(tmp_path / "models"), "--no-progress"])
-    assert args.handler == "grasp_cell.baselines"
+    assert args.handler == "grasp_cell.baselines.train"
     module = __import__(args.handler, fromlist=["main"])
     module.main(args)
     summary = json.loads((tmp_path / "out" / "summary.json").read_text())["cell_dqn"]

@@ -9,8 +9,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from grasp_cell.dataset import load_bag, save_npz
-from grasp_cell.run import RunSpec, read_outcomes_csv, run_cell
+from grasp_cell.bags.dataset import load_bag, save_npz
+from grasp_cell.cell.run import RunSpec, read_outcomes_csv, run_cell
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -68,7 +68,7 @@ def test_dataset_cli_prints_a_summary(recorded_run, tmp_path):
 
 
 def test_bag_prefills_the_policy_replay_memory(recorded_run, tmp_path):
-    from grasp_cell.dataset import prefill_checkpoint
+    from grasp_cell.bags.dataset import prefill_checkpoint
     from node_process import node_process
     from policy_node.agent import DQNAgent
 

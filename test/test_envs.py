@@ -16,7 +16,7 @@ from gymnasium.utils.env_checker import check_env
 from cell_contract.geometry import quaternion_to_yaw
 from grasp_cell.envs import ENV_ID, GraspCellEnv
 from grasp_cell.envs.grasp_cell_env import IDENTIFIER_MODULE, frame_from_info
-from grasp_cell.ground_truth import NO_OBJECT, labelled_heightmaps
+from grasp_cell.targeted.ground_truth import NO_OBJECT, labelled_heightmaps
 from policy_node.rewards import change_detected
 
 SMALL_SCENE = {"object_set": "train", "num_objects": 4}

@@ -1,8 +1,8 @@
-"""grasp_cell.ground_truth: sim object ids projected into the heightmap grid."""
+"""grasp_cell.targeted.ground_truth: sim object ids projected into the heightmap grid."""
 
 import numpy as np
 
-from grasp_cell.ground_truth import NO_OBJECT, decode_ids, encode_ids, labelled_heightmaps
+from grasp_cell.targeted.ground_truth import NO_OBJECT, decode_ids, encode_ids, labelled_heightmaps
 from grasp_sim_node.cell import CellConfig, GraspCell
 
 

@@ -6,7 +6,7 @@ import math
 import numpy as np
 import pytest
 
-from grasp_cell import learner_screen
+from grasp_cell.study import screen as learner_screen
 from grasp_cell.cli import main as cli_main
 from policy_node.agent import AgentConfig, DQNAgent
 from policy_node.geometry import GRASP, PUSH

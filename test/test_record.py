@@ -8,7 +8,7 @@ from geometry_msgs.msg import PoseStamped
 from sensor_msgs.msg import Image
 
 from cell_contract import names
-from grasp_cell.record import BagRecorder
+from grasp_cell.bags.record import BagRecorder
 from node_process import node_process
 from ros_probe import RosProbe
 

@@ -1,4 +1,4 @@
-"""Crash-resume without loss, with the real nodes as processes (grasp_cell.launcher.CellProcesses).
+"""Crash-resume without loss, with the real nodes as processes (grasp_cell.cell.launcher.CellProcesses).
 
 (a) kill -9 policy_node during training (checkpoint_every 5), restart it with resume:=true on the same
     run_dir: it continues from the last checkpoint with its attempt counter (lost attempts <=
@@ -33,7 +33,7 @@ from geometry_msgs.msg import PoseStamped
 
 from cell_contract import names
 from cell_contract.qos import stream_qos
-from grasp_cell.launcher import CellProcesses
+from grasp_cell.cell.launcher import CellProcesses
 from policy_node.agent import AgentConfig, DQNAgent, Transition
 from policy_node.replay import ReplayMemory
 from policy_node.state import Observation

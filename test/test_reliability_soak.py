@@ -8,7 +8,7 @@ import subprocess
 import sys
 import time
 
-from grasp_cell import soak
+from grasp_cell.bench import soak
 
 
 def test_proc_readers_follow_a_process_group_until_it_is_gone():

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 import torch
 
-from grasp_cell.identifier import (IdentifierProtocol, colour_only_label, evaluate, generate_set, mask_component_hits,
+from grasp_cell.targeted.identify import (IdentifierProtocol, colour_only_label, evaluate, generate_set, mask_component_hits,
                                    recolour_objects, train_identifier)
 from policy_node.shape_identifier import (BACKGROUND, CLASSES, IdentifierConfig, IdentifierError, ShapeIdentifier,
                                           ShapeSegmenter, blob_labels, class_index, keep_blobs, load_identifier,

@@ -2,7 +2,7 @@
 
 import pytest
 
-from grasp_cell.study_stats import attempts_to_reach, run_statistics, strategy_summary
+from grasp_cell.study.stats import attempts_to_reach, run_statistics, strategy_summary
 
 
 def test_run_statistics_on_a_known_sequence():

@@ -8,8 +8,8 @@ import pytest
 
 from cell_contract.outcome import Outcome
 from grasp_cell.cli import build_parser
-from grasp_cell.run import read_outcomes_csv, spec_from_args, write_outcomes_csv
-from grasp_cell.targeted_metrics import episodes_from_outcomes, evaluate_run, success_rows, time_to_grasp
+from grasp_cell.cell.run import read_outcomes_csv, spec_from_args, write_outcomes_csv
+from grasp_cell.targeted.metrics import episodes_from_outcomes, evaluate_run, success_rows, time_to_grasp
 
 S = 1_000_000_000  # ns per second
 
@@ -161,7 +161,7 @@ def test_retargeting_runs_report_success_per_target(tmp_path):
 
 
 def test_outcome_rows_are_what_outcomes_csv_reads_back(tmp_path):
-    from grasp_cell.run import outcome_rows
+    from grasp_cell.cell.run import outcome_rows
 
     s = Stream().add(lifted="cube", along=["novel"]).add(executed=False).add("push")
     assert s.rows(tmp_path) == outcome_rows(s.outcomes)  # run_cell keeps them in memory, no round trip

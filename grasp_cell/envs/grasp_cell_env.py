@@ -51,7 +51,7 @@ from gymnasium import spaces
 from cell_contract.grid import HeightmapGrid
 from cell_contract.names import PRIMITIVES
 from cell_contract.shapes import SHAPES
-from grasp_cell.ground_truth import labelled_heightmaps
+from grasp_cell.targeted.ground_truth import labelled_heightmaps
 from grasp_sim_node.cell import CellConfig, GraspCell
 from heightmap_node.projection import CameraPose, Projector
 from policy_node.rewards import RewardConfig, change_detected, compute_reward

@@ -192,7 +192,7 @@ def plot_curve(episodes: list[Episode], rows: list[dict], png: Path, window: int
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from .plots import sliding_mean
+    from grasp_cell.plots import sliding_mean
 
     figure, axes = plt.subplots(figsize=(7, 4), dpi=110)
     if episodes:
@@ -254,6 +254,18 @@ def headline(summary: dict) -> str:
             f"ended by {summary['episodes_ended_by']} ({summary['wrong_lifts_with_the_target_along']} wrong lifts brought "
             f"the target up too); per successful target grasp: {fmt(t['actions']['mean'])} actions, "
             f"{fmt(t['sim_s']['mean'], ' sim s')} (medians {fmt(t['actions']['median'])}, {fmt(t['sim_s']['median'], ' s')})")
+
+
+def add_arguments(parser) -> None:
+    parser.add_argument("run_dir", help="run directory of `grasp_cell run --target-shape ...`")
+    parser.add_argument("--episodes", type=int, default=50, help="episodes per test run / block (default 50)")
+    parser.add_argument("--tests", type=int, default=0,
+                          help="score only the first TESTS blocks as test runs (a frozen-policy run; 0 = every block)")
+    parser.add_argument("--ts", type=int, help="the `ts` column: training attempts of the tested policy "
+                          "(default: grasp attempts so far at each block's end, a training curve)")
+    parser.add_argument("--algo", default="DQN-targeted", help="the `algo` column (default DQN-targeted)")
+    parser.add_argument("--out", help="directory for success.csv, episodes.csv, targeted.json and the PNG "
+                          "(default: the run directory)")
 
 
 def main(args) -> int:

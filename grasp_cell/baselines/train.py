@@ -210,7 +210,7 @@ def cell_observation(info: dict):
     """policy_node Observation of an env info (full-resolution heightmaps, NaN = empty, optional mask)."""
     from policy_node.state import Observation
 
-    from .envs.grasp_cell_env import frame_from_info
+    from grasp_cell.envs.grasp_cell_env import frame_from_info
 
     frame = frame_from_info(info)
     return Observation(frame.color, frame.depth, frame.target_mask)
@@ -394,7 +394,7 @@ def env_options(config: BaselineConfig) -> dict:
 def make_env(options: dict):
     import gymnasium
 
-    from . import envs  # noqa: F401  (registers GraspCell-v0)
+    from grasp_cell import envs  # noqa: F401  (registers GraspCell-v0)
 
     return gymnasium.make(envs.ENV_ID, **options)
 
@@ -568,6 +568,27 @@ def run_baseline(config: BaselineConfig, hyperparameters=None) -> dict:
         train_env.close()
         eval_env.close()
     return json.loads((Path(config.out) / "summary.json").read_text())[config.algo]
+
+
+def add_arguments(parser) -> None:
+    parser.add_argument("--algo", required=True, choices=("dqn", "ddpg", "cell_dqn"),
+                           help="dqn: SB3 DQN (discrete, CnnPolicy); ddpg: SB3 DDPG (continuous, CnnPolicy); "
+                           "cell_dqn: policy_node's pixel-wise DQN")
+    parser.add_argument("--timesteps", type=int, default=2000, help="training attempts, one per env step (default 2000)")
+    parser.add_argument("--target-shape", default="cube", help="shape rewarded +1 (others -1); '' = untargeted (default cube)")
+    parser.add_argument("--object-set", default="mixed", choices=("train", "novel", "mixed"), help="default mixed")
+    parser.add_argument("--num-objects", type=int, default=8, help="objects per scene (default 8)")
+    parser.add_argument("--max-actions", type=int, default=5, help="attempts per episode (default 5)")
+    parser.add_argument("--target-mask", default="none",
+                           help="observation target-mask channel: none | truth | identifier:<path> (default none)")
+    parser.add_argument("--eval-every", type=int, default=0, help="evaluate every K attempts (default timesteps/4)")
+    parser.add_argument("--eval-episodes", type=int, default=20, help="test episodes per run (default 20)")
+    parser.add_argument("--eval-runs", type=int, default=3, help="test runs per checkpoint (default 3)")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--out", default="results/baselines", help="CSV / JSON / PNG directory (default results/baselines)")
+    parser.add_argument("--model-dir", default="runs/baselines", help="where trained models go ('' = not saved)")
+    parser.add_argument("--threads", type=int, default=1, help="torch threads (default 1)")
+    parser.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 
 def main(args) -> int:

@@ -164,6 +164,17 @@ def table(report: dict) -> str:
     return "\n".join(lines)
 
 
+def add_arguments(parser) -> None:
+    parser.add_argument("run", help="run directory (its checkpoints/ replay file), checkpoint directory or replay-*.npz")
+    parser.add_argument("--setting", action="append", metavar="NAME=VALUE,...",
+                        help="agent parameters to change, e.g. lr=3e-4,batch_size=8; repeat to compare several; "
+                        "an empty string = the recorded run's own config (default: only that)")
+    parser.add_argument("--experiences", type=int, default=0, help="replay only the first N experiences (0 = all)")
+    parser.add_argument("--window", type=int, default=500, help="experiences per scored window (default 500)")
+    parser.add_argument("--parallel", type=int, default=1, help="settings screened at once, one process (1 thread) each")
+    parser.add_argument("--out", help="also write the full report as JSON")
+
+
 def main(args) -> int:
     settings = [parse_setting(text) for text in (args.setting or [""])]
     report = screen(args.run, settings, args.experiences, args.window, args.parallel)

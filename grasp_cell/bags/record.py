@@ -130,6 +130,15 @@ class BagRecorder:
         return dict(self.counts)
 
 
+def add_arguments(parser) -> None:
+    parser.add_argument("-o", "--output", default=None, help="bag directory (default: bag-<timestamp>)")
+    parser.add_argument("--storage", default="mcap", choices=("mcap", "sqlite3"))
+    parser.add_argument("--topics", nargs="*", help="topics to record (default: camera, heightmaps, commands, "
+                        "outcomes, joint states, scene, metrics, clock)")
+    parser.add_argument("--duration", type=float, help="stop after this many seconds (default: until Ctrl-C)")
+    parser.add_argument("--domain-id", type=int, help="DDS domain of the cell (default: ROS_DOMAIN_ID)")
+
+
 def main(args) -> int:
     output = args.output or time.strftime("bag-%Y%m%d-%H%M%S")
     args.output = output

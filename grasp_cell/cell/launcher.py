@@ -19,10 +19,10 @@ NODE_MODULES = {
     "grasp_sim_node": "grasp_sim_node.node",
     "heightmap_node": "heightmap_node.node",
     "policy_node": "policy_node.node",
-    "scripted_policy": "grasp_cell.scripted_policy",  # the study's floors, in place of policy_node
+    "scripted_policy": "scripted_policy_node.node",  # the floors, in place of policy_node
 }
 POLICY_NODES = ("policy_node", "scripted_policy")  # the nodes that send commands
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[2]
 
 
 def ros_args(params: dict | None = None, params_file: str | None = None) -> list[str]:

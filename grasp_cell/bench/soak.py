@@ -1,6 +1,6 @@
 """`grasp_cell bench --soak`: a long run of the whole cell, watched from outside through /proc.
 
-Runs `grasp_cell.run.run_cell` (the three nodes as processes on a private DDS domain) for N grasp
+Runs `grasp_cell.cell.run.run_cell` (the three nodes as processes on a private DDS domain) for N grasp
 attempts while a thread samples every node process every few seconds: resident memory (VmRSS in
 /proc/<pid>/status) and open file descriptors (/proc/<pid>/fd). The policy's replay memory is kept
 small (`replay_capacity`) so the run shows what matters for an overnight run: once the memory is full,
@@ -23,8 +23,8 @@ from pathlib import Path
 
 from cell_contract.files import atomic_write_json
 
-from .launcher import NODE_MODULES
-from .run import RunSpec, run_cell
+from grasp_cell.cell.launcher import NODE_MODULES
+from grasp_cell.cell.run import RunSpec, run_cell
 
 SUPERVISOR = "supervisor"  # this process: grasp_cell run's monitor (outcome counting) lives here
 

@@ -6,7 +6,7 @@ import math
 
 import numpy as np
 
-from .plots import sliding_mean
+from grasp_cell.plots import sliding_mean
 
 
 def _mean(values) -> float | None:

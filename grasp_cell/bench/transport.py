@@ -43,7 +43,7 @@ def _round_trips(env: dict, count: int, width: int, height: int) -> list[float]:
     from cell_contract.images import numpy_to_image
     from cell_contract.qos import stream_qos
 
-    echo = subprocess.Popen([sys.executable, "-m", "grasp_cell.transport_bench", "echo"], env=env,
+    echo = subprocess.Popen([sys.executable, "-m", "grasp_cell.bench.transport", "echo"], env=env,
                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     saved = dict(os.environ)
     os.environ.update(env)  # Fast DDS reads the profile variable when the participant starts

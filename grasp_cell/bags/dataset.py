@@ -193,6 +193,13 @@ def prefill_checkpoint(dataset: Dataset, directory: Path, config=None) -> tuple[
     return agent.save(directory), added
 
 
+def add_arguments(parser) -> None:
+    parser.add_argument("bags", nargs="+", help="bag directories (MCAP or sqlite3)")
+    parser.add_argument("--npz", help="also export the transitions as a compressed .npz")
+    parser.add_argument("--prefill", metavar="DIR", help="write a policy checkpoint whose replay memory holds the "
+                         "transitions (start policy_node with -p init_checkpoint:=DIR)")
+
+
 def main(args) -> int:
     dataset = load_bag(args.bags)
     print(json.dumps(dataset.summary(), indent=2))

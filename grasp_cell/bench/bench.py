@@ -14,7 +14,7 @@ SECTIONS = (
     ("sim", "grasp_sim_node.bench"),
     ("heightmap", "heightmap_node.bench"),
     ("policy", "policy_node.bench"),
-    ("transport", "grasp_cell.transport_bench"),
+    ("transport", "grasp_cell.bench.transport"),
 )
 
 
@@ -45,7 +45,7 @@ def run_bench(only: list[str] | None = None) -> dict:
 
 
 def run_soak(attempts: int, replay_capacity: int) -> dict:
-    """Only the soak section (grasp_cell/soak.py): minutes to hours, so never part of the default bench."""
+    """Only the soak section (grasp_cell/bench/soak.py): minutes to hours, so never part of the default bench."""
     from .soak import bench_figures
 
     report = report_header()
@@ -53,6 +53,15 @@ def run_soak(attempts: int, replay_capacity: int) -> dict:
     report["soak"] = bench_figures(attempts=attempts, replay_capacity=replay_capacity)
     report["soak"]["bench_wall_s"] = round(time.perf_counter() - start, 1)
     return report
+
+
+def add_arguments(parser) -> None:
+    parser.add_argument("--only", nargs="*", choices=("sim", "heightmap", "policy", "transport"), help="sections to run")
+    parser.add_argument("--soak", action="store_true", help="only the soak: the whole cell for --soak-attempts grasp "
+                       "attempts, node RSS / file descriptors sampled from /proc, leaked processes checked")
+    parser.add_argument("--soak-attempts", type=int, default=5000, help="soak length in grasp attempts (default 5000)")
+    parser.add_argument("--soak-replay-capacity", type=int, default=1000,
+                       help="the policy's replay_capacity during the soak (default 1000: fills early)")
 
 
 def main(args) -> int:

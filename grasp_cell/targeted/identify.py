@@ -441,6 +441,28 @@ def rescore(weights: Path, metrics_path: Path, progress: bool = True, min_blob_c
     return metrics
 
 
+def add_arguments(parser) -> None:
+    parser.add_argument("--weights", default="runs/identifier/shape_identifier.pt",
+                          help="identifier file to write (default runs/identifier/shape_identifier.pt)")
+    parser.add_argument("--metrics", default="results/identifier/metrics.json",
+                          help="held-out metrics JSON (default results/identifier/metrics.json)")
+    parser.add_argument("--train-scenes", type=int, help="training scenes (default 240)")
+    parser.add_argument("--heldout-scenes", type=int, help="held-out scenes, another sim seed (default 60)")
+    parser.add_argument("--steps", type=int, help="optimizer steps (default 2000)")
+    parser.add_argument("--object-set", choices=("train", "novel", "mixed"), help="default mixed")
+    parser.add_argument("--num-objects", type=int, help="objects per scene (default 8)")
+    parser.add_argument("--recolour-probability", type=float,
+                          help="per object and training sample: replace its hue (default 0.5)")
+    parser.add_argument("--seed", type=int, help="network init and augmentation seed (default 0)")
+    parser.add_argument("--threads", type=int, help="torch threads (default: torch's)")
+    parser.add_argument("--quiet", action="store_true", help="no progress bars")
+    parser.add_argument("--rescore", action="store_true", help="no training: score the existing --weights file again on "
+                          "its protocol's held-out scenes and refresh those entries of --metrics")
+    parser.add_argument("--min-blob-cells", type=int, help="target_mask drops same-class fragments smaller than this "
+                          "(default 100); with --rescore: change an existing file's setting, written to --weights-out")
+    parser.add_argument("--weights-out", help="with --rescore --min-blob-cells: where the changed file goes")
+
+
 def main(args) -> int:
     weights, metrics_path = Path(args.weights), Path(args.metrics)
     if args.rescore:

@@ -10,6 +10,8 @@ targeted.json, targeted_success.png, and summary.json["targeted"].
 
 from __future__ import annotations
 
+from cell_contract.shapes import SHAPES
+
 import os
 import subprocess
 import sys
@@ -27,8 +29,8 @@ from cell_contract.outcome import ALL_OUTCOME_KEYS
 
 from .launcher import POLICY_NODES, CellProcesses
 from .monitor import OutcomeMonitor
-from .plots import plot_learning_curve
-from .targeted_metrics import evaluate_run, headline, read_rows
+from grasp_cell.plots import plot_learning_curve
+from grasp_cell.targeted.metrics import evaluate_run, headline, read_rows
 
 GRAPH_TIMEOUT_S = 30.0  # for the monitor (and recorder) to discover the sim's and heightmap's publishers
 STALL_TIMEOUT_S = 180.0  # no outcome for this long = the cell is stuck; stop and say so
@@ -56,7 +58,7 @@ class BackgroundRecorder:
     """A BagRecorder spinning on its own thread while the run goes on."""
 
     def __init__(self, output: Path, domain: int):
-        from .record import BagRecorder
+        from grasp_cell.bags.record import BagRecorder
 
         self.recorder = BagRecorder(output, "mcap", domain_id=domain)
         self._stop = threading.Event()
@@ -99,7 +101,7 @@ def git_commit() -> str:
     """The repository's short HEAD, for the record ('unknown' outside a git checkout)."""
     try:
         return subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True,
-                              cwd=Path(__file__).resolve().parents[1]).stdout.strip() or "unknown"
+                              cwd=Path(__file__).resolve().parents[2]).stdout.strip() or "unknown"
     except OSError:
         return "unknown"
 
@@ -277,6 +279,34 @@ def report(summary: dict) -> str:
     if summary["error"]:
         lines.append(f"error: {summary['error']}")
     return "\n".join(lines)
+
+
+def add_arguments(parser) -> None:
+    parser.add_argument("--attempts", type=int, default=200, help="grasp attempts to run (default 200)")
+    parser.add_argument("--replay", help="replay strategy: none|uniform|prioritized|tail|tail_prioritized (default: the "
+                     "policy's parameter, tail)")
+    parser.add_argument("--seed", type=int, help="seed of the sim and the policy (default: their parameters, 0)")
+    parser.add_argument("--params", help="ROS parameter YAML file (node name -> ros__parameters)")
+    parser.add_argument("--out", default="runs", help="directory that holds run directories (default runs/)")
+    parser.add_argument("--name", help="run directory name (default: replay-seed-timestamp)")
+    parser.add_argument("--object-set", choices=("train", "novel", "mixed"), help="default: the sim's parameter, train")
+    parser.add_argument("--domain-id", type=int, help="DDS domain (default: a private one)")
+    parser.add_argument("--resume", action="store_true", help="resume from the run directory's checkpoint")
+    parser.add_argument("--record", action="store_true", help="also record a rosbag2 (MCAP) bag into the run directory")
+    parser.add_argument("--target-shape", choices=SHAPES,
+                     help="targeted mode: the sim keeps at least one such object in every scene, the policy gets +1 for it "
+                     "and -1 for another object; implies grasp-only (see --pushes)")
+    parser.add_argument("--retarget", action="store_true", help="targeted mode: every new scene draws its own target "
+                     "among the object set's shapes (needs --target-shape, which only switches targeted mode on); trains one network "
+                     "for any target")
+    parser.add_argument("--random-colours", action="store_true", help="every object a random colour instead of its "
+                     "shape's own (tests whether a policy sees shapes or colours)")
+    parser.add_argument("--identifier", help="shape identifier file (grasp_cell identify): the policy's observations carry "
+                     "the target mask from it (5-channel network)")
+    parser.add_argument("--pushes", action="store_true", help="targeted mode: keep pushes (by default a targeted run is "
+                     "grasp-only: with one target per scene a push series is worth as much as the target grasp)")
+    parser.add_argument("--eval-from", metavar="CHECKPOINT_DIR", help="test a frozen policy: start from this checkpoint, "
+                     "greedy, no learning")
 
 
 def main(args) -> int:

@@ -24,9 +24,9 @@ import yaml
 
 from cell_contract.files import atomic_savefig, atomic_write_json, atomic_write_text
 
-from .plots import sliding_mean
-from .run import RunSpec, git_commit, grasp_successes, read_outcomes_csv, run_cell
-from .study_stats import percent, run_statistics, strategy_summary
+from grasp_cell.plots import sliding_mean
+from grasp_cell.cell.run import RunSpec, git_commit, grasp_successes, read_outcomes_csv, run_cell
+from .stats import percent, run_statistics, strategy_summary
 
 FLOORS = ("random", "heuristic")
 
@@ -177,6 +177,22 @@ def plot_study(curves: dict[str, list[np.ndarray]], protocol: Protocol, png: Pat
     figure.tight_layout()
     atomic_savefig(figure, png)
     plt.close(figure)
+
+
+def add_arguments(parser) -> None:
+    parser.add_argument("--protocol", help="YAML file with protocol fields (attempts, seeds, strategies, ...)")
+    parser.add_argument("--attempts", type=int, help="grasp attempts per run (default 2000)")
+    parser.add_argument("--seeds", type=int, nargs="+", help="seeds (default 0 1 2)")
+    parser.add_argument("--strategies", nargs="+", help="replay strategies (default tail prioritized uniform)")
+    parser.add_argument("--floors", nargs="*", help="floors to run: random heuristic (default both)")
+    parser.add_argument("--novelty-after", dest="novelty_after", type=int, help="default: half of attempts")
+    parser.add_argument("--novelty-set", dest="novelty_set", choices=("train", "novel", "mixed"))
+    parser.add_argument("--num-objects", dest="num_objects", type=int)
+    parser.add_argument("--out", default="runs/study", help="study directory (default runs/study)")
+    parser.add_argument("--parallel", type=int, default=1, help="cells at once, each on its own DDS domain")
+    parser.add_argument("--record", action="store_true", help="bag every run")
+    parser.add_argument("--summary-only", action="store_true", help="run nothing: tabulate and plot the runs of "
+                            "the protocol that have outcomes (e.g. a subset of seeds or strategies)")
 
 
 def main(args) -> int:

@@ -1,7 +1,7 @@
 """scripted_policy: a stand-in for policy_node that grasps by a fixed rule (the floors).
 
 Same DDS contract as policy_node: heightmaps in, grasp commands out, outcomes back.
-`python -m grasp_cell.scripted_policy --ros-args -p mode:=heuristic`
+`scripted_policy_node --ros-args -p mode:=heuristic` (or `python -m scripted_policy_node.node ...`)
 """
 
 from __future__ import annotations

@@ -1,0 +1,1 @@
+"""The replay study: protocols of runs, their statistics, and offline screening of learner settings."""
