@@ -33,3 +33,155 @@ def test_strategy_summary_mean_and_sample_std_over_seeds():
     assert summary["after_novelty_mean"] == pytest.approx((30 / 50 + 10 / 50) / 2)
     assert summary["seeds"] == [0, 1]
     assert summary["attempts_to_80"] == 50.0
+
+
+# --- study v2: intervals, paired differences, probe metrics ---------------------------------------------------
+
+import math  # noqa: E402
+
+import numpy as np  # noqa: E402
+
+from grasp_cell.study.stats import (  # noqa: E402
+    curve_recovery_attempts, forgetting, mean_ci, paired_difference, recovery_attempts, student_t_cdf,
+    student_t_quantile, window_mean)
+
+
+@pytest.mark.parametrize("df, quantile", [(1, 12.706205), (2, 4.302653), (4, 2.776445), (9, 2.262157),
+                                          (30, 2.042272), (200, 1.971896)])
+def test_student_t_quantile_matches_the_tables(df, quantile):
+    assert student_t_quantile(0.975, df) == pytest.approx(quantile, abs=2e-5)
+    assert student_t_cdf(quantile, df) == pytest.approx(0.975, abs=1e-7)
+    assert student_t_quantile(0.025, df) == pytest.approx(-quantile, abs=2e-5)
+
+
+def test_mean_ci_by_hand():
+    values = [0.90, 0.92, 0.94, 0.96, 0.98]  # mean 0.94, s = 0.0316228
+    result = mean_ci(values)
+    half = 2.776445 * 0.0316228 / math.sqrt(5)
+    assert result["mean"] == pytest.approx(0.94)
+    assert result["ci95"] == pytest.approx([0.94 - half, 0.94 + half], abs=1e-6)
+    assert result["n"] == 5
+
+
+def test_mean_ci_leaves_out_missing_values_and_gives_no_interval_below_two():
+    assert mean_ci([0.5, None, float("nan")]) == {"mean": 0.5, "ci95": None, "n": 1}
+    assert mean_ci([]) == {"mean": None, "ci95": None, "n": 0}
+    assert mean_ci([0.7, 0.7, 0.7])["ci95"] == pytest.approx([0.7, 0.7])
+
+
+def test_mean_ci_covers_the_true_mean_95_percent_of_the_time():
+    rng = np.random.default_rng(1)
+    covered = 0
+    trials = 2000
+    for _ in range(trials):
+        lo, hi = mean_ci(rng.normal(0.8, 0.03, size=5))["ci95"]
+        covered += lo <= 0.8 <= hi
+    assert 0.93 <= covered / trials <= 0.97  # binomial sd of the rate is 0.005
+
+
+def test_paired_difference_removes_the_shared_seed_effect():
+    # each seed's scenes shift both strategies alike (+-10 points); a differs from b by 1 point +- 0.1
+    seed_effect = {0: 0.1, 1: -0.1, 2: 0.05, 3: -0.05, 4: 0.0}
+    a = {s: 0.80 + e + 0.01 + 0.001 * (s - 2) for s, e in seed_effect.items()}
+    b = {s: 0.80 + e for s, e in seed_effect.items()}
+    paired = paired_difference(a, b)
+    assert paired["mean"] == pytest.approx(0.01)
+    assert paired["ci95"][0] > 0.0 and paired["ci95"][1] < 0.02  # paired: clearly positive
+    unpaired_a, unpaired_b = mean_ci(a.values()), mean_ci(b.values())
+    assert unpaired_a["ci95"][0] < unpaired_b["mean"]  # unpaired intervals overlap: the pairing is what shows it
+    assert paired["seeds"] == [0, 1, 2, 3, 4]
+
+
+def test_paired_difference_uses_only_the_seeds_both_have():
+    paired = paired_difference({0: 0.9, 1: 0.8, 2: 0.7}, {0: 0.8, 1: 0.8, 3: 0.1})
+    assert paired["seeds"] == [0, 1] and paired["mean"] == pytest.approx(0.05)
+
+
+def test_window_mean():
+    successes = [0.0] * 1000 + [1.0] * 200 + [0.0] * 800
+    assert window_mean(successes, 1000) == pytest.approx(0.2)
+    assert window_mean(successes, 1000, 1200) == pytest.approx(1.0)
+    assert window_mean(successes, 2000) is None
+
+
+def test_forgetting_is_best_pre_shift_probe_minus_the_last():
+    pre = {0: 0.1, 250: 0.6, 500: 0.9, 750: 0.8, 1000: 0.85, 1500: 0.5, 2000: 0.4}
+    assert forgetting(pre, 1000, 2000) == pytest.approx(0.5)
+    assert forgetting({0: 0.2, 1000: 0.5, 2000: 0.7}, 1000, 2000) == pytest.approx(-0.2)  # it got better
+    assert forgetting({0: 0.2, 1000: 0.5}, 1000, 2000) is None  # no final probe yet
+
+
+def test_recovery_attempts_first_probe_at_90_percent_of_the_final_value():
+    post = {0: 0.0, 1000: 0.2, 1050: 0.5, 1100: 0.7, 1150: 0.85, 1250: 0.88, 1500: 0.9, 1750: 0.95, 2000: 0.85}
+    # final = mean(1750, 2000) = 0.9; 90 % of it = 0.81: first reached at 1150
+    assert recovery_attempts(post, 1000, (1750, 2000)) == 150
+    # the last probe alone: 0.85 * 0.9 = 0.765, first reached at 1150 too; at 0.9 * 0.5 nothing to recover
+    assert recovery_attempts(post, 1000) == 150
+    assert recovery_attempts({1000: 0.5, 2000: 0.5}, 1000) == 0
+    assert recovery_attempts({1000: 0.5, 1500: None, 2000: None}, 1000) is None
+
+
+def test_curve_recovery_attempts():
+    after = [0.0] * 100 + [1.0] * 900
+    successes = [1.0] * 1000 + after
+    # final (last 250) = 1.0; the last-50 mean reaches 0.9 when 45 of the last 50 are 1: attempt 145 after the shift
+    assert curve_recovery_attempts(successes, 1000) == 145
+    assert curve_recovery_attempts([1.0] * 1100, 1000) is None  # too few post-shift attempts
+
+
+def _fake_run(run, successes, probes):
+    """A finished run's files as the driver writes them, from known per-attempt successes and probe values."""
+    from cell_contract.files import atomic_write_csv, atomic_write_json
+    from grasp_cell.study.driver import run_statistics
+
+    run.run_dir.mkdir(parents=True)
+    rows = [{"segment": 1, "primitive": "grasp", "executed": "1", "success": "true" if s else "false",
+             "target_hit": "false"} for s in successes]
+    atomic_write_csv(run.run_dir / "outcomes.csv", ("segment", "primitive", "executed", "success", "target_hit"), rows)
+    atomic_write_json(run.run_dir / "summary.json", {
+        "statistics": run_statistics(run, successes, probes), "train_wall_s": 10.0, "probe_wall_s": 5.0,
+        "probes": {task: {str(k): v for k, v in values.items()} for task, values in probes.items()}})
+
+
+def test_study_summary_on_synthetic_runs(tmp_path):
+    """Five seeds, tail 2 points above prioritized on every seed after the shift: the paired interval says so."""
+    from grasp_cell.study.driver import study_runs
+    from grasp_cell.study.protocol import parse_protocol
+    from grasp_cell.study.summary import write_study_summary
+
+    protocol = parse_protocol({
+        "schema": 2, "attempts": 2000, "shift_after": 1000, "seeds": [0, 1, 2, 3, 4],
+        "strategies": ["tail", "prioritized"], "floors": ["random"], "oracle": True,
+        "probe_points": [0, 500, 1000, 1500, 2000], "probe_attempts": 20, "probe_seeds": {"pre": 990001, "post": 990002},
+        "protocols": {"novelty": {"metric": "success", "pre": {"object_set": "train"}, "post": {"object_set": "novel"}}}})
+    runs = study_runs(protocol, tmp_path / "runs")
+    rng = np.random.default_rng(0)
+    level = {"tail": 0.90, "prioritized": 0.88, "random": 0.70, "oracle": 0.95}
+    for run in runs:
+        seed_effect = 0.02 * (run.seed - 2)
+        p = level[run.agent] + seed_effect
+        n = 2000 if run.learner else 1000
+        successes = list((rng.random(n) < p).astype(float))
+        if run.learner:  # exactly p after the shift (first 1000 of the 1000 post-shift attempts: 50 per 50)
+            k = round(p * 50)
+            successes[1000:] = ([1.0] * k + [0.0] * (50 - k)) * 20
+        probes = {"pre": {0: 0.1, 500: 0.8, 1000: 0.9, 1500: 0.7, 2000: 0.6 + seed_effect},
+                  "post": {0: 0.1, 500: 0.3, 1000: 0.4, 1500: 0.9, 2000: 0.9}} if run.learner else \
+            {"pre": {-1: 0.5}, "post": {-1: 0.6}}
+        _fake_run(run, successes, probes)
+    summary = write_study_summary(protocol, runs, tmp_path / "results")
+    p = summary["protocols"]["novelty"]
+    tail = p["strategies"]["tail"]
+    assert [s["seed"] for s in tail["per_seed"]] == [0, 1, 2, 3, 4]
+    assert tail["after_shift"]["mean"] == pytest.approx(0.90)
+    assert tail["forgetting"]["mean"] == pytest.approx(0.3)  # 0.9 best before, 0.6 at the end (seed effects cancel)
+    assert tail["recovery_attempts"]["mean"] == 500  # 0.9 * 0.9 = 0.81: first reached at 1500
+    assert tail["probes"]["pre"][1]["attempt"] == 500 and tail["probes"]["pre"][1]["mean"] == pytest.approx(0.8)
+    pair = p["pairs"]["tail-prioritized"]["after_shift"]
+    assert pair["mean"] == pytest.approx(0.02) and pair["ci95"] == pytest.approx([0.02, 0.02])
+    assert p["floors"]["random"]["after_shift"]["n"] == 5 and p["floors"]["heuristic"]["after_shift"]["n"] == 0
+    assert p["oracle"]["after_shift"]["mean"] == pytest.approx(0.95, abs=0.02)
+    assert p["oracle"]["probe_post_final"]["mean"] == pytest.approx(0.6)
+    text = (tmp_path / "results" / "summary.md").read_text()
+    assert "| tail | 5 |" in text and "Level (best learner within 5 points of the oracle" in text
+    assert (tmp_path / "results" / "probes_novelty.png").stat().st_size > 0
