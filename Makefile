@@ -7,10 +7,16 @@ STAMP := $(VENV)/.grasp_cell-installed
 
 .PHONY: demo test bench clean-venv
 
-$(STAMP): requirements.txt setup.py package.xml
+INTERFACES := interfaces/build_interfaces.py interfaces/wheel_targets.cmake \
+	$(wildcard interfaces/*/package.xml interfaces/*/CMakeLists.txt interfaces/*/msg/*.msg)
+
+$(STAMP): requirements.txt setup.py package.xml $(INTERFACES)
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
 	$(BIN)/pip install -r requirements.txt
 	$(BIN)/pip install --no-deps --no-build-isolation -e .
+	@# tf2_msgs is not among the pip wheels: built here, once. Without it the cell runs, minus /tf.
+	$(BIN)/python interfaces/build_interfaces.py || \
+		echo "WARNING: tf2_msgs was not built: grasp_sim_node will not publish /tf and /tf_static"
 	touch $(STAMP)
 
 demo: $(STAMP)

@@ -16,6 +16,14 @@ PUSH_COMMAND = "/grasp_cell/cmd/push"
 OUTCOME = "/grasp_cell/outcome"
 TARGET_SHAPE = "/grasp_cell/target_shape"  # the target in force, latched ('' = untargeted)
 RESET_SCENE_SERVICE = "/grasp_cell/reset_scene"
+# image_transport's names: the raw topic plus the transport's suffix.
+COLOR_IMAGE_COMPRESSED = COLOR_IMAGE + "/compressed"
+DEPTH_IMAGE_COMPRESSED = DEPTH_IMAGE + "/compressedDepth"
+# Relative, as tf2 and robot_state_publisher name them: a namespaced cell
+# (--ros-args -r __ns:=/cell_3) publishes /cell_3/tf and so on.
+TF = "tf"
+TF_STATIC = "tf_static"
+ROBOT_DESCRIPTION = "robot_description"
 
 HEIGHTMAP_COLOR = "/heightmap/color"
 HEIGHTMAP_DEPTH = "/heightmap/depth"
@@ -28,7 +36,7 @@ POLICY_METRICS = "/policy/metrics"
 PRIMITIVES = ("grasp", "push")
 
 # Topics published TRANSIENT_LOCAL (latched): late joiners get the last value.
-LATCHED_TOPICS = frozenset({CAMERA_POSE, SCENE, HEIGHTMAP_METADATA, TARGET_SHAPE})
+LATCHED_TOPICS = frozenset({CAMERA_POSE, SCENE, HEIGHTMAP_METADATA, TARGET_SHAPE, TF_STATIC, ROBOT_DESCRIPTION})
 
 # ROS 2 type of every topic the cell publishes (for recorders and tools that need the name).
 TOPIC_TYPES = {
@@ -44,6 +52,11 @@ TOPIC_TYPES = {
     PUSH_COMMAND: "geometry_msgs/msg/PoseStamped",
     OUTCOME: "diagnostic_msgs/msg/DiagnosticArray",
     TARGET_SHAPE: "std_msgs/msg/String",
+    COLOR_IMAGE_COMPRESSED: "sensor_msgs/msg/CompressedImage",
+    DEPTH_IMAGE_COMPRESSED: "sensor_msgs/msg/CompressedImage",
+    TF: "tf2_msgs/msg/TFMessage",
+    TF_STATIC: "tf2_msgs/msg/TFMessage",
+    ROBOT_DESCRIPTION: "std_msgs/msg/String",
     HEIGHTMAP_COLOR: "sensor_msgs/msg/Image",
     HEIGHTMAP_DEPTH: "sensor_msgs/msg/Image",
     HEIGHTMAP_METADATA: "nav_msgs/msg/MapMetaData",

@@ -15,8 +15,11 @@ from __future__ import annotations
 
 import math
 
+from pathlib import Path
+
 import numpy as np
 import pybullet as p
+import pybullet_data
 
 PANDA_URDF = "franka_panda/panda.urdf"
 ARM_JOINTS = (0, 1, 2, 3, 4, 5, 6)
@@ -76,6 +79,26 @@ class PandaArm:
             [s[1] for s in states],
             [s[3] for s in states],
         )
+
+    @property
+    def urdf_path(self) -> Path:
+        return Path(pybullet_data.getDataPath()) / PANDA_URDF
+
+    def link_poses(self) -> dict[str, tuple[tuple[float, ...], tuple[float, ...]]]:
+        """World pose (position, quaternion x y z w) of every link's URDF frame, the base's included."""
+        client = self.client
+        base_name = p.getBodyInfo(self.body, physicsClientId=client)[0].decode()
+        # PyBullet poses a base by its centre of mass; its URDF frame sits at the inverse inertial offset.
+        com_position, com_orientation = p.getBasePositionAndOrientation(self.body, physicsClientId=client)
+        inertial_position, inertial_orientation = p.getDynamicsInfo(self.body, -1, physicsClientId=client)[3:5]
+        inverse_position, inverse_orientation = p.invertTransform(inertial_position, inertial_orientation)
+        poses = {base_name: p.multiplyTransforms(com_position, com_orientation, inverse_position,
+                                                 inverse_orientation)}
+        for joint in range(p.getNumJoints(self.body, physicsClientId=client)):
+            name = p.getJointInfo(self.body, joint, physicsClientId=client)[12].decode()
+            state = p.getLinkState(self.body, joint, computeForwardKinematics=True, physicsClientId=client)
+            poses[name] = (state[4], state[5])
+        return poses
 
     def tool_pose(self) -> tuple[np.ndarray, np.ndarray]:
         state = p.getLinkState(self.body, TOOL_LINK, computeForwardKinematics=True, physicsClientId=self.client)

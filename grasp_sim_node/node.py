@@ -13,7 +13,7 @@ import time
 
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
-from geometry_msgs.msg import PoseStamped
+from geometry_msgs.msg import PoseStamped, TransformStamped
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
@@ -21,6 +21,11 @@ from sensor_msgs.msg import CameraInfo, Image, JointState
 from std_msgs.msg import String
 from std_srvs.srv import Trigger
 from visualization_msgs.msg import Marker, MarkerArray
+
+try:
+    from tf2_msgs.msg import TFMessage
+except ImportError:  # a pip install builds tf2_msgs at `make` (interfaces/build_interfaces.py)
+    TFMessage = None
 
 from cell_contract import names
 from cell_contract.geometry import quaternion_problem, quaternion_to_yaw
@@ -35,7 +40,9 @@ from cell_contract.sim_time import to_time_msg
 from .camera import CameraConfig
 from .cell import CellConfig, GraspCell
 from .objects import OBJECT_SETS, SHAPES
+from .transforms import FrameTransform, camera_transforms, joint_transforms, relative, robot_description, urdf_joints
 
+TF_QUEUE_DEPTH = 100  # tf2_ros' broadcaster depth
 MARKER_TYPES = {"cube": Marker.CUBE, "cuboid": Marker.CUBE, "cylinder": Marker.CYLINDER}
 
 
@@ -62,6 +69,15 @@ class GraspSimNode(Node):
         self.outcome_pub = self.create_publisher(DiagnosticArray, names.OUTCOME, stream_qos(EVENT_QUEUE_DEPTH))
         self.target_pub = self.create_publisher(String, names.TARGET_SHAPE, latched)
         self._published_target = None
+        self.description_pub = self.create_publisher(String, names.ROBOT_DESCRIPTION, latched)
+        self.tf_pub = self.tf_static_pub = None
+        if TFMessage is None:
+            self.get_logger().warn("tf2_msgs is not importable: /tf and /tf_static are not published "
+                                   "(pip installs: run `.venv/bin/python interfaces/build_interfaces.py`)")
+        else:
+            self.tf_pub = self.create_publisher(TFMessage, names.TF, stream_qos(TF_QUEUE_DEPTH))
+            self.tf_static_pub = self.create_publisher(TFMessage, names.TF_STATIC, latched)
+        self._arm_joints = urdf_joints(self.cell.arm.urdf_path.read_text())
         command_qos = stream_qos(EVENT_QUEUE_DEPTH)
         self.create_subscription(PoseStamped, names.GRASP_COMMAND, lambda m: self._on_command("grasp", m), command_qos)
         self.create_subscription(PoseStamped, names.PUSH_COMMAND, lambda m: self._on_command("push", m), command_qos)
@@ -74,6 +90,7 @@ class GraspSimNode(Node):
         self._worker = threading.Thread(target=self._work, name="primitives", daemon=True)
         self._worker.start()
         with self._lock:
+            self._publish_frames_and_description()
             self._publish_state(camera_pose=True)
         self.get_logger().info(
             f"cell ready: {len(self.cell.objects)} objects ({self.cell.config.object_set}), seed {self.cell.config.seed}, "
@@ -260,7 +277,37 @@ class GraspSimNode(Node):
         joints = JointState(name=joint_names, position=positions, velocity=velocities, effort=efforts)
         joints.header.stamp = stamp
         self.joint_pub.publish(joints)
+        if self.tf_pub is not None:  # the moving links, at the joint states' rate and stamp
+            moving = joint_transforms(self._arm_joints, cell.arm.link_poses(), movable=True)
+            self.tf_pub.publish(self._tf_message(moving, stamp))
         self.scene_pub.publish(self._scene_markers(stamp))
+
+    def _publish_frames_and_description(self) -> None:
+        """Latched once: the static frames on /tf_static and the URDF on /robot_description."""
+        cell = self.cell
+        stamp = to_time_msg(cell.sim_time_ns * 1e-9)
+        poses = cell.arm.link_poses()
+        base_link = self._arm_joints[0].parent
+        world_origin = ((0.0, 0.0, 0.0), (0.0, 0.0, 0.0, 1.0))
+        base = relative(names.WORLD_FRAME, world_origin, base_link, poses[base_link])
+        camera = camera_transforms(cell.camera.config.eye, cell.camera.rotation)
+        self.description_pub.publish(String(data=robot_description(cell.arm.urdf_path, base, camera)))
+        if self.tf_static_pub is not None:
+            fixed = joint_transforms(self._arm_joints, poses, movable=False)
+            self.tf_static_pub.publish(self._tf_message([base, *fixed, *camera], stamp))
+
+    @staticmethod
+    def _tf_message(transforms: list[FrameTransform], stamp):
+        message = TFMessage()
+        for transform in transforms:
+            stamped = TransformStamped()
+            stamped.header.stamp, stamped.header.frame_id = stamp, transform.parent
+            stamped.child_frame_id = transform.child
+            t, r = stamped.transform.translation, stamped.transform.rotation
+            t.x, t.y, t.z = transform.translation
+            r.x, r.y, r.z, r.w = transform.rotation
+            message.transforms.append(stamped)
+        return message
 
     def _camera_pose(self, stamp) -> PoseStamped:
         (x, y, z), (qx, qy, qz, qw) = self.cell.camera.pose

@@ -1,0 +1,36 @@
+# Loaded with -DCMAKE_PROJECT_INCLUDE by build_interfaces.py.
+# The ROS 2 pip wheels' exported CMake targets name the include directories of the machine that
+# built them (a manylinux Python under /opt/python), which CMake rejects because they do not exist
+# here. Once the package's CMakeLists has imported them, point those directories at this
+# interpreter's Python and numpy headers; directories that exist are left as they are.
+function(_relocate_wheel_include_directories)
+  get_property(imported DIRECTORY "${CMAKE_SOURCE_DIR}" PROPERTY IMPORTED_TARGETS)
+  foreach(target IN LISTS imported)
+    get_target_property(directories ${target} INTERFACE_INCLUDE_DIRECTORIES)
+    if(NOT directories)
+      continue()
+    endif()
+    set(relocated "")
+    set(changed FALSE)
+    foreach(directory IN LISTS directories)
+      if(NOT directory MATCHES "\\$<" AND NOT IS_DIRECTORY "${directory}")
+        if(directory MATCHES "/include/python3\\.[0-9]+$")
+          set(directory "${WHEEL_PYTHON_INCLUDE_DIR}")
+          set(changed TRUE)
+        elseif(directory MATCHES "/numpy/(_core|core)/include$")
+          set(directory "${WHEEL_NUMPY_INCLUDE_DIR}")
+          set(changed TRUE)
+        endif()
+      endif()
+      list(APPEND relocated "${directory}")
+    endforeach()
+    if(changed)
+      list(REMOVE_DUPLICATES relocated)
+      set_target_properties(${target} PROPERTIES INTERFACE_INCLUDE_DIRECTORIES "${relocated}")
+    endif()
+  endforeach()
+endfunction()
+
+if(WHEEL_PYTHON_INCLUDE_DIR AND WHEEL_NUMPY_INCLUDE_DIR)
+  cmake_language(DEFER DIRECTORY "${CMAKE_SOURCE_DIR}" CALL _relocate_wheel_include_directories)
+endif()
