@@ -81,7 +81,9 @@ def build_parser() -> argparse.ArgumentParser:
     record.add_argument("-o", "--output", default=None, help="bag directory (default: bag-<timestamp>)")
     record.add_argument("--storage", default="mcap", choices=("mcap", "sqlite3"))
     record.add_argument("--topics", nargs="*", help="topics to record (default: camera, heightmaps, commands, "
-                        "outcomes, joint states, scene, metrics, clock)")
+                        "outcomes, joint states, scene, metrics, clock, tf, robot description)")
+    record.add_argument("--compressed", action="store_true", help="record the camera's compressed images "
+                        "(camera/color/image_raw/compressed, camera/depth/image_raw/compressedDepth) instead of the raw ones")
     record.add_argument("--duration", type=float, help="stop after this many seconds (default: until Ctrl-C)")
     record.add_argument("--domain-id", type=int, help="DDS domain of the cell (default: ROS_DOMAIN_ID)")
     record.set_defaults(handler="grasp_cell.record")

@@ -4,6 +4,9 @@ Stamp rules (DESIGN.md): a command's state s is the heightmap pair whose stamp e
 command's header stamp (the policy stamps a command with the state it decided on), else the
 last pair logged before the command; its outcome is the first unused outcome with the same
 primitive and the same x, y (outcomes echo the command); s' is the first heightmap pair stamped at or after the outcome's stamp.
+
+The camera frames are read from either kind of bag: raw (`grasp_cell record`) or image_transport's
+compressed images (`grasp_cell record --compressed`); `load_camera_frames` decodes them.
 """
 
 from __future__ import annotations
@@ -17,12 +20,18 @@ from pathlib import Path
 import numpy as np
 
 from cell_contract import names
+from cell_contract.compressed import decode_color, decode_depth
 from cell_contract.files import atomic_write
 from cell_contract.geometry import quaternion_to_yaw
 from cell_contract.grid import HeightmapGrid, Workspace
+from cell_contract.images import color_to_rgb, depth_to_metres, image_to_numpy
 from cell_contract.outcome import Outcome, outcome_from_values
 
 HEIGHTMAP_TOPICS = (names.HEIGHTMAP_COLOR, names.HEIGHTMAP_DEPTH)
+CAMERA_TOPICS = {  # topic -> (image, transport)
+    names.COLOR_IMAGE: ("color", "raw"), names.DEPTH_IMAGE: ("depth", "raw"),
+    names.COLOR_IMAGE_COMPRESSED: ("color", "compressed"), names.DEPTH_IMAGE_COMPRESSED: ("depth", "compressed"),
+}
 
 
 @dataclass
@@ -44,6 +53,7 @@ class Dataset:
     transitions: list[Transition] = field(default_factory=list)
     rejected: int = 0
     grid: HeightmapGrid | None = None  # from /heightmap/metadata, when the bag has it
+    camera_messages: dict[str, int] = field(default_factory=dict)  # camera topic -> messages in the bag
 
     def summary(self) -> dict:
         grasps = [t for t in self.transitions if t.primitive == "grasp"]
@@ -54,6 +64,9 @@ class Dataset:
             "pushes": len(self.transitions) - len(grasps), "rejected_commands": self.rejected,
             "shapes_lifted": shapes,
             "with_next_state": sum(t.next_depth is not None for t in self.transitions),
+            "camera_transport": "+".join(sorted({CAMERA_TOPICS[t][1] for t, n in self.camera_messages.items() if n}))
+                                or None,
+            "camera_messages": dict(self.camera_messages),
         }
 
     def to_arrays(self) -> dict[str, np.ndarray]:
@@ -93,7 +106,11 @@ def load_bag(paths) -> Dataset:
     commands, outcomes = [], []  # (log time, ...)
     wanted = set(HEIGHTMAP_TOPICS) | {names.GRASP_COMMAND, names.PUSH_COMMAND, names.OUTCOME, names.HEIGHTMAP_METADATA}
     grid = None
+    camera_messages = {}
     with AnyReader([Path(p) for p in paths]) as reader:
+        for connection in reader.connections:
+            if connection.topic in CAMERA_TOPICS:
+                camera_messages[connection.topic] = camera_messages.get(connection.topic, 0) + connection.msgcount
         connections = [c for c in reader.connections if c.topic in wanted]
         for connection, log_time, raw in reader.messages(connections=connections):
             msg = reader.deserialize(raw, connection.msgtype)
@@ -122,7 +139,7 @@ def load_bag(paths) -> Dataset:
     def state(stamp):
         return _image_array(colors[stamp][1]), _image_array(depths[stamp][1])
 
-    dataset = Dataset(grid=grid)
+    dataset = Dataset(grid=grid, camera_messages=camera_messages)
     used = set()
     for log_time, primitive, msg in sorted(commands, key=lambda c: c[0]):
         # The outcome echoes the command's pose; log times alone can invert under load (the
@@ -151,6 +168,29 @@ def load_bag(paths) -> Dataset:
             primitive, msg.pose.position.x, msg.pose.position.y, msg.pose.position.z,
             quaternion_to_yaw(q.x, q.y, q.z, q.w), outcome, *state(stamp), *next_state))
     return dataset
+
+
+def load_camera_frames(paths) -> dict[int, dict[str, np.ndarray]]:
+    """Camera frames by stamp (ns): {"color": (H, W, 3) uint8 RGB, "depth": (H, W) float32 metres, NaN
+    invalid}, decoded from raw images or from image_transport's compressed ones, whichever the bag has."""
+    from rosbags.highlevel import AnyReader
+
+    frames: dict[int, dict[str, np.ndarray]] = {}
+    with AnyReader([Path(p) for p in paths]) as reader:
+        connections = [c for c in reader.connections if c.topic in CAMERA_TOPICS]
+        for connection, _, raw in reader.messages(connections=connections):
+            msg = reader.deserialize(raw, connection.msgtype)
+            image, transport = CAMERA_TOPICS[connection.topic]
+            if transport == "raw":
+                array = image_to_numpy(msg)
+                value = color_to_rgb(array, msg.encoding) if image == "color" else depth_to_metres(array, msg.encoding)
+            elif image == "color":
+                value = decode_color(msg)
+            else:
+                depth, encoding = decode_depth(msg)
+                value = depth_to_metres(depth, encoding)
+            frames.setdefault(_stamp_ns(msg.header), {})[image] = value
+    return frames
 
 
 def save_npz(dataset: Dataset, path: Path) -> Path:

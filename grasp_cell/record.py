@@ -23,13 +23,27 @@ from rosbags.typesys import Stores, get_typestore
 
 from cell_contract import names
 
+# the sim's relative names as a cell in the root namespace publishes them
+TF_TOPICS = tuple("/" + name for name in (names.TF, names.TF_STATIC, names.ROBOT_DESCRIPTION))
 DEFAULT_TOPICS = (
     names.CLOCK, names.COLOR_IMAGE, names.DEPTH_IMAGE, names.COLOR_CAMERA_INFO, names.DEPTH_CAMERA_INFO,
     names.CAMERA_POSE, names.JOINT_STATES, names.SCENE, names.GRASP_COMMAND, names.PUSH_COMMAND, names.OUTCOME,
     names.TARGET_SHAPE, names.HEIGHTMAP_COLOR, names.HEIGHTMAP_DEPTH, names.HEIGHTMAP_METADATA, names.POLICY_METRICS,
-)
+) + TF_TOPICS
+# --compressed: image_transport's compressed camera images instead of the raw ones (the heightmaps stay raw)
+COMPRESSED_INSTEAD = {names.COLOR_IMAGE: names.COLOR_IMAGE_COMPRESSED, names.DEPTH_IMAGE: names.DEPTH_IMAGE_COMPRESSED}
+COMPRESSED_TOPICS = tuple(COMPRESSED_INSTEAD.get(topic, topic) for topic in DEFAULT_TOPICS)
 STORAGES = {"mcap": StoragePlugin.MCAP, "sqlite3": StoragePlugin.SQLITE3}
 TYPESTORE = get_typestore(Stores.ROS2_JAZZY)
+
+
+def contract_type(topic: str) -> str | None:
+    """The cell's type of `topic` (absolute, or the root-namespace form of a relative name)."""
+    return names.TOPIC_TYPES.get(topic) or names.TOPIC_TYPES.get(topic[1:] if topic.startswith("/") else None)
+
+
+def contract_latched(topic: str) -> bool:
+    return topic in names.LATCHED_TOPICS or topic.lstrip("/") in names.LATCHED_TOPICS
 
 
 def message_class(type_name: str):
@@ -70,19 +84,27 @@ class BagRecorder:
         self.executor = SingleThreadedExecutor(context=self.context)
         self.executor.add_node(self.node)
         self._subscribed: set[str] = set()
+        self.unavailable: dict[str, str] = {}  # topic -> why it is not recorded
         # The cell's own topics are subscribed at once (their types and durability are the
         # contract's), so nothing published before discovery of the graph settles is missed;
         # any other topic is subscribed as soon as it has a publisher to take its type from.
         for topic in self.topics:
-            if topic in names.TOPIC_TYPES:
-                self._subscribe(topic, names.TOPIC_TYPES[topic], topic in names.LATCHED_TOPICS)
+            if contract_type(topic):
+                self._subscribe(topic, contract_type(topic), contract_latched(topic))
         self.node.create_timer(0.2, self._subscribe_new_topics)
 
     def _subscribe(self, topic: str, type_name: str, latched: bool) -> None:
         qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1 if latched else 100,
                          reliability=ReliabilityPolicy.RELIABLE,
                          durability=DurabilityPolicy.TRANSIENT_LOCAL if latched else DurabilityPolicy.VOLATILE)
-        self.node.create_subscription(message_class(type_name), topic,
+        try:
+            msg_type = message_class(type_name)
+        except (ImportError, AttributeError) as error:  # e.g. tf2_msgs missing from a pip install
+            self._subscribed.add(topic)
+            self.unavailable[topic] = f"{type_name} is not importable ({error})"
+            self.node.get_logger().warn(f"not recording {topic}: {self.unavailable[topic]}")
+            return
+        self.node.create_subscription(msg_type, topic,
                                       lambda data, t=topic, n=type_name: self._write(t, n, data), qos, raw=True)
         self._subscribed.add(topic)
 
@@ -133,7 +155,8 @@ class BagRecorder:
 def main(args) -> int:
     output = args.output or time.strftime("bag-%Y%m%d-%H%M%S")
     args.output = output
-    recorder = BagRecorder(Path(output), args.storage, args.topics or DEFAULT_TOPICS, args.domain_id)
+    default = COMPRESSED_TOPICS if getattr(args, "compressed", False) else DEFAULT_TOPICS
+    recorder = BagRecorder(Path(output), args.storage, args.topics or default, args.domain_id)
     stop = threading.Event()
     for signum in (signal.SIGINT, signal.SIGTERM):
         signal.signal(signum, lambda *_: stop.set())

@@ -55,10 +55,10 @@ class RunSpec:
 class BackgroundRecorder:
     """A BagRecorder spinning on its own thread while the run goes on."""
 
-    def __init__(self, output: Path, domain: int):
-        from .record import BagRecorder
+    def __init__(self, output: Path, domain: int, topics=None):
+        from .record import DEFAULT_TOPICS, BagRecorder
 
-        self.recorder = BagRecorder(output, "mcap", domain_id=domain)
+        self.recorder = BagRecorder(output, "mcap", topics or DEFAULT_TOPICS, domain_id=domain)
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._spin, name="recorder", daemon=True)
         self._thread.start()

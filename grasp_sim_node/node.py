@@ -17,7 +17,7 @@ from geometry_msgs.msg import PoseStamped, TransformStamped
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
-from sensor_msgs.msg import CameraInfo, Image, JointState
+from sensor_msgs.msg import CameraInfo, CompressedImage, Image, JointState
 from std_msgs.msg import String
 from std_srvs.srv import Trigger
 from visualization_msgs.msg import Marker, MarkerArray
@@ -28,6 +28,7 @@ except ImportError:  # a pip install builds tf2_msgs at `make` (interfaces/build
     TFMessage = None
 
 from cell_contract import names
+from cell_contract.compressed import compressed_color, compressed_depth
 from cell_contract.geometry import quaternion_problem, quaternion_to_yaw
 from cell_contract.grid import Workspace
 from cell_contract.images import camera_info_from_intrinsics, numpy_to_image
@@ -61,6 +62,8 @@ class GraspSimNode(Node):
         self.clock_pub = self.create_publisher(Clock, names.CLOCK, stream)
         self.color_pub = self.create_publisher(Image, names.COLOR_IMAGE, stream)
         self.depth_pub = self.create_publisher(Image, names.DEPTH_IMAGE, stream)
+        self.color_compressed_pub = self.create_publisher(CompressedImage, names.COLOR_IMAGE_COMPRESSED, stream)
+        self.depth_compressed_pub = self.create_publisher(CompressedImage, names.DEPTH_IMAGE_COMPRESSED, stream)
         self.color_info_pub = self.create_publisher(CameraInfo, names.COLOR_CAMERA_INFO, stream)
         self.depth_info_pub = self.create_publisher(CameraInfo, names.DEPTH_CAMERA_INFO, stream)
         self.pose_pub = self.create_publisher(PoseStamped, names.CAMERA_POSE, latched)
@@ -112,6 +115,8 @@ class GraspSimNode(Node):
         declare(self, "max_failures", 10, "consecutive failed grasps after which the scene is reset", 1, 1000)
         declare(self, "real_time_factor", 0.0, "0 = as fast as the CPU allows; 1 = paced to wall time", 0.0, 100.0)
         declare(self, "camera_rate", 1.0, "idle frames per wall second (0 = frames only after primitives)", 0.0, 30.0)
+        declare(self, "jpeg_quality", 95, "JPEG quality of camera/color/image_raw/compressed", 1, 100)
+        declare(self, "png_level", 3, "zlib level of camera/depth/image_raw/compressedDepth's PNG", 0, 9)
         declare(self, "camera_width", cam.width, "image width in pixels", 16, 1920, read_only=True)
         declare(self, "camera_height", cam.height, "image height in pixels", 16, 1080, read_only=True)
         declare(self, "camera_fov_deg", cam.vertical_fov_deg, "vertical field of view", 10.0, 120.0, read_only=True)
@@ -271,6 +276,11 @@ class GraspSimNode(Node):
         self.depth_info_pub.publish(info)
         self.color_pub.publish(numpy_to_image(rgb, "rgb8", stamp, optical))
         self.depth_pub.publish(numpy_to_image(depth, "32FC1", stamp, optical))
+        # image_transport's way: encode only for someone listening
+        if self.color_compressed_pub.get_subscription_count() > 0:
+            self.color_compressed_pub.publish(compressed_color(rgb, stamp, optical, self._param("jpeg_quality")))
+        if self.depth_compressed_pub.get_subscription_count() > 0:
+            self.depth_compressed_pub.publish(compressed_depth(depth, stamp, optical, "32FC1", self._param("png_level")))
         if camera_pose:
             self.pose_pub.publish(self._camera_pose(stamp))
         joint_names, positions, velocities, efforts = cell.arm.joint_states()
