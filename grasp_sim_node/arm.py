@@ -38,9 +38,15 @@ def hand_orientation(closing_yaw: float) -> tuple[float, float, float, float]:
 
 
 class PandaArm:
-    def __init__(self, client: int):
+    def __init__(self, client: int, visual: bool = True):
+        """`visual` False: the same arm with nothing to render (see grasp_sim_node.backdrop)."""
         self.client = client
-        self.body = p.loadURDF(PANDA_URDF, (0.0, 0.0, 0.0), useFixedBase=True, physicsClientId=client)
+        urdf = PANDA_URDF
+        if not visual:
+            from .backdrop import invisible_urdf  # backdrop imports this module
+
+            urdf = invisible_urdf(PANDA_URDF)
+        self.body = p.loadURDF(urdf, (0.0, 0.0, 0.0), useFixedBase=True, physicsClientId=client)
         joint_count = p.getNumJoints(self.body, physicsClientId=client)
         self.joint_names = []
         self.movable_joints = []

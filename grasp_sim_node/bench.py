@@ -9,14 +9,28 @@ import time
 from .cell import CellConfig, GraspCell
 
 
-def bench_figures(attempts: int = 30, renders: int = 10, seed: int = 0) -> dict:
-    """Scripted grasps at object centres in a default 8-object scene, one core, no ROS."""
-    cell = GraspCell(CellConfig(seed=seed))
-    render_ms = []
+RENDER_TARGET_MS = 25.0
+
+
+def _render_ms(cell: GraspCell, renders: int) -> list[float]:
+    cell.render()  # the backdrop's one render is not a frame's cost
+    times = []
     for _ in range(renders):
         start = time.perf_counter()
         cell.render()
-        render_ms.append(1e3 * (time.perf_counter() - start))
+        times.append(1e3 * (time.perf_counter() - start))
+    return times
+
+
+def bench_figures(attempts: int = 30, renders: int = 10, seed: int = 0) -> dict:
+    """Scripted grasps at object centres in a default 8-object scene, one core, no ROS."""
+    whole_scene = GraspCell(CellConfig(seed=seed, static_backdrop=False))
+    cell = GraspCell(CellConfig(seed=seed))
+    whole_ms, render_ms = [], []
+    for _ in range(2):  # interleaved, so both see the same load
+        whole_ms += _render_ms(whole_scene, renders // 2)
+        render_ms += _render_ms(cell, renders // 2)
+    whole_scene.close()
     physics_ms, attempt_s, successes = [], [], 0
     for i in range(attempts):
         obj = cell.objects[i % len(cell.objects)]
@@ -31,8 +45,15 @@ def bench_figures(attempts: int = 30, renders: int = 10, seed: int = 0) -> dict:
     cell.close()
     rate = attempts / sum(attempt_s)
     return {
-        "sim_render_ms_640x480": {"value": round(statistics.median(render_ms), 2), "reference": 70.0,
-                                  "reference_note": "TinyRenderer 640x480 measured for DESIGN.md"},
+        "sim_render_ms_640x480": {"value": round(statistics.median(render_ms), 2), "reference": RENDER_TARGET_MS,
+                                  "comparison": "<=", "ok": statistics.median(render_ms) <= RENDER_TARGET_MS,
+                                  "reference_note": "target for one 640x480 RGB-D frame (objects over the static "
+                                                    "backdrop: grasp_sim_node.backdrop)"},
+        "sim_render_ms_640x480_whole_scene": {
+            "value": round(statistics.median(whole_ms), 2),
+            "speedup_of_backdrop": round(statistics.median(whole_ms) / statistics.median(render_ms), 1),
+            "reference": 70.0, "reference_note": "the same frame drawing table and arm every time "
+                                                 "(static_backdrop false); 70 ms measured for DESIGN.md"},
         "sim_physics_ms_per_grasp": {"value": round(statistics.median(physics_ms), 2), "reference": 60.0,
                                      "reference_note": "360-step Panda grasp with 8 objects, DESIGN.md"},
         "sim_only_grasp_attempts_per_s": {"value": round(rate, 2), "reference": 3.0,

@@ -18,6 +18,7 @@ from cell_contract.grid import Workspace
 from cell_contract.outcome import Outcome
 
 from .arm import PandaArm, hand_orientation
+from .backdrop import TABLE_URDF, StaticBackdrop, invisible_urdf
 from .camera import CameraConfig, RGBDCamera
 from .objects import NOVEL_SHAPE, OBJECT_SETS, TARGET_SHAPES_OF_SET, SHAPES, ObjectFactory, SceneObject
 
@@ -51,6 +52,9 @@ class CellConfig:
     # PyBullet never frees the shapes of removed bodies (about 80 kB per mesh object), so
     # the world is rebuilt in a fresh client every this many scenes to bound memory.
     rebuild_world_every: int = 100
+    # Render the table and the parked arm once (grasp_sim_node.backdrop) and each frame only the objects:
+    # the same images at a fraction of the cost. False draws the whole scene every frame.
+    static_backdrop: bool = True
 
     def __post_init__(self) -> None:
         if self.object_set not in OBJECT_SETS:
@@ -75,6 +79,7 @@ class GraspCell:
         self.config = config
         self.client = -1
         self.world_builds = 0
+        self.backdrop = StaticBackdrop() if config.static_backdrop else None
         self._novel_scaling: dict[int, float] = {}
         self._build_world()
         self.rng = np.random.default_rng(config.seed)
@@ -89,15 +94,19 @@ class GraspCell:
 
     def _build_world(self) -> None:
         """A fresh PyBullet client with the table, the arm and the camera (no objects)."""
-        self.close()
+        self._disconnect()
         self.client = p.connect(p.DIRECT)
         p.setAdditionalSearchPath(pybullet_data.getDataPath(), physicsClientId=self.client)
         p.setGravity(0, 0, -9.81, physicsClientId=self.client)
         p.setTimeStep(TIME_STEP, physicsClientId=self.client)
-        self.table = p.loadURDF("plane.urdf", physicsClientId=self.client)  # table top at z = 0
+        visual = self.backdrop is None  # with a backdrop, table and arm are drawn only in its own client
+        self.table = p.loadURDF(TABLE_URDF if visual else invisible_urdf(TABLE_URDF),
+                                physicsClientId=self.client)  # table top at z = 0
         p.changeDynamics(self.table, -1, lateralFriction=0.8, physicsClientId=self.client)
-        self.arm = PandaArm(self.client)
-        self.camera = RGBDCamera(self.client, self.config.camera)
+        self.arm = PandaArm(self.client, visual=visual)
+        if self.backdrop is not None:
+            self.backdrop.bind(self.client, self.table, self.arm.body)
+        self.camera = RGBDCamera(self.client, self.config.camera, self.backdrop)
         self.factory = ObjectFactory(self.client, self._novel_scaling)
         self.world_builds += 1
 
@@ -108,11 +117,16 @@ class GraspCell:
         if not self.config.target_shape or not self.config.retarget_each_scene:
             self.target_shape = self.config.target_shape  # a fixed target applies at once
         if "camera" in changes:
-            self.camera = RGBDCamera(self.client, self.config.camera)
+            self.camera = RGBDCamera(self.client, self.config.camera, self.backdrop)
 
-    def close(self) -> None:
+    def _disconnect(self) -> None:
         if self.client >= 0 and p.isConnected(self.client):
             p.disconnect(self.client)
+
+    def close(self) -> None:
+        self._disconnect()
+        if self.backdrop is not None:
+            self.backdrop.close()
 
     # --- time ----------------------------------------------------------------------------
     @property

@@ -100,6 +100,9 @@ class GraspSimNode(Node):
         declare(self, "camera_fov_deg", cam.vertical_fov_deg, "vertical field of view", 10.0, 120.0, read_only=True)
         declare(self, "camera_eye", list(cam.eye), "camera position in world (m)", read_only=True)
         declare(self, "camera_target", list(cam.target), "point the camera looks at in world (m)", read_only=True)
+        declare(self, "static_backdrop", True, "render the table and the parked arm once and each frame only the "
+                "objects (the same images, about ten times faster); false draws the whole scene every frame",
+                read_only=True)
         for axis in ("x", "y", "z"):
             for bound in ("min", "max"):
                 key = f"{axis}_{bound}"
@@ -121,6 +124,7 @@ class GraspSimNode(Node):
             random_colours=self._param("random_colours"),
             seed=self._param("seed"),
             max_failures=self._param("max_failures"), workspace=workspace, camera=camera,
+            static_backdrop=self._param("static_backdrop"),
             novelty_after=self._param("novelty_after"), novelty_set=self._param("novelty_set"),
         )
 
