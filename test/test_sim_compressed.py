@@ -10,9 +10,9 @@ from cell_contract.compressed import JPEG_FORMAT, decode_color, decode_depth
 from cell_contract.dds import private_domain_id
 from cell_contract.images import image_to_numpy
 from cell_contract.sim_time import to_nanoseconds
-from grasp_cell.dataset import load_bag, load_camera_frames
-from grasp_cell.record import COMPRESSED_TOPICS
-from grasp_cell.run import BackgroundRecorder, RunSpec, run_cell
+from grasp_cell.bags.dataset import load_bag, load_camera_frames
+from grasp_cell.bags.record import COMPRESSED_TOPICS
+from grasp_cell.cell.run import BackgroundRecorder, RunSpec, run_cell
 from node_process import node_process
 from ros_probe import RosProbe
 

@@ -152,10 +152,21 @@ class BagRecorder:
         return dict(self.counts)
 
 
+def add_arguments(parser) -> None:
+    parser.add_argument("-o", "--output", default=None, help="bag directory (default: bag-<timestamp>)")
+    parser.add_argument("--storage", default="mcap", choices=("mcap", "sqlite3"))
+    parser.add_argument("--topics", nargs="*", help="topics to record (default: camera, heightmaps, commands, "
+                        "outcomes, joint states, scene, metrics, clock, tf, robot description)")
+    parser.add_argument("--compressed", action="store_true", help="record the camera's compressed images "
+                        "(camera/color/image_raw/compressed, camera/depth/image_raw/compressedDepth) instead of the raw ones")
+    parser.add_argument("--duration", type=float, help="stop after this many seconds (default: until Ctrl-C)")
+    parser.add_argument("--domain-id", type=int, help="DDS domain of the cell (default: ROS_DOMAIN_ID)")
+
+
 def main(args) -> int:
     output = args.output or time.strftime("bag-%Y%m%d-%H%M%S")
     args.output = output
-    default = COMPRESSED_TOPICS if getattr(args, "compressed", False) else DEFAULT_TOPICS
+    default = COMPRESSED_TOPICS if args.compressed else DEFAULT_TOPICS
     recorder = BagRecorder(Path(output), args.storage, args.topics or default, args.domain_id)
     stop = threading.Event()
     for signum in (signal.SIGINT, signal.SIGTERM):
