@@ -23,6 +23,10 @@ Checkpoints (`save` / `load`): a directory with `agent.pt` (network, optimizer, 
 read back with torch.load(weights_only=True)) and the replay file it names (`replay-<n>.npz`).
 Each file is written to a temporary name and renamed into place, the replay first, so the directory
 always holds a consistent pair; older replay files are removed afterwards.
+
+Models (`export_model`; `load` reads them too): the network alone, for shipping a trained policy, e.g.
+models/default/policy.pt: config, fp32 weights, counters and a free-form JSON description; no optimizer and no
+replay memory. An agent loaded from a model starts with an empty memory and a fresh optimizer.
 """
 
 from __future__ import annotations
@@ -51,7 +55,18 @@ from .state import Observation, batch_inputs, input_channels
 
 CHECKPOINT_FORMAT = "grasp_cell.policy/1"
 CHECKPOINT_FILE = "agent.pt"
+MODEL_FORMAT = "grasp_cell.policy-network/1"
+MODEL_FILE = "policy.pt"
 OPTIMIZERS = ("adam", "sgd")
+
+# The trained network shipped with the repository (`grasp_cell evaluate --model default`)
+DEFAULT_MODEL = Path(__file__).resolve().parents[1] / "models" / "default"
+
+
+def shipped_model(name: str | os.PathLike) -> Path:
+    """'default' -> the shipped model's directory; any other name is a path (~ expanded)."""
+    return DEFAULT_MODEL if str(name) == "default" else Path(name).expanduser()
+
 
 # Fields that define the network's shape: a checkpoint only loads into an agent that agrees on them.
 ARCHITECTURE_FIELDS = ("network", "num_rotations", "use_target_mask")
@@ -447,16 +462,47 @@ class DQNAgent:
         remove_stale_temporaries(directory)  # what a writer killed mid-write (kill -9) left behind
         return path
 
+    def export_model(self, path: str | os.PathLike, description: dict | None = None) -> Path:
+        """Write the network alone (see the module docstring) to `path` (a .pt file, or a directory that gets
+        policy.pt); `description` (JSON-able) says how it was trained. Returns the file's path."""
+        path = Path(path)
+        if path.suffix != ".pt":
+            path = path / MODEL_FILE
+        path.parent.mkdir(parents=True, exist_ok=True)
+        weights = {k: v.detach().to("cpu", torch.float32).contiguous() for k, v in self.net.state_dict().items()}
+        payload = {"format": MODEL_FORMAT, "config": self.config.to_dict(), "network": weights,
+                   "counters": self.counters(), "description": json.dumps(description or {}),
+                   "torch_version": str(torch.__version__)}
+        atomic_write(path, lambda f: torch.save(payload, f))
+        return path
+
     @staticmethod
     def read_checkpoint(directory: str | os.PathLike) -> dict:
-        """The validated agent.pt payload of a checkpoint directory (or a path to agent.pt itself)."""
+        """The validated payload of a checkpoint (a directory holding agent.pt, or the file itself) or of a model
+        (a directory holding policy.pt and no agent.pt, or the file); payload["format"] says which."""
         path = Path(directory)
         if path.is_dir():
-            path = path / CHECKPOINT_FILE
-        payload = load_payload(path, CHECKPOINT_FORMAT, ("config", "network", "optimizer", "counters", "rng", "replay", "extra"),
-                               CheckpointError, not_a="grasp_cell checkpoint", kind="checkpoint")
+            path = path / (MODEL_FILE if (path / MODEL_FILE).is_file() and not (path / CHECKPOINT_FILE).is_file()
+                           else CHECKPOINT_FILE)
+        payload = load_payload(path, (CHECKPOINT_FORMAT, MODEL_FORMAT), ("config", "network", "counters"),
+                               CheckpointError, not_a="grasp_cell checkpoint or model", kind="checkpoint")
+        if payload["format"] == CHECKPOINT_FORMAT:
+            missing = [k for k in ("optimizer", "rng", "replay", "extra") if k not in payload]
+            if missing:
+                raise CheckpointError(f"{path}: checkpoint lacks {missing}")
         payload["path"] = str(path)
         return payload
+
+    @staticmethod
+    def read_model_description(path: str | os.PathLike) -> dict:
+        """What a model says about its training (its `description`); {} for a checkpoint."""
+        payload = DQNAgent.read_checkpoint(path)
+        if payload["format"] != MODEL_FORMAT:
+            return {}
+        try:
+            return dict(json.loads(payload["description"]))
+        except (KeyError, TypeError, ValueError) as exc:
+            raise CheckpointError(f"{payload['path']}: unreadable description ({exc})") from None
 
     @classmethod
     def load(cls, directory: str | os.PathLike, config: AgentConfig | None = None,
@@ -488,6 +534,13 @@ class DQNAgent:
             self.net.load_state_dict(payload["network"])
         except (RuntimeError, KeyError, TypeError) as exc:
             raise CheckpointError(f"{where}: network weights do not fit ({str(exc).splitlines()[0]})") from None
+        if payload["format"] == MODEL_FORMAT:  # the network alone: counters only (epsilon goes on from there)
+            try:
+                self.steps, self.updates = int(payload["counters"]["steps"]), int(payload["counters"]["updates"])
+            except (KeyError, TypeError, ValueError) as exc:
+                raise CheckpointError(f"{where}: counters unreadable ({exc})") from None
+            self.net.to(memory_format=torch.channels_last)
+            return {}
         same_optimizer = AgentConfig.from_dict(payload["config"]).optimizer == self.config.optimizer
         if same_optimizer:
             try:

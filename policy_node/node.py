@@ -34,7 +34,7 @@ from cell_contract.shapes import SHAPES
 from cell_contract.qos import EVENT_QUEUE_DEPTH, latched_qos, stream_qos
 from cell_contract.sim_time import to_nanoseconds, to_time_msg
 
-from .agent import OPTIMIZERS, AgentConfig, CheckpointError, Decision, DQNAgent, EpsilonSchedule, Transition
+from .agent import OPTIMIZERS, AgentConfig, CheckpointError, Decision, DQNAgent, EpsilonSchedule, Transition, shipped_model
 from .geometry import action_pose, yaw_quaternion
 from .network import PRECISIONS
 from .records import AttemptLog, SuccessTracker, write_metrics_csv
@@ -123,7 +123,8 @@ class PolicyNode(Node):
         ws = Workspace()
         declare(self, "run_dir", "runs/policy", "directory for attempts.csv, metrics.csv and checkpoints/", read_only=True)
         declare(self, "resume", False, "continue from run_dir/checkpoints if it holds a checkpoint", read_only=True)
-        declare(self, "init_checkpoint", "", "checkpoint directory to start from (e.g. a trained policy to evaluate)", read_only=True)
+        declare(self, "init_checkpoint", "", "checkpoint or model (a directory or the .pt file) to start from, e.g. "
+                "models/default, the shipped network ('default' names it too)", read_only=True)
         declare(self, "eval", False, "greedy actions, no learning, no checkpoints (measure a frozen policy)")
         declare(self, "target_shape", "", "targeted mode: +1 when this shape is lifted, -1 for another ('' = untargeted; "
                 "the outcome's target_shape wins when set)", choices=("",) + SHAPES)
@@ -194,7 +195,7 @@ class PolicyNode(Node):
         if self._p("resume") and (self.checkpoint_dir / "agent.pt").is_file():
             source = self.checkpoint_dir
         elif self._p("init_checkpoint"):
-            source = Path(self._p("init_checkpoint")).expanduser()
+            source = shipped_model(self._p("init_checkpoint"))
         elif self._p("resume"):
             self.get_logger().warn(f"resume requested but {self.checkpoint_dir} holds no checkpoint: starting fresh")
         if source is None:

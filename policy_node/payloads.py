@@ -14,9 +14,9 @@ from pathlib import Path
 import torch
 
 
-def load_payload(path: Path, file_format: str, required: tuple[str, ...], error: type[Exception],
+def load_payload(path: Path, file_format: str | tuple[str, ...], required: tuple[str, ...], error: type[Exception],
                  not_a: str, kind: str) -> dict:
-    """The dict stored at `path`, checked for `file_format` and the `required` keys.
+    """The dict stored at `path`, checked for `file_format` (or one of several) and the `required` keys.
 
     `not_a` and `kind` name the file in messages ("not a <not_a>", "corrupt or truncated <kind>",
     "<kind> lacks [...]").
@@ -31,9 +31,11 @@ def load_payload(path: Path, file_format: str, required: tuple[str, ...], error:
     except Exception as exc:  # RuntimeError (zip reader), EOFError, IndexError (broken pickle stream), ...
         detail = str(exc).splitlines()[0] if str(exc) else ""
         raise error(f"{path}: corrupt or truncated {kind} ({type(exc).__name__}: {detail})") from None
-    if not isinstance(payload, dict) or payload.get("format") != file_format:
+    formats = (file_format,) if isinstance(file_format, str) else tuple(file_format)
+    if not isinstance(payload, dict) or payload.get("format") not in formats:
         found = payload.get("format") if isinstance(payload, dict) else type(payload).__name__
-        raise error(f"{path}: foreign file (format {found!r}, expected {file_format!r})")
+        expected = " or ".join(repr(f) for f in formats)
+        raise error(f"{path}: foreign file (format {found!r}, expected {expected})")
     missing = [k for k in required if k not in payload]
     if missing:
         raise error(f"{path}: {kind} lacks {missing}")

@@ -17,7 +17,7 @@ from cell_contract.sim_time import to_nanoseconds
 
 
 class OutcomeMonitor:
-    """Counts executed grasp attempts and their successes on /grasp_cell/outcome."""
+    """Counts executed grasp attempts, their successes, pushes and scene resets on /grasp_cell/outcome."""
 
     def __init__(self, domain_id: int, window: int = 50):
         self.context = Context()
@@ -26,7 +26,7 @@ class OutcomeMonitor:
         self.executor = SingleThreadedExecutor(context=self.context)
         self.executor.add_node(self.node)
         self.recent = deque(maxlen=window)
-        self.grasps = self.successes = self.pushes = self.rejected = 0
+        self.grasps = self.successes = self.pushes = self.rejected = self.scene_resets = 0
         self.outcomes = []
         self.node.create_subscription(DiagnosticArray, names.OUTCOME, self._on_outcome, stream_qos(EVENT_QUEUE_DEPTH))
 
@@ -39,7 +39,9 @@ class OutcomeMonitor:
             self.outcomes.append(outcome)
             if not outcome.executed:
                 self.rejected += 1
-            elif outcome.primitive == "push":
+                continue
+            self.scene_resets += outcome.scene_reset
+            if outcome.primitive == "push":
                 self.pushes += 1
             else:
                 self.grasps += 1

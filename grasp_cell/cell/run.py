@@ -48,6 +48,8 @@ class RunSpec:
     resume: bool = False
     domain_id: int | None = None
     progress_position: int = 0
+    # > 0: stop after this many scene resets (test runs, `grasp_cell evaluate`) instead of after `attempts` grasps
+    scene_resets: int = 0
 
     @property
     def run_dir(self) -> Path:
@@ -151,25 +153,30 @@ def run_cell(spec: RunSpec, show_progress: bool = True, stop: threading.Event | 
     if warning:
         print(f"grasp_cell run: {warning}", file=sys.stderr)
     cell.start()
+    by_scenes = spec.scene_resets > 0
+    total, unit = (spec.scene_resets, "run") if by_scenes else (spec.attempts, "grasp")
+    done = lambda: monitor.scene_resets if by_scenes else monitor.grasps  # noqa: E731
+    heard = 0
     try:
-        with tqdm(total=spec.attempts, unit="grasp", desc=spec.name, dynamic_ncols=True, position=spec.progress_position,
+        with tqdm(total=total, unit=unit, desc=spec.name, dynamic_ncols=True, position=spec.progress_position,
                   disable=not show_progress, leave=True) as bar:
-            while monitor.grasps < spec.attempts:
+            while done() < total:
                 if stop is not None and stop.is_set():
                     error = "interrupted"
                     break
                 monitor.spin_for(0.2)
-                if monitor.grasps > bar.n:
-                    bar.update(monitor.grasps - bar.n)
+                if len(monitor.outcomes) > heard:  # any outcome is progress: a frozen policy may push for a while
+                    heard = len(monitor.outcomes)
                     last_progress = time.monotonic()
-                    bar.set_postfix(success50=f"{monitor.recent_success:.2f}", pushes=monitor.pushes,
+                    bar.update(done() - bar.n)
+                    bar.set_postfix(success50=f"{monitor.recent_success:.2f}", grasps=monitor.grasps, pushes=monitor.pushes,
                                     att_s=f"{monitor.grasps / (time.monotonic() - start):.2f}")
                 dead = cell.dead()
                 if dead:
                     error = f"{dead[0]} exited:\n{cell.log_tail(dead[0])}"
                     break
                 if time.monotonic() - last_progress > STALL_TIMEOUT_S:
-                    error = f"no grasp outcome for {STALL_TIMEOUT_S:.0f} s; see {run_dir / 'logs'}"
+                    error = f"no outcome for {STALL_TIMEOUT_S:.0f} s; see {run_dir / 'logs'}"
                     break
     except KeyboardInterrupt:
         error = "interrupted"
@@ -252,7 +259,9 @@ def targeted_policy_params(args) -> dict:
     if getattr(args, "identifier", None):
         params["identifier"] = str(Path(args.identifier).expanduser().resolve())
     if getattr(args, "eval_from", None):
-        params["init_checkpoint"] = str(Path(args.eval_from).expanduser().resolve())
+        from policy_node.agent import shipped_model  # torch: only when a frozen policy is tested
+
+        params["init_checkpoint"] = str(shipped_model(args.eval_from).resolve())
         params["eval"] = "true"
     return params
 
@@ -305,8 +314,8 @@ def add_arguments(parser) -> None:
                      "the target mask from it (5-channel network)")
     parser.add_argument("--pushes", action="store_true", help="targeted mode: keep pushes (by default a targeted run is "
                      "grasp-only: with one target per scene a push series is worth as much as the target grasp)")
-    parser.add_argument("--eval-from", metavar="CHECKPOINT_DIR", help="test a frozen policy: start from this checkpoint, "
-                     "greedy, no learning")
+    parser.add_argument("--eval-from", metavar="CHECKPOINT_OR_MODEL", help="test a frozen policy: start from this "
+                     "checkpoint or model ('default': the shipped network, models/default), greedy, no learning")
 
 
 def main(args) -> int:

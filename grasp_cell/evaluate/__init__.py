@@ -1,0 +1,1 @@
+"""`grasp_cell evaluate` (the benchmark) and `grasp_cell export-model`."""
