@@ -31,7 +31,7 @@ import json
 import math
 import os
 import time
-from dataclasses import asdict, dataclass, field, replace
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import cv2
@@ -518,7 +518,3 @@ class DQNAgent:
                                   f"checkpoint expects {replay.get('total_added')}")
         self.net.to(memory_format=torch.channels_last)
         return extra
-
-    def with_config(self, **changes) -> AgentConfig:
-        """A copy of this agent's config with `changes` (convenience for overrides)."""
-        return replace(self.config, **changes)

@@ -37,6 +37,7 @@ import numpy as np
 import torch
 
 from cell_contract.files import atomic_savefig, atomic_write_csv, atomic_write_json, temporary_sibling
+from cell_contract.shapes import OBJECT_SETS
 
 ALGOS = ("dqn", "ddpg", "cell_dqn")
 ALGO_LABELS = {"dqn": "DQN", "ddpg": "DDPG", "cell_dqn": "CellDQN"}
@@ -170,21 +171,23 @@ class SB3Actor(Actor):
 
 
 class CellDQNActor(Actor):
-    """The pixel-wise DQN acting greedily; failed actions on an unchanged scene are avoided, as in the node."""
+    """The pixel-wise DQN acting greedily through the node's loop (failed actions on an unchanged scene are
+    avoided, as in the node); in eval mode the loop learns nothing."""
 
     def __init__(self, agent) -> None:
         self.agent = agent
-        self.avoid: list[tuple[int, int, int, int]] = []
+        self.loop = self.cell = None
 
     def begin_episode(self) -> None:
-        self.avoid = []
+        self.cell = None
 
     def step(self, env, obs, info):
-        state = cell_observation(info)
-        decision = self.agent.decide(state, avoid=tuple(self.avoid))
-        result = step_decision(env, decision, state.depth, self.agent.config.num_rotations)
-        self.avoid = update_avoid(self.avoid, decision, result[4])
-        return result
+        from policy_node.loop import CellLoop
+
+        if self.cell is None:
+            self.loop, self.cell = cell_loop(self.agent, env), CellLoop(env.unwrapped.grid)
+            self.loop.act(self.cell, cell_observation(info))
+        return execute_pending(env, self.loop, self.cell)[0]
 
 
 def play_episode(env, actor: Actor, seed: int | None = None) -> EpisodeResult:
@@ -216,23 +219,24 @@ def cell_observation(info: dict):
     return Observation(frame.color, frame.depth, frame.target_mask)
 
 
-def step_decision(env, decision, depth: np.ndarray, num_rotations: int):
-    """Execute a pixel DQN decision: its (rotation, row, col) -> world pose exactly as the node maps it
-    (cell centre, the height at that cell, rotation index -> yaw), through the env's world-action step."""
-    from policy_node.geometry import action_pose
+def cell_loop(agent, env):
+    """policy_node's online loop over `agent`, judging rewards by the env's reward settings."""
+    from policy_node.loop import OnlineLoop
 
-    x, y, z, yaw = action_pose(env.unwrapped.grid, decision.rotation, decision.row, decision.col, depth,
-                               num_rotations)
-    return env.unwrapped.step_world(decision.primitive, x, y, yaw, z=z)
+    return OnlineLoop(agent, reward_config=env.unwrapped.reward_config)
 
 
-def update_avoid(avoid: list, decision, info: dict) -> list:
-    """Failed actions that left the scene unchanged are skipped next time; any change clears the list."""
-    from policy_node.geometry import primitive_index
-
-    if info["changed"] or info["success"] or info["lifted"]:
-        return []
-    return avoid + [(primitive_index(decision.primitive), decision.rotation, decision.row, decision.col)]
+def execute_pending(env, loop, cell, act: bool = True):
+    """Execute the cell's pending command (its world pose, as the node sends it) through the env's
+    world-action step and complete it in the loop: (the env's step result, the loop's Step). The next
+    decision is made on s' unless the episode ended or `act` is False; the update is left to loop.learn."""
+    target = env.unwrapped.target_shape  # the attempt's (a reset may draw the next scene's)
+    x, y, z, yaw = cell.pending.pose
+    result = env.unwrapped.step_world(cell.pending.decision.primitive, x, y, yaw, z=z)
+    _, _, terminated, truncated, info = result
+    step = loop.conclude(cell, env.unwrapped.last_outcome, cell_observation(info), target,
+                         act=act and not (terminated or truncated))
+    return result, step
 
 
 # -- output files ------------------------------------------------------------------------------------
@@ -472,8 +476,9 @@ def train_sb3(config: BaselineConfig, writer: ResultWriter, train_env, eval_env,
 
 
 def train_cell_dqn(config: BaselineConfig, writer: ResultWriter, train_env, eval_env, hp=None):
-    """The node's learning loop on the env: decide on s, act, reward, learn once max Q(s') is known."""
-    from policy_node.agent import AgentConfig, DQNAgent, Transition
+    """The node's learning loop (policy_node.loop) on the env: decide on s, act, reward, decide on s', learn."""
+    from policy_node.agent import AgentConfig, DQNAgent
+    from policy_node.loop import CellLoop
 
     hp = hp or CellDQNHyperparameters()
     writer.hyperparameters = asdict(hp)
@@ -485,39 +490,20 @@ def train_cell_dqn(config: BaselineConfig, writer: ResultWriter, train_env, eval
         seed=config.seed, threads=config.threads, learn_threads=config.threads))
     checkpoints = set(config.checkpoints())
     progress = _Progress(config.timesteps, writer.label, config.progress)
-    obs, info = train_env.reset(seed=config.seed)
-    state, avoid = cell_observation(info), []
-    pending: Transition | None = None  # waits for the next decision's max Q(s'), as in the node
+    loop, cell = cell_loop(agent, train_env), CellLoop(train_env.unwrapped.grid)
+    _, info = train_env.reset(seed=config.seed)
+    loop.act(cell, cell_observation(info))
     try:
         for step in range(1, config.timesteps + 1):
-            decision = agent.decide(state, avoid=tuple(avoid))
-            if pending is not None:
-                pending.next_value = decision.max_q
-                agent.learn(pending)
-                pending = None
-            obs, reward, terminated, truncated, info = step_decision(train_env, decision, state.depth, hp.num_rotations)
-            next_state = cell_observation(info)
-            transition = Transition(state, decision, reward, info["future"], next_state, 0.0, info["scene_reset"])
+            (_, reward, terminated, truncated, info), done = execute_pending(train_env, loop, cell)
+            loop.learn(done)
             episode_over = terminated or truncated
-            if episode_over or not info["future"]:
-                # The next decision will be on another scene (or s' needs no value): learn now.
-                if info["future"]:
-                    transition.next_value = agent.max_q(next_state)
-                agent.learn(transition)
-            else:
-                pending = transition
             writer.record_attempt(step, reward, info, episode_over)
             progress.update(info)
-            avoid = update_avoid(avoid, decision, info)
-            if episode_over:
-                obs, info = train_env.reset()
-                next_state, avoid = cell_observation(info), []
-            state = next_state
+            if episode_over:  # a new scene: no failed action to avoid on it
+                _, info = train_env.reset()
+                loop.restart(cell, cell_observation(info))
             if step in checkpoints:
-                if pending is not None:  # the checkpoint must see every training attempt learnt
-                    pending.next_value = agent.max_q(pending.next_state)
-                    agent.learn(pending)
-                    pending = None
                 start = time.perf_counter()
                 agent.eval_mode = True  # greedy, no learning, no epsilon steps
                 try:
@@ -576,7 +562,7 @@ def add_arguments(parser) -> None:
                            "cell_dqn: policy_node's pixel-wise DQN")
     parser.add_argument("--timesteps", type=int, default=2000, help="training attempts, one per env step (default 2000)")
     parser.add_argument("--target-shape", default="cube", help="shape rewarded +1 (others -1); '' = untargeted (default cube)")
-    parser.add_argument("--object-set", default="mixed", choices=("train", "novel", "mixed"), help="default mixed")
+    parser.add_argument("--object-set", default="mixed", choices=OBJECT_SETS, help="default mixed")
     parser.add_argument("--num-objects", type=int, default=8, help="objects per scene (default 8)")
     parser.add_argument("--max-actions", type=int, default=5, help="attempts per episode (default 5)")
     parser.add_argument("--target-mask", default="none",

@@ -197,6 +197,7 @@ class GraspCellEnv(gymnasium.Env):
         self._episode_start_sim = 0.0
         self._actions = 0
         self._episode_over = True
+        self.last_outcome = None  # the cell's Outcome of the last step (for a driver with its own loop)
 
     # -- gymnasium API ---------------------------------------------------------------------------
 
@@ -286,6 +287,7 @@ class GraspCellEnv(gymnasium.Env):
         cell.time_before_reset = None
         command = cell.grasp if primitive == "grasp" else cell.push
         outcome = command(x, y, float(z), yaw)
+        self.last_outcome = outcome
         settled = cell.time_before_reset if outcome.scene_reset else cell.sim_time
         self._actions += 1
         self._scene_is_fresh = outcome.scene_reset

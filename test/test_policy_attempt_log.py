@@ -5,7 +5,7 @@ import math
 
 import numpy as np
 
-from policy_node.records import ATTEMPT_FIELDS, AttemptLog, SuccessTracker, metrics_rows, write_metrics_csv
+from policy_node.attempt_log import ATTEMPT_FIELDS, AttemptLog, SuccessTracker, metrics_rows, write_metrics_csv
 from policy_node.visual import q_map_picture
 
 

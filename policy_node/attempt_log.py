@@ -1,4 +1,5 @@
-"""The run directory's tables: attempts.csv (one row per action) and metrics.csv (success per block).
+"""The run directory's tables: attempts.csv (one row per action) and metrics.csv (success per block), and
+the values of /policy/metrics.
 
 Pure Python; the node writes through these so a test can read the same files back.
 
@@ -14,7 +15,9 @@ from __future__ import annotations
 
 import csv
 import io
+import math
 import os
+import time
 from collections import deque
 from pathlib import Path
 
@@ -121,6 +124,95 @@ def metrics_rows(algo: str, outcomes, block: int) -> list[dict]:
 
 def write_metrics_csv(path: str | os.PathLike, algo: str, outcomes, block: int) -> None:
     atomic_write_text(path, _csv_text(METRICS_FIELDS, metrics_rows(algo, list(outcomes), block)))
+
+
+class RunRecord:
+    """A policy run directory: attempts.csv, metrics.csv and checkpoints/ of one cell's loop."""
+
+    def __init__(self, run_dir: Path, agent, cell, metrics_block: int, algo_name: str, resumed: bool, log) -> None:
+        self.run_dir, self.agent, self.cell = Path(run_dir), agent, cell
+        self.checkpoint_dir = self.run_dir / "checkpoints"
+        self.metrics_block, self.algo_name, self.log = metrics_block, algo_name, log
+        self.attempts = AttemptLog(self.run_dir / "attempts.csv", keep_actions=cell.actions if resumed else None)
+        self.successes = SuccessTracker.from_rows(self.attempts.rows_kept)
+        self._saved_at = (cell.actions, agent.steps) if resumed else None
+
+    def algo(self) -> str:
+        return self.algo_name or f"DQN-{self.agent.config.replay}" + ("-eval" if self.agent.eval_mode else "")
+
+    def record(self, step, wall_time: str) -> None:
+        if step.counts_as_attempt:
+            self.successes.add(step.succeeded)
+        self.attempts.write(attempt_row(step, self.agent, wall_time))
+
+    def after_attempt(self, step, checkpoint_every: int) -> None:
+        """metrics.csv at every complete block, checkpoints every `checkpoint_every` attempts and at the end."""
+        if not step.counts_as_attempt:
+            return
+        if len(self.successes) % self.metrics_block == 0:
+            self.write_metrics()
+        if checkpoint_every > 0 and self.cell.counts["attempts"] % checkpoint_every == 0:
+            self.save_checkpoint()
+        if self.cell.finished():
+            self.log(f"max_attempts {self.cell.max_attempts} reached: stopping")
+            self.save_checkpoint()
+
+    def write_metrics(self) -> None:
+        write_metrics_csv(self.run_dir / "metrics.csv", self.algo(), self.successes.outcomes, self.metrics_block)
+
+    def save_checkpoint(self) -> None:
+        """Checkpoint (skipped in eval mode and when nothing changed since the last)."""
+        if self.agent.eval_mode or self._saved_at == (self.cell.actions, self.agent.steps):
+            return
+        start = time.perf_counter()
+        self.agent.save(self.checkpoint_dir, extra=dict(self.cell.counts, actions=self.cell.actions))
+        self._saved_at = (self.cell.actions, self.agent.steps)
+        self.log(f"checkpoint at attempt {self.cell.counts['attempts']} ({len(self.agent.memory)} experiences, "
+                 f"{(time.perf_counter() - start) * 1e3:.0f} ms)")
+
+    def close(self) -> None:
+        """The last tables and checkpoint."""
+        try:
+            if self.successes.outcomes:
+                self.write_metrics()
+            if self.cell.actions:
+                self.save_checkpoint()
+        finally:
+            self.attempts.close()
+
+
+def attempt_row(step, agent, wall_time: str) -> dict:
+    """attempts.csv row of a completed `policy_node.loop.Step` (after its update)."""
+    d, stats, outcome = step.pending.decision, step.stats, step.outcome
+    x, y, z, yaw = step.pending.pose
+    return {
+        "action": step.action, "attempt": step.attempt, "primitive": d.primitive,
+        "executed": outcome.executed, "x": x, "y": y, "z": z, "yaw": yaw, "rotation": d.rotation,
+        "row": d.row, "col": d.col, "explored": d.explored, "q_value": d.q_value, "success": outcome.success,
+        "reward": step.result.reward, "label": stats.label if stats else "", "target_shape": step.target,
+        "target_hit": step.target_hit, "changed": step.result.changed, "scene_reset": outcome.scene_reset,
+        "epsilon": d.epsilon, "loss": stats.loss if stats else "", "replay_loss": stats.replay_loss if stats else "",
+        "replay_size": len(agent.memory), "replay": agent.config.replay, "decision_ms": d.decision_ms,
+        "update_ms": stats.update_ms if stats else "", "stamp_ns": step.pending.state.stamp_ns, "wall_time": wall_time,
+    }
+
+
+def metrics_values(cell, agent, successes: SuccessTracker, decision, stats, loss: float, target: str,
+                   mask_cells: int) -> dict:
+    """/policy/metrics key-values after an action: `stats` and `loss` are the last update's."""
+    counts = cell.counts
+    return {
+        "attempt": counts["attempts"], "actions": cell.actions, "pushes": counts["pushes"],
+        "success_rate_50": successes.rate(50), "success_rate_200": successes.rate(200),
+        "success_rate_all": successes.rate(), "epsilon": agent.current_epsilon(),
+        "loss": loss, "replay_loss": stats.replay_loss if stats else math.nan,
+        "replay_size": len(agent.memory), "replay": agent.config.replay,
+        "decision_ms": decision.decision_ms, "update_ms": stats.update_ms if stats else math.nan,
+        "mode": "eval" if agent.eval_mode else "train", "steps": agent.steps,
+        "rejected": counts["rejected"], "timeouts": counts["timeouts"],
+        "lost_states": counts["lost_states"], "target_shape": target,
+        "target_mask_cells": mask_cells,
+    }
 
 
 def _csv_text(fields, rows) -> str:

@@ -1,0 +1,278 @@
+"""The online learning loop of one cell, free of ROS.
+
+state s -> decide -> command -> outcome -> s' (the first state stamped at or after the outcome) ->
+reward -> avoid list -> decide on s' (the caller sends it at once, so the cell executes it while the
+agent trains) -> learn from (s, a, r, s') with max Q(s') taken from that decision -> ...
+
+Two objects, so that several cells can share one agent (and its replay memory):
+
+- `CellLoop`: one cell's state (phase, the command in flight, the outcome waiting for s', the avoid
+  list, the latest state, counters). Plain data; one per cell.
+- `OnlineLoop`: the rules, bound to the shared agent; every method takes the cell it works on.
+
+Learning is split from completing: `complete` returns a `Step` that carries the next command already
+decided, and `learn(step)` does the update afterwards, so a caller can send the next command before
+(or while) the agent learns. A rejected command is learnt before the next decision (else the same
+greedy action would be chosen, and rejected, again).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+
+from cell_contract.grid import HeightmapGrid
+from cell_contract.outcome import Outcome
+
+from .agent import Decision, DQNAgent, LearnStats, Transition
+from .geometry import action_pose
+from .rewards import RewardConfig, RewardResult, change_detected, compute_reward
+from .state import Observation
+
+WAIT_STATE, WAIT_SIM, WAIT_OUTCOME, WAIT_NEXT_STATE, DONE = "wait_state", "wait_sim", "wait_outcome", "wait_next_state", "done"
+# Failed actions remembered while the scene stays unchanged: enough to walk off a dead spot, bounded so a
+# cell stuck on a scene that never changes does not mask ever more of the heightmap.
+AVOID_LIMIT = 32
+COUNTERS = ("attempts", "pushes", "rejected", "timeouts", "lost_states", "resets_requested")
+POSE_TOLERANCE_M = 1e-4  # an outcome echoes its command's x, y
+
+
+@dataclass
+class Pending:
+    """The command in flight: the state it was decided on, the decision and the pose (x, y, z, yaw)."""
+
+    state: Observation
+    decision: Decision
+    pose: tuple[float, float, float, float]
+    sent: float = 0.0  # monotonic wall time
+
+
+@dataclass
+class CellLoop:
+    """One cell's place in the loop (everything here is per cell; the agent is shared)."""
+
+    grid: HeightmapGrid
+    max_attempts: int = 0  # stop acting after this many grasp attempts (0 = never)
+    phase: str = WAIT_STATE
+    since: float = field(default_factory=time.monotonic)  # when the phase began
+    pending: Pending | None = None
+    outcome: Outcome | None = None  # executed, waiting for s'
+    avoid: list[tuple[int, int, int, int]] = field(default_factory=list)  # failed since the scene last changed
+    latest: Observation | None = None
+    counts: dict[str, int] = field(default_factory=lambda: dict.fromkeys(COUNTERS, 0))
+    actions: int = 0  # transitions completed (grasps + pushes + rejections)
+
+    def set_phase(self, phase: str) -> None:
+        self.phase = phase
+        self.since = time.monotonic()
+
+    def waited(self) -> float:
+        return time.monotonic() - self.since
+
+    def finished(self) -> bool:
+        return self.max_attempts > 0 and self.counts["attempts"] >= self.max_attempts
+
+    def forget_command(self) -> None:
+        """Drop the command in flight (and its outcome) and wait for a state."""
+        self.pending, self.outcome = None, None
+        self.set_phase(WAIT_STATE)
+
+
+@dataclass
+class Step:
+    """One completed action, and the update still to make from it."""
+
+    pending: Pending
+    outcome: Outcome
+    result: RewardResult
+    target: str  # the target in force ('' = untargeted)
+    target_hit: bool
+    next_state: Observation | None  # s' as learnt from (None: lost)
+    next_pending: Pending | None  # the next command, already decided (None: none yet)
+    action: int  # the cell's transition count, this one included
+    attempt: int  # the cell's grasp attempts so far
+    stats: LearnStats | None = None
+    learnt: bool = False
+    reuse: Decision | None = None  # the decision on s' whose max_q is max Q(s')
+
+    @property
+    def counts_as_attempt(self) -> bool:
+        return self.outcome.executed and self.pending.decision.primitive == "grasp"
+
+    @property
+    def succeeded(self) -> bool:
+        """Success as the metrics count it: the target lifted (targeted), any lift (untargeted)."""
+        return self.target_hit if self.target else self.outcome.success
+
+
+def judge_target_hit(outcome: Outcome, target: str) -> bool:
+    """The sim judges target_hit when it knows the target; else compare the lifted object's shape."""
+    return outcome.target_hit if outcome.target_shape else (bool(target) and outcome.object_shape == target)
+
+
+class OnlineLoop:
+    """The online loop's rules over one agent; every method works on the `CellLoop` it is given."""
+
+    def __init__(self, agent: DQNAgent, avoid_repeats: bool = True, reward_config: RewardConfig = RewardConfig()) -> None:
+        self.agent = agent
+        self.avoid_repeats = avoid_repeats
+        self.reward_config = reward_config
+
+    # --- deciding ------------------------------------------------------------------------------
+    def act(self, cell: CellLoop, obs: Observation, decision: Decision | None = None) -> Pending | None:
+        """Decide on `obs` (unless the cell is finished); the caller sends the command, then calls `sent`."""
+        if cell.finished():
+            cell.set_phase(DONE)
+            return None
+        decision = decision or self.agent.decide(obs, avoid=cell.avoid)
+        pose = action_pose(cell.grid, decision.rotation, decision.row, decision.col, obs.depth,
+                           self.agent.config.num_rotations)
+        cell.pending = Pending(obs, decision, pose)
+        cell.set_phase(WAIT_SIM)
+        return cell.pending
+
+    def sent(self, cell: CellLoop) -> None:
+        cell.pending.sent = time.monotonic()
+        cell.set_phase(WAIT_OUTCOME)
+
+    def restart(self, cell: CellLoop, obs: Observation) -> Pending | None:
+        """A new scene: forget the command in flight and the avoid list, act on `obs`."""
+        cell.forget_command()
+        cell.avoid.clear()
+        return self.act(cell, obs)
+
+    # --- inputs --------------------------------------------------------------------------------
+    def on_state(self, cell: CellLoop, obs: Observation, target: str = "") -> Pending | Step | None:
+        """A new state: act on it when waiting for one, complete the action when it is s'."""
+        cell.latest = obs
+        if cell.phase == WAIT_STATE:
+            return self.act(cell, obs)
+        if cell.phase == WAIT_NEXT_STATE and obs.stamp_ns >= cell.outcome.stamp_ns:
+            return self.complete(cell, obs, target)
+        return None
+
+    def on_outcome(self, cell: CellLoop, outcome: Outcome, target: str = "") -> tuple[Step | None, str | None]:
+        """An outcome: (the completed step or None, a warning worth logging or None)."""
+        pending = cell.pending
+        if cell.phase != WAIT_OUTCOME or pending is None:
+            return None, f"unexpected {outcome.primitive} outcome while {cell.phase}; ignored"
+        x, y, _, _ = pending.pose
+        if outcome.primitive != pending.decision.primitive or not (
+                math.isclose(outcome.x, x, abs_tol=POSE_TOLERANCE_M) and math.isclose(outcome.y, y, abs_tol=POSE_TOLERANCE_M)):
+            return None, f"outcome for another command ({outcome.primitive} at ({outcome.x:.3f}, {outcome.y:.3f})); ignored"
+        if not outcome.executed:
+            cell.counts["rejected"] += 1
+            warning = f"{outcome.primitive} rejected: {outcome.message}"
+            if outcome.message.startswith("busy"):  # not the action's fault: do not learn, act again shortly
+                cell.forget_command()
+                return None, warning
+            cell.outcome = outcome
+            return self.complete(cell, None, target), warning  # no new frame follows a rejection: s' = s
+        cell.outcome = outcome
+        cell.set_phase(WAIT_NEXT_STATE)
+        if cell.latest is not None and cell.latest.stamp_ns >= outcome.stamp_ns:
+            return self.complete(cell, cell.latest, target), None  # s' arrived before the outcome
+        return None, None
+
+    def conclude(self, cell: CellLoop, outcome: Outcome, next_obs: Observation, target: str = "",
+                 act: bool = True) -> Step:
+        """The outcome and s' together, from a cell that answers in step (e.g. the Gymnasium env): the
+        same rules as on_outcome then on_state, without stamps (a rejected command's s' is s)."""
+        cell.outcome = outcome
+        if not outcome.executed:
+            cell.counts["rejected"] += 1
+        return self.complete(cell, next_obs if outcome.executed else None, target, act)
+
+    def outcome_timeout(self, cell: CellLoop) -> Pending | None:
+        """No outcome came: forget the command; act on a newer state if one came meanwhile."""
+        cell.counts["timeouts"] += 1
+        sent_on = cell.pending.state.stamp_ns if cell.pending else 0
+        cell.forget_command()
+        cell.avoid.clear()
+        if cell.latest is not None and cell.latest.stamp_ns != sent_on:
+            return self.act(cell, cell.latest)  # e.g. a restarted sim's first frame
+        cell.latest = None
+        return None
+
+    def state_lost(self, cell: CellLoop, target: str = "") -> Step:
+        """No s' came after the outcome: complete without it."""
+        cell.counts["lost_states"] += 1
+        return self.complete(cell, None, target)
+
+    def new_grid(self, cell: CellLoop, grid: HeightmapGrid) -> str | None:
+        """Switch the cell to another grid; the reason it cannot be, or None."""
+        if grid.shape != cell.grid.shape:
+            memory = self.agent.memory
+            stored = memory.get([len(memory) - 1])[0].state.shape if len(memory) else None
+            if stored is not None and stored != grid.shape:
+                # states of another size cannot share minibatches with the stored ones
+                return (f"a {grid.height}x{grid.width} grid does not fit the {stored[0]}x{stored[1]} states "
+                        "in the replay memory")
+            cell.latest = None
+            if cell.pending is not None and cell.phase != DONE:
+                cell.forget_command()
+        cell.grid = grid
+        return None
+
+    # --- completing and learning ---------------------------------------------------------------
+    def complete(self, cell: CellLoop, next_obs: Observation | None, target: str = "", act: bool = True) -> Step:
+        """Reward, avoid list and the next decision (on s', or on a newer state when s' was lost).
+
+        `act=False`: decide nothing now (the caller acts on another state, e.g. a new episode's).
+        The update is left to `learn(step)` unless the command was rejected.
+        """
+        pending, outcome = cell.pending, cell.outcome
+        d = pending.decision
+        if next_obs is not None:
+            changed = change_detected(pending.state.depth, next_obs.depth, self.reward_config)
+        else:
+            changed = bool(outcome.executed and outcome.success)  # s' lost: the sim's own verdict
+        target_hit = judge_target_hit(outcome, target)
+        result = compute_reward(d.primitive, outcome.executed, outcome.success, changed, bool(target), target_hit,
+                                outcome.scene_reset, self.reward_config)
+        if outcome.executed:
+            cell.counts["attempts" if d.primitive == "grasp" else "pushes"] += 1
+
+        # failed actions on a scene that did not change are not repeated (see DQNAgent.decide, avoid)
+        if result.changed or outcome.scene_reset or (next_obs is None and outcome.executed):
+            cell.avoid.clear()
+        elif result.reward <= 0 and self.avoid_repeats:
+            cell.avoid = (cell.avoid + [(d.primitive_index, d.rotation, d.row, d.col)])[-AVOID_LIMIT:]
+        # s' for learning: the new frame; a rejected command changed nothing (s' = s); a lost frame: none
+        next_state = next_obs if next_obs is not None else (pending.state if not outcome.executed else None)
+        acting_on = next_state
+        if next_state is None:  # act on a newer frame if one came, else wait for the next
+            fresh = cell.latest is not None and cell.latest.stamp_ns > pending.state.stamp_ns
+            acting_on = cell.latest if fresh else None
+            cell.latest = acting_on
+        cell.pending, cell.outcome = None, None
+        cell.actions += 1
+        step = Step(pending, outcome, result, target, target_hit, next_state, None, cell.actions,
+                    cell.counts["attempts"])
+        if not outcome.executed:
+            self.learn(step)
+        if cell.finished():
+            cell.set_phase(DONE)
+        elif acting_on is None or not act:
+            cell.set_phase(WAIT_STATE)
+        else:
+            step.next_pending = self.act(cell, acting_on)
+            if acting_on is next_state:
+                step.reuse = step.next_pending.decision
+        return step
+
+    def learn(self, step: Step) -> LearnStats | None:
+        """agent.learn on the step's (s, a, r, s') (once); max Q(s') from the decision on s' when there is one."""
+        if step.learnt:
+            return step.stats
+        step.learnt = True
+        if self.agent.eval_mode:
+            return None
+        next_value = 0.0
+        if step.result.future and step.next_state is not None:
+            next_value = step.reuse.max_q if step.reuse is not None else self.agent.max_q(step.next_state)
+        pending = step.pending
+        step.stats = self.agent.learn(Transition(pending.state, pending.decision, step.result.reward, step.result.future,
+                                                 step.next_state, next_value, step.outcome.scene_reset))
+        return step.stats
