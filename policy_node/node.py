@@ -35,7 +35,7 @@ from cell_contract.qos import EVENT_QUEUE_DEPTH, latched_qos, stream_qos
 from cell_contract.sim_time import to_nanoseconds, to_time_msg
 
 from . import parameters as table
-from .agent import CheckpointError, DQNAgent, EpsilonSchedule
+from .agent import CheckpointError, DQNAgent, EpsilonSchedule, shipped_model
 from .attempt_log import RunRecord, metrics_values
 from .conditioning import Conditioning
 from .loop import COUNTERS, DONE, WAIT_NEXT_STATE, WAIT_OUTCOME, WAIT_SIM, WAIT_STATE, CellLoop, OnlineLoop, Pending, Step
@@ -101,7 +101,7 @@ class PolicyNode(Node):
         if self._p("resume") and (self.checkpoint_dir / "agent.pt").is_file():
             source = self.checkpoint_dir
         elif self._p("init_checkpoint"):
-            source = Path(self._p("init_checkpoint")).expanduser()
+            source = shipped_model(self._p("init_checkpoint"))
         elif self._p("resume"):
             self.get_logger().warn(f"resume requested but {self.checkpoint_dir} holds no checkpoint: starting fresh")
         if source is None:

@@ -19,7 +19,8 @@ LIVE = False
 NODE_PARAMETERS = (
     ("run_dir", "runs/policy", "directory for attempts.csv, metrics.csv and checkpoints/", None, None, RUN, None),
     ("resume", False, "continue from run_dir/checkpoints if it holds a checkpoint", None, None, RUN, None),
-    ("init_checkpoint", "", "checkpoint directory to start from (e.g. a trained policy to evaluate)", None, None, RUN, None),
+    ("init_checkpoint", "", "checkpoint or model (a directory or the .pt file) to start from, e.g. models/default, "
+     "the shipped network ('default' names it too)", None, None, RUN, None),
     ("eval", False, "greedy actions, no learning, no checkpoints (measure a frozen policy)", None, None, LIVE, None),
     ("target_shape", "", "targeted mode: +1 when this shape is lifted, -1 for another ('' = untargeted; "
      "the outcome's target_shape wins when set)", None, None, LIVE, ("",) + SHAPES),
