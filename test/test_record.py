@@ -59,6 +59,9 @@ def test_mcap_bag_reads_back_with_the_independent_mcap_reader(tmp_path):
         assert seen[topic][0] == names.TOPIC_TYPES[topic]
         assert seen[topic][1] == counts[topic]
     assert counts[names.COLOR_IMAGE] >= 4
+    # the frames and the URDF are in the bag too, as `ros2 bag record` users expect
+    assert seen["/tf"][0] == seen["/tf_static"][0] == "tf2_msgs/msg/TFMessage"
+    assert seen["/robot_description"] == ("std_msgs/msg/String", 1)
     # A decoded frame equals, byte for byte, a frame the live subscriber received.
     stamps = {(m.header.stamp.sec, m.header.stamp.nanosec): m for m in published}
     match = next(i for i in images if (i.header.stamp.sec, i.header.stamp.nanosec) in stamps)

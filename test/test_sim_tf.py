@@ -116,3 +116,24 @@ def test_a_namespaced_cell_namespaces_its_tf_topics(tmp_path):
             assert not {"/" + names.TF, "/" + names.TF_STATIC, "/" + names.ROBOT_DESCRIPTION} & published
         finally:
             probe.close()
+
+
+def test_without_tf2_msgs_the_cell_runs_and_says_why_there_is_no_tf(tmp_path, monkeypatch):
+    """A pip install whose tf2_msgs build failed: everything else is published, and a warning says so."""
+    shadow = tmp_path / "shadow" / "tf2_msgs"
+    shadow.mkdir(parents=True)
+    (shadow / "__init__.py").write_text('raise ImportError("tf2_msgs hidden by the test")\n')
+    monkeypatch.setenv("PYTHONPATH", str(tmp_path / "shadow"))
+    log = tmp_path / "sim.log"
+    with node_process("grasp_sim_node.node", "--ros-args", "-r", "__ns:=/no_tf", log_path=log):
+        probe = RosProbe("no_tf_probe")
+        try:
+            probe.subscribe("/no_tf/" + names.ROBOT_DESCRIPTION, String, latched=True)
+            assert probe.wait_for_messages("/no_tf/" + names.ROBOT_DESCRIPTION, 1, 60), log.read_text()[-2000:]
+            probe.spin(1.0)
+            published = {name for name, _ in probe.node.get_publisher_names_and_types_by_node("grasp_sim_node", "/no_tf")}
+        finally:
+            probe.close()
+    assert names.JOINT_STATES in published and names.COLOR_IMAGE in published
+    assert not {"/no_tf/" + names.TF, "/no_tf/" + names.TF_STATIC} & published
+    assert "tf2_msgs is not importable: /tf and /tf_static are not published" in log.read_text()

@@ -83,6 +83,18 @@ def test_fresh_build_has_the_upstream_hash(fresh_build):
     assert f"tf2_msgs/msg/TFMessage: {JAZZY_TFMESSAGE_HASH}" in printed
     assert (install / "share" / "ament_index" / "resource_index" / "packages" / "tf2_msgs").is_file()
     assert (install / "share" / "tf2_msgs" / "msg" / "TFMessage.msg").is_file()
+    # what `ros2 interface show tf2_msgs/msg/TFMessage` looks up (ros2cli is not in the wheels)
+    from ament_index_python import get_resource
+
+    old = os.environ.get("AMENT_PREFIX_PATH")
+    os.environ["AMENT_PREFIX_PATH"] = str(install)
+    try:
+        interfaces, prefix = get_resource("rosidl_interfaces", "tf2_msgs")
+    finally:
+        os.environ.pop("AMENT_PREFIX_PATH") if old is None else os.environ.__setitem__("AMENT_PREFIX_PATH", old)
+    assert "msg/TFMessage.msg" in interfaces.split()
+    assert Path(prefix, "share", "tf2_msgs", "msg", "TFMessage.msg").read_text().split() == \
+        ["geometry_msgs/TransformStamped[]", "transforms"]
 
 
 def test_fresh_build_publishes_what_the_venvs_tf2_msgs_reads(fresh_build, tmp_path):
