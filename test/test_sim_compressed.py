@@ -102,3 +102,51 @@ def test_compressed_bag_frames_decode_to_the_raw_bag_frames(two_bags_of_one_run)
         truth, decoded = raw[stamp]["depth"], compressed[stamp]["depth"]
         assert np.array_equal(np.isnan(truth), np.isnan(decoded))
         assert np.nanmax(np.abs(truth - decoded)) <= 0.001
+
+
+def test_frames_are_encoded_only_while_someone_subscribes(monkeypatch):
+    """The node in this process, a subscriber joining and leaving over DDS: JPEG/PNG work only between."""
+    import rclpy
+
+    import grasp_sim_node.node as sim_node
+
+    encoded = []
+    for name in ("compressed_color", "compressed_depth"):
+        real = getattr(sim_node, name)
+        monkeypatch.setattr(sim_node, name, lambda *a, _real=real, _name=name, **k: encoded.append(_name) or _real(*a, **k))
+    rclpy.init(args=["--ros-args", "-p", "camera_rate:=0.0"])
+    node = sim_node.GraspSimNode()
+    probe = RosProbe("encoding_probe")
+    try:
+        def publish_frames(count):
+            for _ in range(count):
+                with node._lock:
+                    node._publish_state()
+
+        publish_frames(3)
+        assert encoded == []
+        probe.subscribe(names.COLOR_IMAGE_COMPRESSED, CompressedImage)
+        assert probe.wait_for(lambda: node.color_compressed_pub.get_subscription_count() > 0, 30)
+        publish_frames(3)
+        assert encoded.count("compressed_color") == 3 and "compressed_depth" not in encoded
+        assert len(probe.wait_for_messages(names.COLOR_IMAGE_COMPRESSED, 3, 30)) == 3
+        probe.close()
+        probe = None
+        assert wait_until(lambda: node.color_compressed_pub.get_subscription_count() == 0, 30)
+        publish_frames(3)
+        assert encoded.count("compressed_color") == 3
+    finally:
+        if probe is not None:
+            probe.close()
+        node.on_shutdown()
+        node.destroy_node()
+        rclpy.shutdown()
+
+
+def wait_until(predicate, timeout: float) -> bool:
+    import time
+
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline and not predicate():
+        time.sleep(0.05)
+    return predicate()
