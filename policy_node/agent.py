@@ -218,14 +218,15 @@ def _use_threads(count: int) -> None:
         torch.set_num_threads(count)  # ~0.1 ms
 
 
-def executed_pixel_loss(q: torch.Tensor, primitives: torch.Tensor, rows: torch.Tensor, cols: torch.Tensor,
-                        labels: torch.Tensor, huber_delta: float = 1.0) -> tuple[torch.Tensor, torch.Tensor]:
-    """Mean Huber loss between Q at each sample's executed (primitive, row, col) and its label.
+def executed_pixel_loss(q: torch.Tensor, primitives: torch.Tensor, labels: torch.Tensor,
+                        huber_delta: float = 1.0) -> tuple[torch.Tensor, torch.Tensor]:
+    """Mean Huber loss between Q of each sample's executed primitive and its label.
 
-    q is (N, primitives, H, W), one map per sample at its executed rotation; every other pixel gets
-    no gradient (VPG trains only the executed pixel). Returns (loss, the N predictions).
+    q is (N, primitives): Q at each sample's executed cell and rotation (PixelQNetwork.executed_q); every
+    other pixel gets no gradient (VPG trains only the executed pixel), nor does the other primitive.
+    Returns (loss, the N predictions).
     """
-    predicted = q[torch.arange(q.shape[0], device=q.device), primitives, rows, cols]
+    predicted = q[torch.arange(q.shape[0], device=q.device), primitives]
     return F.smooth_l1_loss(predicted, labels.to(predicted.dtype), beta=huber_delta), predicted
 
 
@@ -365,13 +366,17 @@ class DQNAgent:
                 if primitives[k] == GRASP:
                     index.append(k)
                     rot.append(symmetric_rotation(rotations[k], cfg.num_rotations))
-        x = self._input(states)
+        unique: dict[int, int] = {}  # a state drawn twice, or a grasp and its half turn, is prepared once
+        for obs in states:
+            unique.setdefault(id(obs), len(unique))
+        x = self._input(list({id(obs): obs for obs in states}.values()))
         self.net.train()
-        with autocast(self.device, self.compute_dtype):
-            q = self.net(x[torch.tensor(index, device=self.device)], torch.tensor(rot, device=self.device)).float()
         pick = lambda values, dtype=torch.long: torch.tensor([values[i] for i in index], dtype=dtype, device=self.device)  # noqa: E731
-        loss, predicted = executed_pixel_loss(q, pick(primitives), pick(rows), pick(cols),
-                                              pick([float(v) for v in labels], torch.float32), cfg.huber_delta)
+        with autocast(self.device, self.compute_dtype):  # the trunk sees only each executed cell's window
+            q = self.net.executed_q(x, torch.tensor(rot, device=self.device), pick(rows), pick(cols),
+                                    images=pick([unique[id(obs)] for obs in states])).float()
+        loss, predicted = executed_pixel_loss(q, pick(primitives), pick([float(v) for v in labels], torch.float32),
+                                              cfg.huber_delta)
         self.optimizer.zero_grad(set_to_none=True)
         loss.backward()
         self.optimizer.step()
@@ -394,7 +399,7 @@ class DQNAgent:
         if len(self.memory) >= max(1, cfg.replay_start) and cfg.batch_size > 0:
             indices = self.sampler.sample(self.memory, cfg.batch_size, self.rng)
             if indices.size:
-                samples = self.memory.get(indices)
+                samples = self.memory.get(indices, next_states=cfg.replay_relabel)
                 labels = [s.label for s in samples]
                 new_next = None
                 if cfg.replay_relabel:

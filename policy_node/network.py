@@ -20,7 +20,10 @@ Pipeline for an input x (N, C, H, W) and a rotation index per image:
    the input resolution and crop the padding: (N, 2, H, W).
 
 `q_maps(x)` runs all rotations of one image as one batch and returns (2, R, H, W);
-`forward(x, rotations)` evaluates chosen rotations (training: only the executed rotation is computed).
+`forward(x, rotations)` evaluates chosen rotations; `executed_q(x, rotations, rows, cols)` gives Q at one cell
+per image, running the trunk only on the window of the rotated input that cell depends on (training: the
+loss sees only the executed pixel, so its value and gradients are those of the full map, at a sixth of
+the cost).
 """
 
 from __future__ import annotations
@@ -139,6 +142,15 @@ class Trunk(nn.Module):
         for out in self.head_out:  # start near Q = 0 everywhere
             nn.init.normal_(out.weight, std=1e-3)
 
+    @property
+    def receptive_radius(self) -> int:
+        """Input pixels (at the trunk's input resolution) on either side of an output cell's centre that can
+        reach it. Output cell f (at 1/2) sees input pixels 2f-1..2f+2 through the skip, and through the
+        coarse path the coarse cells f/2 +- 1 (upsampling), +- 1 (head), +- 2 per residual block, each of
+        which sees input pixels 4c-3..4c+6 (two kernel-4 stride-2 convolutions): 2f - 11 - 8 rb .. 2f + 14 + 8 rb.
+        """
+        return 15 + 8 * len(self.blocks)
+
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         fine = F.relu(self.down1(x), inplace=True)
         coarse = self.blocks(F.relu(self.down2(fine), inplace=True))
@@ -206,6 +218,64 @@ class PixelQNetwork(nn.Module):
             raise ValueError(f"need one rotation per image: {tuple(rotations.shape)} for {x.shape[0]} images")
         padded, crop = self.prepare(x)
         return self.rotated_q(padded, crop, rotations)
+
+    def executed_q(self, x: torch.Tensor, rotations: torch.Tensor, rows: torch.Tensor, cols: torch.Tensor,
+                   images: torch.Tensor | None = None) -> torch.Tensor:
+        """(N, num_primitives): Q of image x[images[n]] (default x[n]) at rotation rotations[n] and heightmap
+        cell (rows[n], cols[n]); `images` lets samples of one state share its preparation.
+
+        The same values as forward(x, rotations)[n, :, rows[n], cols[n]], and the same gradients: that cell
+        reads the trunk's output at a few cells around where it rotates to (bilinear rotation back, bilinear
+        upsampling), and those read the rotated input only within the trunk's receptive radius. So the trunk
+        runs on that window alone, aligned to the trunk's stride and kept inside the padded square (whose
+        zero border the full pass also sees); everything outside it is left at zero and reaches no used value.
+        """
+        n = x.shape[0] if images is None else images.shape[0]
+        if rotations.shape != (n,) or rows.shape != (n,) or cols.shape != (n,):
+            raise ValueError(f"need one rotation, row and col per sample for {n} samples")
+        padded, crop = self.prepare(x)
+        if images is not None:
+            padded = padded[images.to(padded.device).long()]
+        side = padded.shape[-1]
+        window = self._window_side()
+        if window is None or window >= side:
+            q = self.rotated_q(padded, crop, rotations)
+            return q[torch.arange(n, device=q.device), :, rows.to(q.device).long(), cols.to(q.device).long()]
+        angles = self.angles[rotations.to(self.device).long() % self.cfg.num_rotations]
+        rotated = rotate(padded, angles)
+        scale = 2 * self.cfg.input_downsample  # heightmap cells per trunk output cell
+        out_side = side // 2
+        # where each executed cell sits in the trunk's output, by the very affine map rotate() samples with
+        top, left = crop[0], crop[1]
+        u = (cols.to(rotated).float() + left + 0.5) / scale - 0.5  # rotated-back map, pixel coordinates
+        v = (rows.to(rotated).float() + top + 0.5) / scale - 0.5
+        normalised = torch.stack([(2 * u + 1) / out_side - 1, (2 * v + 1) / out_side - 1, torch.ones_like(u)], 1)
+        sampled = torch.bmm(rotation_matrices(-angles.float(), out_side, out_side), normalised[:, :, None])[:, :, 0]
+        centre = ((sampled + 1) * out_side - 1) / 2  # (N, 2): (col, row) in trunk output cells
+        stride = 4
+        centre_input = 2 * centre + 0.5  # the same place in rotated-input pixels
+        starts = torch.round((centre_input - window / 2) / stride) * stride
+        starts = starts.clamp(0, side - window).long().tolist()
+        pieces = torch.stack([rotated[k, :, r0: r0 + window, c0: c0 + window] for k, (c0, r0) in enumerate(starts)])
+        q_window = self.trunk(pieces.contiguous(memory_format=torch.channels_last))
+        half = window // 2
+        full = torch.stack([
+            F.pad(q_window[k], (c0 // 2, out_side - half - c0 // 2, r0 // 2, out_side - half - r0 // 2))
+            for k, (c0, r0) in enumerate(starts)])
+        q = rotate(full, -angles)
+        cells = [upsample_crop(q[k: k + 1], scale, (top + int(r), left + int(c), 1, 1))[0, :, 0, 0]
+                 for k, (r, c) in enumerate(zip(rows.tolist(), cols.tolist()))]
+        return torch.stack(cells)
+
+    def _window_side(self) -> int | None:
+        """Side of the rotated-input window executed_q runs the trunk on (None: unknown trunk, run it all)."""
+        radius = getattr(self.trunk, "receptive_radius", None)
+        if radius is None:
+            return None
+        # the executed cell reads trunk cells within 1 (upsampling) + sqrt(2) (rotation back) of its centre,
+        # 2 input pixels each; plus the radius, the rounding of the start to the stride (2) and a pixel of slack
+        needed = 2 * 3 + radius + 2 + 1
+        return 8 * math.ceil(2 * needed / 8)
 
     def q_maps(self, x: torch.Tensor) -> torch.Tensor:
         """All rotations of one image x (1, C, H, W) or (C, H, W) -> (num_primitives, R, H, W)."""

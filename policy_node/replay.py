@@ -28,6 +28,7 @@ from __future__ import annotations
 import json
 import os
 from abc import ABC, abstractmethod
+from collections import OrderedDict
 from dataclasses import dataclass
 from pathlib import Path
 from typing import ClassVar
@@ -39,6 +40,7 @@ from cell_contract.files import atomic_write
 from .state import MAX_STATE_BYTES, EncodedState, Observation, decode_state, encode_state
 
 FORMAT = "grasp_cell.replay/1"
+DECODE_CACHE_STATES = 96  # decoded states kept (the tail's 64 experiences share about 65 states)
 REPLAY_STRATEGIES = ("none", "uniform", "prioritized", "tail", "tail_prioritized")
 
 
@@ -87,6 +89,11 @@ class ReplayMemory:
         self._refcount: dict[int, int] = {}
         self._next_state_id = 0
         self._last_next: tuple[Observation, int] | None = None  # to share s' with the next s
+        # Decoded states by id: replay draws the same recent states again and again (the tail: the last 64),
+        # and decoding two PNGs per state cost more than the update's forward pass. A state id's bytes
+        # never change, so a cached decode is exactly a fresh one. ~350 KB per 224 x 224 state.
+        self._decoded: OrderedDict[int, Observation] = OrderedDict()
+        self.decode_cache_states = DECODE_CACHE_STATES
         self.total_added = 0
 
     # -- bookkeeping -------------------------------------------------------------------------------
@@ -134,6 +141,7 @@ class ReplayMemory:
         if self._refcount[state_id] <= 0:
             del self._refcount[state_id]
             del self._states[state_id]
+            self._decoded.pop(state_id, None)
 
     # -- adding and reading ------------------------------------------------------------------------
 
@@ -160,15 +168,27 @@ class ReplayMemory:
         self.total_added += 1
         return self._size - 1
 
-    def get(self, indices) -> list[Sample]:
-        """Decode the experiences at the given logical indices."""
+    def _decode(self, state_id: int) -> Observation:
+        obs = self._decoded.get(state_id)
+        if obs is None:
+            obs = decode_state(self._states[state_id])
+            self._decoded[state_id] = obs
+            while len(self._decoded) > self.decode_cache_states:
+                self._decoded.popitem(last=False)
+        else:
+            self._decoded.move_to_end(state_id)
+        return obs
+
+    def get(self, indices, next_states: bool = True) -> list[Sample]:
+        """Decode the experiences at the given logical indices (their s' too unless `next_states` is False,
+        when Sample.next_state is None). Samples of one state share its (read-only by convention) arrays."""
         samples = []
         for logical, phys in zip(np.asarray(indices, dtype=np.int64), self._physical(indices)):
             c = {name: col[phys] for name, col in self._cols.items()}
             next_ref = int(c["next_ref"])
             samples.append(Sample(
-                index=int(logical), state=decode_state(self._states[int(c["state_ref"])]),
-                next_state=decode_state(self._states[next_ref]) if next_ref >= 0 else None,
+                index=int(logical), state=self._decode(int(c["state_ref"])),
+                next_state=self._decode(next_ref) if next_ref >= 0 and next_states else None,
                 primitive=int(c["primitive"]), rotation=int(c["rotation"]), row=int(c["row"]), col=int(c["col"]),
                 reward=float(c["reward"]), label=float(c["label"]), next_value=float(c["next_value"]),
                 future=bool(c["future"]), predicted=float(c["predicted"]),

@@ -103,17 +103,15 @@ def test_decisions_are_valid_and_carry_q_maps():
     assert agent.steps == 5
 
 
-def test_executed_pixel_loss_only_touches_the_executed_pixels():
-    q = torch.zeros(2, 2, 8, 8, requires_grad=True)
-    loss, predicted = executed_pixel_loss(q, torch.tensor([0, 1]), torch.tensor([3, 5]), torch.tensor([4, 1]),
-                                          torch.tensor([1.0, -0.5]))
+def test_executed_pixel_loss_only_touches_the_executed_primitives():
+    q = torch.zeros(2, 2, requires_grad=True)  # Q of both primitives at each sample's executed cell
+    loss, predicted = executed_pixel_loss(q, torch.tensor([0, 1]), torch.tensor([1.0, -0.5]))
     loss.backward()
     nonzero = torch.nonzero(q.grad).tolist()
-    assert nonzero == [[0, 0, 3, 4], [1, 1, 5, 1]]
+    assert nonzero == [[0, 0], [1, 1]]
     assert predicted.tolist() == [0.0, 0.0]
     assert float(loss.detach()) == pytest.approx((0.5 * 1.0 ** 2 + 0.5 * 0.5 ** 2) / 2)  # Huber, quadratic zone
-    big, _ = executed_pixel_loss(torch.zeros(1, 2, 4, 4), torch.tensor([0]), torch.tensor([0]), torch.tensor([0]),
-                                 torch.tensor([3.0]))
+    big, _ = executed_pixel_loss(torch.zeros(1, 2), torch.tensor([0]), torch.tensor([3.0]))
     assert float(big) == pytest.approx(3.0 - 0.5)  # linear beyond delta = 1
 
 
@@ -301,3 +299,27 @@ def test_avoid_skips_actions_that_already_failed_here():
     assert not (second.primitive == first.primitive and same_place and same_rotation)
     assert second.max_q == pytest.approx(first.max_q)  # the state's value is unchanged
     assert second.q_value <= first.q_value
+
+
+def test_updates_on_executed_windows_match_updates_on_full_q_maps():
+    """The windowed trunk (PixelQNetwork.executed_q) trains exactly as picking the pixel from full Q maps."""
+    from policy_node.bench import synthetic_tabletop
+
+    config = AgentConfig(seed=4, precision="fp32", batch_size=4, threads=1, learn_threads=1)
+    windowed, full_maps = DQNAgent(config), DQNAgent(config)
+
+    def from_full_maps(x, rotations, rows, cols, images=None):
+        q = full_maps.net(x if images is None else x[images], rotations)
+        return q[torch.arange(q.shape[0]), :, rows, cols]
+
+    full_maps.net.executed_q = from_full_maps
+    scenes = [synthetic_tabletop(seed) for seed in range(4)]
+    for k in range(6):
+        s, s_next = scenes[k % 4], scenes[(k + 1) % 4]
+        a, b = windowed.decide(s), full_maps.decide(s)
+        assert (a.primitive, a.rotation, a.row, a.col) == (b.primitive, b.rotation, b.row, b.col)
+        stats_a = windowed.learn(Transition(s, a, float(k % 2), True, s_next, a.max_q))
+        stats_b = full_maps.learn(Transition(s, b, float(k % 2), True, s_next, b.max_q))
+        assert stats_a.loss == pytest.approx(stats_b.loss, rel=1e-4, abs=1e-7)
+    for p_a, p_b in zip(windowed.net.parameters(), full_maps.net.parameters()):
+        assert torch.allclose(p_a, p_b, rtol=1e-4, atol=1e-6)

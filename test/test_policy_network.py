@@ -234,3 +234,45 @@ def test_large_preset_runs():
     with torch.inference_mode():
         q = net.q_maps(torch.randn(1, 5, 32, 36))
     assert q.shape == (2, 16, 32, 36) and torch.isfinite(q).all()
+
+
+def _with_biases(cfg: NetworkConfig) -> PixelQNetwork:
+    """A network whose biases are not zero, so a cropped window's zero padding would show."""
+    torch.manual_seed(0)
+    net = PixelQNetwork(cfg)
+    for module in net.trunk.modules():
+        if isinstance(module, nn.Conv2d):
+            nn.init.normal_(module.bias, std=0.1)
+    return net
+
+
+def _executed_cells(size, n, rotations):
+    generator = torch.Generator().manual_seed(1)
+    rows = torch.randint(0, size[0], (n,), generator=generator)
+    cols = torch.randint(0, size[1], (n,), generator=generator)
+    rows[:2], cols[:2] = torch.tensor([0, size[0] - 1]), torch.tensor([0, size[1] - 1])  # corners: clamped windows
+    return torch.arange(n) % rotations, rows, cols
+
+
+@pytest.mark.parametrize("preset,size", [("small", (224, 224)), ("small", (96, 130)), ("large", (112, 112))])
+def test_executed_q_gives_the_full_maps_values_and_gradients_at_the_executed_cells(preset, size):
+    net = _with_biases(NetworkConfig.preset(preset))
+    n = 16
+    x = torch.randn(n, 4, *size, generator=torch.Generator().manual_seed(2))
+    rotations, rows, cols = _executed_cells(size, n, net.cfg.num_rotations)
+    full = net(x, rotations)[torch.arange(n), :, rows, cols]
+    windowed = net.executed_q(x, rotations, rows, cols)
+    assert torch.allclose(windowed, full, rtol=0, atol=1e-6 * full.detach().abs().max().item() + 1e-9)
+    weights = list(net.parameters())
+    for a, b in zip(torch.autograd.grad(full.sum(), weights), torch.autograd.grad(windowed.sum(), weights)):
+        assert torch.allclose(b, a, rtol=1e-4, atol=1e-5 * float(a.abs().max()) + 1e-12)
+
+
+def test_a_window_smaller_than_the_receptive_field_is_caught(monkeypatch):
+    net = _with_biases(NetworkConfig())
+    n, size = 8, (224, 224)
+    x = torch.randn(n, 4, *size, generator=torch.Generator().manual_seed(3))
+    rotations, rows, cols = _executed_cells(size, n, net.cfg.num_rotations)
+    full = net(x, rotations)[torch.arange(n), :, rows, cols]
+    monkeypatch.setattr(net, "_window_side", lambda: 24)  # the comparison above would fail for this
+    assert not torch.allclose(net.executed_q(x, rotations, rows, cols), full, rtol=0, atol=1e-6 * full.detach().abs().max().item())

@@ -294,3 +294,25 @@ def test_unknown_strategy_and_empty_memory():
     empty = ReplayMemory(5)
     for name in ("none", "uniform", "prioritized", "tail", "tail_prioritized"):
         assert make_sampler(name).sample(empty, 4, np.random.default_rng(0)).size == 0
+
+
+def test_decoded_states_are_cached_exactly_and_next_states_only_on_request():
+    from policy_node.replay import ReplayMemory
+    from policy_node.state import decode_state, encode_state
+
+    rng = np.random.default_rng(0)
+    states = [Observation(rng.integers(0, 255, (32, 32, 3), dtype=np.uint8),
+                          rng.uniform(0, 0.05, (32, 32)).astype(np.float32)) for _ in range(4)]
+    memory = ReplayMemory(capacity=3)
+    memory.decode_cache_states = 2
+    for k in range(3):
+        memory.add(states[k], 0, 0, 1, 1, 0.0, 0.0, next_state=states[k + 1])
+    first = memory.get([0])[0]
+    again = memory.get([0, 1], next_states=False)
+    assert again[0].state is first.state  # served from the cache
+    assert again[0].next_state is None and again[1].next_state is None and first.next_state is not None
+    fresh = decode_state(encode_state(states[0]))
+    assert np.array_equal(first.state.color, fresh.color) and np.array_equal(first.state.depth, fresh.depth)
+    memory.add(states[3], 0, 0, 1, 1, 0.0, 0.0)  # evicts experience 0 and its state
+    assert len(memory._decoded) <= 2
+    assert all(state_id in memory._states for state_id in memory._decoded)
