@@ -18,7 +18,7 @@ SUBCOMMANDS = (
     ("screen", "grasp_cell.study.screen",
      "score learner settings offline on a finished run's experiences (how well Q predicts each grasp before training on it)"),
     ("evaluate", "grasp_cell.evaluate.evaluate",
-     "the benchmark: a frozen policy, a floor or the oracle on scene files or random clutter, VPG's metrics with 95 % CIs"),
+     "the benchmark: a frozen policy, a floor or the oracle on scene files or random clutter, VPG's metrics with 95 %% CIs"),
     ("export-model", "grasp_cell.evaluate.export",
      "the network alone of a checkpoint (no replay memory), e.g. into models/default/"),
     ("record", "grasp_cell.bags.record",
