@@ -14,7 +14,7 @@ SUBCOMMANDS = (
     ("run", "grasp_cell.cell.run",
      "the whole cell in one command, with a progress bar"),
     ("study", "grasp_cell.study.driver",
-     "the replay-tail study with a shift: novelty and conflict protocols, frozen probes, paired seeds, 95 % CIs"),
+     "the replay-tail study with a shift: novelty and conflict protocols, frozen probes, paired seeds, 95 %% CIs"),
     ("experiment", "grasp_cell.study.experiment",
      "the first replay-tail study (train then mixed objects, mean +- std over seeds), kept to reproduce its tables"),
     ("screen", "grasp_cell.study.screen",

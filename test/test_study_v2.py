@@ -177,3 +177,14 @@ def test_the_summary_has_schema_2(tiny):
                  "probes_conflict.png", "summary.md"):
         assert (out / "results" / name).stat().st_size > 0
     assert "| tail | 1 |" in (out / "results" / "summary.md").read_text()
+
+
+def test_help_and_plan_print_without_running(tiny):
+    out, protocol = tiny
+    for args in (["--help"], ["study", "--help"]):
+        result = subprocess.run([sys.executable, "-m", "grasp_cell.cli", *args], cwd=REPO, capture_output=True, text=True)
+        assert result.returncode == 0 and "study" in result.stdout, result.stderr[-2000:]
+    result = subprocess.run([sys.executable, "-m", "grasp_cell.cli", "study", "--protocol", str(protocol), "--out",
+                             str(out / "planned"), "--plan"], cwd=REPO, capture_output=True, text=True)
+    assert result.returncode == 0 and "novelty/tail-seed0: 0/8 steps" in result.stdout, result.stderr[-2000:]
+    assert not (out / "planned").exists()
