@@ -189,7 +189,7 @@ def run_statistics(run: StudyRun, successes: list[float], probes: dict[str, dict
 
 def finish_run(run: StudyRun, cells: dict[str, dict]) -> dict:
     """Combine the steps' cells into the run's outcomes.csv, metrics.csv, probes.csv and summary.json."""
-    from policy_node.records import write_metrics_csv  # the policy's metrics.csv format, one writer
+    from policy_node.attempt_log import write_metrics_csv  # the policy's metrics.csv format, one writer
 
     metric = run.shift.metric
     rows, successes, probe_rows = [], [], []
