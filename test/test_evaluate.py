@@ -66,6 +66,17 @@ def test_metrics_follow_vpg_definitions():
     assert "| x | 3 | 66.7 [" in table([("x", doc)])
 
 
+def test_tabulate_reads_evaluation_files(tmp_path):
+    from grasp_cell.evaluate.evaluate import tabulate
+
+    doc = evaluation(segment_runs(synthetic_log()), "clutter:10:blocks", "oracle", None, 10)
+    (tmp_path / "oracle-clutter10").mkdir()
+    (tmp_path / "oracle-clutter10" / "evaluation.json").write_text(json.dumps(doc))
+    assert "| oracle-clutter10 | 3 | 66.7 [" in tabulate([str(tmp_path / "oracle-clutter10" / "evaluation.json")])
+    with pytest.raises(SystemExit, match="cannot read"):
+        tabulate([str(tmp_path / "missing.json")])
+
+
 def test_older_outcomes_without_reset_reason():
     """Outcomes of a sim that gave no reset_reason or objects_removed: a run is cleared when its lifts add up to the
     scene's objects."""

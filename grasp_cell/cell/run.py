@@ -232,6 +232,7 @@ def spec_from_args(args) -> RunSpec:
         resume=args.resume, domain_id=args.domain_id,
         node_params={
             "grasp_sim_node": given(seed=args.seed, object_set=args.object_set, camera_rate=0.5,
+                                    num_objects=getattr(args, "num_objects", None),
                                     target_shape=getattr(args, "target_shape", None),
                                     retarget_each_scene="true" if getattr(args, "retarget", False) else None,
                                     random_colours="true" if getattr(args, "random_colours", False) else None),
@@ -295,6 +296,7 @@ def add_arguments(parser) -> None:
     parser.add_argument("--replay", help="replay strategy: none|uniform|prioritized|tail|tail_prioritized (default: the "
                      "policy's parameter, tail)")
     parser.add_argument("--seed", type=int, help="seed of the sim and the policy (default: their parameters, 0)")
+    parser.add_argument("--num-objects", type=int, help="objects per scene (default: the sim's parameter, 8)")
     parser.add_argument("--params", help="ROS parameter YAML file (node name -> ros__parameters)")
     parser.add_argument("--out", default="runs", help="directory that holds run directories (default runs/)")
     parser.add_argument("--name", help="run directory name (default: replay-seed-timestamp)")

@@ -88,7 +88,7 @@ class Case:
     objects: int
     runs: int
     scene_file: Path | None = None
-    cells: list["CellShare"] = field(default_factory=list)
+    cells: list[CellShare] = field(default_factory=list)
 
 
 @dataclass
@@ -161,7 +161,8 @@ def _finished(share: CellShare) -> bool:
         return False
     summary = json.loads(summary_path.read_text())
     same = summary.get("node_params") == share.spec.node_params
-    return same and not summary.get("error") and len(segment_runs(read_outcomes_csv(outcomes), share.case.objects)) >= share.spec.scene_resets
+    runs = segment_runs(read_outcomes_csv(outcomes), share.case.objects)
+    return same and not summary.get("error") and len(runs) >= share.spec.scene_resets
 
 
 def _execute(share: CellShare, stop: threading.Event) -> dict:
@@ -205,6 +206,8 @@ def add_arguments(parser) -> None:
     where = parser.add_mutually_exclusive_group(required=True)
     where.add_argument("--scene", nargs="+", metavar="FILE", help="scene files (each reset reloads the file)")
     where.add_argument("--clutter", type=int, metavar="N", help="random clutter: N objects dropped with the cell's seed")
+    where.add_argument("--tabulate", nargs="+", metavar="EVALUATION_JSON", help="run nothing: the table of these "
+                       "evaluation.json files (each row named by its directory)")
     parser.add_argument("--object-set", help="object set of --clutter (default blocks, the training set)")
     parser.add_argument("--runs", type=int, help=f"test runs per case (default {ROW_RUNS}, spread over the scene "
                         "files given: ceil(30 / files) each)")
@@ -223,7 +226,21 @@ def add_arguments(parser) -> None:
     parser.add_argument("--out", default=None, help="output directory (default runs/evaluate/<case>-<policy>)")
 
 
+def tabulate(paths: list[str]) -> str:
+    rows = []
+    for given in paths:
+        path = Path(given)
+        try:
+            rows.append((path.parent.name, json.loads(path.read_text())))
+        except (OSError, ValueError) as exc:
+            raise SystemExit(f"grasp_cell evaluate: cannot read {path}: {exc}") from None
+    return table(rows)
+
+
 def main(args) -> int:
+    if args.tabulate:
+        print(tabulate(args.tabulate))
+        return 0
     if args.clutter is not None and not 1 <= args.clutter <= 30:
         raise SystemExit("grasp_cell evaluate: --clutter must be in 1..30 (the sim's num_objects)")
     if args.policy != "learned" and (args.model or args.no_push):
