@@ -5,7 +5,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.grasp_cell-installed
 
-.PHONY: demo test bench clean-venv
+.PHONY: demo test test-fast lint bench clean-venv
 
 $(STAMP): requirements.txt setup.py package.xml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -16,8 +16,16 @@ $(STAMP): requirements.txt setup.py package.xml
 demo: $(STAMP)
 	$(BIN)/grasp_cell run --attempts 30
 
+# every test (CI runs this)
 test: $(STAMP)
 	$(BIN)/python -m pytest -q test
+
+# the pure cores only: no processes, no DDS (markers: pytest.ini, rule: test/conftest.py)
+test-fast: $(STAMP)
+	$(BIN)/python -m pytest -q -m "not slow" test
+
+lint: $(STAMP)
+	$(BIN)/ruff check .
 
 bench: $(STAMP)
 	$(BIN)/grasp_cell bench

@@ -13,8 +13,9 @@ import io
 import json
 import os
 import re
+from collections.abc import Callable
 from pathlib import Path
-from typing import BinaryIO, Callable
+from typing import BinaryIO
 
 _TEMPORARY = re.compile(r"^\..+\.tmp-(\d+)$")
 

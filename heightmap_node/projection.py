@@ -42,7 +42,7 @@ class CameraPose:
     quaternion: tuple[float, float, float, float]
 
     @staticmethod
-    def from_arrays(position, quaternion_xyzw) -> "CameraPose":
+    def from_arrays(position, quaternion_xyzw) -> CameraPose:
         """Validate and normalise; raise FrameError on NaN/inf, a zero quaternion or a camera
         farther than MAX_POSITION metres from the origin (float32 geometry would be meaningless)."""
         p = np.asarray(position, dtype=np.float64).reshape(-1)

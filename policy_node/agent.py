@@ -128,7 +128,7 @@ class AgentConfig:
         return asdict(self)
 
     @classmethod
-    def from_dict(cls, data: dict) -> "AgentConfig":
+    def from_dict(cls, data: dict) -> AgentConfig:
         return config_from_dict(cls, data, "agent")
 
 
@@ -460,7 +460,7 @@ class DQNAgent:
 
     @classmethod
     def load(cls, directory: str | os.PathLike, config: AgentConfig | None = None,
-             eval_mode: bool = False) -> tuple["DQNAgent", dict]:
+             eval_mode: bool = False) -> tuple[DQNAgent, dict]:
         """An agent restored from a checkpoint, and the checkpoint's `extra` dict.
 
         With `config`, its values win (e.g. another device or replay strategy) but the architecture fields

@@ -47,7 +47,7 @@ class NetworkConfig:
     input_downsample: int = 2  # 1 = full resolution (a GPU trunk), 2 = 4 mm cells (CPU default)
 
     @staticmethod
-    def preset(name: str, in_channels: int = 4, num_rotations: int = NUM_ROTATIONS) -> "NetworkConfig":
+    def preset(name: str, in_channels: int = 4, num_rotations: int = NUM_ROTATIONS) -> NetworkConfig:
         """'small' (CPU: <= 100 ms per decision on 2 threads) or 'large' (GPU)."""
         if name == "small":
             return NetworkConfig(in_channels, num_rotations)

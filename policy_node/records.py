@@ -82,7 +82,7 @@ class SuccessTracker:
                 window.append(value)
 
     @classmethod
-    def from_rows(cls, rows, targeted_key: str = "target_hit") -> "SuccessTracker":
+    def from_rows(cls, rows, targeted_key: str = "target_hit") -> SuccessTracker:
         """Rebuild from attempts.csv rows: executed grasps; a targeted row counts its target_hit."""
         outcomes = []
         for row in rows:

@@ -208,7 +208,7 @@ class ReplayMemory:
         atomic_write(Path(path), lambda f: np.savez(f, **self.state_dict()))
 
     @classmethod
-    def load(cls, path: str | os.PathLike, capacity: int | None = None) -> "ReplayMemory":
+    def load(cls, path: str | os.PathLike, capacity: int | None = None) -> ReplayMemory:
         path = Path(path)
         try:
             with np.load(path, allow_pickle=False) as data:
@@ -221,7 +221,7 @@ class ReplayMemory:
 
     @classmethod
     def from_state_dict(cls, arrays: dict[str, np.ndarray], capacity: int | None = None,
-                        source: str = "replay state") -> "ReplayMemory":
+                        source: str = "replay state") -> ReplayMemory:
         def fail(why: str):
             raise ReplayFormatError(f"{source}: {why}")
 

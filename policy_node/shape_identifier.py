@@ -83,7 +83,7 @@ class IdentifierConfig:
         return data
 
     @classmethod
-    def from_dict(cls, data: dict) -> "IdentifierConfig":
+    def from_dict(cls, data: dict) -> IdentifierConfig:
         values = dict(data)
         if "dilations" in values:
             values["dilations"] = tuple(int(d) for d in values["dilations"])

@@ -25,6 +25,7 @@ def test_checkpoints_cover_the_budget_and_end_on_it():
         BaselineConfig(algo="ppo")
 
 
+@pytest.mark.slow  # trains
 def test_sb3_dqn_trains_and_writes_the_report_csv(tmp_path):
     config = BaselineConfig(algo="dqn", timesteps=8, eval_every=4, eval_episodes=1, eval_runs=2, seed=3,
                             out=str(tmp_path / "out"), model_dir=str(tmp_path / "models"), progress=False, **TINY_SCENE)
@@ -44,6 +45,7 @@ def test_sb3_dqn_trains_and_writes_the_report_csv(tmp_path):
     assert (tmp_path / "models" / "dqn-seed3" / "model.zip").is_file()
 
 
+@pytest.mark.slow  # trains
 def test_cell_dqn_drives_the_env_with_world_actions(tmp_path):
     args = cli.build_parser().parse_args([
         "baselines", "--algo", "cell_dqn", "--timesteps", "3", "--eval-every", "3", "--eval-episodes", "1",

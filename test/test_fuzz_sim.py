@@ -25,12 +25,12 @@ def test_fuzzed_commands_are_answered_and_the_node_survives(tmp_path):
             assert probe.wait_for_subscribers(pub, 60)
         rng = np.random.default_rng(0)
         sent = 0
-        for topic, pub in publishers.items():
+        for pub in publishers.values():
             for _ in range(MESSAGES_PER_TOPIC // BATCH):
                 for _ in range(BATCH):  # batches within the queue depth: DDS keeps every one
                     pub.publish(fuzz_pose(rng))
                 sent += BATCH
-                assert probe.wait_for(lambda: len(probe.messages[names.OUTCOME]) >= sent, 30), (
+                assert probe.wait_for(lambda expected=sent: len(probe.messages[names.OUTCOME]) >= expected, 30), (
                     f"{len(probe.messages[names.OUTCOME])} outcomes for {sent} commands; {log.read_text()[-1500:]}")
         statuses = [a.status[0] for a in probe.messages[names.OUTCOME]]
         assert all(s.level in (DiagnosticStatus.OK, DiagnosticStatus.WARN) for s in statuses)

@@ -74,6 +74,7 @@ def test_find_replay_accepts_run_checkpoint_or_file(tmp_path):
         learner_screen.find_replay(tmp_path / "nothing")
 
 
+@pytest.mark.slow  # trains
 def test_screen_scores_every_grasp_before_training_on_it(tmp_path, capsys):
     run, grasps = recorded_run(tmp_path)
     out = tmp_path / "screen.json"
@@ -96,6 +97,7 @@ def test_screen_scores_every_grasp_before_training_on_it(tmp_path, capsys):
     assert "| lr=0.01, batch_size=4 | 32 |" in capsys.readouterr().out
 
 
+@pytest.mark.slow  # trains
 def test_the_recorded_runs_config_is_the_baseline(tmp_path):
     run, _ = recorded_run(tmp_path, experiences=10)
     recorded = run / "checkpoints" / "replay-00000040-00000040.npz"

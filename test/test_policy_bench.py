@@ -2,10 +2,13 @@
 
 import json
 
+import pytest
+
 from policy_node.bench import DECISION_TARGET_MS, bench_figures, synthetic_tabletop
 from policy_node.state import encode_state
 
 
+@pytest.mark.slow  # times the network on full-size heightmaps
 def test_bench_figures_are_json_and_carry_their_references():
     figures = bench_figures(repeats=2)
     json.dumps(figures)

@@ -13,6 +13,7 @@ from policy_node.agent import AgentConfig, DQNAgent, Transition
 from policy_node.geometry import rotation_angle
 from policy_node.state import Observation
 
+pytestmark = pytest.mark.slow  # each test trains a learner
 torch.set_num_threads(2)
 SIZE = 64
 

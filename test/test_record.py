@@ -49,7 +49,7 @@ def test_mcap_bag_reads_back_with_the_independent_mcap_reader(tmp_path):
     seen, images = {}, []
     with open(files[0], "rb") as handle:
         reader = make_reader(handle, decoder_factories=[DecoderFactory()])
-        for schema, channel, message, decoded in reader.iter_decoded_messages():
+        for schema, channel, _message, decoded in reader.iter_decoded_messages():
             seen[channel.topic] = (schema.name, seen.get(channel.topic, (None, 0))[1] + 1)
             if channel.topic == names.COLOR_IMAGE:
                 images.append(decoded)

@@ -259,7 +259,8 @@ def test_thousand_fuzzed_messages_per_subscription_then_a_normal_step(tmp_path):
                 color, depth = scene(0)
                 color_pub.publish(numpy_to_image(color, "rgb8", stamp, names.WORLD_FRAME))
                 depth_pub.publish(numpy_to_image(depth, "32FC1", stamp, names.WORLD_FRAME))
-                if probe.wait_for(lambda: any(to_nanoseconds(c.header.stamp) == to_nanoseconds(stamp) for _, c in commands), 10):
+                wanted = to_nanoseconds(stamp)
+                if probe.wait_for(lambda wanted=wanted: any(to_nanoseconds(c.header.stamp) == wanted for _, c in commands), 10):
                     command = next((p, c) for p, c in commands if to_nanoseconds(c.header.stamp) == to_nanoseconds(stamp))
                     break
             assert command is not None, f"no command for a valid state after the fuzz; {log.read_text()[-3000:]}"

@@ -27,6 +27,7 @@ def short_training():
     return ShapeIdentifier(model), heldout, losses
 
 
+@pytest.mark.slow  # trains
 def test_the_identifier_beats_chance_on_held_out_scenes(short_training):
     identifier, heldout, losses = short_training
     assert np.mean(losses[-20:]) < 0.5 * np.mean(losses[:5]), "training lowers the loss"
@@ -39,6 +40,7 @@ def test_the_identifier_beats_chance_on_held_out_scenes(short_training):
     assert sum(map(sum, scores["blob_confusion"]["counts"])) == scores["blobs"]
 
 
+@pytest.mark.slow  # trains
 def test_the_class_map_and_target_mask_have_the_heightmap_shape(short_training):
     identifier, heldout, _ = short_training
     classes = identifier.predict(heldout.color[0], heldout.depth[0])

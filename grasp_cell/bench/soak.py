@@ -135,7 +135,7 @@ class ProcessSampler:
             self.sample()
             self._stop.wait(self.interval)
 
-    def start(self) -> "ProcessSampler":
+    def start(self) -> ProcessSampler:
         self._thread.start()
         return self
 

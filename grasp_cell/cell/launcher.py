@@ -51,7 +51,7 @@ class CellProcesses:
         self.env = cell_environment(domain_id)
         self.env["PYTHONPATH"] = str(REPO) + os.pathsep + self.env.get("PYTHONPATH", "")
 
-    def start(self, only: tuple[str, ...] | None = None) -> "CellProcesses":
+    def start(self, only: tuple[str, ...] | None = None) -> CellProcesses:
         """Start the nodes (or those of them in `only`) that are not running yet."""
         self.log_dir.mkdir(parents=True, exist_ok=True)
         for name in self.nodes:
@@ -81,7 +81,7 @@ class CellProcesses:
         return {name: stop_process_group(proc, max(0.1, deadline - time.monotonic()), interrupt=False)
                 for name, proc in self.processes.items()}
 
-    def __enter__(self) -> "CellProcesses":
+    def __enter__(self) -> CellProcesses:
         return self.start()
 
     def __exit__(self, *exc) -> None:

@@ -106,7 +106,7 @@ def git_commit() -> str:
         return "unknown"
 
 
-def _wait_for_listeners(cell: CellProcesses, monitor: OutcomeMonitor, recording: "BackgroundRecorder | None") -> str | None:
+def _wait_for_listeners(cell: CellProcesses, monitor: OutcomeMonitor, recording: BackgroundRecorder | None) -> str | None:
     """Block until the monitor (and recorder) see the running nodes' publishers; the reason if not."""
     watched = [(monitor.node, names.OUTCOME)] if "grasp_sim_node" in cell.processes else []
     if recording:

@@ -82,7 +82,7 @@ class IdentifierProtocol:
         return data
 
     @classmethod
-    def from_dict(cls, data: dict) -> "IdentifierProtocol":
+    def from_dict(cls, data: dict) -> IdentifierProtocol:
         values = dict(data)
         values["architecture"] = IdentifierConfig.from_dict(values.get("architecture", {}))
         return cls(**values)
@@ -218,7 +218,8 @@ def train_identifier(data: LabelledSet, protocol: IdentifierProtocol, progress: 
     weights[BACKGROUND] = protocol.background_weight
     losses = []
     model.train()
-    with tqdm(range(protocol.steps), desc="train identifier", unit="step", disable=not progress, dynamic_ncols=True, mininterval=1.0) as bar:
+    with tqdm(range(protocol.steps), desc="train identifier", unit="step", disable=not progress, dynamic_ncols=True,
+              mininterval=1.0) as bar:
         for step in bar:
             x, y = training_batch(data, protocol, rng)
             loss = F.cross_entropy(model(x), y, weight=weights)
