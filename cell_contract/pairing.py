@@ -6,7 +6,8 @@ topic can no longer find its partner and is retired. Queues are bounded (the old
 
 from __future__ import annotations
 
-from typing import Callable, Generic, TypeVar
+from collections.abc import Callable
+from typing import Generic, TypeVar
 
 Item = TypeVar("Item")
 KINDS = ("color", "depth")

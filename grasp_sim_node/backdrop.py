@@ -40,14 +40,14 @@ TABLE_TOP_Z = 0.0
 JOINT_TOLERANCE_RAD = 1e-3  # ~0.1 mm at the hand's ~1 m from the base: far below a pixel (~1.2 mm at 0.7 m)
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _private_directory() -> Path:
     directory = Path(tempfile.mkdtemp(prefix="grasp_cell_urdf_"))
     atexit.register(shutil.rmtree, directory, True)
     return directory
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def invisible_urdf(name: str) -> str:
     """Path of a copy of pybullet_data's `name` with nothing to render: every visual geometry becomes one
     zero-area triangle (a visual shape, so no fall-back to drawing the collision shapes, and no pixel

@@ -88,7 +88,7 @@ class Case:
     objects: int
     runs: int
     scene_file: Path | None = None
-    cells: list["CellShare"] = field(default_factory=list)
+    cells: list[CellShare] = field(default_factory=list)
 
 
 @dataclass
@@ -161,7 +161,8 @@ def _finished(share: CellShare) -> bool:
         return False
     summary = json.loads(summary_path.read_text())
     same = summary.get("node_params") == share.spec.node_params
-    return same and not summary.get("error") and len(segment_runs(read_outcomes_csv(outcomes), share.case.objects)) >= share.spec.scene_resets
+    runs = segment_runs(read_outcomes_csv(outcomes), share.case.objects)
+    return same and not summary.get("error") and len(runs) >= share.spec.scene_resets
 
 
 def _execute(share: CellShare, stop: threading.Event) -> dict:
