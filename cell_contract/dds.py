@@ -28,7 +28,7 @@ def cell_environment(domain_id: int | None = None, base: dict | None = None) -> 
     """Environment for node subprocesses: own domain, localhost discovery, SHM profile.
 
     Settings the user already exported win, so `grasp_cell run` can be pointed across
-    machines by exporting ROS_AUTOMATIC_DISCOVERY_RANGE=SUBNET (see README, Reliability).
+    machines by exporting ROS_AUTOMATIC_DISCOVERY_RANGE=SUBNET (see docs/reliability.md).
     """
     env = dict(os.environ if base is None else base)
     if domain_id is not None:

@@ -1,5 +1,5 @@
 """`grasp_cell bench --soak` in miniature: the whole cell for a few attempts, every node sampled from /proc,
-nothing left running afterwards. (The real soak, >= 5000 attempts, is a benchmark: README, Reliability.)"""
+nothing left running afterwards. (The real soak, >= 5000 attempts, is a benchmark: docs/reliability.md.)"""
 
 import json
 import os
