@@ -57,6 +57,7 @@ def bench_figures(attempts: int = 30, renders: int = 10, seed: int = 0) -> dict:
         "sim_physics_ms_per_grasp": {"value": round(statistics.median(physics_ms), 2), "reference": 60.0,
                                      "reference_note": "360-step Panda grasp with 8 objects, DESIGN.md"},
         "sim_only_grasp_attempts_per_s": {"value": round(rate, 2), "reference": 3.0,
-                                          "reference_note": "target of issue 2, one core"},
+                                          "reference_note": "target: >= 3 scripted grasp attempts/s with the s' "
+                                                            "render, one core"},
         "sim_scripted_grasp_success": {"value": round(successes / attempts, 3), "attempts": attempts},
     }

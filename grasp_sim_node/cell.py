@@ -55,6 +55,8 @@ class CellConfig:
     # Render the table and the parked arm once (grasp_sim_node.backdrop) and each frame only the objects:
     # the same images at a fraction of the cost. False draws the whole scene every frame.
     static_backdrop: bool = True
+    # Bullet's constraint solver iterations per step (PyBullet's default: 50); see results/physics-solver/.
+    solver_iterations: int = 50
 
     def __post_init__(self) -> None:
         if self.object_set not in OBJECT_SETS:
@@ -63,6 +65,8 @@ class CellConfig:
             raise ValueError(f"target_shape must be '' or one of {SHAPES}, got {self.target_shape!r}")
         if self.novelty_set not in OBJECT_SETS:
             raise ValueError(f"novelty_set must be one of {OBJECT_SETS}, got {self.novelty_set!r}")
+        if not 1 <= self.solver_iterations <= 1000:
+            raise ValueError(f"solver_iterations must be in 1..1000, got {self.solver_iterations}")
         if not 1 <= self.num_objects <= 30:
             raise ValueError(f"num_objects must be in 1..30, got {self.num_objects}")
 
@@ -99,6 +103,7 @@ class GraspCell:
         p.setAdditionalSearchPath(pybullet_data.getDataPath(), physicsClientId=self.client)
         p.setGravity(0, 0, -9.81, physicsClientId=self.client)
         p.setTimeStep(TIME_STEP, physicsClientId=self.client)
+        p.setPhysicsEngineParameter(numSolverIterations=self.config.solver_iterations, physicsClientId=self.client)
         visual = self.backdrop is None  # with a backdrop, table and arm are drawn only in its own client
         self.table = p.loadURDF(TABLE_URDF if visual else invisible_urdf(TABLE_URDF),
                                 physicsClientId=self.client)  # table top at z = 0

@@ -20,10 +20,11 @@ import torch
 from .agent import AgentConfig, DQNAgent, Transition, resolve_threads
 from .state import Observation, encode_state
 
-DECISION_TARGET_MS = 100.0  # issue 4: full decision (both primitives, all rotations, arg-max) on 2 threads
-REFERENCE_DECISION_S = 30.0  # issue 4: VPG's four DenseNet-121 trunks over 16 rotations, this machine
-ATTEMPT_BUDGET_MS = 1000.0 / 1.7  # issue 5: >= 1.7 attempts/s end to end, so all policy work per attempt fits
-EXPERIENCE_BUDGET_BYTES = 100_000  # issue 4: <= 100 KB per stored experience
+DECISION_TARGET_MS = 30.0  # full decision (both primitives, all rotations, arg-max) on 2 threads
+UPDATE_TARGET_MS = 100.0  # online step + replayed minibatch on the cell's one learn thread
+REFERENCE_DECISION_S = 30.0  # VPG's four DenseNet-121 trunks over 16 rotations, measured on 2 CPU cores
+ATTEMPT_BUDGET_MS = 1000.0 / 1.7  # >= 1.7 attempts/s end to end, so all policy work per attempt fits
+EXPERIENCE_BUDGET_BYTES = 100_000  # <= 100 KB per stored experience
 
 
 def synthetic_tabletop(seed: int, size: int = 224, objects: int = 8) -> Observation:
@@ -107,13 +108,13 @@ def bench_figures(repeats: int = 20, threads: int = 2, device: str = "cpu", netw
     cfg = agent.config
     dec = _median_ms(decision)
     dec.update(reference=DECISION_TARGET_MS, comparison="<=", ok=dec["value"] <= DECISION_TARGET_MS,
-               reference_name="issue 4 target: one full decision (2 primitives x 16 rotations x 224 x 224, arg-max) "
+               reference_name="target: one full decision (2 primitives x 16 rotations x 224 x 224, arg-max) "
                               f"<= {DECISION_TARGET_MS:.0f} ms on 2 CPU threads",
                speedup_vs_reference_network=round(REFERENCE_DECISION_S * 1e3 / dec["value"], 1),
                reference_network_s=REFERENCE_DECISION_S)
     upd = _median_ms(update)
     upd.update(reference=round(ATTEMPT_BUDGET_MS, 1), comparison="<=", ok=upd["value"] + dec["value"] <= ATTEMPT_BUDGET_MS,
-               reference_name="issue 5: >= 1.7 attempts/s end to end = 588 ms per attempt for everything; "
+               reference_name=">= 1.7 attempts/s end to end = 588 ms per attempt for everything; "
                               "decision + update must fit (ok compares their sum)",
                includes=f"online step on the executed pixel (+ its grasp symmetric) + replay of {cfg.batch_size} "
                         f"({cfg.replay}) + storing the experience")
@@ -121,7 +122,7 @@ def bench_figures(repeats: int = 20, threads: int = 2, device: str = "cpu", netw
     onl.update(reference=None, reference_name="part of update_ms: the executed-pixel step alone")
     size = {"value": int(np.median(sizes)), "max": int(max(sizes)), "unit": "bytes", "reference": EXPERIENCE_BUDGET_BYTES,
             "comparison": "<=", "ok": max(sizes) <= EXPERIENCE_BUDGET_BYTES,
-            "reference_name": "issue 4: <= 100 KB per experience (compressed heightmaps; s' shared with the next s)"}
+            "reference_name": "<= 100 KB per experience (compressed heightmaps; s' shared with the next s)"}
     figures = {"decision_ms": dec}
     if fp32 is not None:
         dec32 = _median_ms(fp32)
@@ -131,10 +132,11 @@ def bench_figures(repeats: int = 20, threads: int = 2, device: str = "cpu", netw
     figures["update_ms"] = upd
     if cell_updates is not None:
         cell = _median_ms(cell_updates)
-        cell.update(reference=round(ATTEMPT_BUDGET_MS, 1), comparison="<=",
-                    ok=cell["value"] + dec["value"] <= ATTEMPT_BUDGET_MS, learn_threads=cell_threads,
-                    reference_name=f"update_ms on the cell's default learn_threads ({cell_threads}: every core but one, "
-                                   "since updates overlap the sim's next primitive)")
+        cell.update(reference=UPDATE_TARGET_MS, comparison="<=", ok=cell["value"] <= UPDATE_TARGET_MS,
+                    learn_threads=cell_threads,
+                    reference_name=f"target <= {UPDATE_TARGET_MS:.0f} ms for update_ms on the cell's default "
+                                   f"learn_threads ({cell_threads}: every core but one, since updates overlap the "
+                                   "sim's next primitive)")
         figures["update_ms_cell_threads"] = cell
     return {
         **figures,

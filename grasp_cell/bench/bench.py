@@ -15,13 +15,61 @@ SECTIONS = (
     ("heightmap", "heightmap_node.bench"),
     ("policy", "policy_node.bench"),
     ("transport", "grasp_cell.bench.transport"),
+    ("cell", "grasp_cell.bench.cell_speed"),  # last: the whole cell, after its parts, in the same run
 )
+SECTION_NAMES = tuple(name for name, _ in SECTIONS)
+CELL_RATIO_TARGET = 0.7  # the cell's attempts/s over sim_only_grasp_attempts_per_s
+
+
+def _value(report: dict, section: str, figure: str) -> float | None:
+    item = report.get(section, {}).get(figure)
+    value = item.get("value") if isinstance(item, dict) else item
+    return float(value) if isinstance(value, (int, float)) else None
+
+
+def limits(report: dict) -> dict:
+    """The physical limit beside the figures: the CPU work of one attempt (the parts measured in this run)
+    spread perfectly over the cores, the serial chain one attempt cannot escape, and the cell against both."""
+    cores = report["machine"]["cpus"] or 1
+    parts = {
+        "physics_ms": _value(report, "sim", "sim_physics_ms_per_grasp"),
+        "render_ms": _value(report, "sim", "sim_render_ms_640x480"),
+        "heightmap_ms": _value(report, "heightmap", "heightmap_fast_ms_median"),
+        "decision_ms": _value(report, "policy", "decision_ms"),
+        "update_ms": _value(report, "policy", "update_ms_cell_threads") or _value(report, "policy", "update_ms"),
+    }
+    out: dict = {"parts_ms_per_attempt": parts, "cores": cores}
+    if all(v is not None for v in parts.values()):
+        total = sum(parts.values())
+        serial = total - parts["update_ms"]  # the update overlaps the next primitive; the rest is one chain
+        transport = _value(report, "transport", "image_one_way_ms_640x480_rgb8") or 0.0
+        out.update({
+            "parts_ms_total": round(total, 1),
+            "limit_attempts_per_s": round(1e3 * cores / total, 2),
+            "limit_note": "every part of an attempt perfectly spread over the cores",
+            "critical_path_attempts_per_s": round(1e3 / (serial + 2 * transport), 2),
+            "critical_path_note": "physics, render, heightmap and decision in series plus two image hops "
+                                  "(frame, heightmap); the update overlaps the next primitive",
+            "share_of_parts": {name: round(v / total, 3) for name, v in parts.items()},
+        })
+    sim_only = _value(report, "sim", "sim_only_grasp_attempts_per_s")
+    cell = _value(report, "cell", "cell_grasp_attempts_per_s")
+    if sim_only:
+        out["sim_only_grasp_attempts_per_s"] = sim_only
+    if cell is not None and sim_only:
+        out["cell_ratio_to_sim_only"] = {"value": round(cell / sim_only, 3), "reference": CELL_RATIO_TARGET,
+                                         "comparison": ">=", "ok": cell / sim_only >= CELL_RATIO_TARGET}
+    if cell is not None and "limit_attempts_per_s" in out:
+        out["cell_ratio_to_limit"] = round(cell / out["limit_attempts_per_s"], 3)
+        out["cell_ratio_to_critical_path"] = round(cell / out["critical_path_attempts_per_s"], 3)
+    return out
 
 
 def report_header() -> dict:
     return {
         "machine": {"cpus": os.cpu_count(), "python": platform.python_version(), "platform": platform.platform()},
         "started": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+        "load_average_at_start": [round(v, 2) for v in os.getloadavg()],
     }
 
 
@@ -41,6 +89,8 @@ def run_bench(only: list[str] | None = None) -> dict:
         except Exception as error:  # one failing section must not hide the others
             report[section] = {"error": repr(error)}
         report[section]["bench_wall_s"] = round(time.perf_counter() - start, 1)
+    report["limits"] = limits(report)
+    report["load_average_at_end"] = [round(v, 2) for v in os.getloadavg()]  # other work on the machine shows here
     return report
 
 
@@ -56,7 +106,7 @@ def run_soak(attempts: int, replay_capacity: int) -> dict:
 
 
 def add_arguments(parser) -> None:
-    parser.add_argument("--only", nargs="*", choices=("sim", "heightmap", "policy", "transport"), help="sections to run")
+    parser.add_argument("--only", nargs="*", choices=SECTION_NAMES, help="sections to run")
     parser.add_argument("--soak", action="store_true", help="only the soak: the whole cell for --soak-attempts grasp "
                        "attempts, node RSS / file descriptors sampled from /proc, leaked processes checked")
     parser.add_argument("--soak-attempts", type=int, default=5000, help="soak length in grasp attempts (default 5000)")

@@ -1,0 +1,48 @@
+"""`grasp_cell bench`: the limits beside the figures, and the whole cell's speed section on a real cell."""
+
+import pytest
+
+from grasp_cell.bench.bench import CELL_RATIO_TARGET, SECTION_NAMES, limits
+
+
+def report(**cell):
+    return {
+        "machine": {"cpus": 2},
+        "sim": {"sim_physics_ms_per_grasp": {"value": 100.0}, "sim_render_ms_640x480": {"value": 10.0},
+                "sim_only_grasp_attempts_per_s": {"value": 9.0}},
+        "heightmap": {"heightmap_fast_ms_median": 3.0},
+        "policy": {"decision_ms": {"value": 37.0}, "update_ms": {"value": 40.0}, "update_ms_cell_threads": {"value": 50.0}},
+        "transport": {"image_one_way_ms_640x480_rgb8": {"value": 2.5}},
+        **({"cell": {"cell_grasp_attempts_per_s": {"value": cell["rate"]}}} if cell else {}),
+    }
+
+
+def test_limits_spread_the_parts_over_the_cores_and_compare_the_cell():
+    out = limits(report(rate=6.3))
+    assert out["parts_ms_total"] == 200.0  # the cell's one learn thread's update, not the 2-thread one
+    assert out["limit_attempts_per_s"] == 10.0  # 2 cores / 200 ms
+    assert out["critical_path_attempts_per_s"] == pytest.approx(1e3 / (150 + 5), abs=0.01)
+    assert out["cell_ratio_to_sim_only"] == {"value": 0.7, "reference": CELL_RATIO_TARGET, "comparison": ">=", "ok": True}
+    assert out["cell_ratio_to_limit"] == 0.63
+    assert sum(out["share_of_parts"].values()) == pytest.approx(1.0, abs=0.01)
+
+
+def test_limits_without_the_cell_or_a_part_say_only_what_was_measured():
+    partial = report()
+    del partial["heightmap"]
+    out = limits(partial)
+    assert out["parts_ms_per_attempt"]["heightmap_ms"] is None
+    assert "limit_attempts_per_s" not in out and "cell_ratio_to_sim_only" not in out
+    assert out["sim_only_grasp_attempts_per_s"] == 9.0
+
+
+def test_the_cell_section_runs_last_after_its_parts():
+    assert SECTION_NAMES[-1] == "cell" and {"sim", "heightmap", "policy", "transport"} <= set(SECTION_NAMES)
+
+
+def test_cell_speed_times_a_real_cell(tmp_path):
+    from grasp_cell.bench.cell_speed import bench_figures
+
+    figure = bench_figures(attempts=6, warmup=1)["cell_grasp_attempts_per_s"]
+    assert figure["value"] > 0 and figure["grasp_attempts_timed"] >= 4
+    assert figure["decision_ms_median"] > 0 and figure["update_ms_median"] > 0
