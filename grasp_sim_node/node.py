@@ -41,7 +41,9 @@ from cell_contract.sim_time import to_time_msg
 from .camera import CameraConfig
 from .cell import CellConfig, GraspCell
 from .objects import OBJECT_SETS, SHAPES
-from .transforms import FrameTransform, camera_transforms, joint_transforms, relative, robot_description, urdf_joints
+from .transforms import (
+    FrameTransform, camera_transforms, joint_transforms, relative, robot_description, root_link, urdf_joints,
+)
 
 TF_QUEUE_DEPTH = 100  # tf2_ros' broadcaster depth
 MARKER_TYPES = {"cube": Marker.CUBE, "cuboid": Marker.CUBE, "cylinder": Marker.CYLINDER}
@@ -301,7 +303,7 @@ class GraspSimNode(Node):
         cell = self.cell
         stamp = to_time_msg(cell.sim_time_ns * 1e-9)
         poses = cell.arm.link_poses()
-        base_link = self._arm_joints[0].parent
+        base_link = root_link(self._arm_joints)
         world_origin = ((0.0, 0.0, 0.0), (0.0, 0.0, 0.0, 1.0))
         base = relative(names.WORLD_FRAME, world_origin, base_link, poses[base_link])
         camera = camera_transforms(cell.camera.config.eye, cell.camera.rotation)

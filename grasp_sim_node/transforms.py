@@ -105,6 +105,12 @@ def urdf_joints(urdf_text: str) -> list[LinkJoint]:
             for j in root.findall("joint")]
 
 
+def root_link(joints: list[LinkJoint]) -> str:
+    """The link no joint hangs on another: the robot's base."""
+    children = {j.child for j in joints}
+    return next(j.parent for j in joints if j.parent not in children)
+
+
 def _rpy(rotation) -> str:
     matrix = quaternion_to_matrix(*rotation)
     pitch = float(np.arcsin(np.clip(-matrix[2, 0], -1.0, 1.0)))

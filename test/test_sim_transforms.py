@@ -17,7 +17,7 @@ from cell_contract.geometry import quaternion_to_matrix
 from grasp_sim_node.arm import ARM_JOINTS, FINGER_JOINTS
 from grasp_sim_node.cell import CellConfig, GraspCell
 from grasp_sim_node.transforms import (
-    camera_transforms, joint_transforms, relative, robot_description, urdf_joints,
+    camera_transforms, joint_transforms, relative, robot_description, root_link, urdf_joints,
 )
 
 WORLD_ORIGIN = ((0.0, 0.0, 0.0), (0.0, 0.0, 0.0, 1.0))
@@ -66,7 +66,9 @@ def urdf_joint_matrix(joint: ElementTree.Element, position: float) -> np.ndarray
 
 def description_of(cell) -> str:
     poses = cell.arm.link_poses()
-    base = relative(names.WORLD_FRAME, WORLD_ORIGIN, "panda_link0", poses["panda_link0"])
+    base_link = root_link(urdf_joints(cell.arm.urdf_path.read_text()))
+    assert base_link == "panda_link0"
+    base = relative(names.WORLD_FRAME, WORLD_ORIGIN, base_link, poses[base_link])
     return robot_description(cell.arm.urdf_path, base, camera_transforms(cell.camera.config.eye, cell.camera.rotation))
 
 
