@@ -1,4 +1,4 @@
-"""Topic, service and frame names of the cell (see msgs_doc/ and DESIGN.md)."""
+"""Topic, service and frame names of the cell (see msgs_doc/ and docs/architecture.md)."""
 
 WORLD_FRAME = "world"
 CAMERA_OPTICAL_FRAME = "camera_color_optical_frame"

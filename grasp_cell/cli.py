@@ -26,11 +26,11 @@ SUBCOMMANDS = (
     ("dataset", "grasp_cell.bags.dataset",
      "turn recorded bags into (s, a, outcome, s') transitions"),
     ("baselines", "grasp_cell.baselines.train",
-     "SB3 DQN / DDPG and the cell's pixel DQN on GraspCell-v0, success ratio at checkpoints (the shape report's protocol)"),
+     "SB3 DQN / DDPG and the cell's pixel DQN on GraspCell-v0, success ratio at checkpoints (the targeted-shape paper's protocol)"),
     ("identify", "grasp_cell.targeted.identify",
      "train the shape identifier on sim ground truth and score it on held-out scenes (plain and recoloured)"),
     ("targeted-metrics", "grasp_cell.targeted.metrics",
-     "the shape report's success ratio and time to grasp from a targeted run directory (outcomes.csv)"),
+     "the targeted-shape paper's success ratio and time to grasp from a targeted run directory (outcomes.csv)"),
 )
 
 

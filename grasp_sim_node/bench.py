@@ -53,9 +53,10 @@ def bench_figures(attempts: int = 30, renders: int = 10, seed: int = 0) -> dict:
             "value": round(statistics.median(whole_ms), 2),
             "speedup_of_backdrop": round(statistics.median(whole_ms) / statistics.median(render_ms), 1),
             "reference": 70.0, "reference_note": "the same frame drawing table and arm every time "
-                                                 "(static_backdrop false); 70 ms measured for DESIGN.md"},
+                                                 "(static_backdrop false); 70 ms: the design's measurement, docs/performance.md"},
         "sim_physics_ms_per_grasp": {"value": round(statistics.median(physics_ms), 2), "reference": 60.0,
-                                     "reference_note": "360-step Panda grasp with 8 objects, DESIGN.md"},
+                                     "reference_note": "the design's measurement of a 360-step Panda grasp with 8 "
+                                                       "objects, docs/performance.md"},
         "sim_only_grasp_attempts_per_s": {"value": round(rate, 2), "reference": 3.0,
                                           "reference_note": "target: >= 3 scripted grasp attempts/s with the s' "
                                                             "render, one core"},

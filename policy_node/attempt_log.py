@@ -6,7 +6,7 @@ Pure Python; the node writes through these so a test can read the same files bac
 - attempts.csv: one row per action the policy learned from (grasps and pushes; `primitive` tells),
   appended and flushed as it happens. On resume it is cut back to the checkpoint's last action, so a
   crash between checkpoints does not leave rows the resumed run will write again.
-- metrics.csv: the targeted-grasping report's format `algo,ts,#episodes,success`: one row per block of
+- metrics.csv: the targeted-shape paper's format `algo,ts,#episodes,success`: one row per block of
   `block` grasp attempts, ts = grasp attempts so far, success = the block's success ratio (targeted
   mode: target hits / attempts). Rewritten whole (temporary file + rename) when a block completes.
 """

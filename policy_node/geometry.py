@@ -7,7 +7,7 @@ An action is (primitive, rotation, row, col) on the heightmap grid of `cell_cont
 - z = the depth heightmap's height at (r, c) + z_min (an empty, NaN cell counts as the table, 0);
 - rotation index i means gripper yaw = i * 2 pi / num_rotations about +z in `world` (for the default
   16 rotations: i * pi / 8, 22.5 degree steps), measured from +x towards +y. For a grasp the yaw is the
-  closing direction of the fingers, for a push the direction of travel (DESIGN.md, topics table).
+  closing direction of the fingers, for a push the direction of travel (docs/architecture.md, topics table).
   Published yaws are wrapped to (-pi, pi].
 
 Because x grows with the column and y with the row, a rotation by +yaw in world is the same matrix

@@ -1,7 +1,7 @@
 """Pixel-wise Q network: Q maps for grasp and push at every heightmap cell and 16 rotations.
 
 After Zeng et al. 2018 (VPG), with a small trunk instead of four DenseNet-121s so a full decision runs
-in tens of milliseconds on 2 CPU threads (the reference takes ~30 s on this machine).
+in tens of milliseconds on 2 CPU threads (the reference takes ~30 s on the same CPU).
 
 Pipeline for an input x (N, C, H, W) and a rotation index per image:
 

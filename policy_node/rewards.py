@@ -1,6 +1,7 @@
 """Rewards, change detection and the DQN label, as pure functions.
 
-Rewards (VPG, Zeng et al. 2018; targeted mode from the shape report, Algorithm 1):
+Rewards (VPG, Zeng et al. 2018; targeted mode from Algorithm 1 of the targeted-shape paper, Reinforcement
+Learning for Targeted 3D Object Top-Down Grasping with Emphasis on Selective Shape Manipulation):
 
 - untargeted grasp: 1.0 when an object was lifted, else 0;
 - targeted grasp (a target shape is set): +1 when the lifted object has the target shape, -1 when

@@ -25,7 +25,7 @@ DEPTH_NAN_CODE = 65535
 DEPTH_MAX_CODE = 65534
 PNG_LEVEL = 3  # zlib level: fast to write, within a few % of level 9 on heightmaps
 JPEG_QUALITY = 95
-MAX_STATE_BYTES = 100_000  # the budget per experience
+MAX_STATE_BYTES = 100_000  # budget per stored experience (docs/performance.md)
 
 # Network input normalisation: colour to about [-2, 2]; depth in units of 3 cm (VPG's depth std) so an
 # empty cell and the zero padding around rotated inputs both read as the bare table (0).

@@ -26,7 +26,7 @@ def test_checkpoints_cover_the_budget_and_end_on_it():
 
 
 @pytest.mark.slow  # trains
-def test_sb3_dqn_trains_and_writes_the_report_csv(tmp_path):
+def test_sb3_dqn_trains_and_writes_the_success_csv(tmp_path):
     config = BaselineConfig(algo="dqn", timesteps=8, eval_every=4, eval_episodes=1, eval_runs=2, seed=3,
                             out=str(tmp_path / "out"), model_dir=str(tmp_path / "models"), progress=False, **TINY_SCENE)
     hyperparameters = SB3DQNHyperparameters(learning_starts=2, batch_size=2, buffer_size=64, target_update_interval=4)

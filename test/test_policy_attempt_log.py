@@ -46,7 +46,7 @@ def test_success_tracker_windows_and_rebuild():
     assert SuccessTracker.from_rows(rows).outcomes == [1, 0]  # targeted rows count target hits
 
 
-def test_metrics_csv_has_the_report_format(tmp_path):
+def test_metrics_csv_has_the_targeted_shape_papers_format(tmp_path):
     rows = metrics_rows("DQN-tail", [1, 0, 1, 1, 0, 0, 1], block=3)
     assert rows == [{"algo": "DQN-tail", "ts": 3, "#episodes": 3, "success": 0.6667},
                     {"algo": "DQN-tail", "ts": 6, "#episodes": 3, "success": 0.3333}]

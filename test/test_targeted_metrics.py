@@ -1,4 +1,4 @@
-"""The shape report's metrics (targeted_metrics) on synthetic outcomes.csv files written the way
+"""The targeted-shape paper's metrics (targeted_metrics) on synthetic outcomes.csv files written the way
 `grasp_cell run` writes them, and the run flags that start a targeted cell."""
 
 import csv
@@ -59,7 +59,7 @@ def test_episodes_end_at_a_lift_or_a_reset(tmp_path):
     assert ttg["successful_episodes"] == 2 and ttg["actions"]["mean"] == 2.0 and ttg["sim_s"]["mean"] == pytest.approx(5.0)
 
 
-def test_success_rows_are_blocks_of_n_episodes_in_the_reports_format(tmp_path):
+def test_success_rows_are_blocks_of_n_episodes_in_the_papers_format(tmp_path):
     s = Stream()
     for lifted in ("cube", "cube", "cuboid", "cube", "cube", "cube", "novel"):
         s.add(lifted=lifted)

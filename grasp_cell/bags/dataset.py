@@ -1,6 +1,6 @@
 """`grasp_cell dataset <bag>`: a recorded bag as (s, action, outcome, s') transitions.
 
-Stamp rules (DESIGN.md): a command's state s is the heightmap pair whose stamp equals the
+Stamp rules (docs/architecture.md): a command's state s is the heightmap pair whose stamp equals the
 command's header stamp (the policy stamps a command with the state it decided on), else the
 last pair logged before the command; its outcome is the first unused outcome with the same
 primitive and the same x, y (outcomes echo the command); s' is the first heightmap pair stamped at or after the outcome's stamp.

@@ -1,8 +1,10 @@
-"""`grasp_cell baselines`: SB3 DQN and DDPG (the shape report's two agents) and the cell's own pixel-wise
-DQN, trained on `GraspCell-v0` at equal attempt budgets and scored in the report's protocol.
+"""`grasp_cell baselines`: SB3 DQN and DDPG (the two agents of the targeted-shape paper, Reinforcement
+Learning for Targeted 3D Object Top-Down Grasping with Emphasis on Selective Shape Manipulation) and the
+cell's own pixel-wise DQN, trained on `GraspCell-v0` at equal attempt budgets and scored in that paper's
+protocol.
 
 Budget: one attempt = one env step = one primitive; every algorithm gets `timesteps` training attempts.
-Evaluation (the report's "average success ratio"): at every `eval_every` training attempts and at the
+Evaluation (the paper's "average success ratio"): at every `eval_every` training attempts and at the
 end, the frozen policy (greedy / deterministic) plays `eval_runs` test runs of `eval_episodes` episodes
 each on a separate eval env; a run's success ratio = episodes whose target was lifted / episodes. Test
 run r always starts from `reset(seed=EVAL_SEED_BASE + r)`, so every checkpoint and every algorithm
@@ -11,7 +13,7 @@ meets the same first scenes. Evaluation attempts do not count against the traini
 Outputs in `out` (each file written to a temporary name and renamed into place, rewritten after every
 checkpoint so a stopped run keeps what it measured):
 
-- `success_<algo>.csv`: `algo,ts,#episodes,success`, one row per test run (the report's format);
+- `success_<algo>.csv`: `algo,ts,#episodes,success`, one row per test run (the paper's format);
 - `time_to_grasp_<algo>.csv`: `algo,ts,run,episode,sim_seconds,actions`, one row per successful test
   episode (sim seconds from the settled scene to the settled lift, and attempts used);
 - `train_<algo>.csv`: every training attempt (`step,episode,reward,success,lifted,object_shape,actions`);

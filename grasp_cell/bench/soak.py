@@ -248,7 +248,7 @@ def bench_figures(attempts: int = 5000, replay_capacity: int = 1000, sample_ever
         "leaked_processes": len(leaked),  # anything left in the nodes' process groups (children included)
         "policy_counters_at_end": {k: last.get(k) for k in ("attempt", "replay_size", "epsilon")},
         **analyse(sampler, rows, start, end, replay_capacity),
-        "reference": "issue 8: RSS stops growing once the replay memory is full; no leaked processes or file handles",
+        "reference": "bounded resources: RSS stops growing once the replay memory is full; no leaked processes or file handles",
     }
     figures["rss_timeline_file"] = str(run_dir / "soak.json")
     timeline = [{"t_s": round(s["t"] - start, 1), **{n: _mb(v["rss_kb"]) for n, v in s["nodes"].items()},

@@ -4,7 +4,7 @@ Starts grasp_sim_node, heightmap_node and policy_node as processes on a private 
 domain, runs N grasp attempts, stops everything cleanly and leaves in runs/<name>/:
 attempts.csv and metrics.csv (the policy's), outcomes.csv (every outcome the sim
 published), learning_curve.png, summary.json, checkpoints/ and logs/. A targeted run (the sim reported a
-target_shape) also gets the shape report's metrics (targeted_metrics): success.csv, episodes.csv,
+target_shape) also gets the targeted-shape paper's metrics (targeted_metrics): success.csv, episodes.csv,
 targeted.json, targeted_success.png, and summary.json["targeted"].
 """
 

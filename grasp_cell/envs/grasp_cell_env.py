@@ -61,7 +61,7 @@ ACTION_TYPES = ("discrete", "continuous")
 REWARD_MODES = ("grasp", "targeted")
 IDENTIFIER_PREFIX = "identifier:"
 IDENTIFIER_MODULE = "policy_node.shape_identifier"
-HEIGHTMAP_RESOLUTION_M = 0.002  # DESIGN.md: 2 mm cells, 224 x 224 over the default workspace
+HEIGHTMAP_RESOLUTION_M = 0.002  # docs/architecture.md: 2 mm cells, 224 x 224 over the default workspace
 # The env resets the scene every episode; the cell's own "stuck" reset (consecutive failed grasps)
 # would only cut episodes short, so it is set out of reach.
 NEVER_STUCK = 1_000_000

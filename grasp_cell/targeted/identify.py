@@ -326,7 +326,7 @@ def _ratio(hits, total) -> float | None:
 
 
 def time_per_frame_ms(identifier: ShapeIdentifier, data: LabelledSet, repeats: int = 20) -> dict:
-    """Median wall time of predict() and target_mask() on one full heightmap (this machine, as loaded)."""
+    """Median wall time of predict() and target_mask() on one full heightmap (on the machine that runs it, under its present load)."""
     color, depth = data.color[0], data.depth[0]
     identifier.target_mask(color, depth, "cube")  # warm-up
     times = {"predict": [], "target_mask": []}

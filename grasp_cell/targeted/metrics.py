@@ -1,6 +1,8 @@
-"""The shape report's two metrics for a targeted run, from the run directory's outcomes.csv.
+"""The two metrics of the targeted-shape paper (Reinforcement Learning for Targeted 3D Object Top-Down
+Grasping with Emphasis on Selective Shape Manipulation) for a targeted run, from the run directory's
+outcomes.csv.
 
-Episode. The report scores "correct grasps within n test episodes", where an episode ends with the object
+Episode. The paper scores "correct grasps within n test episodes", where an episode ends with the object
 picked up. The cell never stops between scenes, so an episode is cut out of the stream of outcomes:
 
     an episode is the run of executed actions (grasps and pushes) from the start of a scene, or from the
@@ -14,7 +16,7 @@ picked up. The cell never stops between scenes, so an episode is cut out of the 
     lift or reset form no episode.
 
 Success ratio: hits / n over blocks of n consecutive episodes; each block is one "test run" and the CSV has
-one row per block, in the report's format `algo,ts,#episodes,success`. For a frozen policy (a run started
+one row per block, in the paper's format `algo,ts,#episodes,success`. For a frozen policy (a run started
 with `grasp_cell run --eval-from CHECKPOINT`) the blocks are independent test runs of the same policy (`ts`
 = its training attempts); over a training run they are a learning curve (`ts` = grasp attempts so far).
 
@@ -38,8 +40,8 @@ import numpy as np
 from cell_contract.files import atomic_savefig, atomic_write_csv, atomic_write_json
 
 SUCCESS_FIELDS = ("algo", "ts", "#episodes", "success")
-REPORT_BEST = 0.69  # the shape report: DQN after 50,000-75,000 steps
-GOAL = 0.90  # issue 7: targeted success ratio after <= 2000 training attempts
+PAPER_BEST = 0.69  # the targeted-shape paper: DQN after 50,000-75,000 steps
+GOAL = 0.90  # the cell's goal: targeted success ratio after <= 2000 training attempts
 
 
 @dataclass(frozen=True)
@@ -202,7 +204,7 @@ def plot_curve(episodes: list[Episode], rows: list[dict], png: Path, window: int
         axes.plot([r["ts"] for r in rows], [r["success"] for r in rows], "o", color="tab:orange", markersize=4,
                   label=f"blocks of {rows[0]['#episodes']} episodes")
     axes.axhline(GOAL, color="tab:green", linestyle="--", linewidth=1, label=f"goal {GOAL:.2f}")
-    axes.axhline(REPORT_BEST, color="grey", linestyle=":", linewidth=1, label=f"the report, 75k steps: {REPORT_BEST:.2f}")
+    axes.axhline(PAPER_BEST, color="grey", linestyle=":", linewidth=1, label=f"targeted-shape paper, DQN, 75k steps: {PAPER_BEST:.2f}")
     axes.set_xlabel("grasp attempt")
     axes.set_ylabel("targeted success ratio")
     axes.set_ylim(0, 1.02)
