@@ -1,0 +1,65 @@
+"""The documentation holds together: every relative link and anchor resolves, the README stays a front door,
+and the product speaks of the product (no references outside the repository, no development vocabulary)."""
+
+import re
+import subprocess
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+PAGES = [REPO / "README.md", *sorted((REPO / "docs").glob("*.md")), *sorted((REPO / "msgs_doc").glob("*.md"))]
+# How the product must never speak of itself; built so that this file does not match its own patterns.
+FORBIDDEN = [re.compile(pattern) for pattern in (
+    r"\b[Ii]ssue [0-9]", r"\b[Ss]ession [0-9]", r"\bthis machine\b", r"\bthe report\b", r"DESIGN\.md", r"\.\./shared/",
+)]
+
+
+def product_files() -> list[Path]:
+    names = subprocess.run(["git", "ls-files", "-co", "--exclude-standard"], cwd=REPO, check=True,
+                           capture_output=True, text=True).stdout.split()
+    return [REPO / name for name in names if (REPO / name).is_file()]
+
+
+def anchors(page: Path) -> set[str]:
+    """GitHub's heading anchors: lower case, punctuation dropped, spaces to hyphens."""
+    found = set()
+    for heading in re.findall(r"^#+ (.+)$", page.read_text(), re.MULTILINE):
+        slug = re.sub(r"[^\w\- ]", "", heading.strip().lower().replace("`", ""))
+        found.add(slug.replace(" ", "-"))
+    return found
+
+
+def test_every_relative_link_and_anchor_resolves():
+    broken = []
+    for page in PAGES:
+        for link in re.findall(r"\]\(([^)\s]+)\)", page.read_text()):
+            if re.match(r"[a-z]+:", link):
+                continue
+            path, _, anchor = link.partition("#")
+            target = (page.parent / path).resolve() if path else page
+            if not target.exists():
+                broken.append(f"{page.relative_to(REPO)}: {link}")
+            elif anchor and target.suffix == ".md" and anchor not in anchors(target):
+                broken.append(f"{page.relative_to(REPO)}: {link} (no such heading)")
+            elif REPO not in target.parents and target != REPO:
+                broken.append(f"{page.relative_to(REPO)}: {link} points outside the repository")
+    assert broken == []
+
+
+def test_the_readme_is_a_front_door():
+    readme = (REPO / "README.md").read_text()
+    assert len(readme.splitlines()) <= 200
+    for must in ("make demo", "make test", "## The commands", "## The ROS way", "## Results", "docs/architecture.md"):
+        assert must in readme, must
+
+
+def test_the_product_speaks_of_the_product():
+    found = []
+    for path in product_files():
+        try:
+            text = path.read_text()
+        except UnicodeDecodeError:
+            continue  # images, bags
+        for number, line in enumerate(text.splitlines(), 1):
+            if any(pattern.search(line) for pattern in FORBIDDEN):
+                found.append(f"{path.relative_to(REPO)}:{number}: {line.strip()[:120]}")
+    assert found == []
