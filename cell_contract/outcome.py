@@ -16,7 +16,7 @@ OUTCOME_KEYS = (
 )
 # Keys added since: published and written always, read with their default when absent
 # (bags and CSVs recorded before them stay readable).
-OPTIONAL_OUTCOME_KEYS = ("lifted_shapes",)
+OPTIONAL_OUTCOME_KEYS = ("lifted_shapes", "double_lift", "objects_removed", "scene_objects", "reset_reason")
 ALL_OUTCOME_KEYS = OUTCOME_KEYS + OPTIONAL_OUTCOME_KEYS
 
 
@@ -26,8 +26,10 @@ class Outcome:
     executed: bool  # False = rejected (WARN), with `message` saying why
     message: str = ""
     attempt: int = 0  # grasp attempts executed so far (pushes do not count)
-    success: bool = False  # grasp: an object was lifted; push: the scene changed
-    object_id: int = -1  # lifted (grasp) or first-touched (push) object, -1 = none
+    # grasp: at the top of the lift an object was held between the finger pads, its lowest point above
+    # the lift height; push: an object moved
+    success: bool = False
+    object_id: int = -1  # held (else lifted) object (grasp) or most-moved object (push), -1 = none
     object_shape: str = ""
     target_shape: str = ""  # "" = untargeted
     target_hit: bool = False  # the lifted object had the target shape
@@ -37,7 +39,11 @@ class Outcome:
     y: float = math.nan
     z: float = math.nan
     yaw: float = math.nan
-    lifted_shapes: str = ""  # grasp: every lifted object's shape, highest (= object_shape) first, comma-separated
+    lifted_shapes: str = ""  # grasp: every lifted object's shape, object_shape first, comma-separated
+    double_lift: bool = False  # grasp: more than one object came up
+    objects_removed: int = 0  # objects that left the scene through this action (lifted, or out of the workspace)
+    scene_objects: int = 0  # objects the scene this action acted on started with (after settling)
+    reset_reason: str = ""  # why the scene was reset after it: cleared, failures, action_cap, targets_gone, novelty
     stamp_ns: int = 0  # sim time when the scene settled
 
     def to_values(self) -> dict[str, str]:

@@ -1,6 +1,14 @@
 """Object shape names: what outcomes (`object_shape`, `target_shape`), scene markers and the
 shape identifier call the objects. The sim makes them; the policy and the tools read them."""
 
+# The `train` set (2-6 cm primitives that the 8 cm opening takes at almost any rotation): kept by
+# name so that figures measured on it can be reproduced.
 TRAINING_SHAPES = ("cube", "cuboid", "cylinder", "triangular_prism", "half_cylinder")
-NOVEL_SHAPE = "novel"  # any held-out random_urdfs mesh
-SHAPES = TRAINING_SHAPES + (NOVEL_SHAPE,)
+# The `blocks` set, toy blocks in the spirit of Zeng et al. 2018 sized against the 8 cm opening:
+# most of them fit between the fingers across one side only.
+BLOCK_SHAPES = ("cube", "bar", "flat_bar", "plate", "cylinder", "arch", "triangular_prism", "half_cylinder")
+NOVEL_SHAPE = "novel"  # any held-out piece: a random_urdfs mesh, an L/T/U piece, a scene file's own mesh
+# Identifier classes follow this order: new names go before NOVEL_SHAPE, never between old ones.
+SHAPES = TRAINING_SHAPES + tuple(s for s in BLOCK_SHAPES if s not in TRAINING_SHAPES) + (NOVEL_SHAPE,)
+# The object sets the sim offers (grasp_sim_node/objects.py has what each holds).
+OBJECT_SETS = ("blocks", "irregular", "blocks_irregular", "train", "novel", "mixed")

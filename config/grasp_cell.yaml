@@ -15,11 +15,14 @@ grasp_sim_node:
   ros__parameters:
     seed: 0
     num_objects: 8
-    object_set: train        # train | novel | mixed
+    object_set: blocks       # blocks | irregular | blocks_irregular | train | novel | mixed
+    scene_file: ""           # "" = drop num_objects of object_set; else a scene file (msgs_doc/grasp_sim_node.md)
     novelty_after: 0         # grasp attempts before switching to novelty_set (0 = never)
-    novelty_set: mixed
-    target_shape: ""         # "" = untargeted; cube | cuboid | cylinder | triangular_prism | half_cylinder | novel
+    novelty_set: blocks_irregular
+    target_shape: ""         # "" = untargeted; a shape of cell_contract/shapes.py SHAPES
     max_failures: 10
+    max_failed_actions: 0    # consecutive failed grasps or pushes before a reset (0 = off)
+    max_scene_actions: 0     # executed actions per scene before a reset (0 = off)
     real_time_factor: 0.0    # 0 = as fast as possible, 1 = wall-clock pace
     camera_rate: 1.0         # idle frames per wall second
     camera_width: 640

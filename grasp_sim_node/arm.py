@@ -21,6 +21,8 @@ import pybullet as p
 PANDA_URDF = "franka_panda/panda.urdf"
 ARM_JOINTS = (0, 1, 2, 3, 4, 5, 6)
 FINGER_JOINTS = (9, 10)
+FINGER_LINKS = FINGER_JOINTS  # each finger joint moves the link of the same index
+HAND_LINKS = (8, 9, 10)  # panda_hand and the two fingers
 TOOL_LINK = 11  # panda_grasptarget: between the fingertips
 # A folded pose with the hand high and back, out of the camera's view of the workspace.
 HOME_JOINTS = (0.0, -1.2, 0.0, -2.8, 0.0, 1.7, math.pi / 4)
@@ -85,6 +87,14 @@ class PandaArm:
         """Distance between the fingers in metres."""
         return sum(p.getJointState(self.body, j, physicsClientId=self.client)[0] for j in FINGER_JOINTS)
 
+    def pinching(self, body: int) -> tuple[bool, bool]:
+        """For each finger, whether `body` presses on its pad (after the last physics step): a contact
+        whose normal is nearer horizontal than vertical, so a finger that only rests on the object's
+        top does not count."""
+        return tuple(any(abs(c[7][2]) < math.cos(math.pi / 4)
+                         for c in p.getContactPoints(self.body, body, link, -1, physicsClientId=self.client))
+                     for link in FINGER_LINKS)
+
     # --- motion ------------------------------------------------------------------------
     def solve_ik(self, position, orientation) -> list[float]:
         solution = p.calculateInverseKinematics(
@@ -124,8 +134,9 @@ class PandaArm:
         """Place the arm at an IK solution instantly (the collision-free approach above the table)."""
         self._hold(self._ik_pose(position, orientation), self._finger_target)
 
-    def move_to(self, position, orientation, steps: int, step_fn) -> None:
-        """Follow a straight Cartesian line to `position` over `steps` physics steps."""
+    def move_to(self, position, orientation, steps: int, step_fn, stop_when=None) -> bool:
+        """Follow a straight Cartesian line to `position` over `steps` physics steps; with `stop_when`,
+        a guarded move: it stops where the tool is once `stop_when()` is true. True if it got there."""
         start, _ = self.tool_pose()
         position = np.asarray(position, dtype=float)
         chunks = max(1, steps // IK_EVERY)
@@ -133,6 +144,18 @@ class PandaArm:
             waypoint = start + (position - start) * (i / chunks)
             self._hold(self.solve_ik(waypoint, orientation), self._finger_target)
             step_fn(IK_EVERY)
+            if stop_when is not None and stop_when():
+                self._hold(self.solve_ik(self.tool_pose()[0], orientation), self._finger_target)
+                return False
+        return True
+
+    def resting_on_something(self) -> bool:
+        """Whether the hand or a finger is pushed up by something under it (its contact normal within
+        45 deg of vertical): a descent that goes on from there presses the fingers into that thing."""
+        for contact in p.getContactPoints(bodyA=self.body, physicsClientId=self.client):
+            if contact[3] in HAND_LINKS and contact[7][2] > math.cos(math.pi / 4):
+                return True
+        return False
 
     def set_fingers(self, opening_per_finger: float, steps: int, step_fn) -> None:
         self._finger_target = opening_per_finger

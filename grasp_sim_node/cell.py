@@ -19,15 +19,23 @@ from cell_contract.outcome import Outcome
 
 from .arm import PandaArm, hand_orientation
 from .camera import CameraConfig, RGBDCamera
-from .objects import NOVEL_SHAPE, OBJECT_SETS, TARGET_SHAPES_OF_SET, SHAPES, ObjectFactory, SceneObject
+from .objects import DROP_SPREAD_OF_FAMILY, FAMILY_OF_SET, NOVEL_SHAPE, OBJECT_SETS, SHAPES, TARGET_SHAPES_OF_SET, ObjectFactory, SceneObject
+from .scene_file import SceneEntry, parse_scene_file
 
 TIME_STEP = 1.0 / 240.0
+# Below this finger opening (m) the gripper counts as fully closed: whatever touches both fingers
+# then is pinched at an edge, not held between the pads.
+FULLY_CLOSED_OPENING = 0.004
+RESET_REASONS = ("", "cleared", "failures", "action_cap", "targets_gone", "novelty")
 
 
 @dataclass(frozen=True)
 class CellConfig:
     num_objects: int = 8
-    object_set: str = "train"  # train | novel | mixed
+    object_set: str = "blocks"  # one of OBJECT_SETS
+    # a scene file (grasp_sim_node/scene_file.py): every reset places its objects instead of
+    # dropping `num_objects` of `object_set`; "" = random drops
+    scene_file: str = ""
     target_shape: str = ""  # "" = untargeted
     # targeted: every new scene draws its own target among the object set's shapes, so one
     # network learns to follow the target (mask) rather than one shape's look
@@ -38,16 +46,23 @@ class CellConfig:
     seed: int = 0
     workspace: Workspace = Workspace()
     camera: CameraConfig = CameraConfig()
-    drop_spread: float = 0.08  # objects fall within this radius of a random cluster centre
+    # objects fall within this radius of a random cluster centre; None = the object set's own
+    # (DROP_SPREAD_OF_FAMILY: 8 cm for the small earlier shapes, 15 cm for blocks, which piled up
+    # three deep within 8 cm)
+    drop_spread: float | None = None
     drop_margin: float = 0.10  # keep the cluster centre this far inside the workspace
     max_failures: int = 10  # consecutive failed grasps before the scene counts as stuck
+    # consecutive failed actions (a grasp that removed nothing, a push that moved nothing) before
+    # the scene is reset, as in the test protocol of Zeng et al. 2018 (0 = off)
+    max_failed_actions: int = 0
+    max_scene_actions: int = 0  # executed actions after which the scene is reset (0 = off)
     lift_height: float = 0.10  # an object whose base rises above this (m) is lifted
     grasp_depth: float = 0.02  # the grasp point goes this far below the commanded top surface
     min_grasp_height: float = 0.005  # ... but never lower than this above the table (m): flat objects need it
     push_length: float = 0.10
     settle_steps: int = 240  # upper bound; settling stops early once the scene is at rest
     novelty_after: int = 0  # after this many grasp attempts switch to `novelty_set` (0 = never)
-    novelty_set: str = "mixed"
+    novelty_set: str = "blocks_irregular"
     # PyBullet never frees the shapes of removed bodies (about 80 kB per mesh object), so
     # the world is rebuilt in a fresh client every this many scenes to bound memory.
     rebuild_world_every: int = 100
@@ -61,6 +76,9 @@ class CellConfig:
             raise ValueError(f"novelty_set must be one of {OBJECT_SETS}, got {self.novelty_set!r}")
         if not 1 <= self.num_objects <= 30:
             raise ValueError(f"num_objects must be in 1..30, got {self.num_objects}")
+        for name in ("max_failed_actions", "max_scene_actions"):
+            if getattr(self, name) < 0:
+                raise ValueError(f"{name} must be >= 0 (0 = off), got {getattr(self, name)}")
 
 
 @dataclass
@@ -75,14 +93,18 @@ class GraspCell:
         self.config = config
         self.client = -1
         self.world_builds = 0
-        self._novel_scaling: dict[int, float] = {}
+        self._mesh_scaling: dict = {}
+        self._scene_entries = self._read_scene_file(config)
         self._build_world()
         self.rng = np.random.default_rng(config.seed)
         self.clock = StepCounter()
         self.objects: list[SceneObject] = []
         self.grasp_attempts = 0
         self.scene_count = 0
-        self._consecutive_failures = 0
+        self.scene_objects = 0  # objects the current scene started with, after settling
+        self._consecutive_failures = 0  # grasps (max_failures)
+        self._failed_actions = 0  # grasps and pushes (max_failed_actions)
+        self._scene_actions = 0
         self._next_object_id = 0
         self.target_shape = config.target_shape  # the target in force ('' = untargeted)
         self.reset_scene()
@@ -98,13 +120,17 @@ class GraspCell:
         p.changeDynamics(self.table, -1, lateralFriction=0.8, physicsClientId=self.client)
         self.arm = PandaArm(self.client)
         self.camera = RGBDCamera(self.client, self.config.camera)
-        self.factory = ObjectFactory(self.client, self._novel_scaling)
+        self.factory = ObjectFactory(self.client, self._mesh_scaling)
         self.world_builds += 1
 
     # --- configuration -------------------------------------------------------------------
     def reconfigure(self, **changes) -> None:
-        """Change config fields (validated); scene-shaping ones apply at the next reset."""
-        self.config = replace(self.config, **changes)
+        """Change config fields (validated; a scene file is read now, so a bad one changes nothing);
+        scene-shaping ones apply at the next reset."""
+        config = replace(self.config, **changes)
+        if "scene_file" in changes:
+            self._scene_entries = self._read_scene_file(config)
+        self.config = config
         if not self.config.target_shape or not self.config.retarget_each_scene:
             self.target_shape = self.config.target_shape  # a fixed target applies at once
         if "camera" in changes:
@@ -151,8 +177,16 @@ class GraspCell:
         return True
 
     # --- scene ---------------------------------------------------------------------------
+    def _read_scene_file(self, config: CellConfig) -> list[SceneEntry]:
+        return parse_scene_file(config.scene_file, config.workspace) if config.scene_file else []
+
+    def reload_scene_file(self) -> None:
+        """Read the scene file again (it may have been edited); a bad one raises and changes nothing."""
+        self._scene_entries = self._read_scene_file(self.config)
+
     def reset_scene(self) -> None:
-        """Remove every object and drop `num_objects` new ones into a cluster."""
+        """Remove every object and drop `num_objects` new ones into a cluster (or place the scene
+        file's objects)."""
         every = self.config.rebuild_world_every
         if every and self.scene_count and self.scene_count % every == 0:
             self._build_world()  # drops every object with the old client
@@ -161,6 +195,34 @@ class GraspCell:
                 p.removeBody(obj.body, physicsClientId=self.client)
         self.objects = []
         self.arm.go_home()
+        if self._scene_entries:
+            self._place_scene_file()
+        else:
+            self._drop_scene()
+        self.scene_count += 1
+        self.scene_objects = len(self.objects)
+        self._consecutive_failures = 0
+        self._failed_actions = 0
+        self._scene_actions = 0
+
+    def _place_scene_file(self) -> None:
+        """The scene file's objects at their poses, then the world settles."""
+        for entry in self._scene_entries:
+            orientation = p.getQuaternionFromEuler(entry.rpy)
+            if entry.mesh_path is None:
+                obj = self.factory.create_shape(entry.mesh, self._next_object_id, entry.position, orientation,
+                                                scale=entry.scale)
+                p.changeVisualShape(obj.body, -1, rgbaColor=entry.colour, physicsClientId=self.client)
+                obj = replace(obj, colour=entry.colour)
+            else:
+                obj = self.factory.create_from_file(entry.mesh_path, self._next_object_id, entry.position,
+                                                    orientation, entry.scale, entry.colour)
+            self._next_object_id += 1
+            self.objects.append(obj)
+        self.settle()
+        self._remove_lost_objects()
+
+    def _drop_scene(self) -> None:
         ws, cfg = self.config.workspace, self.config
         if cfg.target_shape and cfg.retarget_each_scene:
             shapes = TARGET_SHAPES_OF_SET[cfg.object_set]
@@ -177,8 +239,6 @@ class GraspCell:
             self._remove_lost_objects()
             if len(self.objects) == cfg.num_objects:
                 break
-        self.scene_count += 1
-        self._consecutive_failures = 0
 
     def _targets_left(self) -> int | None:
         """Objects of the target shape in the scene (None when untargeted)."""
@@ -187,7 +247,10 @@ class GraspCell:
 
     def _drop_object(self, centre, shape: str | None = None) -> None:
         """Drop one object of the current set near `centre` (of `shape` when given)."""
-        radius = self.config.drop_spread * math.sqrt(self.rng.random())
+        spread = self.config.drop_spread
+        if spread is None:
+            spread = DROP_SPREAD_OF_FAMILY[FAMILY_OF_SET[self.config.object_set]]
+        radius = spread * math.sqrt(self.rng.random())
         angle = self.rng.uniform(0, 2 * math.pi)
         position = (centre[0] + radius * math.cos(angle), centre[1] + radius * math.sin(angle),
                     self.rng.uniform(0.06, 0.10))
@@ -195,10 +258,12 @@ class GraspCell:
         if shape is None:
             obj = self.factory.create(self.config.object_set, self._next_object_id, position, yaw, self.rng)
         elif shape == NOVEL_SHAPE:
-            obj = self.factory.create("novel", self._next_object_id, position, yaw, self.rng)
+            held_out = "novel" if FAMILY_OF_SET[self.config.object_set] == "train" else "irregular"
+            obj = self.factory.create(held_out, self._next_object_id, position, yaw, self.rng)
         else:
-            obj = self.factory.create_training(shape, self._next_object_id, position,
-                                               p.getQuaternionFromEuler((0.0, 0.0, yaw)), self.rng)
+            obj = self.factory.create_shape(shape, self._next_object_id, position,
+                                            p.getQuaternionFromEuler((0.0, 0.0, yaw)), self.rng,
+                                            FAMILY_OF_SET[self.config.object_set])
         if self.config.random_colours:
             hue, saturation, value = self.rng.uniform(0, 1), self.rng.uniform(0.4, 0.9), self.rng.uniform(0.45, 0.95)
             colour = (*colorsys.hsv_to_rgb(hue, saturation, value), 1.0)
@@ -211,6 +276,13 @@ class GraspCell:
     def object_pose(self, obj: SceneObject):
         position, orientation = p.getBasePositionAndOrientation(obj.body, physicsClientId=self.client)
         return np.array(position), np.array(orientation)
+
+    def object_box(self, obj: SceneObject) -> tuple[np.ndarray, np.ndarray, tuple[float, float, float]]:
+        """(centre, quaternion xyzw, size) of the object's bounding box in `world`: what its scene
+        marker shows."""
+        position, orientation = self.object_pose(obj)
+        rotation = np.array(p.getMatrixFromQuaternion(orientation)).reshape(3, 3)
+        return position + rotation @ np.asarray(obj.box_offset), orientation, obj.scale
 
     def _remove_lost_objects(self) -> list[SceneObject]:
         """Objects pushed off the workspace or fallen through are taken out of the scene."""
@@ -242,10 +314,12 @@ class GraspCell:
         return self._outcome(primitive, executed=False, message=reason, x=x, y=y, z=z, yaw=yaw)
 
     def grasp(self, x: float, y: float, z: float, yaw: float) -> Outcome:
-        """Approach from above, descend, close, lift; the lifted object leaves the scene.
+        """Approach from above, descend, close, lift; every lifted object leaves the scene.
 
         `z` is the top surface at the grasp point (as a heightmap gives it); the grasp point goes
-        `grasp_depth` below it, never lower than `min_grasp_height` above the table.
+        `grasp_depth` below it, never lower than `min_grasp_height` above the table. Success: at the
+        top of the lift an object is held between the finger pads (it touches both fingers, which
+        are not fully closed) and its lowest point is above `lift_height`.
         """
         reason = self.check_command(x, y, z, yaw)
         if reason:
@@ -256,19 +330,30 @@ class GraspCell:
         arm.set_fingers(0.04, 0, self.step)
         arm.teleport_to((x, y, grasp_z + 0.12), orientation)
         arm.move_to((x, y, grasp_z + 0.12), orientation, 12, self.step)
-        arm.move_to((x, y, grasp_z), orientation, 96, self.step)
+        # Guarded: a finger that lands on top of an object stops the descent there, as a force
+        # limit would, rather than pressing into it (position control at full force sank the
+        # fingers 1 cm into a 10 cm bar's ends and then carried it off between them).
+        arm.move_to((x, y, grasp_z), orientation, 96, self.step, stop_when=arm.resting_on_something)
         arm.set_fingers(0.0, 72, self.step)
         arm.move_to((x, y, grasp_z + 0.20), orientation, 96, self.step)
-        lifted = [o for o in self.objects if self.object_pose(o)[0][2] > self.config.lift_height]
+        lifted = [o for o in self.objects if self._lowest_point(o) > self.config.lift_height]
         lifted.sort(key=lambda o: -self.object_pose(o)[0][2])
+        open_enough = arm.finger_opening() > FULLY_CLOSED_OPENING
+        held = [o for o in lifted if open_enough and all(arm.pinching(o.body))]
         for obj in lifted:
             p.removeBody(obj.body, physicsClientId=self.client)
         self.objects = [o for o in self.objects if o not in lifted]
         self.grasp_attempts += 1
-        success = bool(lifted)
+        success = bool(held)
         self._consecutive_failures = 0 if success else self._consecutive_failures + 1
-        picked = lifted[0] if lifted else None
-        return self._finish("grasp", success, picked, x, y, z, yaw, lifted_shapes=",".join(o.shape for o in lifted))
+        picked = held[0] if held else (lifted[0] if lifted else None)
+        # the picked object first, then the others highest first
+        shapes = [picked.shape] + [o.shape for o in lifted if o is not picked] if picked else []
+        return self._finish("grasp", success, picked, x, y, z, yaw, lifted_shapes=",".join(shapes),
+                            double_lift=len(lifted) > 1, lifted=len(lifted))
+
+    def _lowest_point(self, obj: SceneObject) -> float:
+        return float(p.getAABB(obj.body, physicsClientId=self.client)[0][2])
 
     def push(self, x: float, y: float, z: float, yaw: float) -> Outcome:
         """Closed fingers at height `z` (at least 1.5 cm), moved `push_length` along `yaw`."""
@@ -296,29 +381,43 @@ class GraspCell:
         return self._finish("push", moved is not None, moved, x, y, z, yaw)
 
     def _finish(self, primitive: str, success: bool, obj: SceneObject | None, x, y, z, yaw,
-                lifted_shapes: str = "") -> Outcome:
+                lifted_shapes: str = "", double_lift: bool = False, lifted: int = 0) -> Outcome:
         """Home the arm, settle, tidy the scene, reset when empty or stuck; build the outcome."""
         self.arm.go_home()
         self.settle()
-        self._remove_lost_objects()
+        removed = lifted + len(self._remove_lost_objects())
+        self._scene_actions += 1
+        failed = not success and removed == 0  # made no progress at all
+        self._failed_actions = self._failed_actions + 1 if failed else 0
         target = self.target_shape  # the attempt's target, before a reset may draw the next
-        scene_reset = (not self.objects or self._consecutive_failures >= self.config.max_failures
-                       or self._targets_left() == 0)  # targeted: nothing left to find
+        scene_objects = self.scene_objects  # the scene this action acted on, before a reset
         cfg = self.config
+        reason = ""
+        if not self.objects:
+            reason = "cleared"
+        elif self._targets_left() == 0:  # targeted: nothing left to find
+            reason = "targets_gone"
+        elif (self._consecutive_failures >= cfg.max_failures
+              or (cfg.max_failed_actions and self._failed_actions >= cfg.max_failed_actions)):
+            reason = "failures"
+        elif cfg.max_scene_actions and self._scene_actions >= cfg.max_scene_actions:
+            reason = "action_cap"
         if cfg.novelty_after and self.grasp_attempts == cfg.novelty_after and primitive == "grasp":
             # The novelty switch is sharp: a fresh scene of the new set right after attempt N.
             self.config = replace(cfg, object_set=cfg.novelty_set)
-            scene_reset = True
-        if scene_reset:
+            reason = reason or "novelty"
+        if reason:
             self.reset_scene()
         return self._outcome(
             primitive, executed=True, target_shape=target, success=success,
             object_id=obj.object_id if obj else -1, object_shape=obj.shape if obj else "",
-            target_hit=bool(primitive == "grasp" and obj is not None and target and obj.shape == target),
-            scene_reset=scene_reset, x=x, y=y, z=z, yaw=yaw, lifted_shapes=lifted_shapes,
+            target_hit=bool(primitive == "grasp" and success and target and obj.shape == target),
+            scene_reset=bool(reason), x=x, y=y, z=z, yaw=yaw, lifted_shapes=lifted_shapes,
+            double_lift=double_lift, objects_removed=removed, scene_objects=scene_objects, reset_reason=reason,
         )
 
     def _outcome(self, primitive: str, executed: bool, target_shape: str | None = None, **values) -> Outcome:
+        values.setdefault("scene_objects", self.scene_objects)
         return Outcome(
             primitive=primitive, executed=executed, attempt=self.grasp_attempts,
             target_shape=self.target_shape if target_shape is None else target_shape,

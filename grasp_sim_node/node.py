@@ -36,7 +36,7 @@ from .camera import CameraConfig
 from .cell import CellConfig, GraspCell
 from .objects import OBJECT_SETS, SHAPES
 
-MARKER_TYPES = {"cube": Marker.CUBE, "cuboid": Marker.CUBE, "cylinder": Marker.CYLINDER}
+MARKER_TYPES = {"cylinder": Marker.CYLINDER}  # every other object is shown as its bounding box
 
 
 class GraspSimNode(Node):
@@ -84,15 +84,21 @@ class GraspSimNode(Node):
         ws = Workspace()
         cam = CameraConfig()
         declare(self, "num_objects", 8, "objects dropped into each new scene", 1, 30)
-        declare(self, "object_set", "train", "which objects new scenes use", choices=OBJECT_SETS)
+        declare(self, "object_set", "blocks", "which objects new scenes use", choices=OBJECT_SETS)
+        declare(self, "scene_file", "", "scene file whose objects every new scene places ('' = drop num_objects of "
+                "object_set)")
         declare(self, "target_shape", "", "shape that counts as the target ('' = untargeted)", choices=("",) + SHAPES)
         declare(self, "retarget_each_scene", False, "targeted: each new scene draws its target among the object set's "
                 "shapes (published on /grasp_cell/target_shape); trains one network for any target")
         declare(self, "random_colours", False, "every new object gets a random colour instead of its shape's own")
         declare(self, "seed", 0, "seed of scenes and drops (same seed + same commands = same outcomes)", 0, 2**31 - 1, read_only=True)
         declare(self, "novelty_after", 0, "grasp attempts after which scenes switch to novelty_set (0 = never)", 0, 10**9)
-        declare(self, "novelty_set", "mixed", "object set used after novelty_after attempts", choices=OBJECT_SETS)
+        declare(self, "novelty_set", "blocks_irregular", "object set used after novelty_after attempts",
+                choices=OBJECT_SETS)
         declare(self, "max_failures", 10, "consecutive failed grasps after which the scene is reset", 1, 1000)
+        declare(self, "max_failed_actions", 0, "consecutive failed actions (a grasp that removed nothing, a push that "
+                "moved nothing) after which the scene is reset (0 = off)", 0, 10**6)
+        declare(self, "max_scene_actions", 0, "executed actions after which the scene is reset (0 = off)", 0, 10**6)
         declare(self, "real_time_factor", 0.0, "0 = as fast as the CPU allows; 1 = paced to wall time", 0.0, 100.0)
         declare(self, "camera_rate", 1.0, "idle frames per wall second (0 = frames only after primitives)", 0.0, 30.0)
         declare(self, "camera_width", cam.width, "image width in pixels", 16, 1920, read_only=True)
@@ -117,6 +123,8 @@ class GraspSimNode(Node):
         )
         return CellConfig(
             num_objects=self._param("num_objects"), object_set=self._param("object_set"),
+            scene_file=self._param("scene_file"),
+            max_failed_actions=self._param("max_failed_actions"), max_scene_actions=self._param("max_scene_actions"),
             target_shape=self._param("target_shape"), retarget_each_scene=self._param("retarget_each_scene"),
             random_colours=self._param("random_colours"),
             seed=self._param("seed"),
@@ -136,11 +144,16 @@ class GraspSimNode(Node):
             if reason:
                 return SetParametersResult(successful=False, reason=reason)
             if param.name in ("object_set", "num_objects", "target_shape", "retarget_each_scene", "random_colours",
-                              "max_failures", "novelty_after", "novelty_set"):
+                              "max_failures", "novelty_after", "novelty_set", "scene_file", "max_failed_actions",
+                              "max_scene_actions"):
                 changes[param.name] = param.value
         if changes:
             with self._lock:
-                self.cell.reconfigure(**changes)
+                try:
+                    self.cell.reconfigure(**changes)
+                except ValueError as error:  # a scene file that does not parse: refused, nothing changes
+                    self.get_logger().error(f"refused {changes}: {error}")
+                    return SetParametersResult(successful=False, reason=str(error))
             self.get_logger().info(f"reconfigured {changes} (scene contents change at the next reset)")
         if any(p.name == "camera_rate" for p in parameters):
             self._restart_idle_timer(next(p.value for p in parameters if p.name == "camera_rate"))
@@ -197,6 +210,12 @@ class GraspSimNode(Node):
             response.success, response.message = False, "busy: a primitive is still executing"
             return response
         with self._lock:
+            try:
+                self.cell.reload_scene_file()
+            except ValueError as error:  # edited into something wrong: keep the last good one, say why
+                self.get_logger().error(f"scene file not reloaded: {error}")
+                response.success, response.message = False, f"scene file not reloaded: {error}"
+                return response
             self.cell.reset_scene()
             self._publish_state()
         response.success, response.message = True, f"new scene with {len(self.cell.objects)} objects"
@@ -276,7 +295,7 @@ class GraspSimNode(Node):
         clear.header.frame_id = names.WORLD_FRAME
         markers = [clear]
         for obj in self.cell.objects:
-            (x, y, z), (qx, qy, qz, qw) = self.cell.object_pose(obj)
+            (x, y, z), (qx, qy, qz, qw), _ = self.cell.object_box(obj)
             marker = Marker(ns=obj.shape, id=obj.object_id, type=MARKER_TYPES.get(obj.shape, Marker.CUBE),
                             action=Marker.ADD, text=obj.name)
             marker.header.stamp, marker.header.frame_id = stamp, names.WORLD_FRAME

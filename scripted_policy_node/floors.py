@@ -1,12 +1,17 @@
-"""The study's two floors, as pure functions on a depth heightmap: random object grasps
-and a scripted heuristic (grasp the highest point, across its blob's principal axis)."""
+"""The floors and the ceiling, as pure functions: random object grasps and a scripted heuristic
+(grasp the highest point, across its blob's principal axis) on a depth heightmap, and the oracle on
+the ground-truth object boxes (the top object at its centre, across its narrowest side)."""
 
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 import numpy as np
 
+from cell_contract.geometry import quaternion_to_matrix
+
+GRASP_DEPTH = 0.02  # the sim's grasp point goes this far below a grasp command's z (msgs_doc/grasp_sim_node.md)
 OBJECT_HEIGHT = 0.01  # cells higher than this above the table belong to an object
 ROTATIONS = 16
 
@@ -44,3 +49,51 @@ def heuristic_grasp(depth: np.ndarray, resolution: float, radius: float = 0.03) 
         major = eigenvectors[:, int(np.argmax(eigenvalues))]
         yaw = math.atan2(major[1], major[0]) + math.pi / 2  # close across the long axis
     return int(row), int(col), yaw
+
+
+@dataclass(frozen=True)
+class ObjectBox:
+    """One object as the scene markers give it: its bounding box centre in `world`, orientation
+    (x, y, z, w) and size along its own axes (m)."""
+
+    centre: tuple[float, float, float]
+    quaternion: tuple[float, float, float, float]
+    size: tuple[float, float, float]
+
+    def corners(self) -> np.ndarray:
+        """(8, 3) world corners of the box."""
+        half = np.asarray(self.size, dtype=float) / 2
+        signs = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)], dtype=float)
+        return (signs * half) @ quaternion_to_matrix(*self.quaternion).T + np.asarray(self.centre, dtype=float)
+
+
+def narrowest_closing_yaw(box: ObjectBox, steps: int = 180) -> tuple[float, float]:
+    """(yaw, width): the horizontal direction across which the box's footprint is narrowest, and
+    that width (the box's corners projected, directions 1 deg apart; yaw in [0, pi))."""
+    xy = box.corners()[:, :2]
+    yaws = np.arange(steps) * (math.pi / steps)
+    projected = xy @ np.stack([np.cos(yaws), np.sin(yaws)])  # (8, steps)
+    widths = projected.max(axis=0) - projected.min(axis=0)
+    best = int(np.argmin(widths))
+    return float(yaws[best]), float(widths[best])
+
+
+def oracle_grasp(boxes: list[ObjectBox], ids: list[int] | None = None,
+                 failed_on: set[int] = frozenset()) -> tuple[float, float, float, float, int] | None:
+    """Ground truth: the top (highest) object, at its box centre, closing across its narrowest
+    horizontal side; (x, y, z, yaw, object id) in `world`, None when there is no object.
+
+    Objects in `failed_on` (ids it failed on since its last success) go after every other one: the
+    rule is deterministic, and without this one object it cannot take (an upturned arch, whose box
+    centre is hollow) would take every grasp of the scene."""
+    if not boxes:
+        return None
+    ids = list(range(len(boxes))) if ids is None else list(ids)
+    tops = [float(b.corners()[:, 2].max()) for b in boxes]
+    best = max(range(len(boxes)), key=lambda i: (ids[i] not in failed_on, tops[i]))
+    yaw, _ = narrowest_closing_yaw(boxes[best])
+    x, y, z = boxes[best].centre
+    # The sim grasps GRASP_DEPTH below the commanded z: aim the fingertips at the box centre's
+    # height (never above its top), so the pads close around the middle of a tilted object rather
+    # than on the slope of its upper edge.
+    return float(x), float(y), min(tops[best], float(z) + GRASP_DEPTH), yaw, ids[best]

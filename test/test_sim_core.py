@@ -8,7 +8,7 @@ import pytest
 
 from cell_contract.geometry import quaternion_to_matrix
 from grasp_sim_node.cell import CellConfig, GraspCell
-from grasp_sim_node.objects import TRAINING_SHAPES
+from grasp_sim_node.objects import BLOCK_SHAPES, TRAINING_SHAPES
 
 
 @pytest.fixture
@@ -22,7 +22,7 @@ def isolate(cell: GraspCell, shape: str = "cube", xy=(0.5, 0.0), yaw: float = 0.
     """Replace the scene by one object of `shape` lying at rest at `xy`."""
     for obj in cell.objects:
         p.removeBody(obj.body, physicsClientId=cell.client)
-    obj = cell.factory.create_training(shape, 100, (xy[0], xy[1], 0.05), p.getQuaternionFromEuler((0, 0, yaw)), cell.rng)
+    obj = cell.factory.create_shape(shape, 100, (xy[0], xy[1], 0.06), p.getQuaternionFromEuler((0, 0, yaw)), cell.rng)
     cell.objects = [obj]
     cell.settle()
     return obj
@@ -45,16 +45,16 @@ def top_of(cell, obj):
     return position, high[2]
 
 
-def test_default_scene_is_cluttered_training_set(cell):
+def test_default_scene_is_cluttered_blocks(cell):
     assert len(cell.objects) == 8
-    assert {o.shape for o in cell.objects} <= set(TRAINING_SHAPES)
+    assert {o.shape for o in cell.objects} <= set(BLOCK_SHAPES)
     ws = cell.config.workspace
     positions = np.array([cell.object_pose(o)[0] for o in cell.objects])
     assert all(ws.contains(x, y) for x, y, _ in positions)
     for obj in cell.objects:
-        assert 0.02 <= max(obj.scale[:2]) <= 0.066
+        assert 0.038 <= max(obj.scale[:2]) <= 0.106
     distances = np.linalg.norm(positions[:, None, :2] - positions[None, :, :2], axis=2) + np.eye(8)
-    assert (distances.min(axis=1) < 0.07).mean() >= 0.5  # most objects have a close neighbour
+    assert (distances.min(axis=1) < 0.10).mean() >= 0.5  # most objects have a close neighbour
 
 
 def test_grasp_centred_on_isolated_cube_succeeds(cell):
@@ -93,11 +93,40 @@ def test_an_isolated_cube_is_grasped_at_every_rotation(cell, rotation):
     assert outcome.success and outcome.yaw == pytest.approx(rotation * math.pi / 8)
 
 
-def test_grasp_closes_across_a_cuboid_when_yaw_is_its_short_axis(cell):
-    # The cuboid lies along world y; closing along x (yaw 0) takes it across its 3 cm width.
-    obj = isolate(cell, "cuboid", yaw=math.pi / 2)
+def test_grasp_closes_across_a_bar_when_yaw_is_its_short_axis(cell):
+    # The 10 x 5 x 5 cm bar lies along world y; closing along x (yaw 0) takes it across its 5 cm side.
+    obj = isolate(cell, "bar", yaw=math.pi / 2)
     (x, y, _), top = top_of(cell, obj)
-    assert cell.grasp(x, y, top, 0.0).success
+    outcome = cell.grasp(x, y, top, 0.0)
+    assert outcome.success and outcome.object_shape == "bar" and outcome.objects_removed == 1
+    assert not outcome.double_lift and outcome.lifted_shapes == "bar"
+
+
+@pytest.mark.parametrize("shape", ["bar", "flat_bar", "half_cylinder"])
+def test_a_long_block_grasped_along_its_long_side_fails(cell, shape):
+    # 10 cm along world x, past the 8 cm opening: the fingers land on its ends and must neither
+    # sink into them nor carry it off
+    obj = isolate(cell, shape, yaw=0.0)
+    (x, y, _), top = top_of(cell, obj)
+    outcome = cell.grasp(x, y, top, 0.0)
+    assert outcome.executed and not outcome.success and outcome.objects_removed == 0
+    assert outcome.lifted_shapes == "" and [o.object_id for o in cell.objects] == [obj.object_id]
+
+
+def test_an_object_riding_on_the_held_one_is_a_double_lift(cell):
+    # a cube standing on one end of a bar that lies along world y; the fingers close across the
+    # bar's 5 cm side at its other half, and the cube comes up with it
+    isolate(cell, "bar", yaw=math.pi / 2)
+    bar = cell.objects[0]
+    (x, y, _), top = top_of(cell, bar)
+    rider = cell.factory.create_shape("cube", 101, (x, y + 0.025, top + 0.026), (0, 0, 0, 1))
+    bystander = cell.factory.create_shape("cylinder", 102, (0.4, -0.15, 0.03), (0, 0, 0, 1))
+    cell.objects += [rider, bystander]
+    cell.settle()
+    outcome = cell.grasp(x, y - 0.02, top, 0.0)
+    assert outcome.success and outcome.double_lift and outcome.objects_removed == 2
+    assert outcome.object_shape == "bar" and outcome.lifted_shapes == "bar,cube"  # the held one first
+    assert cell.objects == [bystander] and not outcome.scene_reset
 
 
 def test_grasp_at_empty_spot_fails(cell):

@@ -36,6 +36,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from cell_contract.shapes import OBJECT_SETS
 from cell_contract.files import atomic_savefig, atomic_write_csv, atomic_write_json, temporary_sibling
 
 ALGOS = ("dqn", "ddpg", "cell_dqn")
@@ -576,7 +577,7 @@ def add_arguments(parser) -> None:
                            "cell_dqn: policy_node's pixel-wise DQN")
     parser.add_argument("--timesteps", type=int, default=2000, help="training attempts, one per env step (default 2000)")
     parser.add_argument("--target-shape", default="cube", help="shape rewarded +1 (others -1); '' = untargeted (default cube)")
-    parser.add_argument("--object-set", default="mixed", choices=("train", "novel", "mixed"), help="default mixed")
+    parser.add_argument("--object-set", default="mixed", choices=OBJECT_SETS, help="default mixed")
     parser.add_argument("--num-objects", type=int, default=8, help="objects per scene (default 8)")
     parser.add_argument("--max-actions", type=int, default=5, help="attempts per episode (default 5)")
     parser.add_argument("--target-mask", default="none",

@@ -10,7 +10,7 @@ targeted.json, targeted_success.png, and summary.json["targeted"].
 
 from __future__ import annotations
 
-from cell_contract.shapes import SHAPES
+from cell_contract.shapes import OBJECT_SETS, SHAPES
 
 import os
 import subprocess
@@ -289,7 +289,7 @@ def add_arguments(parser) -> None:
     parser.add_argument("--params", help="ROS parameter YAML file (node name -> ros__parameters)")
     parser.add_argument("--out", default="runs", help="directory that holds run directories (default runs/)")
     parser.add_argument("--name", help="run directory name (default: replay-seed-timestamp)")
-    parser.add_argument("--object-set", choices=("train", "novel", "mixed"), help="default: the sim's parameter, train")
+    parser.add_argument("--object-set", choices=OBJECT_SETS, help="default: the sim's parameter, blocks")
     parser.add_argument("--domain-id", type=int, help="DDS domain (default: a private one)")
     parser.add_argument("--resume", action="store_true", help="resume from the run directory's checkpoint")
     parser.add_argument("--record", action="store_true", help="also record a rosbag2 (MCAP) bag into the run directory")

@@ -125,7 +125,7 @@ class GraspCellEnv(gymnasium.Env):
         reward: str = "grasp",  # "grasp" | "targeted"
         target_shape: str = "cube",  # the shape that earns +1 (reward="targeted")
         retarget_each_scene: bool = False,  # targeted: each new scene (episode reset) draws its own target
-        object_set: str = "train",  # train | novel | mixed
+        object_set: str = "blocks",  # one of cell_contract.shapes.OBJECT_SETS
         num_objects: int = 8,
         max_actions: int = 5,  # attempts per episode before truncation
         grid_size: int = 16,  # discrete: coarse cells per side
