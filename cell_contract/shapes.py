@@ -10,5 +10,6 @@ BLOCK_SHAPES = ("cube", "bar", "flat_bar", "plate", "cylinder", "arch", "triangu
 NOVEL_SHAPE = "novel"  # any held-out piece: a random_urdfs mesh, an L/T/U piece, a scene file's own mesh
 # Identifier classes follow this order: new names go before NOVEL_SHAPE, never between old ones.
 SHAPES = TRAINING_SHAPES + tuple(s for s in BLOCK_SHAPES if s not in TRAINING_SHAPES) + (NOVEL_SHAPE,)
-# The object sets the sim offers (grasp_sim_node/objects.py has what each holds).
+# The object sets a scene draws from (grasp_sim_node `object_set`, the env's and the tools' --object-set;
+# grasp_sim_node/objects.py has what each holds).
 OBJECT_SETS = ("blocks", "irregular", "blocks_irregular", "train", "novel", "mixed")
