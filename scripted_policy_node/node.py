@@ -1,6 +1,8 @@
-"""scripted_policy: a stand-in for policy_node that grasps by a fixed rule (the floors).
+"""scripted_policy: a stand-in for policy_node that grasps by a fixed rule (the floors and the oracle).
 
-Same DDS contract as policy_node: heightmaps in, grasp commands out, outcomes back.
+Same DDS contract as policy_node: heightmaps in, grasp commands out, outcomes back. The `oracle` reads
+the ground truth instead of the heightmaps: the latched /grasp_cell/scene markers (a policy proper may
+not; the oracle is the ceiling the floors and the learner are measured against).
 `scripted_policy_node --ros-args -p mode:=heuristic` (or `python -m scripted_policy_node.node ...`)
 """
 
@@ -12,6 +14,7 @@ from geometry_msgs.msg import PoseStamped
 from nav_msgs.msg import MapMetaData
 from rclpy.node import Node
 from sensor_msgs.msg import Image
+from visualization_msgs.msg import Marker, MarkerArray
 
 from cell_contract import names
 from cell_contract.geometry import yaw_to_quaternion
@@ -22,14 +25,15 @@ from cell_contract.params import declare
 from cell_contract.qos import EVENT_QUEUE_DEPTH, latched_qos, stream_qos
 from cell_contract.sim_time import to_nanoseconds
 
-from .floors import heuristic_grasp, random_grasp
+from .floors import ObjectBox, heuristic_grasp, oracle_grasp, random_grasp
 
-MODES = ("random", "heuristic")
+MODES = ("random", "heuristic", "oracle")
 RESEND_AFTER_S = 30.0
 
 
 class ScriptedPolicy(Node):
-    """Grasps by rule: `random` object cell and rotation, or the `heuristic` highest point."""
+    """Grasps by rule: `random` object cell and rotation, the `heuristic` highest point, or the `oracle`
+    (the top object of the scene markers at its centre, across its narrowest side)."""
 
     def __init__(self):
         super().__init__("scripted_policy")
@@ -45,9 +49,15 @@ class ScriptedPolicy(Node):
         self.z_min = 0.0
         self.awaiting_after_ns = 0  # act on the first heightmap stamped at or after this
         self.waiting_since = None
+        self.last_pick = -1  # oracle: the object id of the last grasp
+        self.failed_on: set[int] = set()  # oracle: ids it failed on since its last success
+        self.last_scene: MarkerArray | None = None
         self.command_pub = self.create_publisher(PoseStamped, names.GRASP_COMMAND, stream_qos(EVENT_QUEUE_DEPTH))
         self.create_subscription(MapMetaData, names.HEIGHTMAP_METADATA, self._on_metadata, latched_qos())
-        self.create_subscription(Image, names.HEIGHTMAP_DEPTH, self._on_depth, stream_qos())
+        if self.mode == "oracle":
+            self.create_subscription(MarkerArray, names.SCENE, self._on_scene, latched_qos())
+        else:
+            self.create_subscription(Image, names.HEIGHTMAP_DEPTH, self._on_depth, stream_qos())
         self.create_subscription(DiagnosticArray, names.OUTCOME, self._on_outcome, stream_qos(EVENT_QUEUE_DEPTH))
         self.create_timer(1.0, self._check_timeout)
 
@@ -61,13 +71,40 @@ class ScriptedPolicy(Node):
         if msg.status and msg.status[0].name == "grasp":
             self.awaiting_after_ns = to_nanoseconds(msg.header.stamp)
             self.waiting_since = None
+            values = {kv.key: kv.value for kv in msg.status[0].values}
+            if values.get("success") == "true" or values.get("scene_reset") == "true":
+                self.failed_on = set()
+            elif self.last_pick >= 0:
+                self.failed_on.add(self.last_pick)
+            if self.last_scene is not None:  # the state after it may have come first (topics are not ordered)
+                self._on_scene(self.last_scene)
+
+    def _ready(self, stamp_ns: int) -> bool:
+        """Whether to act on a state stamped `stamp_ns`: not waiting for an outcome, heard, and at or
+        after the last outcome."""
+        if self.waiting_since is not None:
+            return False
+        if self.command_pub.get_subscription_count() < self.command_listeners:
+            return False  # a command nobody hears is lost: act on a later state
+        return stamp_ns >= self.awaiting_after_ns
+
+    def _on_scene(self, msg: MarkerArray) -> None:
+        self.last_scene = msg
+        objects = [m for m in msg.markers if m.action == Marker.ADD]
+        if not objects:
+            return
+        stamp_ns = min(to_nanoseconds(m.header.stamp) for m in objects)
+        if not self._ready(stamp_ns):
+            return
+        boxes = []
+        for m in objects:
+            p, o, s = m.pose.position, m.pose.orientation, m.scale
+            boxes.append(ObjectBox((p.x, p.y, p.z), (o.x, o.y, o.z, o.w), (s.x, s.y, s.z)))
+        x, y, z, yaw, self.last_pick = oracle_grasp(boxes, [m.id for m in objects], self.failed_on)
+        self._send(objects[0].header.stamp, x, y, z, yaw)
 
     def _on_depth(self, msg: Image) -> None:
-        if self.grid is None or self.waiting_since is not None:
-            return
-        if self.command_pub.get_subscription_count() < self.command_listeners:
-            return  # a command nobody hears is lost: act on a later heightmap
-        if to_nanoseconds(msg.header.stamp) < self.awaiting_after_ns:
+        if self.grid is None or not self._ready(to_nanoseconds(msg.header.stamp)):
             return
         try:
             depth = image_to_numpy(msg)
@@ -80,10 +117,13 @@ class ScriptedPolicy(Node):
             row, col, yaw = heuristic_grasp(depth, self.grid.resolution)
         x, y = self.grid.cell_center(row, col)
         height = float(np.nan_to_num(depth[row, col], nan=0.0))
+        self._send(msg.header.stamp, x, y, height + self.z_min, yaw)
+
+    def _send(self, stamp, x: float, y: float, z: float, yaw: float) -> None:
         command = PoseStamped()
-        command.header.stamp, command.header.frame_id = msg.header.stamp, names.WORLD_FRAME
+        command.header.stamp, command.header.frame_id = stamp, names.WORLD_FRAME
         command.pose.position.x, command.pose.position.y = float(x), float(y)
-        command.pose.position.z = height + self.z_min
+        command.pose.position.z = float(z)
         o = command.pose.orientation
         o.x, o.y, o.z, o.w = yaw_to_quaternion(yaw)
         self.command_pub.publish(command)
@@ -94,7 +134,7 @@ class ScriptedPolicy(Node):
         if self.waiting_since is not None:
             waited = (self.get_clock().now() - self.waiting_since).nanoseconds * 1e-9
             if waited > RESEND_AFTER_S:
-                self.get_logger().warn(f"no outcome for {waited:.0f} s; acting on the next heightmap")
+                self.get_logger().warn(f"no outcome for {waited:.0f} s; acting on the next state")
                 self.waiting_since = None
 
 
