@@ -18,7 +18,7 @@ SUBCOMMANDS = (
     ("screen", "grasp_cell.study.screen",
      "score learner settings offline on a finished run's experiences (how well Q predicts each grasp before training on it)"),
     ("evaluate", "grasp_cell.evaluate.evaluate",
-     "the benchmark: a frozen policy, a floor or the oracle on scene files or random clutter, VPG's metrics with 95 % CIs"),
+     "the benchmark: a frozen policy, a floor or the oracle on scene files or random clutter, VPG's metrics with 95 %% CIs"),
     ("export-model", "grasp_cell.evaluate.export",
      "the network alone of a checkpoint (no replay memory), e.g. into models/default/"),
     ("record", "grasp_cell.bags.record",
@@ -26,11 +26,11 @@ SUBCOMMANDS = (
     ("dataset", "grasp_cell.bags.dataset",
      "turn recorded bags into (s, a, outcome, s') transitions"),
     ("baselines", "grasp_cell.baselines.train",
-     "SB3 DQN / DDPG and the cell's pixel DQN on GraspCell-v0, success ratio at checkpoints (the shape report's protocol)"),
+     "SB3 DQN / DDPG and the cell's pixel DQN on GraspCell-v0, success ratio at checkpoints (the targeted-shape paper's protocol)"),
     ("identify", "grasp_cell.targeted.identify",
      "train the shape identifier on sim ground truth and score it on held-out scenes (plain and recoloured)"),
     ("targeted-metrics", "grasp_cell.targeted.metrics",
-     "the shape report's success ratio and time to grasp from a targeted run directory (outcomes.csv)"),
+     "the targeted-shape paper's success ratio and time to grasp from a targeted run directory (outcomes.csv)"),
 )
 
 

@@ -15,12 +15,17 @@ from __future__ import annotations
 
 import math
 
+from pathlib import Path
+
 import numpy as np
 import pybullet as p
+import pybullet_data
 
 PANDA_URDF = "franka_panda/panda.urdf"
 ARM_JOINTS = (0, 1, 2, 3, 4, 5, 6)
 FINGER_JOINTS = (9, 10)
+FINGER_LINKS = FINGER_JOINTS  # each finger joint moves the link of the same index
+HAND_LINKS = (8, 9, 10)  # panda_hand and the two fingers
 TOOL_LINK = 11  # panda_grasptarget: between the fingertips
 # A folded pose with the hand high and back, out of the camera's view of the workspace.
 HOME_JOINTS = (0.0, -1.2, 0.0, -2.8, 0.0, 1.7, math.pi / 4)
@@ -83,6 +88,26 @@ class PandaArm:
             [s[3] for s in states],
         )
 
+    @property
+    def urdf_path(self) -> Path:
+        return Path(pybullet_data.getDataPath()) / PANDA_URDF
+
+    def link_poses(self) -> dict[str, tuple[tuple[float, ...], tuple[float, ...]]]:
+        """World pose (position, quaternion x y z w) of every link's URDF frame, the base's included."""
+        client = self.client
+        base_name = p.getBodyInfo(self.body, physicsClientId=client)[0].decode()
+        # PyBullet poses a base by its centre of mass; its URDF frame sits at the inverse inertial offset.
+        com_position, com_orientation = p.getBasePositionAndOrientation(self.body, physicsClientId=client)
+        inertial_position, inertial_orientation = p.getDynamicsInfo(self.body, -1, physicsClientId=client)[3:5]
+        inverse_position, inverse_orientation = p.invertTransform(inertial_position, inertial_orientation)
+        poses = {base_name: p.multiplyTransforms(com_position, com_orientation, inverse_position,
+                                                 inverse_orientation)}
+        for joint in range(p.getNumJoints(self.body, physicsClientId=client)):
+            name = p.getJointInfo(self.body, joint, physicsClientId=client)[12].decode()
+            state = p.getLinkState(self.body, joint, computeForwardKinematics=True, physicsClientId=client)
+            poses[name] = (state[4], state[5])
+        return poses
+
     def tool_pose(self) -> tuple[np.ndarray, np.ndarray]:
         state = p.getLinkState(self.body, TOOL_LINK, computeForwardKinematics=True, physicsClientId=self.client)
         return np.array(state[4]), np.array(state[5])
@@ -90,6 +115,14 @@ class PandaArm:
     def finger_opening(self) -> float:
         """Distance between the fingers in metres."""
         return sum(p.getJointState(self.body, j, physicsClientId=self.client)[0] for j in FINGER_JOINTS)
+
+    def pinching(self, body: int) -> tuple[bool, bool]:
+        """For each finger, whether `body` presses on its pad (after the last physics step): a contact
+        whose normal is nearer horizontal than vertical, so a finger that only rests on the object's
+        top does not count."""
+        return tuple(any(abs(c[7][2]) < math.cos(math.pi / 4)
+                         for c in p.getContactPoints(self.body, body, link, -1, physicsClientId=self.client))
+                     for link in FINGER_LINKS)
 
     # --- motion ------------------------------------------------------------------------
     def solve_ik(self, position, orientation) -> list[float]:
@@ -130,8 +163,9 @@ class PandaArm:
         """Place the arm at an IK solution instantly (the collision-free approach above the table)."""
         self._hold(self._ik_pose(position, orientation), self._finger_target)
 
-    def move_to(self, position, orientation, steps: int, step_fn) -> None:
-        """Follow a straight Cartesian line to `position` over `steps` physics steps."""
+    def move_to(self, position, orientation, steps: int, step_fn, stop_when=None) -> bool:
+        """Follow a straight Cartesian line to `position` over `steps` physics steps; with `stop_when`,
+        a guarded move: it stops where the tool is once `stop_when()` is true. True if it got there."""
         start, _ = self.tool_pose()
         position = np.asarray(position, dtype=float)
         chunks = max(1, steps // IK_EVERY)
@@ -139,6 +173,18 @@ class PandaArm:
             waypoint = start + (position - start) * (i / chunks)
             self._hold(self.solve_ik(waypoint, orientation), self._finger_target)
             step_fn(IK_EVERY)
+            if stop_when is not None and stop_when():
+                self._hold(self.solve_ik(self.tool_pose()[0], orientation), self._finger_target)
+                return False
+        return True
+
+    def resting_on_something(self) -> bool:
+        """Whether the hand or a finger is pushed up by something under it (its contact normal within
+        45 deg of vertical): a descent that goes on from there presses the fingers into that thing."""
+        for contact in p.getContactPoints(bodyA=self.body, physicsClientId=self.client):
+            if contact[3] in HAND_LINKS and contact[7][2] > math.cos(math.pi / 4):
+                return True
+        return False
 
     def set_fingers(self, opening_per_finger: float, steps: int, step_fn) -> None:
         self._finger_target = opening_per_finger

@@ -49,7 +49,7 @@ def test_mcap_bag_reads_back_with_the_independent_mcap_reader(tmp_path):
     seen, images = {}, []
     with open(files[0], "rb") as handle:
         reader = make_reader(handle, decoder_factories=[DecoderFactory()])
-        for schema, channel, message, decoded in reader.iter_decoded_messages():
+        for schema, channel, _message, decoded in reader.iter_decoded_messages():
             seen[channel.topic] = (schema.name, seen.get(channel.topic, (None, 0))[1] + 1)
             if channel.topic == names.COLOR_IMAGE:
                 images.append(decoded)
@@ -59,6 +59,9 @@ def test_mcap_bag_reads_back_with_the_independent_mcap_reader(tmp_path):
         assert seen[topic][0] == names.TOPIC_TYPES[topic]
         assert seen[topic][1] == counts[topic]
     assert counts[names.COLOR_IMAGE] >= 4
+    # the frames and the URDF are in the bag too, as `ros2 bag record` users expect
+    assert seen["/tf"][0] == seen["/tf_static"][0] == "tf2_msgs/msg/TFMessage"
+    assert seen["/robot_description"] == ("std_msgs/msg/String", 1)
     # A decoded frame equals, byte for byte, a frame the live subscriber received.
     stamps = {(m.header.stamp.sec, m.header.stamp.nanosec): m for m in published}
     match = next(i for i in images if (i.header.stamp.sec, i.header.stamp.nanosec) in stamps)

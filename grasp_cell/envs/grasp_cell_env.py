@@ -61,7 +61,7 @@ ACTION_TYPES = ("discrete", "continuous")
 REWARD_MODES = ("grasp", "targeted")
 IDENTIFIER_PREFIX = "identifier:"
 IDENTIFIER_MODULE = "policy_node.shape_identifier"
-HEIGHTMAP_RESOLUTION_M = 0.002  # DESIGN.md: 2 mm cells, 224 x 224 over the default workspace
+HEIGHTMAP_RESOLUTION_M = 0.002  # docs/architecture.md: 2 mm cells, 224 x 224 over the default workspace
 # The env resets the scene every episode; the cell's own "stuck" reset (consecutive failed grasps)
 # would only cut episodes short, so it is set out of reach.
 NEVER_STUCK = 1_000_000
@@ -125,7 +125,7 @@ class GraspCellEnv(gymnasium.Env):
         reward: str = "grasp",  # "grasp" | "targeted"
         target_shape: str = "cube",  # the shape that earns +1 (reward="targeted")
         retarget_each_scene: bool = False,  # targeted: each new scene (episode reset) draws its own target
-        object_set: str = "train",  # train | novel | mixed
+        object_set: str = "blocks",  # one of cell_contract.shapes.OBJECT_SETS
         num_objects: int = 8,
         max_actions: int = 5,  # attempts per episode before truncation
         grid_size: int = 16,  # discrete: coarse cells per side
@@ -197,6 +197,7 @@ class GraspCellEnv(gymnasium.Env):
         self._episode_start_sim = 0.0
         self._actions = 0
         self._episode_over = True
+        self.last_outcome = None  # the cell's Outcome of the last step (for a driver with its own loop)
 
     # -- gymnasium API ---------------------------------------------------------------------------
 
@@ -286,6 +287,7 @@ class GraspCellEnv(gymnasium.Env):
         cell.time_before_reset = None
         command = cell.grasp if primitive == "grasp" else cell.push
         outcome = command(x, y, float(z), yaw)
+        self.last_outcome = outcome
         settled = cell.time_before_reset if outcome.scene_reset else cell.sim_time
         self._actions += 1
         self._scene_is_fresh = outcome.scene_reset

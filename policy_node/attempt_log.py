@@ -1,0 +1,223 @@
+"""The run directory's tables: attempts.csv (one row per action) and metrics.csv (success per block), and
+the values of /policy/metrics.
+
+Pure Python; the node writes through these so a test can read the same files back.
+
+- attempts.csv: one row per action the policy learned from (grasps and pushes; `primitive` tells),
+  appended and flushed as it happens. On resume it is cut back to the checkpoint's last action, so a
+  crash between checkpoints does not leave rows the resumed run will write again.
+- metrics.csv: the targeted-shape paper's format `algo,ts,#episodes,success`: one row per block of
+  `block` grasp attempts, ts = grasp attempts so far, success = the block's success ratio (targeted
+  mode: target hits / attempts). Rewritten whole (temporary file + rename) when a block completes.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import math
+import os
+import time
+from collections import deque
+from pathlib import Path
+
+from cell_contract.files import atomic_write_text
+
+ATTEMPT_FIELDS = (
+    "action", "attempt", "primitive", "executed", "x", "y", "z", "yaw", "rotation", "row", "col", "explored",
+    "q_value", "success", "reward", "label", "target_shape", "target_hit", "changed", "scene_reset", "epsilon",
+    "loss", "replay_loss", "replay_size", "replay", "decision_ms", "update_ms", "stamp_ns", "wall_time",
+)
+METRICS_FIELDS = ("algo", "ts", "#episodes", "success")
+
+
+def _truthy(text: str) -> bool:
+    return str(text).strip().lower() in ("1", "true", "1.0")
+
+
+class AttemptLog:
+    """attempts.csv, append-only with resume truncation."""
+
+    def __init__(self, path: str | os.PathLike, keep_actions: int | None = None) -> None:
+        """Open `path` for appending; with `keep_actions`, first drop rows whose action is beyond it
+        (None: start a new file, replacing any old one)."""
+        self.path = Path(path)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        kept: list[dict] = []
+        if keep_actions is not None and self.path.exists():
+            with open(self.path, newline="") as handle:
+                for row in csv.DictReader(handle):
+                    try:
+                        if int(row["action"]) <= keep_actions:
+                            kept.append(row)
+                    except (KeyError, TypeError, ValueError):
+                        continue  # a torn last line from a crash
+        self.rows_kept = kept
+        atomic_write_text(self.path, _csv_text(ATTEMPT_FIELDS, kept))
+        self._handle = open(self.path, "a", newline="")
+        self._writer = csv.DictWriter(self._handle, fieldnames=ATTEMPT_FIELDS, extrasaction="ignore")
+
+    def write(self, row: dict) -> None:
+        self._writer.writerow({k: _cell(v) for k, v in row.items()})
+        self._handle.flush()
+
+    def close(self) -> None:
+        if not self._handle.closed:
+            self._handle.close()
+
+
+def _cell(value):
+    if isinstance(value, bool):
+        return int(value)
+    if isinstance(value, float):
+        return f"{value:.6g}"
+    return value
+
+
+class SuccessTracker:
+    """Grasp outcomes in order (1 = success; targeted mode: the target was lifted) and their windows."""
+
+    def __init__(self, outcomes=()) -> None:
+        self.outcomes: list[int] = [int(bool(v)) for v in outcomes]
+        self._windows = {50: deque(maxlen=50), 200: deque(maxlen=200)}
+        for value in self.outcomes:
+            for window in self._windows.values():
+                window.append(value)
+
+    @classmethod
+    def from_rows(cls, rows, targeted_key: str = "target_hit") -> SuccessTracker:
+        """Rebuild from attempts.csv rows: executed grasps; a targeted row counts its target_hit."""
+        outcomes = []
+        for row in rows:
+            if row.get("primitive") != "grasp" or not _truthy(row.get("executed", "1")):
+                continue
+            targeted = bool(row.get("target_shape"))
+            outcomes.append(_truthy(row[targeted_key]) if targeted else _truthy(row["success"]))
+        return cls(outcomes)
+
+    def add(self, success: bool) -> None:
+        value = int(bool(success))
+        self.outcomes.append(value)
+        for window in self._windows.values():
+            window.append(value)
+
+    def __len__(self) -> int:
+        return len(self.outcomes)
+
+    def rate(self, window: int | None = None) -> float:
+        """Success ratio over the last `window` attempts (all when None); nan before the first."""
+        if window in self._windows:
+            values = self._windows[window]
+        else:
+            values = self.outcomes if window is None else self.outcomes[-window:]
+        return sum(values) / len(values) if values else float("nan")
+
+
+def metrics_rows(algo: str, outcomes, block: int) -> list[dict]:
+    """One row per complete block of `block` grasp attempts."""
+    rows = []
+    for end in range(block, len(outcomes) + 1, block):
+        chunk = outcomes[end - block:end]
+        rows.append({"algo": algo, "ts": end, "#episodes": block, "success": round(sum(chunk) / block, 4)})
+    return rows
+
+
+def write_metrics_csv(path: str | os.PathLike, algo: str, outcomes, block: int) -> None:
+    atomic_write_text(path, _csv_text(METRICS_FIELDS, metrics_rows(algo, list(outcomes), block)))
+
+
+class RunRecord:
+    """A policy run directory: attempts.csv, metrics.csv and checkpoints/ of one cell's loop."""
+
+    def __init__(self, run_dir: Path, agent, cell, metrics_block: int, algo_name: str, resumed: bool, log) -> None:
+        self.run_dir, self.agent, self.cell = Path(run_dir), agent, cell
+        self.checkpoint_dir = self.run_dir / "checkpoints"
+        self.metrics_block, self.algo_name, self.log = metrics_block, algo_name, log
+        self.attempts = AttemptLog(self.run_dir / "attempts.csv", keep_actions=cell.actions if resumed else None)
+        self.successes = SuccessTracker.from_rows(self.attempts.rows_kept)
+        self._saved_at = (cell.actions, agent.steps) if resumed else None
+
+    def algo(self) -> str:
+        return self.algo_name or f"DQN-{self.agent.config.replay}" + ("-eval" if self.agent.eval_mode else "")
+
+    def record(self, step, wall_time: str) -> None:
+        if step.counts_as_attempt:
+            self.successes.add(step.succeeded)
+        self.attempts.write(attempt_row(step, self.agent, wall_time))
+
+    def after_attempt(self, step, checkpoint_every: int) -> None:
+        """metrics.csv at every complete block, checkpoints every `checkpoint_every` attempts and at the end."""
+        if not step.counts_as_attempt:
+            return
+        if len(self.successes) % self.metrics_block == 0:
+            self.write_metrics()
+        if checkpoint_every > 0 and self.cell.counts["attempts"] % checkpoint_every == 0:
+            self.save_checkpoint()
+        if self.cell.finished():
+            self.log(f"max_attempts {self.cell.max_attempts} reached: stopping")
+            self.save_checkpoint()
+
+    def write_metrics(self) -> None:
+        write_metrics_csv(self.run_dir / "metrics.csv", self.algo(), self.successes.outcomes, self.metrics_block)
+
+    def save_checkpoint(self) -> None:
+        """Checkpoint (skipped in eval mode and when nothing changed since the last)."""
+        if self.agent.eval_mode or self._saved_at == (self.cell.actions, self.agent.steps):
+            return
+        start = time.perf_counter()
+        self.agent.save(self.checkpoint_dir, extra=dict(self.cell.counts, actions=self.cell.actions))
+        self._saved_at = (self.cell.actions, self.agent.steps)
+        self.log(f"checkpoint at attempt {self.cell.counts['attempts']} ({len(self.agent.memory)} experiences, "
+                 f"{(time.perf_counter() - start) * 1e3:.0f} ms)")
+
+    def close(self) -> None:
+        """The last tables and checkpoint."""
+        try:
+            if self.successes.outcomes:
+                self.write_metrics()
+            if self.cell.actions:
+                self.save_checkpoint()
+        finally:
+            self.attempts.close()
+
+
+def attempt_row(step, agent, wall_time: str) -> dict:
+    """attempts.csv row of a completed `policy_node.loop.Step` (after its update)."""
+    d, stats, outcome = step.pending.decision, step.stats, step.outcome
+    x, y, z, yaw = step.pending.pose
+    return {
+        "action": step.action, "attempt": step.attempt, "primitive": d.primitive,
+        "executed": outcome.executed, "x": x, "y": y, "z": z, "yaw": yaw, "rotation": d.rotation,
+        "row": d.row, "col": d.col, "explored": d.explored, "q_value": d.q_value, "success": outcome.success,
+        "reward": step.result.reward, "label": stats.label if stats else "", "target_shape": step.target,
+        "target_hit": step.target_hit, "changed": step.result.changed, "scene_reset": outcome.scene_reset,
+        "epsilon": d.epsilon, "loss": stats.loss if stats else "", "replay_loss": stats.replay_loss if stats else "",
+        "replay_size": len(agent.memory), "replay": agent.config.replay, "decision_ms": d.decision_ms,
+        "update_ms": stats.update_ms if stats else "", "stamp_ns": step.pending.state.stamp_ns, "wall_time": wall_time,
+    }
+
+
+def metrics_values(cell, agent, successes: SuccessTracker, decision, stats, loss: float, target: str,
+                   mask_cells: int) -> dict:
+    """/policy/metrics key-values after an action: `stats` and `loss` are the last update's."""
+    counts = cell.counts
+    return {
+        "attempt": counts["attempts"], "actions": cell.actions, "pushes": counts["pushes"],
+        "success_rate_50": successes.rate(50), "success_rate_200": successes.rate(200),
+        "success_rate_all": successes.rate(), "epsilon": agent.current_epsilon(),
+        "loss": loss, "replay_loss": stats.replay_loss if stats else math.nan,
+        "replay_size": len(agent.memory), "replay": agent.config.replay,
+        "decision_ms": decision.decision_ms, "update_ms": stats.update_ms if stats else math.nan,
+        "mode": "eval" if agent.eval_mode else "train", "steps": agent.steps,
+        "rejected": counts["rejected"], "timeouts": counts["timeouts"],
+        "lost_states": counts["lost_states"], "target_shape": target,
+        "target_mask_cells": mask_cells,
+    }
+
+
+def _csv_text(fields, rows) -> str:
+    buffer = io.StringIO()
+    writer = csv.DictWriter(buffer, fieldnames=fields, extrasaction="ignore")
+    writer.writeheader()
+    writer.writerows(rows)
+    return buffer.getvalue()
