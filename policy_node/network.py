@@ -1,7 +1,7 @@
 """Pixel-wise Q network: Q maps for grasp and push at every heightmap cell and 16 rotations.
 
 After Zeng et al. 2018 (VPG), with a small trunk instead of four DenseNet-121s so a full decision runs
-in tens of milliseconds on 2 CPU threads (the reference takes ~30 s on this machine).
+in tens of milliseconds on 2 CPU threads (the reference takes ~30 s on the same CPU).
 
 Pipeline for an input x (N, C, H, W) and a rotation index per image:
 
@@ -50,7 +50,7 @@ class NetworkConfig:
     input_downsample: int = 2  # 1 = full resolution (a GPU trunk), 2 = 4 mm cells (CPU default)
 
     @staticmethod
-    def preset(name: str, in_channels: int = 4, num_rotations: int = NUM_ROTATIONS) -> "NetworkConfig":
+    def preset(name: str, in_channels: int = 4, num_rotations: int = NUM_ROTATIONS) -> NetworkConfig:
         """'small' (CPU: <= 100 ms per decision on 2 threads) or 'large' (GPU)."""
         if name == "small":
             return NetworkConfig(in_channels, num_rotations)

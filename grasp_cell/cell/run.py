@@ -4,13 +4,13 @@ Starts grasp_sim_node, heightmap_node and policy_node as processes on a private 
 domain, runs N grasp attempts, stops everything cleanly and leaves in runs/<name>/:
 attempts.csv and metrics.csv (the policy's), outcomes.csv (every outcome the sim
 published), learning_curve.png, summary.json, checkpoints/ and logs/. A targeted run (the sim reported a
-target_shape) also gets the shape report's metrics (targeted_metrics): success.csv, episodes.csv,
+target_shape) also gets the targeted-shape paper's metrics (targeted_metrics): success.csv, episodes.csv,
 targeted.json, targeted_success.png, and summary.json["targeted"].
 """
 
 from __future__ import annotations
 
-from cell_contract.shapes import SHAPES
+from cell_contract.shapes import OBJECT_SETS, SHAPES
 
 import os
 import subprocess
@@ -108,7 +108,7 @@ def git_commit() -> str:
         return "unknown"
 
 
-def _wait_for_listeners(cell: CellProcesses, monitor: OutcomeMonitor, recording: "BackgroundRecorder | None") -> str | None:
+def _wait_for_listeners(cell: CellProcesses, monitor: OutcomeMonitor, recording: BackgroundRecorder | None) -> str | None:
     """Block until the monitor (and recorder) see the running nodes' publishers; the reason if not."""
     watched = [(monitor.node, names.OUTCOME)] if "grasp_sim_node" in cell.processes else []
     if recording:
@@ -298,7 +298,7 @@ def add_arguments(parser) -> None:
     parser.add_argument("--params", help="ROS parameter YAML file (node name -> ros__parameters)")
     parser.add_argument("--out", default="runs", help="directory that holds run directories (default runs/)")
     parser.add_argument("--name", help="run directory name (default: replay-seed-timestamp)")
-    parser.add_argument("--object-set", choices=("train", "novel", "mixed"), help="default: the sim's parameter, train")
+    parser.add_argument("--object-set", choices=OBJECT_SETS, help="default: the sim's parameter, blocks")
     parser.add_argument("--domain-id", type=int, help="DDS domain (default: a private one)")
     parser.add_argument("--resume", action="store_true", help="resume from the run directory's checkpoint")
     parser.add_argument("--record", action="store_true", help="also record a rosbag2 (MCAP) bag into the run directory")

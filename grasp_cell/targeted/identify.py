@@ -35,7 +35,7 @@ from tqdm import tqdm
 
 from cell_contract.files import atomic_write_json
 from cell_contract.grid import HeightmapGrid
-from cell_contract.shapes import SHAPES, TRAINING_SHAPES
+from cell_contract.shapes import OBJECT_SETS, SHAPES, TRAINING_SHAPES
 from grasp_sim_node.cell import CellConfig, GraspCell
 from grasp_sim_node.objects import SHAPE_COLOURS
 from heightmap_node.projection import Projector
@@ -82,7 +82,7 @@ class IdentifierProtocol:
         return data
 
     @classmethod
-    def from_dict(cls, data: dict) -> "IdentifierProtocol":
+    def from_dict(cls, data: dict) -> IdentifierProtocol:
         values = dict(data)
         values["architecture"] = IdentifierConfig.from_dict(values.get("architecture", {}))
         return cls(**values)
@@ -218,7 +218,8 @@ def train_identifier(data: LabelledSet, protocol: IdentifierProtocol, progress: 
     weights[BACKGROUND] = protocol.background_weight
     losses = []
     model.train()
-    with tqdm(range(protocol.steps), desc="train identifier", unit="step", disable=not progress, dynamic_ncols=True, mininterval=1.0) as bar:
+    with tqdm(range(protocol.steps), desc="train identifier", unit="step", disable=not progress, dynamic_ncols=True,
+              mininterval=1.0) as bar:
         for step in bar:
             x, y = training_batch(data, protocol, rng)
             loss = F.cross_entropy(model(x), y, weight=weights)
@@ -325,7 +326,7 @@ def _ratio(hits, total) -> float | None:
 
 
 def time_per_frame_ms(identifier: ShapeIdentifier, data: LabelledSet, repeats: int = 20) -> dict:
-    """Median wall time of predict() and target_mask() on one full heightmap (this machine, as loaded)."""
+    """Median wall time of predict() and target_mask() on one full heightmap (on the machine that runs it, under its present load)."""
     color, depth = data.color[0], data.depth[0]
     identifier.target_mask(color, depth, "cube")  # warm-up
     times = {"predict": [], "target_mask": []}
@@ -449,7 +450,7 @@ def add_arguments(parser) -> None:
     parser.add_argument("--train-scenes", type=int, help="training scenes (default 240)")
     parser.add_argument("--heldout-scenes", type=int, help="held-out scenes, another sim seed (default 60)")
     parser.add_argument("--steps", type=int, help="optimizer steps (default 2000)")
-    parser.add_argument("--object-set", choices=("train", "novel", "mixed"), help="default mixed")
+    parser.add_argument("--object-set", choices=OBJECT_SETS, help="default mixed")
     parser.add_argument("--num-objects", type=int, help="objects per scene (default 8)")
     parser.add_argument("--recolour-probability", type=float,
                           help="per object and training sample: replace its hue (default 0.5)")
