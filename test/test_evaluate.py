@@ -94,8 +94,22 @@ def test_bootstrap_interval():
     assert 0.3 < low < 0.5 < high < 0.7  # ~0.5 +- 1.96 * 0.091
     assert bootstrap_ci(values) == (low, high)  # seeded: the same runs give the same interval
     none_completed = per_run_values([RunResult(False, 3, 0, 0, 0)])
-    assert none_completed["action_efficiency"].size == 0
+    assert none_completed["action_efficiency"][0].size == 0
     assert evaluation([RunResult(False, 3, 0, 0, 0)], "s", "random", None, 3)["action_efficiency"] == {"mean": None, "ci95": None}
+
+
+def test_bootstrap_over_scenes_resamples_whole_scenes():
+    """Three runs each of 10 scenes, the runs of a scene identical (a deterministic policy on a fixed scene): the
+    interval over scenes is that of 10 values, not of 30."""
+    per_scene = np.r_[np.ones(5), np.zeros(5)]
+    values, groups = np.repeat(per_scene, 3), np.repeat(np.arange(10), 3)
+    by_scene = bootstrap_ci(values, groups)
+    assert by_scene == pytest.approx(bootstrap_ci(per_scene), abs=0.05)
+    by_run = bootstrap_ci(values)
+    assert by_scene[1] - by_scene[0] > 1.4 * (by_run[1] - by_run[0])
+    runs = [RunResult(bool(v), 1, int(v), 0, int(v)) for v in values]
+    doc = evaluation(runs, ["s"] * 10, "learned", None, [1] * 10, groups=groups)
+    assert doc["completion"]["ci95"] == pytest.approx(list(by_scene), abs=1e-4)
 
 
 def test_model_export_load_round_trip(tmp_path):
@@ -155,28 +169,28 @@ def test_evaluate_end_to_end_over_dds(tmp_path):
     agent = DQNAgent(small_config())
     model = agent.export_model(tmp_path / "model")
     out = tmp_path / "eval"
-    done = evaluate(out, "--clutter", "2", "--object-set", "train", "--runs", "2", "--model", str(model.parent), "--no-push",
+    done = evaluate(out, "--clutter", "2", "--runs", "2", "--model", str(model.parent), "--no-push",
                     "--action-cap", "6")
     assert done.returncode == 0, done.stdout[-2000:] + done.stderr[-3000:]
     doc = json.loads((out / "evaluation.json").read_text())
     assert doc["runs"] == 2 and doc["objects"] == 2 and doc["policy"] == "learned-no-push"
     assert doc["model"] == str(model.parent)
     for run in doc["per_run"]:
-        assert run["pushes"] == 0 and 1 <= run["grasps"] and run["grasp_successes"] <= run["grasps"]
-        assert run["completed"] == (run["objects_removed"] >= 2)
+        assert run["pushes"] == 0 and 1 <= run["grasps"] <= 6 and run["grasp_successes"] <= run["grasps"]
+        assert run["completed"] == (run["objects_removed"] >= 2)  # cleared, else 10 failures or the cap of 6
     for name in METRICS:
         if doc[name]["mean"] is not None:
             assert 0.0 <= doc[name]["ci95"][0] <= doc[name]["mean"] <= doc[name]["ci95"][1] <= 1.0
     protocol = json.loads((out / "protocol.json").read_text())
-    assert protocol["action_cap"] == {"clutter-2-train": 6} and protocol["errors"] == []
-    cell = out / "cells" / "clutter-2-train-seed1000"
+    assert protocol["action_cap"] == {"clutter-2-blocks": 6} and protocol["errors"] == []
+    cell = out / "cells" / "clutter-2-blocks-seed1000"
     summary = json.loads((cell / "summary.json").read_text())
     assert summary["node_params"]["policy_node"]["eval"] == "true"
     assert set(summary["exit_codes"].values()) == {0}
     assert "loaded checkpoint" in (cell / "logs" / "policy_node.log").read_text()
-    assert "| clutter-2-train | 2 |" in done.stdout and "run/s" in done.stderr  # table and progress bar
+    assert "| clutter-2-blocks | 2 |" in done.stdout and "run/s" in done.stderr  # table and progress bar
 
-    again = evaluate(out, "--clutter", "2", "--object-set", "train", "--runs", "2", "--model", str(model.parent), "--no-push",
+    again = evaluate(out, "--clutter", "2", "--runs", "2", "--model", str(model.parent), "--no-push",
                      "--action-cap", "6")
     assert again.returncode == 0 and "1 already done" in again.stdout  # a finished cell is not rerun
     assert json.loads((out / "evaluation.json").read_text()) == doc

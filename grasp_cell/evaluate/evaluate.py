@@ -47,15 +47,16 @@ def default_action_cap(objects: int) -> int:
 
 
 def scene_file_objects(path: Path) -> int:
-    """Objects in a scene file: one per line that is neither blank nor a comment (the sim checks the lines)."""
+    """Objects in a scene file, read by the sim's own parser (a bad file fails here, before any cell starts)."""
+    from grasp_sim_node.scene_file import SceneFileError, parse_scene_file
+
     try:
-        lines = path.read_text().splitlines()
-    except OSError as exc:
-        raise SystemExit(f"grasp_cell evaluate: cannot read scene file {path}: {exc}") from None
-    count = sum(1 for line in lines if line.split("#", 1)[0].strip())
-    if count == 0:
+        entries = parse_scene_file(path)
+    except (OSError, SceneFileError) as exc:
+        raise SystemExit(f"grasp_cell evaluate: {exc}") from None
+    if not entries:
         raise SystemExit(f"grasp_cell evaluate: scene file {path} holds no object")
-    return count
+    return len(entries)
 
 
 def resolve_model(name: str | None) -> Path | None:
@@ -195,8 +196,9 @@ def write_results(args, cases: list[Case], out: Path, model: Path | None) -> lis
         atomic_write_json(target / "evaluation.json", doc)
         rows.append((case.name, doc))
     if len(cases) > 1:
-        pooled = evaluation([run for doc in documents for run in runs_of(doc)], [c.label for c in cases], policy,
-                            label, [c.objects for c in cases])
+        pooled_runs = [(k, run) for k, doc in enumerate(documents) for run in runs_of(doc)]
+        pooled = evaluation([run for _, run in pooled_runs], [c.label for c in cases], policy, label,
+                            [c.objects for c in cases], groups=[k for k, _ in pooled_runs])
         atomic_write_json(out / "evaluation.json", pooled)
         rows.append((f"all {len(cases)} scenes", pooled))
     return rows

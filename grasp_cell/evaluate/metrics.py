@@ -18,7 +18,9 @@ Over runs, VPG's definitions (its evaluate.py averages per-trial rates):
 VPG takes grasp success and the ratio over completed runs only; here they are over every run, because the
 floors seldom complete and a rate over a handful of lucky runs says little.
 95 % confidence intervals: percentile bootstrap over runs (resampling whole runs), seeded, so the same runs
-give the same interval.
+give the same interval. Pooled over several scene files, the bootstrap resamples scenes (each with all its runs):
+the sim places a scene file's objects the same way every time and a frozen policy is greedy, so the runs of one
+scene are repeats rather than independent draws, and resampling them one by one would make the interval too narrow.
 """
 
 from __future__ import annotations
@@ -98,41 +100,57 @@ def segment_runs(rows: list[dict], objects: int | None = None) -> list[RunResult
     return runs
 
 
-def per_run_values(runs: list[RunResult]) -> dict[str, np.ndarray]:
-    """Each metric's per-run values over the runs it is defined on (see the module docstring)."""
-    return {
-        "completion": np.array([float(r.completed) for r in runs]),
-        "grasp_success": np.array([r.grasp_successes / r.grasps for r in runs if r.grasps]),
-        "action_efficiency": np.array([r.objects_removed / r.actions for r in runs if r.completed and r.actions]),
-        "grasp_to_push_ratio": np.array([r.grasps / r.actions for r in runs if r.actions]),
+def per_run_values(runs: list[RunResult], groups=None) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    """Each metric's per-run values over the runs it is defined on (see the module docstring), with each value's
+    group (`groups[i]` for run i; default: every run its own)."""
+    groups = np.arange(len(runs)) if groups is None else np.asarray(groups)
+    if len(groups) != len(runs):
+        raise ValueError(f"{len(groups)} groups for {len(runs)} runs")
+    defined = {
+        "completion": lambda r: True, "grasp_success": lambda r: r.grasps > 0,
+        "action_efficiency": lambda r: r.completed and r.actions > 0, "grasp_to_push_ratio": lambda r: r.actions > 0,
     }
+    value = {
+        "completion": lambda r: float(r.completed), "grasp_success": lambda r: r.grasp_successes / r.grasps,
+        "action_efficiency": lambda r: r.objects_removed / r.actions, "grasp_to_push_ratio": lambda r: r.grasps / r.actions,
+    }
+    result = {}
+    for name in METRICS:
+        keep = [i for i, r in enumerate(runs) if defined[name](r)]
+        result[name] = (np.array([value[name](runs[i]) for i in keep], dtype=float), groups[keep])
+    return result
 
 
-def bootstrap_ci(values: np.ndarray, resamples: int = BOOTSTRAP_RESAMPLES, seed: int = BOOTSTRAP_SEED,
+def bootstrap_ci(values: np.ndarray, groups=None, resamples: int = BOOTSTRAP_RESAMPLES, seed: int = BOOTSTRAP_SEED,
                  level: float = 0.95) -> tuple[float, float] | None:
-    """Percentile bootstrap interval of the mean of `values` (None when there are none)."""
+    """Percentile bootstrap interval of the mean of `values` (None when there are none), resampling whole groups
+    (`groups[i]` is value i's; default: each value its own group)."""
     values = np.asarray(values, dtype=float)
     if values.size == 0:
         return None
+    _, index = np.unique(np.arange(values.size) if groups is None else np.asarray(groups), return_inverse=True)
+    sums, counts = np.bincount(index, weights=values), np.bincount(index).astype(float)
     rng = np.random.default_rng(seed)
-    means = values[rng.integers(values.size, size=(resamples, values.size))].mean(axis=1)
+    picks = rng.integers(sums.size, size=(resamples, sums.size))
+    means = sums[picks].sum(axis=1) / counts[picks].sum(axis=1)
     tail = (1.0 - level) / 2.0
     low, high = np.quantile(means, [tail, 1.0 - tail])
     return float(low), float(high)
 
 
-def summarise(values: np.ndarray) -> dict:
+def summarise(values: np.ndarray, groups=None) -> dict:
     """{"mean": m, "ci95": [lo, hi]}; both None when no run qualifies."""
-    ci = bootstrap_ci(values)
+    ci = bootstrap_ci(values, groups)
     return {"mean": round(float(np.mean(values)), 4) if len(values) else None,
             "ci95": [round(ci[0], 4), round(ci[1], 4)] if ci else None}
 
 
-def evaluation(runs: list[RunResult], scene, policy: str, model: str | None, objects) -> dict:
-    """The evaluation.json document of these runs."""
-    values = per_run_values(runs)
+def evaluation(runs: list[RunResult], scene, policy: str, model: str | None, objects, groups=None) -> dict:
+    """The evaluation.json document of these runs; `groups` (one label per run, e.g. its scene file) makes the
+    intervals resample whole groups."""
+    values = per_run_values(runs, groups)
     document = {"scene": scene, "policy": policy, "model": model, "runs": len(runs), "objects": objects}
-    document.update({name: summarise(values[name]) for name in METRICS})
+    document.update({name: summarise(*values[name]) for name in METRICS})
     document["per_run"] = [r.to_dict() for r in runs]
     return document
 
