@@ -1,7 +1,7 @@
 """Pairing colour and depth images by exact stamp (pure; the heightmap and policy nodes both do it).
 
 Each topic arrives in stamp order, so once a pair is complete every older unpaired image on either
-topic can no longer find its partner and is retired. Queues are bounded (the oldest goes first).
+topic can no longer find its partner and is retired. Queues are bounded (the first received goes first).
 """
 
 from __future__ import annotations
@@ -30,7 +30,8 @@ class StampPairer(Generic[Item]):
         if partner is None:
             mine[stamp_ns] = item
             while len(mine) > self.capacity:
-                oldest = min(mine)
+                # the first received, not the lowest stamp: a bogus far-future stamp must not keep its place
+                oldest = next(iter(mine))
                 del mine[oldest]
                 self.on_unpaired(oldest)
             return None

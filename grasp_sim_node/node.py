@@ -24,11 +24,11 @@ from visualization_msgs.msg import Marker, MarkerArray
 
 from cell_contract import names
 from cell_contract.geometry import quaternion_problem, quaternion_to_yaw
-from cell_contract.grid import Workspace
 from cell_contract.images import camera_info_from_intrinsics, numpy_to_image
 from cell_contract.node_main import run_node
 from cell_contract.outcome import to_status
-from cell_contract.params import check_choice, declare
+from cell_contract.messages import pose_stamped
+from cell_contract.params import WORKSPACE_PARAMETERS, check_choice, declare, declare_workspace, workspace_from
 from cell_contract.qos import EVENT_QUEUE_DEPTH, latched_qos, stream_qos
 from cell_contract.sim_time import to_time_msg
 
@@ -81,7 +81,6 @@ class GraspSimNode(Node):
 
     # --- parameters ----------------------------------------------------------------------
     def _declare_parameters(self) -> None:
-        ws = Workspace()
         cam = CameraConfig()
         declare(self, "num_objects", 8, "objects dropped into each new scene", 1, 30)
         declare(self, "object_set", "train", "which objects new scenes use", choices=OBJECT_SETS)
@@ -103,16 +102,13 @@ class GraspSimNode(Node):
         declare(self, "static_backdrop", True, "render the table and the parked arm once and each frame only the "
                 "objects (the same images, about ten times faster); false draws the whole scene every frame",
                 read_only=True)
-        for axis in ("x", "y", "z"):
-            for bound in ("min", "max"):
-                key = f"{axis}_{bound}"
-                declare(self, f"workspace_{key}", getattr(ws, key), f"workspace {key} in world (m)", -2.0, 2.0, read_only=True)
+        declare_workspace(self, "commands outside are rejected; objects leaving x/y are removed")
 
     def _param(self, name):
         return self.get_parameter(name).value
 
     def _cell_config(self) -> CellConfig:
-        workspace = Workspace(**{f"{a}_{b}": self._param(f"workspace_{a}_{b}") for a in "xyz" for b in ("min", "max")})
+        workspace = workspace_from({name: self._param(name) for name in WORKSPACE_PARAMETERS})
         camera = CameraConfig(
             width=self._param("camera_width"), height=self._param("camera_height"),
             vertical_fov_deg=self._param("camera_fov_deg"),
@@ -267,13 +263,8 @@ class GraspSimNode(Node):
         self.scene_pub.publish(self._scene_markers(stamp))
 
     def _camera_pose(self, stamp) -> PoseStamped:
-        (x, y, z), (qx, qy, qz, qw) = self.cell.camera.pose
-        msg = PoseStamped()
-        msg.header.stamp, msg.header.frame_id = stamp, names.WORLD_FRAME
-        msg.pose.position.x, msg.pose.position.y, msg.pose.position.z = x, y, z
-        o = msg.pose.orientation
-        o.x, o.y, o.z, o.w = qx, qy, qz, qw
-        return msg
+        position, quaternion = self.cell.camera.pose
+        return pose_stamped(*position, stamp=stamp, quaternion=quaternion)
 
     def _scene_markers(self, stamp) -> MarkerArray:
         clear = Marker(action=Marker.DELETEALL)

@@ -13,9 +13,8 @@ from dataclasses import dataclass
 import numpy as np
 import pybullet as p
 
-from cell_contract.shapes import NOVEL_SHAPE, SHAPES, TRAINING_SHAPES  # noqa: F401  (SHAPES re-exported)
+from cell_contract.shapes import NOVEL_SHAPE, OBJECT_SETS, SHAPES, TRAINING_SHAPES  # noqa: F401  (re-exported)
 
-OBJECT_SETS = ("train", "novel", "mixed")
 # The targets a retargeting scene draws from: the set's named shapes (the novel meshes share one
 # label, which only the all-novel set offers as a target).
 TARGET_SHAPES_OF_SET = {"train": TRAINING_SHAPES, "novel": (NOVEL_SHAPE,), "mixed": TRAINING_SHAPES}

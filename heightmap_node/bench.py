@@ -75,6 +75,7 @@ def node_figures(frames: int = 30, warmup: int = 3, timeout: float = 60.0) -> di
     from cell_contract import names
     from cell_contract.dds import cell_environment, private_domain_id
     from cell_contract.images import camera_info_from_intrinsics, numpy_to_image
+    from cell_contract.messages import pose_stamped
     from cell_contract.qos import latched_qos, stream_qos
     from cell_contract.sim_time import to_nanoseconds, to_time_msg
     from diagnostic_msgs.msg import DiagnosticArray
@@ -110,12 +111,7 @@ def node_figures(frames: int = 30, warmup: int = 3, timeout: float = 60.0) -> di
         node.create_subscription(DiagnosticArray, "/heightmap_node/status",
                                  lambda m: status.update({kv.key: kv.value for kv in m.status[0].values}),
                                  latched_qos())
-        pose_msg = PoseStamped()
-        pose_msg.header.frame_id = names.WORLD_FRAME
-        (pose_msg.pose.position.x, pose_msg.pose.position.y, pose_msg.pose.position.z) = pose.position
-        (pose_msg.pose.orientation.x, pose_msg.pose.orientation.y, pose_msg.pose.orientation.z,
-         pose_msg.pose.orientation.w) = pose.quaternion
-        pose_pub.publish(pose_msg)
+        pose_pub.publish(pose_stamped(*pose.position, quaternion=pose.quaternion))
         color_msg = numpy_to_image(color, "rgb8", frame_id=names.CAMERA_OPTICAL_FRAME)
         depth_msg = numpy_to_image(depth, "32FC1", frame_id=names.CAMERA_OPTICAL_FRAME)
         info_msg = camera_info_from_intrinsics(intrinsics, frame_id=names.CAMERA_OPTICAL_FRAME)

@@ -9,7 +9,6 @@ is in projection.py; this file only translates messages. See msgs_doc/heightmap_
 from __future__ import annotations
 
 import time
-from collections import OrderedDict
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import PoseStamped
@@ -19,19 +18,19 @@ from rclpy.node import Node
 from sensor_msgs.msg import CameraInfo, Image, PointCloud2
 
 from cell_contract import names
-from cell_contract.grid import HeightmapGrid, Workspace
+from cell_contract.grid import HeightmapGrid
 from cell_contract.images import numpy_to_image, xyzrgb_to_pointcloud2
 from cell_contract.node_main import run_node
-from cell_contract.params import declare
+from cell_contract.messages import grid_to_metadata
+from cell_contract.pairing import StampPairer
+from cell_contract.params import WORKSPACE_PARAMETERS, declare, declare_workspace, workspace_from
 from cell_contract.qos import latched_qos, stream_qos
 from cell_contract.sim_time import to_nanoseconds
 
 from .frames import decode_frame, decode_intrinsics, decode_pose
 from .projection import FrameError, Projector
 
-BOUNDS = ("x_min", "x_max", "y_min", "y_max", "z_min", "z_max")  # Workspace fields
-BOUND_PARAMS = tuple(f"workspace_{b}" for b in BOUNDS)  # the parameter names grasp_sim_node uses too
-GRID_PARAMS = BOUND_PARAMS + ("resolution",)
+GRID_PARAMS = WORKSPACE_PARAMETERS + ("resolution",)
 MAX_CELLS_PER_SIDE = 4096
 STATUS_TOPIC = "~/status"
 DROP_PREFIX = "dropped frame: "
@@ -41,8 +40,7 @@ NO_POSE = "no camera pose received yet"
 
 def grid_from(values: dict) -> HeightmapGrid:
     """The grid the parameters describe; ValueError with a reason when they do not make one."""
-    workspace = Workspace(**{b: float(values[f"workspace_{b}"]) for b in BOUNDS})
-    grid = HeightmapGrid(workspace, float(values["resolution"]))
+    grid = HeightmapGrid(workspace_from(values), float(values["resolution"]))
     if not (1 <= grid.width <= MAX_CELLS_PER_SIDE and 1 <= grid.height <= MAX_CELLS_PER_SIDE):
         raise ValueError(f"grid would be {grid.width}x{grid.height} cells; each side must be 1..{MAX_CELLS_PER_SIDE}")
     return grid
@@ -52,11 +50,7 @@ class HeightmapNode(Node):
     def __init__(self):
         super().__init__("heightmap_node")
         default = HeightmapGrid()
-        for bound in BOUNDS:
-            axis = bound[0]
-            declare(self, f"workspace_{bound}", getattr(default.workspace, bound),
-                    f"workspace bound in world, metres; points kept for {axis} in [{axis}_min, {axis}_max)",
-                    low=-2.0, high=2.0)
+        declare_workspace(self, "points kept in [min, max) on each axis", read_only=False)
         declare(self, "resolution", default.resolution, "heightmap cell size, metres", low=0.0005, high=0.1)
         self._queue_size = declare(self, "queue_size", 10, "unpaired colour/depth images kept while waiting for "
                                    "the other image of the same stamp", low=1, high=100, read_only=True)
@@ -69,8 +63,7 @@ class HeightmapNode(Node):
         self.add_on_set_parameters_callback(self._check_parameters)
         self.add_post_set_parameters_callback(self._apply_parameters)
 
-        self._colors: OrderedDict[int, Image] = OrderedDict()
-        self._depths: OrderedDict[int, Image] = OrderedDict()
+        self._pairs: StampPairer[Image] = StampPairer(self._queue_size, on_unpaired=self._unpaired)
         self._intrinsics, self._intrinsics_error = None, NO_CAMERA_INFO
         self._pose, self._pose_error = None, NO_POSE
         self._waiting: tuple[Image, Image] | None = None  # one frame that came before both
@@ -148,27 +141,15 @@ class HeightmapNode(Node):
             self._process(color, depth)
 
     def _on_color(self, msg: Image) -> None:
-        self._offer(msg, self._colors, self._depths)
+        self._offer("color", msg)
 
     def _on_depth(self, msg: Image) -> None:
-        self._offer(msg, self._depths, self._colors)
+        self._offer("depth", msg)
 
-    def _offer(self, msg: Image, mine: OrderedDict, other: OrderedDict) -> None:
-        """Pair by exact stamp; bounded queues, and a pair retires every older image (each
-        topic arrives in order, so those can no longer find their partner)."""
-        stamp = to_nanoseconds(msg.header.stamp)
-        partner = other.pop(stamp, None)
-        if partner is None:
-            mine[stamp] = msg
-            while len(mine) > self._queue_size:
-                self._unpaired(mine.popitem(last=False)[0])
-            return
-        for queue in (mine, other):
-            for old in [s for s in queue if s < stamp]:
-                del queue[old]
-                self._unpaired(old)
-        color, depth = (msg, partner) if mine is self._colors else (partner, msg)
-        self._process(color, depth)
+    def _offer(self, kind: str, msg: Image) -> None:
+        pair = self._pairs.offer(kind, to_nanoseconds(msg.header.stamp), msg)
+        if pair is not None:
+            self._process(*pair)
 
     def _unpaired(self, stamp_ns: int) -> None:
         self._counts["frames_unpaired"] += 1
@@ -232,16 +213,7 @@ class HeightmapNode(Node):
 
     # --- outputs -------------------------------------------------------------------------------
     def _publish_metadata(self) -> None:
-        grid = self._projector.grid
-        msg = MapMetaData()
-        msg.map_load_time = self.get_clock().now().to_msg()
-        msg.resolution = float(grid.resolution)
-        msg.width, msg.height = grid.width, grid.height
-        msg.origin.position.x = grid.workspace.x_min
-        msg.origin.position.y = grid.workspace.y_min
-        msg.origin.position.z = grid.workspace.z_min
-        msg.origin.orientation.w = 1.0
-        self._metadata_pub.publish(msg)
+        self._metadata_pub.publish(grid_to_metadata(self._projector.grid, self.get_clock().now().to_msg()))
 
     def _publish_status(self) -> None:
         status = DiagnosticStatus(name=self.get_name(), hardware_id="heightmap_node")

@@ -14,9 +14,9 @@ from rclpy.node import Node
 from sensor_msgs.msg import Image
 
 from cell_contract import names
-from cell_contract.geometry import yaw_to_quaternion
-from cell_contract.grid import HeightmapGrid, Workspace
+from cell_contract.grid import HeightmapGrid
 from cell_contract.images import ImageFormatError, image_to_numpy
+from cell_contract.messages import grid_from_metadata, pose_stamped
 from cell_contract.node_main import run_node
 from cell_contract.params import declare
 from cell_contract.qos import EVENT_QUEUE_DEPTH, latched_qos, stream_qos
@@ -42,7 +42,6 @@ class ScriptedPolicy(Node):
                                          read_only=True)
         self.rng = np.random.default_rng(seed)
         self.grid: HeightmapGrid | None = None
-        self.z_min = 0.0
         self.awaiting_after_ns = 0  # act on the first heightmap stamped at or after this
         self.waiting_since = None
         self.command_pub = self.create_publisher(PoseStamped, names.GRASP_COMMAND, stream_qos(EVENT_QUEUE_DEPTH))
@@ -52,10 +51,10 @@ class ScriptedPolicy(Node):
         self.create_timer(1.0, self._check_timeout)
 
     def _on_metadata(self, msg: MapMetaData) -> None:
-        res = msg.resolution
-        o = msg.origin.position
-        self.z_min = o.z
-        self.grid = HeightmapGrid(Workspace(o.x, o.x + msg.width * res, o.y, o.y + msg.height * res, o.z, o.z + 1.0), res)
+        try:
+            self.grid = grid_from_metadata(msg)
+        except (ValueError, TypeError) as error:
+            self.get_logger().warn(f"ignoring unusable /heightmap/metadata: {error}", throttle_duration_sec=5.0)
 
     def _on_outcome(self, msg: DiagnosticArray) -> None:
         if msg.status and msg.status[0].name == "grasp":
@@ -80,13 +79,7 @@ class ScriptedPolicy(Node):
             row, col, yaw = heuristic_grasp(depth, self.grid.resolution)
         x, y = self.grid.cell_center(row, col)
         height = float(np.nan_to_num(depth[row, col], nan=0.0))
-        command = PoseStamped()
-        command.header.stamp, command.header.frame_id = msg.header.stamp, names.WORLD_FRAME
-        command.pose.position.x, command.pose.position.y = float(x), float(y)
-        command.pose.position.z = height + self.z_min
-        o = command.pose.orientation
-        o.x, o.y, o.z, o.w = yaw_to_quaternion(yaw)
-        self.command_pub.publish(command)
+        self.command_pub.publish(pose_stamped(x, y, height + self.grid.workspace.z_min, yaw, stamp=msg.header.stamp))
         self.waiting_since = self.get_clock().now()
 
     def _check_timeout(self) -> None:

@@ -55,6 +55,9 @@ def test_bag_becomes_transitions_matching_the_outcomes(recorded_run, tmp_path):
     with np.load(npz, allow_pickle=False) as arrays:
         assert arrays["depth"].shape == (len(complete), 224, 224)
         assert arrays["success"].dtype == bool
+        names = list(arrays["primitives"])
+        stored = [t.primitive for t in dataset.transitions if t.next_depth is not None]
+        assert [names[i] for i in arrays["primitive"]] == stored
 
 
 def test_dataset_cli_prints_a_summary(recorded_run, tmp_path):

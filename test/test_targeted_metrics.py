@@ -6,9 +6,10 @@ import json
 
 import pytest
 
+from cell_contract.files import atomic_write_csv
 from cell_contract.outcome import Outcome
 from grasp_cell.cli import build_parser
-from grasp_cell.cell.run import read_outcomes_csv, spec_from_args, write_outcomes_csv
+from grasp_cell.cell.run import OUTCOME_COLUMNS, outcome_rows, read_outcomes_csv, spec_from_args
 from grasp_cell.targeted.metrics import episodes_from_outcomes, evaluate_run, success_rows, time_to_grasp
 
 S = 1_000_000_000  # ns per second
@@ -30,7 +31,7 @@ class Stream:
         return self
 
     def rows(self, tmp_path):
-        write_outcomes_csv(self.outcomes, tmp_path / "outcomes.csv")
+        atomic_write_csv(tmp_path / "outcomes.csv", OUTCOME_COLUMNS, outcome_rows(self.outcomes))
         return read_outcomes_csv(tmp_path / "outcomes.csv")
 
 

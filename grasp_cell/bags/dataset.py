@@ -19,14 +19,18 @@ import numpy as np
 from cell_contract import names
 from cell_contract.files import atomic_write
 from cell_contract.geometry import quaternion_to_yaw
-from cell_contract.grid import HeightmapGrid, Workspace
+from cell_contract.grid import HeightmapGrid
+from cell_contract.messages import grid_from_metadata
 from cell_contract.outcome import Outcome, outcome_from_values
+from cell_contract.sim_time import to_nanoseconds
 
 HEIGHTMAP_TOPICS = (names.HEIGHTMAP_COLOR, names.HEIGHTMAP_DEPTH)
 
 
 @dataclass
-class Transition:
+class RecordedTransition:
+    """One command read back from a bag: what was sent, what came of it, s and s'."""
+
     primitive: str
     x: float
     y: float
@@ -41,7 +45,7 @@ class Transition:
 
 @dataclass
 class Dataset:
-    transitions: list[Transition] = field(default_factory=list)
+    transitions: list[RecordedTransition] = field(default_factory=list)
     rejected: int = 0
     grid: HeightmapGrid | None = None  # from /heightmap/metadata, when the bag has it
 
@@ -57,24 +61,22 @@ class Dataset:
         }
 
     def to_arrays(self) -> dict[str, np.ndarray]:
-        """Stacked arrays (transitions without s' are left out)."""
+        """Stacked arrays (transitions without s' are left out). `primitive` indexes `primitives`."""
         complete = [t for t in self.transitions if t.next_depth is not None]
         return {
             "color": np.stack([t.color for t in complete]) if complete else np.zeros((0,), np.uint8),
             "depth": np.stack([t.depth for t in complete]) if complete else np.zeros((0,), np.float32),
             "next_color": np.stack([t.next_color for t in complete]) if complete else np.zeros((0,), np.uint8),
             "next_depth": np.stack([t.next_depth for t in complete]) if complete else np.zeros((0,), np.float32),
-            "primitive": np.array([0 if t.primitive == "push" else 1 for t in complete], dtype=np.int8),
+            # the index into PRIMITIVES (grasp 0, push 1, as in the Q tensors), named by `primitives`
+            "primitive": np.array([names.PRIMITIVES.index(t.primitive) for t in complete], dtype=np.int8),
+            "primitives": np.array(names.PRIMITIVES, dtype=str),
             "pose": np.array([[t.x, t.y, t.z, t.yaw] for t in complete], dtype=np.float64).reshape(-1, 4),
             "success": np.array([t.outcome.success for t in complete], dtype=bool),
             "target_hit": np.array([t.outcome.target_hit for t in complete], dtype=bool),
             "scene_reset": np.array([t.outcome.scene_reset for t in complete], dtype=bool),
             "object_shape": np.array([t.outcome.object_shape for t in complete], dtype=str),
         }
-
-
-def _stamp_ns(header) -> int:
-    return int(header.stamp.sec) * 1_000_000_000 + int(header.stamp.nanosec)
 
 
 def _image_array(msg) -> np.ndarray:
@@ -98,18 +100,17 @@ def load_bag(paths) -> Dataset:
         for connection, log_time, raw in reader.messages(connections=connections):
             msg = reader.deserialize(raw, connection.msgtype)
             if connection.topic == names.HEIGHTMAP_COLOR:
-                colors[_stamp_ns(msg.header)] = (log_time, msg)
+                colors[to_nanoseconds(msg.header.stamp)] = (log_time, msg)
             elif connection.topic == names.HEIGHTMAP_DEPTH:
-                depths[_stamp_ns(msg.header)] = (log_time, msg)
+                depths[to_nanoseconds(msg.header.stamp)] = (log_time, msg)
             elif connection.topic == names.HEIGHTMAP_METADATA:
-                o, res = msg.origin.position, msg.resolution
-                grid = HeightmapGrid(Workspace(o.x, o.x + msg.width * res, o.y, o.y + msg.height * res, o.z, o.z + 1.0), res)
+                grid = grid_from_metadata(msg)
             elif connection.topic == names.OUTCOME:
                 for status in msg.status:
                     values = {kv.key: kv.value for kv in status.values}
                     try:
                         outcome = outcome_from_values(status.name, status.level == 0, status.message, values,
-                                                      _stamp_ns(msg.header))
+                                                      to_nanoseconds(msg.header.stamp))
                     except ValueError:
                         continue
                     outcomes.append((log_time, outcome))
@@ -138,7 +139,7 @@ def load_bag(paths) -> Dataset:
         if not outcome.executed:
             dataset.rejected += 1
             continue
-        stamp = _stamp_ns(msg.header)
+        stamp = to_nanoseconds(msg.header.stamp)
         if stamp not in colors or stamp not in depths:
             before = bisect.bisect_right(pair_logged, log_time) - 1
             if before < 0:
@@ -147,7 +148,7 @@ def load_bag(paths) -> Dataset:
         after = bisect.bisect_left(pairs, outcome.stamp_ns)
         next_state = state(pairs[after]) if after < len(pairs) else (None, None)
         q = msg.pose.orientation
-        dataset.transitions.append(Transition(
+        dataset.transitions.append(RecordedTransition(
             primitive, msg.pose.position.x, msg.pose.position.y, msg.pose.position.z,
             quaternion_to_yaw(q.x, q.y, q.z, q.w), outcome, *state(stamp), *next_state))
     return dataset

@@ -10,8 +10,6 @@ targeted.json, targeted_success.png, and summary.json["targeted"].
 
 from __future__ import annotations
 
-from cell_contract.shapes import SHAPES
-
 import os
 import subprocess
 import sys
@@ -26,6 +24,7 @@ from cell_contract import names
 from cell_contract.dds import cell_environment, private_domain_id
 from cell_contract.files import atomic_write_csv, atomic_write_json
 from cell_contract.outcome import ALL_OUTCOME_KEYS
+from cell_contract.shapes import OBJECT_SETS, SHAPES
 
 from .launcher import POLICY_NODES, CellProcesses
 from .monitor import OutcomeMonitor
@@ -84,10 +83,6 @@ def outcome_rows(outcomes) -> list[dict]:
     """Outcomes as outcomes.csv rows: every value a string, as the file reads back."""
     return [{"primitive": o.primitive, "executed": str(int(o.executed)), "message": o.message,
              "stamp_ns": str(o.stamp_ns), **o.to_values()} for o in outcomes]
-
-
-def write_outcomes_csv(outcomes, path: Path) -> None:
-    atomic_write_csv(path, OUTCOME_COLUMNS, outcome_rows(outcomes))
 
 
 read_outcomes_csv = read_rows
@@ -298,7 +293,7 @@ def add_arguments(parser) -> None:
     parser.add_argument("--params", help="ROS parameter YAML file (node name -> ros__parameters)")
     parser.add_argument("--out", default="runs", help="directory that holds run directories (default runs/)")
     parser.add_argument("--name", help="run directory name (default: replay-seed-timestamp)")
-    parser.add_argument("--object-set", choices=("train", "novel", "mixed"), help="default: the sim's parameter, train")
+    parser.add_argument("--object-set", choices=OBJECT_SETS, help="default: the sim's parameter, train")
     parser.add_argument("--domain-id", type=int, help="DDS domain (default: a private one)")
     parser.add_argument("--resume", action="store_true", help="resume from the run directory's checkpoint")
     parser.add_argument("--record", action="store_true", help="also record a rosbag2 (MCAP) bag into the run directory")

@@ -23,6 +23,7 @@ import numpy as np
 import yaml
 
 from cell_contract.files import atomic_savefig, atomic_write_json, atomic_write_text
+from cell_contract.shapes import OBJECT_SETS
 
 from grasp_cell.plots import sliding_mean
 from grasp_cell.cell.run import RunSpec, git_commit, grasp_successes, read_outcomes_csv, run_cell
@@ -186,7 +187,7 @@ def add_arguments(parser) -> None:
     parser.add_argument("--strategies", nargs="+", help="replay strategies (default tail prioritized uniform)")
     parser.add_argument("--floors", nargs="*", help="floors to run: random heuristic (default both)")
     parser.add_argument("--novelty-after", dest="novelty_after", type=int, help="default: half of attempts")
-    parser.add_argument("--novelty-set", dest="novelty_set", choices=("train", "novel", "mixed"))
+    parser.add_argument("--novelty-set", dest="novelty_set", choices=OBJECT_SETS)
     parser.add_argument("--num-objects", dest="num_objects", type=int)
     parser.add_argument("--out", default="runs/study", help="study directory (default runs/study)")
     parser.add_argument("--parallel", type=int, default=1, help="cells at once, each on its own DDS domain")

@@ -35,7 +35,7 @@ from tqdm import tqdm
 
 from cell_contract.files import atomic_write_json
 from cell_contract.grid import HeightmapGrid
-from cell_contract.shapes import SHAPES, TRAINING_SHAPES
+from cell_contract.shapes import OBJECT_SETS, SHAPES, TRAINING_SHAPES
 from grasp_sim_node.cell import CellConfig, GraspCell
 from grasp_sim_node.objects import SHAPE_COLOURS
 from heightmap_node.projection import Projector
@@ -449,7 +449,7 @@ def add_arguments(parser) -> None:
     parser.add_argument("--train-scenes", type=int, help="training scenes (default 240)")
     parser.add_argument("--heldout-scenes", type=int, help="held-out scenes, another sim seed (default 60)")
     parser.add_argument("--steps", type=int, help="optimizer steps (default 2000)")
-    parser.add_argument("--object-set", choices=("train", "novel", "mixed"), help="default mixed")
+    parser.add_argument("--object-set", choices=OBJECT_SETS, help="default mixed")
     parser.add_argument("--num-objects", type=int, help="objects per scene (default 8)")
     parser.add_argument("--recolour-probability", type=float,
                           help="per object and training sample: replace its hue (default 0.5)")
