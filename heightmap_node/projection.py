@@ -24,6 +24,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from cell_contract.geometry import quaternion_to_matrix
 from cell_contract.grid import HeightmapGrid
 
 
@@ -66,17 +67,7 @@ class CameraPose:
         object.__setattr__(self, "quaternion", tuple(float(v) for v in self.quaternion))
 
     def rotation(self) -> np.ndarray:
-        return quaternion_to_rotation(self.quaternion)
-
-
-def quaternion_to_rotation(q_xyzw) -> np.ndarray:
-    """(3, 3) rotation matrix of a unit quaternion (x, y, z, w)."""
-    x, y, z, w = (float(v) for v in q_xyzw)
-    return np.array([
-        [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-        [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-        [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
-    ])
+        return quaternion_to_matrix(*self.quaternion)
 
 
 def camera_rays(intrinsics, rotation: np.ndarray) -> np.ndarray:

@@ -21,8 +21,6 @@ import math
 
 import numpy as np
 
-from cell_contract.geometry import quaternion_to_yaw as quaternion_yaw  # noqa: F401  (re-exported)
-from cell_contract.geometry import yaw_to_quaternion as yaw_quaternion  # noqa: F401  (re-exported)
 from cell_contract.grid import HeightmapGrid
 from cell_contract.names import PRIMITIVES
 

@@ -7,6 +7,7 @@ from hypothesis import strategies as st
 
 from cell_contract.geometry import rotation_to_quaternion
 from cell_contract.grid import HeightmapGrid, Workspace
+from cell_contract.geometry import quaternion_to_matrix
 from cell_contract.images import depth_to_metres
 from heightmap_node.projection import (
     CameraPose,
@@ -15,7 +16,6 @@ from heightmap_node.projection import (
     back_project,
     camera_rays,
     depth_window,
-    quaternion_to_rotation,
 )
 from heightmap_node.reference import reference_heightmaps
 from heightmap_node.synthetic import (
@@ -60,9 +60,9 @@ def test_quaternion_round_trip():
     for _ in range(20):
         q = rng.normal(size=4)
         q /= np.linalg.norm(q)
-        r = quaternion_to_rotation(q)
+        r = quaternion_to_matrix(*q)
         assert np.allclose(r @ r.T, np.eye(3), atol=1e-12)
-        assert np.allclose(quaternion_to_rotation(rotation_to_quaternion(r)), r, atol=1e-12)
+        assert np.allclose(quaternion_to_matrix(*rotation_to_quaternion(r)), r, atol=1e-12)
 
 
 def test_flat_table_from_tilted_pose_is_flat_within_0_2_mm():

@@ -8,10 +8,10 @@ import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
+from cell_contract.geometry import quaternion_to_yaw, yaw_to_quaternion
 from cell_contract.grid import HeightmapGrid
 from policy_node.geometry import (
-    GRASP, PUSH, action_pose, quaternion_yaw, rotation_angle, rotation_yaw, symmetric_rotation, wrap_angle,
-    yaw_quaternion, yaw_to_rotation,
+    GRASP, PUSH, action_pose, rotation_angle, rotation_yaw, symmetric_rotation, wrap_angle, yaw_to_rotation,
 )
 from policy_node.network import NetworkConfig, PixelQNetwork, padded_side, resolve_device, rotate
 
@@ -197,9 +197,9 @@ def test_action_pose_uses_cell_centres_and_heights():
 
 def test_yaw_quaternion_round_trip():
     for yaw in np.linspace(-math.pi + 1e-6, math.pi, 17):
-        q = yaw_quaternion(float(yaw))
+        q = yaw_to_quaternion(float(yaw))
         assert math.isclose(sum(v * v for v in q), 1.0)
-        assert quaternion_yaw(*q) == pytest.approx(yaw, abs=1e-9)
+        assert quaternion_to_yaw(*q) == pytest.approx(yaw, abs=1e-9)
 
 
 def test_cropped_upsampling_equals_upsample_then_crop():
