@@ -74,3 +74,31 @@ def test_plot_puts_every_algorithm_of_the_directory_side_by_side(tmp_path):
 def test_hyperparameters_must_match_the_algorithm(tmp_path):
     with pytest.raises(TypeError, match="SB3DQNHyperparameters"):
         run_baseline(BaselineConfig(algo="dqn", out=str(tmp_path)), CellDQNHyperparameters())
+
+
+def test_cell_dqn_goes_through_the_nodes_loop_and_judges_rewards_as_the_env_does():
+    from policy_node.agent import AgentConfig, DQNAgent
+    from policy_node.loop import CellLoop
+
+    from grasp_cell.baselines.train import cell_loop, cell_observation, env_options, execute_pending, make_env
+
+    env = make_env(env_options(BaselineConfig(algo="cell_dqn", **TINY_SCENE)))
+    try:
+        agent = DQNAgent(AgentConfig(network="small", num_rotations=4, batch_size=0, grasp_only=True, seed=2))
+        loop, cell = cell_loop(agent, env), CellLoop(env.unwrapped.grid)
+        _, info = env.reset(seed=4)
+        loop.act(cell, cell_observation(info))
+        for _ in range(4):
+            decided = agent.steps
+            (_, reward, terminated, truncated, info), step = execute_pending(env, loop, cell)
+            assert step.result.reward == reward and step.result.future == info["future"]
+            assert step.outcome is env.unwrapped.last_outcome and not step.learnt
+            over = terminated or truncated
+            assert (step.next_pending is None) == over and agent.steps == decided + (not over)
+            loop.learn(step)
+            if over:
+                _, info = env.reset()
+                loop.restart(cell, cell_observation(info))
+        assert agent.updates == 4
+    finally:
+        env.close()

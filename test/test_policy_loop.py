@@ -103,6 +103,7 @@ def test_busy_is_not_learnt_and_the_avoid_list_is_capped():
     step, warning = loop.on_outcome(cell, outcome_for(pending, 110, executed=False, message="busy: executing"))
     assert step is None and cell.pending is None and cell.phase == WAIT_STATE and loop.agent.updates == 0
     pending = loop.act(cell, cell.latest)
+    loop.agent.eval_mode = True  # the list grows in eval mode too; skip the updates to keep this quick
     for k in range(AVOID_LIMIT + 5):
         loop.sent(cell)
         step, _ = loop.on_outcome(cell, outcome_for(cell.pending, 200 + k, executed=False, message="unreachable"))
