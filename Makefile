@@ -5,19 +5,33 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.grasp_cell-installed
 
-.PHONY: demo test bench clean-venv
+.PHONY: demo test test-fast lint bench clean-venv
 
-$(STAMP): requirements.txt setup.py package.xml
+INTERFACES := interfaces/build_interfaces.py interfaces/wheel_targets.cmake \
+	$(wildcard interfaces/*/package.xml interfaces/*/CMakeLists.txt interfaces/*/msg/*.msg)
+
+$(STAMP): requirements.txt setup.py package.xml $(INTERFACES)
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
 	$(BIN)/pip install -r requirements.txt
 	$(BIN)/pip install --no-deps --no-build-isolation -e .
+	@# tf2_msgs is not among the pip wheels: built here, once. Without it the cell runs, minus /tf.
+	$(BIN)/python interfaces/build_interfaces.py || \
+		echo "WARNING: tf2_msgs was not built: grasp_sim_node will not publish /tf and /tf_static"
 	touch $(STAMP)
 
 demo: $(STAMP)
 	$(BIN)/grasp_cell run --attempts 30
 
+# every test (CI runs this)
 test: $(STAMP)
 	$(BIN)/python -m pytest -q test
+
+# the pure cores only: no processes, no DDS (markers: pytest.ini, rule: test/conftest.py)
+test-fast: $(STAMP)
+	$(BIN)/python -m pytest -q -m "not slow" test
+
+lint: $(STAMP)
+	$(BIN)/ruff check .
 
 bench: $(STAMP)
 	$(BIN)/grasp_cell bench
