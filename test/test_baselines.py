@@ -78,6 +78,7 @@ def test_hyperparameters_must_match_the_algorithm(tmp_path):
         run_baseline(BaselineConfig(algo="dqn", out=str(tmp_path)), CellDQNHyperparameters())
 
 
+@pytest.mark.slow  # real physics and four updates, about 10 s
 def test_cell_dqn_goes_through_the_nodes_loop_and_judges_rewards_as_the_env_does():
     from policy_node.agent import AgentConfig, DQNAgent
     from policy_node.loop import CellLoop
