@@ -4,11 +4,13 @@ Starts grasp_sim_node, heightmap_node and policy_node as processes on a private 
 domain, runs N grasp attempts, stops everything cleanly and leaves in runs/<name>/:
 attempts.csv and metrics.csv (the policy's), outcomes.csv (every outcome the sim
 published), learning_curve.png, summary.json, checkpoints/ and logs/. A targeted run (the sim reported a
-target_shape) also gets the shape report's metrics (targeted_metrics): success.csv, episodes.csv,
+target_shape) also gets the targeted-shape paper's metrics (targeted_metrics): success.csv, episodes.csv,
 targeted.json, targeted_success.png, and summary.json["targeted"].
 """
 
 from __future__ import annotations
+
+from cell_contract.shapes import OBJECT_SETS, SHAPES
 
 import os
 import subprocess
@@ -24,7 +26,6 @@ from cell_contract import names
 from cell_contract.dds import cell_environment, private_domain_id
 from cell_contract.files import atomic_write_csv, atomic_write_json
 from cell_contract.outcome import ALL_OUTCOME_KEYS
-from cell_contract.shapes import OBJECT_SETS, SHAPES
 
 from .launcher import POLICY_NODES, CellProcesses
 from .monitor import OutcomeMonitor
@@ -293,7 +294,7 @@ def add_arguments(parser) -> None:
     parser.add_argument("--params", help="ROS parameter YAML file (node name -> ros__parameters)")
     parser.add_argument("--out", default="runs", help="directory that holds run directories (default runs/)")
     parser.add_argument("--name", help="run directory name (default: replay-seed-timestamp)")
-    parser.add_argument("--object-set", choices=OBJECT_SETS, help="default: the sim's parameter, train")
+    parser.add_argument("--object-set", choices=OBJECT_SETS, help="default: the sim's parameter, blocks")
     parser.add_argument("--domain-id", type=int, help="DDS domain (default: a private one)")
     parser.add_argument("--resume", action="store_true", help="resume from the run directory's checkpoint")
     parser.add_argument("--record", action="store_true", help="also record a rosbag2 (MCAP) bag into the run directory")
