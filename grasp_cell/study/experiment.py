@@ -22,7 +22,6 @@ from pathlib import Path
 import numpy as np
 import yaml
 
-from cell_contract.shapes import OBJECT_SETS
 from cell_contract.files import atomic_savefig, atomic_write_json, atomic_write_text
 from cell_contract.shapes import OBJECT_SETS
 
