@@ -28,7 +28,6 @@ TIME_STEP = 1.0 / 240.0
 # Below this finger opening (m) the gripper counts as fully closed: whatever touches both fingers
 # then is pinched at an edge, not held between the pads.
 FULLY_CLOSED_OPENING = 0.004
-RESET_REASONS = ("", "cleared", "failures", "action_cap", "targets_gone", "novelty")
 
 
 @dataclass(frozen=True)
