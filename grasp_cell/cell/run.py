@@ -86,10 +86,6 @@ def outcome_rows(outcomes) -> list[dict]:
              "stamp_ns": str(o.stamp_ns), **o.to_values()} for o in outcomes]
 
 
-def write_outcomes_csv(outcomes, path: Path) -> None:
-    atomic_write_csv(path, OUTCOME_COLUMNS, outcome_rows(outcomes))
-
-
 read_outcomes_csv = read_rows
 
 

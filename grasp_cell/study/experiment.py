@@ -22,8 +22,8 @@ from pathlib import Path
 import numpy as np
 import yaml
 
-from cell_contract.shapes import OBJECT_SETS
 from cell_contract.files import atomic_savefig, atomic_write_json, atomic_write_text
+from cell_contract.shapes import OBJECT_SETS
 
 from grasp_cell.plots import sliding_mean
 from grasp_cell.cell.run import RunSpec, git_commit, grasp_successes, read_outcomes_csv, run_cell
