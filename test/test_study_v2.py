@@ -15,7 +15,7 @@ import yaml
 from grasp_cell.study.protocol import ProtocolError, load_protocol, parse_protocol, subset
 
 REPO = Path(__file__).resolve().parents[1]
-BLOCKS, NOVEL = "train", "novel"  # the sim's object sets before and after the shift in this tiny study
+BLOCKS, NOVEL = "blocks", "irregular"  # the object sets before and after the shift, as in the study
 
 TINY = {
     "schema": 2, "name": "tiny", "attempts": 4, "shift_after": 2, "seeds": [0],

@@ -4,13 +4,13 @@ Starts grasp_sim_node, heightmap_node and policy_node as processes on a private 
 domain, runs N grasp attempts, stops everything cleanly and leaves in runs/<name>/:
 attempts.csv and metrics.csv (the policy's), outcomes.csv (every outcome the sim
 published), learning_curve.png, summary.json, checkpoints/ and logs/. A targeted run (the sim reported a
-target_shape) also gets the shape report's metrics (targeted_metrics): success.csv, episodes.csv,
+target_shape) also gets the targeted-shape paper's metrics (targeted_metrics): success.csv, episodes.csv,
 targeted.json, targeted_success.png, and summary.json["targeted"].
 """
 
 from __future__ import annotations
 
-from cell_contract.shapes import SHAPES
+from cell_contract.shapes import OBJECT_SETS, SHAPES
 
 import os
 import subprocess
@@ -86,10 +86,6 @@ def outcome_rows(outcomes) -> list[dict]:
              "stamp_ns": str(o.stamp_ns), **o.to_values()} for o in outcomes]
 
 
-def write_outcomes_csv(outcomes, path: Path) -> None:
-    atomic_write_csv(path, OUTCOME_COLUMNS, outcome_rows(outcomes))
-
-
 read_outcomes_csv = read_rows
 
 
@@ -108,7 +104,7 @@ def git_commit() -> str:
         return "unknown"
 
 
-def _wait_for_listeners(cell: CellProcesses, monitor: OutcomeMonitor, recording: "BackgroundRecorder | None") -> str | None:
+def _wait_for_listeners(cell: CellProcesses, monitor: OutcomeMonitor, recording: BackgroundRecorder | None) -> str | None:
     """Block until the monitor (and recorder) see the running nodes' publishers; the reason if not."""
     watched = [(monitor.node, names.OUTCOME)] if "grasp_sim_node" in cell.processes else []
     if recording:
@@ -232,6 +228,7 @@ def spec_from_args(args) -> RunSpec:
         resume=args.resume, domain_id=args.domain_id,
         node_params={
             "grasp_sim_node": given(seed=args.seed, object_set=args.object_set, camera_rate=0.5,
+                                    num_objects=getattr(args, "num_objects", None),
                                     target_shape=getattr(args, "target_shape", None),
                                     retarget_each_scene="true" if getattr(args, "retarget", False) else None,
                                     random_colours="true" if getattr(args, "random_colours", False) else None),
@@ -295,10 +292,11 @@ def add_arguments(parser) -> None:
     parser.add_argument("--replay", help="replay strategy: none|uniform|prioritized|tail|tail_prioritized (default: the "
                      "policy's parameter, tail)")
     parser.add_argument("--seed", type=int, help="seed of the sim and the policy (default: their parameters, 0)")
+    parser.add_argument("--num-objects", type=int, help="objects per scene (default: the sim's parameter, 8)")
     parser.add_argument("--params", help="ROS parameter YAML file (node name -> ros__parameters)")
     parser.add_argument("--out", default="runs", help="directory that holds run directories (default runs/)")
     parser.add_argument("--name", help="run directory name (default: replay-seed-timestamp)")
-    parser.add_argument("--object-set", choices=("train", "novel", "mixed"), help="default: the sim's parameter, train")
+    parser.add_argument("--object-set", choices=OBJECT_SETS, help="default: the sim's parameter, blocks")
     parser.add_argument("--domain-id", type=int, help="DDS domain (default: a private one)")
     parser.add_argument("--resume", action="store_true", help="resume from the run directory's checkpoint")
     parser.add_argument("--record", action="store_true", help="also record a rosbag2 (MCAP) bag into the run directory")
