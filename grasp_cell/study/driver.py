@@ -275,7 +275,7 @@ def run_tiers(protocol: StudyProtocol) -> list[tuple[str, ...]]:
 def study_runs(protocol: StudyProtocol, out: Path) -> list[StudyRun]:
     """Tier by tier (run_tiers), seed by seed inside a tier, each shift protocol."""
     return [StudyRun(protocol, shift, agent, seed, out) for tier in run_tiers(protocol) for seed in protocol.seeds
-            for shift in protocol.protocols.values() for agent in tier]
+            for shift in protocol.protocols.values() for agent in tier if agent not in shift.skip]
 
 
 def publish_run(run: StudyRun, results: Path) -> None:

@@ -28,7 +28,7 @@ TRAINING_SEED_STRIDE = 1000  # training sim seeds are seed * stride + segment in
 _TOP_KEYS = {"schema", "name", "attempts", "shift_after", "seeds", "strategies", "floors", "oracle", "probe_points",
              "probe_attempts", "recovery_final_points", "learner", "sim", "probe_sim", "probe_policy", "probe_seeds", "protocols",
              "notes"}
-_PROTOCOL_KEYS = {"metric", "pre", "post", "policy", "notes"}
+_PROTOCOL_KEYS = {"metric", "pre", "post", "policy", "skip", "notes"}
 
 
 class ProtocolError(ValueError):
@@ -42,6 +42,7 @@ class ShiftProtocol:
     pre: dict  # sim parameters of the task before the shift
     post: dict  # ... and after it
     policy: dict = field(default_factory=dict)  # policy parameters the protocol needs (every agent, every task)
+    skip: tuple[str, ...] = ()  # agents that do not run this protocol (say why in the YAML)
 
     def task(self, task: str) -> dict:
         return self.pre if task == "pre" else self.post
@@ -140,8 +141,11 @@ def parse_protocol(data: dict) -> StudyProtocol:
         for task in TASKS:
             if not isinstance(spec[task], dict) or "seed" in spec[task]:
                 raise ProtocolError(f"protocol {name!r}: {task} is a mapping of sim parameters without seed")
+        skip = tuple(spec.get("skip") or ())
+        if any(a not in STRATEGIES + FLOORS + (ORACLE,) for a in skip):
+            raise ProtocolError(f"protocol {name!r}: skip names unknown agents {skip}")
         protocols[name] = ShiftProtocol(name, spec["metric"], dict(spec["pre"]), dict(spec["post"]),
-                                        dict(spec.get("policy") or {}))
+                                        dict(spec.get("policy") or {}), skip)
     if not protocols:
         raise ProtocolError("a protocol needs at least one entry under protocols")
     for key in ("learner", "sim", "probe_sim", "probe_policy"):

@@ -96,6 +96,7 @@ def protocol_summary(protocol: StudyProtocol, shift_name: str, found: dict) -> d
 
 
 def build_summary(protocol: StudyProtocol, runs) -> dict:
+    runs = list(runs)
     found = _finished_runs(runs)
     protocols = {name: protocol_summary(protocol, name, found) for name in protocol.protocols}
     wall = sum(summary["train_wall_s"] + summary["probe_wall_s"] for per_seed in found.values()
@@ -103,7 +104,7 @@ def build_summary(protocol: StudyProtocol, runs) -> dict:
     return {
         "schema": 2, "protocols": protocols,
         "study": {"name": protocol.name, "commit": git_commit(), "runs_finished": sum(len(v) for v in found.values()),
-                  "runs_planned": len(protocol.protocols) * len(protocol.seeds) * len(protocol.agents),
+                  "runs_planned": len(runs),
                   "cell_wall_s": round(wall, 1),
                   "machine": f"{platform.machine()}, {os.cpu_count()} CPUs, {platform.platform()}",
                   "paper": {"tail": PAPER_TAIL, "without": PAPER_WITHOUT}},
@@ -157,6 +158,8 @@ def summary_markdown(summary: dict, protocol: StudyProtocol) -> str:
                 f"{_pct(forgetting)} | {_count(s['recovery_attempts'])} | {_count(s['curve_recovery_attempts'])} |")
         for agent, s in [*p["floors"].items(), (ORACLE, p["oracle"])]:
             label = f"floor: {agent}" if agent != ORACLE else "oracle"
+            if agent in shift.skip:
+                label += " (not run in this protocol)"
             lines.append(f"| {label} | {s['after_shift']['n']} | | {_pct(s['after_shift'])} | "
                          f"{_pct(s['first200_after_shift'])} | {_pct(s['probe_pre_final'])} | "
                          f"{_pct(s['probe_post_final'])} | | | |")
@@ -237,7 +240,7 @@ def plot_protocol(protocol: StudyProtocol, name: str, found: dict, summary: dict
     axes.set_ylim(0, 1.02)
     axes.set_xlim(0, protocol.attempts)
     axes.grid(alpha=0.3)
-    axes.legend(loc="lower left", fontsize=8)
+    axes.legend(loc="lower left", fontsize=8)  # the shift line always has a label
     axes.set_title(f"{name}: mean over seeds, band = 95 % t interval")
     figure.tight_layout()
     path = out / f"success_vs_attempts_{name}.png"
@@ -266,7 +269,8 @@ def plot_protocol(protocol: StudyProtocol, name: str, found: dict, summary: dict
         axes.set_ylim(0, 1.02)
         axes.grid(alpha=0.3)
     panels[0].set_ylabel(f"frozen probe {shift.metric} ({protocol.probe_attempts} grasps)")
-    panels[1].legend(loc="lower right", fontsize=8)
+    if panels[1].get_legend_handles_labels()[0]:
+        panels[1].legend(loc="lower right", fontsize=8)
     figure.tight_layout()
     path = out / f"probes_{name}.png"
     atomic_savefig(figure, path)

@@ -65,6 +65,8 @@ protocols:
     pre: {object_set: blocks, target_shape: cube}
     post: {object_set: blocks, target_shape: cylinder}
     policy: {grasp_only: true}
+    # The oracle grasps the top object of the scene markers whatever the target: no ceiling for a targeted task.
+    skip: [oracle]
 notes: >
   Floors (random, heuristic) and the oracle learn nothing, so they run only the post-shift segments, on the
   learners' post-shift scenes (same sim seeds), and one probe per task. Statistics: per strategy the mean over
