@@ -1,37 +1,47 @@
-"""Topic, service and frame names of the cell (see msgs_doc/ and DESIGN.md)."""
+"""Topic, service and frame names of the cell (see msgs_doc/ and DESIGN.md).
+
+Every name is relative, so one cell runs under a namespace (`--ros-args -r __ns:=/cell_3` publishes
+/cell_3/camera/color/image_raw, /cell_3/clock, ...) and many cells share one DDS domain; in the root
+namespace they resolve to the names of a single cell (/camera/color/image_raw, /clock, ...).
+Frames are the same in every cell: each cell's TF tree travels on its own <namespace>/tf.
+`absolute(name, namespace)` gives the resolved name, for tools that see topics from outside the cell
+(bags, monitors, a learner serving several cells).
+"""
 
 WORLD_FRAME = "world"
 CAMERA_OPTICAL_FRAME = "camera_color_optical_frame"
 
-CLOCK = "/clock"
-COLOR_IMAGE = "/camera/color/image_raw"
-DEPTH_IMAGE = "/camera/depth/image_raw"
-COLOR_CAMERA_INFO = "/camera/color/camera_info"
-DEPTH_CAMERA_INFO = "/camera/depth/camera_info"
-CAMERA_POSE = "/camera/pose"
-JOINT_STATES = "/joint_states"
-SCENE = "/grasp_cell/scene"
-GRASP_COMMAND = "/grasp_cell/cmd/grasp"
-PUSH_COMMAND = "/grasp_cell/cmd/push"
-OUTCOME = "/grasp_cell/outcome"
-TARGET_SHAPE = "/grasp_cell/target_shape"  # the target in force, latched ('' = untargeted)
-RESET_SCENE_SERVICE = "/grasp_cell/reset_scene"
+# Each sim publishes its own clock under its namespace (N sims cannot share one /clock). The nodes run their
+# timers on wall time and read sim time from message stamps; a node that wants use_sim_time in a namespaced
+# cell remaps /clock:=<namespace>/clock (clock_remap), as the launcher does.
+CLOCK = "clock"
+COLOR_IMAGE = "camera/color/image_raw"
+DEPTH_IMAGE = "camera/depth/image_raw"
+COLOR_CAMERA_INFO = "camera/color/camera_info"
+DEPTH_CAMERA_INFO = "camera/depth/camera_info"
+CAMERA_POSE = "camera/pose"
+JOINT_STATES = "joint_states"
+SCENE = "grasp_cell/scene"
+GRASP_COMMAND = "grasp_cell/cmd/grasp"
+PUSH_COMMAND = "grasp_cell/cmd/push"
+OUTCOME = "grasp_cell/outcome"
+TARGET_SHAPE = "grasp_cell/target_shape"  # the target in force, latched ('' = untargeted)
+RESET_SCENE_SERVICE = "grasp_cell/reset_scene"
 # image_transport's names: the raw topic plus the transport's suffix.
 COLOR_IMAGE_COMPRESSED = COLOR_IMAGE + "/compressed"
 DEPTH_IMAGE_COMPRESSED = DEPTH_IMAGE + "/compressedDepth"
-# Relative, as tf2 and robot_state_publisher name them: a namespaced cell
-# (--ros-args -r __ns:=/cell_3) publishes /cell_3/tf and so on.
+# As tf2 and robot_state_publisher name them.
 TF = "tf"
 TF_STATIC = "tf_static"
 ROBOT_DESCRIPTION = "robot_description"
 
-HEIGHTMAP_COLOR = "/heightmap/color"
-HEIGHTMAP_DEPTH = "/heightmap/depth"
-HEIGHTMAP_METADATA = "/heightmap/metadata"
-POINT_CLOUD = "/camera/points"
+HEIGHTMAP_COLOR = "heightmap/color"
+HEIGHTMAP_DEPTH = "heightmap/depth"
+HEIGHTMAP_METADATA = "heightmap/metadata"
+POINT_CLOUD = "camera/points"
 
-Q_MAP = "/policy/q_map"
-POLICY_METRICS = "/policy/metrics"
+Q_MAP = "policy/q_map"
+POLICY_METRICS = "policy/metrics"
 
 PRIMITIVES = ("grasp", "push")
 
@@ -64,3 +74,43 @@ TOPIC_TYPES = {
     Q_MAP: "sensor_msgs/msg/Image",
     POLICY_METRICS: "diagnostic_msgs/msg/DiagnosticArray",
 }
+
+
+def namespace_of(name: str) -> str:
+    """'cell_3', '/cell_3/' or '/cell_3' -> '/cell_3'; '' or '/' -> '' (the root namespace)."""
+    name = name.strip().strip("/")
+    if not name:
+        return ""
+    for part in name.split("/"):
+        if not part or not (part[0].isalpha() or part[0] == "_") or not all(c.isalnum() or c == "_" for c in part):
+            raise ValueError(f"{name!r} is not a ROS namespace (letters, digits, '_', not starting with a digit)")
+    return "/" + name
+
+
+def absolute(name: str, namespace: str = "") -> str:
+    """The fully qualified name of the cell's relative `name` in `namespace` ('' = the root)."""
+    return f"{namespace_of(namespace)}/{name.lstrip('/')}"
+
+
+def clock_remap(namespace: str) -> list[str]:
+    """ROS arguments that point a use_sim_time node at its own cell's clock."""
+    ns = namespace_of(namespace)
+    return ["-r", f"/clock:={ns}/clock"] if ns else []
+
+
+def cell_namespaces(cells) -> list[str]:
+    """The learner's `cells`: a count ('2' -> /cell_0, /cell_1) or namespaces ('a,b', 'a b', ['a', 'b'])."""
+    if isinstance(cells, int) or (isinstance(cells, str) and cells.strip().isdigit()):
+        return [f"/cell_{k}" for k in range(int(cells))]
+    items = cells.replace(",", " ").split() if isinstance(cells, str) else list(cells)
+    spaces = [namespace_of(item) for item in items if str(item).strip()]
+    if len(set(spaces)) != len(spaces):
+        raise ValueError(f"cells {items} name a namespace twice")
+    if "" in spaces:
+        raise ValueError("a fleet's cells need their own namespaces (the root namespace is the single cell's)")
+    return spaces
+
+
+def cell_label(namespace: str) -> str:
+    """'/cell_3' -> 'cell_3': the `cell` column of a fleet's tables."""
+    return namespace_of(namespace).lstrip("/")

@@ -1,6 +1,7 @@
 # Parameters of the whole cell, for `grasp_cell run --params config/grasp_cell.yaml`,
 # `ros2 launch grasp_cell grasp_cell.launch.py params:=...` and `--ros-args --params-file`.
 # Values here are the defaults; edit a copy. Every parameter is documented in msgs_doc/.
+# Node keys match in any namespace (/**/grasp_sim_node), so the cells of a fleet (/cell_0, ...) take them too.
 /**:
   ros__parameters:
     # One workspace for every node (metres, world frame, half-open intervals).
@@ -11,7 +12,7 @@
     workspace_z_min: -0.0001
     workspace_z_max: 0.4
 
-grasp_sim_node:
+/**/grasp_sim_node:
   ros__parameters:
     seed: 0
     num_objects: 8
@@ -26,12 +27,12 @@ grasp_sim_node:
     camera_height: 480
     camera_fov_deg: 45.0
 
-heightmap_node:
+/**/heightmap_node:
   ros__parameters:
     resolution: 0.002
     cloud_workspace_only: false
 
-policy_node:
+/**/policy_node:
   ros__parameters:
     seed: 0
     replay: tail             # none | uniform | prioritized | tail | tail_prioritized

@@ -31,10 +31,13 @@ replay memory. An agent loaded from a model starts with an empty memory and a fr
 
 from __future__ import annotations
 
+import copy
 import json
 import math
 import os
+import threading
 import time
+from contextlib import contextmanager, nullcontext
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
@@ -277,6 +280,10 @@ class DQNAgent:
             torch.manual_seed(config.seed)
             net = PixelQNetwork(config.network_config())
         self.net = net.to(self.device).to(memory_format=torch.channels_last)
+        # Decisions read `acting_net`: the trained net itself, or (start_acting_copy) a copy a learner thread
+        # refreshes between updates, so a decision never waits on an update nor sees one half applied.
+        self.acting_net = self.net
+        self._acting_lock = nullcontext()
         self.optimizer = self._make_optimizer()
         self.rng = np.random.Generator(np.random.PCG64(config.seed))
         self.epsilon = EpsilonSchedule(config.epsilon_start, config.epsilon_end, config.epsilon_decay_steps)
@@ -300,12 +307,39 @@ class DQNAgent:
     def _input(self, observations) -> torch.Tensor:
         return batch_inputs(observations, self.config.use_target_mask).to(self.device)
 
+    def start_acting_copy(self) -> None:
+        """Decide with a copy of the network from now on; `sync_acting` brings it up to date."""
+        self.acting_net = copy.deepcopy(self.net).eval()
+        for parameter in self.acting_net.parameters():
+            parameter.requires_grad_(False)
+        self._acting_lock = threading.Lock()
+
+    @torch.no_grad()
+    def sync_acting(self) -> None:
+        """Copy the trained weights into the acting copy (a few ms; no-op without a copy)."""
+        if self.acting_net is self.net:
+            return
+        with self._acting_lock:
+            for acting, trained in zip(self.acting_net.parameters(), self.net.parameters()):
+                acting.copy_(trained)
+
+    @contextmanager
+    def _acting(self):
+        with self._acting_lock:
+            self.acting_net.eval()
+            yield self.acting_net
+
     @torch.inference_mode()
     def q_maps(self, obs: Observation) -> torch.Tensor:
         """(2, R, H, W) Q maps of one state (channel order PRIMITIVES)."""
-        self.net.eval()
-        with autocast(self.device, self.compute_dtype):
-            return self.net.q_maps(self._input([obs])).float()
+        with self._acting() as net, autocast(self.device, self.compute_dtype):
+            return net.q_maps(self._input([obs])).float()
+
+    @torch.inference_mode()
+    def q_maps_many(self, observations) -> torch.Tensor:
+        """(N, 2, R, H, W) Q maps of N states in one forward pass."""
+        with self._acting() as net, autocast(self.device, self.compute_dtype):
+            return net.q_maps_many(self._input(list(observations))).float()
 
     def _masked(self, q: torch.Tensor, masks: np.ndarray, avoid=()) -> torch.Tensor:
         """q with invalid actions (and the `avoid` squares) set to -inf."""
@@ -326,9 +360,8 @@ class DQNAgent:
     @torch.inference_mode()
     def q_value(self, obs: Observation, primitive: int, rotation: int, row: int, col: int) -> float:
         """Q(obs, a) of one action, computing only its rotation (cheaper than `q_maps`)."""
-        self.net.eval()
-        with autocast(self.device, self.compute_dtype):
-            q = self.net(self._input([obs]), torch.tensor([rotation], device=self.device)).float()
+        with self._acting() as net, autocast(self.device, self.compute_dtype):
+            q = net(self._input([obs]), torch.tensor([rotation], device=self.device)).float()
         return float(q[0, primitive, row, col])
 
     def max_q(self, obs: Observation) -> float:
@@ -346,6 +379,31 @@ class DQNAgent:
         _use_threads(self.decide_threads)
         start = time.perf_counter()
         q = self.q_maps(obs)
+        return self._choose(q, obs, explore, avoid, start)
+
+    def decide_many(self, observations, avoids=None) -> list[Decision]:
+        """`decide` for several states (e.g. one per cell of a fleet) in one batched forward pass.
+
+        The same decisions as calling `decide` on each in turn (exploration draws in the same order);
+        each decision's decision_ms is the whole batch's time.
+        """
+        observations = list(observations)
+        avoids = list(avoids) if avoids is not None else [()] * len(observations)
+        if len(avoids) != len(observations):
+            raise ValueError(f"{len(observations)} states but {len(avoids)} avoid lists")
+        if not observations:
+            return []
+        _use_threads(self.decide_threads)
+        start = time.perf_counter()
+        q_all = self.q_maps_many(observations)
+        decisions = [self._choose(q, obs, None, avoid, start) for q, obs, avoid in zip(q_all, observations, avoids)]
+        batch_ms = (time.perf_counter() - start) * 1e3
+        for decision in decisions:
+            decision.decision_ms = batch_ms
+        return decisions
+
+    def _choose(self, q: torch.Tensor, obs: Observation, explore: bool | None, avoid, start: float) -> Decision:
+        """The action from one state's Q maps (see `decide`)."""
         masks = valid_masks(obs.depth, self.config)
         state_masked = self._masked(q, masks)
         max_q = float(state_masked.max())
@@ -396,38 +454,56 @@ class DQNAgent:
         """Train on one transition (online step + replay step) and store it. No-op in eval mode."""
         if self.eval_mode:
             return None
-        cfg = self.config
         _use_threads(self.learn_threads)
         start = time.perf_counter()
         d = t.decision
-        y = dqn_label(t.reward, t.next_value, cfg.gamma, t.future)
-        prim = d.primitive_index
-        loss, _ = self._gradient_step([t.state], [prim], [d.rotation], [d.row], [d.col], [y])
+        y = self.label_of(t)
+        loss, _ = self._gradient_step([t.state], [d.primitive_index], [d.rotation], [d.row], [d.col], [y])
         self.updates += 1
+        replay_loss, replayed = self.replay_update()
+        self._store(t, y)
+        return LearnStats(y, loss, replay_loss, replayed, (time.perf_counter() - start) * 1e3, len(self.memory))
 
-        replay_loss, replayed = math.nan, 0
-        if len(self.memory) >= max(1, cfg.replay_start) and cfg.batch_size > 0:
-            indices = self.sampler.sample(self.memory, cfg.batch_size, self.rng)
-            if indices.size:
-                samples = self.memory.get(indices)
-                labels = [s.label for s in samples]
-                new_next = None
-                if cfg.replay_relabel:
-                    new_next = [self.max_q(s.next_state) if (s.future and s.next_state is not None) else 0.0
-                                for s in samples]
-                    labels = [dqn_label(s.reward, v, cfg.gamma, s.future) for s, v in zip(samples, new_next)]
-                replay_loss, predicted = self._gradient_step(
-                    [s.state for s in samples], [s.primitive for s in samples], [s.rotation for s in samples],
-                    [s.row for s in samples], [s.col for s in samples], labels)
-                self.memory.update(indices, predicted=predicted, label=labels if cfg.replay_relabel else None,
-                                   next_value=new_next)
-                self.replay_updates += 1
-                replayed = int(indices.size)
+    def label_of(self, t: Transition) -> float:
+        return dqn_label(t.reward, t.next_value, self.config.gamma, t.future)
 
-        self.memory.add(t.state, prim, d.rotation, d.row, d.col, t.reward, y, next_state=t.next_state,
+    def remember(self, t: Transition) -> LearnStats | None:
+        """Store a transition without training on it (a learner below one update per attempt). No-op in eval."""
+        if self.eval_mode:
+            return None
+        y = self.label_of(t)
+        self._store(t, y)
+        return LearnStats(y, math.nan, math.nan, 0, 0.0, len(self.memory))
+
+    def replay_update(self) -> tuple[float, int]:
+        """One optimizer step on a replayed minibatch: (its mean loss or nan, experiences replayed)."""
+        cfg = self.config
+        if self.eval_mode or len(self.memory) < max(1, cfg.replay_start) or cfg.batch_size <= 0:
+            return math.nan, 0
+        _use_threads(self.learn_threads)
+        indices = self.sampler.sample(self.memory, cfg.batch_size, self.rng)
+        if not indices.size:
+            return math.nan, 0
+        samples = self.memory.get(indices)
+        labels = [s.label for s in samples]
+        new_next = None
+        if cfg.replay_relabel:
+            new_next = [self.max_q(s.next_state) if (s.future and s.next_state is not None) else 0.0
+                        for s in samples]
+            labels = [dqn_label(s.reward, v, cfg.gamma, s.future) for s, v in zip(samples, new_next)]
+        replay_loss, predicted = self._gradient_step(
+            [s.state for s in samples], [s.primitive for s in samples], [s.rotation for s in samples],
+            [s.row for s in samples], [s.col for s in samples], labels)
+        self.memory.update(indices, predicted=predicted, label=labels if cfg.replay_relabel else None,
+                           next_value=new_next)
+        self.replay_updates += 1
+        return replay_loss, int(indices.size)
+
+    def _store(self, t: Transition, y: float) -> None:
+        d = t.decision
+        self.memory.add(t.state, d.primitive_index, d.rotation, d.row, d.col, t.reward, y, next_state=t.next_state,
                         next_value=t.next_value if t.future else 0.0, future=t.future, predicted=d.q_value,
                         scene_reset=t.scene_reset, step=self.steps)
-        return LearnStats(y, loss, replay_loss, replayed, (time.perf_counter() - start) * 1e3, len(self.memory))
 
     # -- checkpoints -------------------------------------------------------------------------------
 
@@ -540,6 +616,7 @@ class DQNAgent:
             except (KeyError, TypeError, ValueError) as exc:
                 raise CheckpointError(f"{where}: counters unreadable ({exc})") from None
             self.net.to(memory_format=torch.channels_last)
+            self.sync_acting()
             return {}
         same_optimizer = AgentConfig.from_dict(payload["config"]).optimizer == self.config.optimizer
         if same_optimizer:
@@ -570,4 +647,5 @@ class DQNAgent:
             raise CheckpointError(f"{where}: replay file holds {self.memory.total_added} experiences added, "
                                   f"checkpoint expects {replay.get('total_added')}")
         self.net.to(memory_format=torch.channels_last)
+        self.sync_acting()
         return extra

@@ -6,6 +6,8 @@ Pure Python; the node writes through these so a test can read the same files bac
 - attempts.csv: one row per action the policy learned from (grasps and pushes; `primitive` tells),
   appended and flushed as it happens. On resume it is cut back to the checkpoint's last action, so a
   crash between checkpoints does not leave rows the resumed run will write again.
+- A fleet (one learner, several cells: `FleetRecord`) writes the same files with a `cell` column first;
+  `action` and `attempt` then count the whole fleet's, in the order the learner learnt them.
 - metrics.csv: the targeted-grasping report's format `algo,ts,#episodes,success`: one row per block of
   `block` grasp attempts, ts = grasp attempts so far, success = the block's success ratio (targeted
   mode: target hits / attempts). Rewritten whole (temporary file + rename) when a block completes.
@@ -28,6 +30,7 @@ ATTEMPT_FIELDS = (
     "q_value", "success", "reward", "label", "target_shape", "target_hit", "changed", "scene_reset", "epsilon",
     "loss", "replay_loss", "replay_size", "replay", "decision_ms", "update_ms", "stamp_ns", "wall_time",
 )
+FLEET_ATTEMPT_FIELDS = ("cell",) + ATTEMPT_FIELDS
 METRICS_FIELDS = ("algo", "ts", "#episodes", "success")
 
 
@@ -38,7 +41,7 @@ def _truthy(text: str) -> bool:
 class AttemptLog:
     """attempts.csv, append-only with resume truncation."""
 
-    def __init__(self, path: str | os.PathLike, keep_actions: int | None = None) -> None:
+    def __init__(self, path: str | os.PathLike, keep_actions: int | None = None, fields=ATTEMPT_FIELDS) -> None:
         """Open `path` for appending; with `keep_actions`, first drop rows whose action is beyond it
         (None: start a new file, replacing any old one)."""
         self.path = Path(path)
@@ -53,9 +56,9 @@ class AttemptLog:
                     except (KeyError, TypeError, ValueError):
                         continue  # a torn last line from a crash
         self.rows_kept = kept
-        atomic_write_text(self.path, _csv_text(ATTEMPT_FIELDS, kept))
+        atomic_write_text(self.path, _csv_text(fields, kept))
         self._handle = open(self.path, "a", newline="")
-        self._writer = csv.DictWriter(self._handle, fieldnames=ATTEMPT_FIELDS, extrasaction="ignore")
+        self._writer = csv.DictWriter(self._handle, fieldnames=fields, extrasaction="ignore")
 
     def write(self, row: dict) -> None:
         self._writer.writerow({k: _cell(v) for k, v in row.items()})
@@ -176,6 +179,77 @@ class RunRecord:
             if self.successes.outcomes:
                 self.write_metrics()
             if self.cell.actions:
+                self.save_checkpoint()
+        finally:
+            self.attempts.close()
+
+
+class FleetRecord:
+    """A fleet's run directory: attempts.csv with a `cell` column, metrics.csv and checkpoints/ over every
+    cell, written by the learner thread as it learns each step (so the files and the checkpoint's replay
+    memory always agree). The checkpoint's extra holds each cell's counters (`cells`) and the fleet's."""
+
+    def __init__(self, run_dir: Path, agent, metrics_block: int, algo_name: str, resumed_extra: dict | None,
+                 log) -> None:
+        self.run_dir, self.agent = Path(run_dir), agent
+        self.checkpoint_dir = self.run_dir / "checkpoints"
+        self.metrics_block, self.algo_name, self.log = metrics_block, algo_name, log
+        extra = resumed_extra or {}
+        self.actions = int(extra.get("actions", 0))
+        self.attempts_total = int(extra.get("attempts", 0))
+        self.cells: dict[str, dict] = {k: dict(v) for k, v in dict(extra.get("cells", {})).items()}
+        self.attempts = AttemptLog(self.run_dir / "attempts.csv", keep_actions=self.actions if resumed_extra else None,
+                                   fields=FLEET_ATTEMPT_FIELDS)
+        self.successes = SuccessTracker.from_rows(self.attempts.rows_kept)
+        self._saved_at = (self.actions, agent.steps) if resumed_extra else None
+
+    def cell_counts(self, cell: str) -> dict:
+        """The counters a resumed cell starts from (empty for a new one)."""
+        return dict(self.cells.get(cell, {}))
+
+    def algo(self) -> str:
+        return self.algo_name or f"DQN-{self.agent.config.replay}-fleet" + ("-eval" if self.agent.eval_mode else "")
+
+    def record(self, cell: str, step, counts: dict, wall_time: str) -> None:
+        """One learnt step of `cell`; `counts` are that cell's counters (CellLoop.counts) at the time."""
+        self.actions += 1
+        if step.counts_as_attempt:
+            self.attempts_total += 1
+            self.successes.add(step.succeeded)
+        row = attempt_row(step, self.agent, wall_time)
+        row.update(cell=cell, action=self.actions, attempt=self.attempts_total)
+        self.attempts.write(row)
+        mine = self.cells.setdefault(cell, {})
+        mine.update({k: v for k, v in counts.items()})
+        mine["actions"] = mine.get("actions", 0) + 1
+        mine["attempts_learnt"] = mine.get("attempts_learnt", 0) + int(step.counts_as_attempt)
+
+    def after_attempt(self, step, checkpoint_every: int) -> None:
+        if not step.counts_as_attempt:
+            return
+        if len(self.successes) % self.metrics_block == 0:
+            self.write_metrics()
+        if checkpoint_every > 0 and self.attempts_total % checkpoint_every == 0:
+            self.save_checkpoint()
+
+    def write_metrics(self) -> None:
+        write_metrics_csv(self.run_dir / "metrics.csv", self.algo(), self.successes.outcomes, self.metrics_block)
+
+    def save_checkpoint(self) -> None:
+        if self.agent.eval_mode or self._saved_at == (self.actions, self.agent.steps):
+            return
+        start = time.perf_counter()
+        self.agent.save(self.checkpoint_dir, extra={"actions": self.actions, "attempts": self.attempts_total,
+                                                    "cells": self.cells})
+        self._saved_at = (self.actions, self.agent.steps)
+        self.log(f"checkpoint at fleet attempt {self.attempts_total} ({len(self.agent.memory)} experiences, "
+                 f"{(time.perf_counter() - start) * 1e3:.0f} ms)")
+
+    def close(self) -> None:
+        try:
+            if self.successes.outcomes:
+                self.write_metrics()
+            if self.actions:
                 self.save_checkpoint()
         finally:
             self.attempts.close()

@@ -14,6 +14,12 @@ Learning is split from completing: `complete` returns a `Step` that carries the 
 decided, and `learn(step)` does the update afterwards, so a caller can send the next command before
 (or while) the agent learns. A rejected command is learnt before the next decision (else the same
 greedy action would be chosen, and rejected, again).
+
+Deferred decisions (`OnlineLoop(defer_decisions=True)`, a learner serving several cells): `act` only notes
+the state the cell waits on (phase WAIT_DECISION); the caller decides for every waiting cell in one batched
+forward pass and hands each decision back with `decided`. A step whose s' waits on such a decision is held
+by the cell (`awaiting`) until then, so max Q(s') still comes from that decision; nothing is learnt inside
+the loop (the caller's learner does it, a rejected step included: the avoid list keeps it from recurring).
 """
 
 from __future__ import annotations
@@ -31,6 +37,7 @@ from .rewards import RewardConfig, RewardResult, change_detected, compute_reward
 from .state import Observation
 
 WAIT_STATE, WAIT_SIM, WAIT_OUTCOME, WAIT_NEXT_STATE, DONE = "wait_state", "wait_sim", "wait_outcome", "wait_next_state", "done"
+WAIT_DECISION = "wait_decision"  # deferred: a state noted, its decision not yet made
 # Failed actions remembered while the scene stays unchanged: enough to walk off a dead spot, bounded so a
 # cell stuck on a scene that never changes does not mask ever more of the heightmap.
 AVOID_LIMIT = 32
@@ -62,6 +69,10 @@ class CellLoop:
     latest: Observation | None = None
     counts: dict[str, int] = field(default_factory=lambda: dict.fromkeys(COUNTERS, 0))
     actions: int = 0  # transitions completed (grasps + pushes + rejections)
+    # deferred decisions only
+    wanted: Observation | None = None  # the state to decide on
+    awaiting: "Step | None" = None  # the step whose max Q(s') is that decision's
+    stranded: list = field(default_factory=list)  # held steps whose decision will never come: learn as they are
 
     def set_phase(self, phase: str) -> None:
         self.phase = phase
@@ -74,8 +85,11 @@ class CellLoop:
         return self.max_attempts > 0 and self.counts["attempts"] >= self.max_attempts
 
     def forget_command(self) -> None:
-        """Drop the command in flight (and its outcome) and wait for a state."""
-        self.pending, self.outcome = None, None
+        """Drop the command in flight (and its outcome, and a deferred decision) and wait for a state."""
+        self.pending, self.outcome, self.wanted = None, None, None
+        if self.awaiting is not None:
+            self.stranded.append(self.awaiting)
+            self.awaiting = None
         self.set_phase(WAIT_STATE)
 
 
@@ -114,10 +128,12 @@ def judge_target_hit(outcome: Outcome, target: str) -> bool:
 class OnlineLoop:
     """The online loop's rules over one agent; every method works on the `CellLoop` it is given."""
 
-    def __init__(self, agent: DQNAgent, avoid_repeats: bool = True, reward_config: RewardConfig = RewardConfig()) -> None:
+    def __init__(self, agent: DQNAgent, avoid_repeats: bool = True, reward_config: RewardConfig = RewardConfig(),
+                 defer_decisions: bool = False) -> None:
         self.agent = agent
         self.avoid_repeats = avoid_repeats
         self.reward_config = reward_config
+        self.defer_decisions = defer_decisions
 
     # --- deciding ------------------------------------------------------------------------------
     def act(self, cell: CellLoop, obs: Observation, decision: Decision | None = None) -> Pending | None:
@@ -125,12 +141,30 @@ class OnlineLoop:
         if cell.finished():
             cell.set_phase(DONE)
             return None
+        if decision is None and self.defer_decisions:
+            cell.wanted = obs
+            cell.set_phase(WAIT_DECISION)
+            return None
+        cell.wanted = None
         decision = decision or self.agent.decide(obs, avoid=cell.avoid)
         pose = action_pose(cell.grid, decision.rotation, decision.row, decision.col, obs.depth,
                            self.agent.config.num_rotations)
         cell.pending = Pending(obs, decision, pose)
         cell.set_phase(WAIT_SIM)
         return cell.pending
+
+    def waiting(self, cells) -> list[CellLoop]:
+        """The cells whose deferred decision is due."""
+        return [cell for cell in cells if cell.phase == WAIT_DECISION and cell.wanted is not None]
+
+    def decided(self, cell: CellLoop, decision: Decision) -> tuple[Pending | None, Step | None]:
+        """A deferred decision on `cell.wanted`: (the command to send, the held step now ready to learn)."""
+        obs, step = cell.wanted, cell.awaiting
+        cell.awaiting = None
+        pending = self.act(cell, obs, decision)
+        if step is not None:
+            step.reuse, step.next_pending = decision, pending
+        return pending, step
 
     def sent(self, cell: CellLoop) -> None:
         cell.pending.sent = time.monotonic()
@@ -250,7 +284,7 @@ class OnlineLoop:
         cell.actions += 1
         step = Step(pending, outcome, result, target, target_hit, next_state, None, cell.actions,
                     cell.counts["attempts"])
-        if not outcome.executed:
+        if not outcome.executed and not self.defer_decisions:
             self.learn(step)
         if cell.finished():
             cell.set_phase(DONE)
@@ -258,12 +292,17 @@ class OnlineLoop:
             cell.set_phase(WAIT_STATE)
         else:
             step.next_pending = self.act(cell, acting_on)
-            if acting_on is next_state:
+            if step.next_pending is None and cell.phase == WAIT_DECISION:
+                if acting_on is next_state:
+                    cell.awaiting = step
+            elif acting_on is next_state:
                 step.reuse = step.next_pending.decision
         return step
 
-    def learn(self, step: Step) -> LearnStats | None:
-        """agent.learn on the step's (s, a, r, s') (once); max Q(s') from the decision on s' when there is one."""
+    def learn(self, step: Step, update: bool = True) -> LearnStats | None:
+        """agent.learn on the step's (s, a, r, s') (once); max Q(s') from the decision on s' when there is one.
+
+        `update=False`: store the experience without a gradient step (a learner below one update per step)."""
         if step.learnt:
             return step.stats
         step.learnt = True
@@ -273,6 +312,7 @@ class OnlineLoop:
         if step.result.future and step.next_state is not None:
             next_value = step.reuse.max_q if step.reuse is not None else self.agent.max_q(step.next_state)
         pending = step.pending
-        step.stats = self.agent.learn(Transition(pending.state, pending.decision, step.result.reward, step.result.future,
-                                                 step.next_state, next_value, step.outcome.scene_reset))
+        transition = Transition(pending.state, pending.decision, step.result.reward, step.result.future,
+                                step.next_state, next_value, step.outcome.scene_reset)
+        step.stats = self.agent.learn(transition) if update else self.agent.remember(transition)
         return step.stats

@@ -218,6 +218,13 @@ class PixelQNetwork(nn.Module):
         q = self.rotated_q(padded.expand(r, -1, -1, -1), crop, torch.arange(r, device=x.device))
         return q.transpose(0, 1)
 
+    def q_maps_many(self, x: torch.Tensor) -> torch.Tensor:
+        """All rotations of N images x (N, C, H, W) -> (N, num_primitives, R, H, W), in one pass."""
+        n, r = x.shape[0], self.cfg.num_rotations
+        padded, crop = self.prepare(x)
+        q = self.rotated_q(padded.repeat_interleave(r, dim=0), crop, torch.arange(r, device=x.device).repeat(n))
+        return q.view(n, r, *q.shape[1:]).transpose(1, 2)
+
 
 PRECISIONS = ("auto", "fp32", "bf16")
 

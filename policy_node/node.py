@@ -4,6 +4,12 @@ The loop (policy_node.loop, ROS-free): heightmap pair s -> decide -> command -> 
 heightmap pair stamped at or after the outcome (s') -> decide on s' and send that command at once (the
 sim executes it while we train) -> learn from (s, a, r, s') -> repeat. This module only translates
 messages, keeps the run directory and watches the clock.
+
+A fleet (`cells` set: a count or a list of namespaces): one `CellPort` per cell (its namespace's topics, its
+own `CellLoop`), one shared agent and replay memory. Decisions of the cells waiting at the same time are made
+in one batched forward pass (a guard condition runs it once the callbacks already due have noted their
+states); training runs on the learner thread (policy_node.learner) at `updates_per_attempt`, so no cell
+waits on it. Without `cells` the node serves the one cell of its own namespace, as it always has.
 """
 
 from __future__ import annotations
@@ -17,7 +23,7 @@ import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import PoseStamped
 from nav_msgs.msg import MapMetaData
-from rcl_interfaces.msg import SetParametersResult
+from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
 from rclpy.node import Node
 from sensor_msgs.msg import Image
 from std_msgs.msg import String
@@ -36,13 +42,50 @@ from cell_contract.sim_time import to_nanoseconds, to_time_msg
 
 from . import parameters as table
 from .agent import CheckpointError, DQNAgent, EpsilonSchedule, shipped_model
-from .attempt_log import RunRecord, metrics_values
+from .attempt_log import FleetRecord, RunRecord, metrics_values
 from .conditioning import Conditioning
-from .loop import COUNTERS, DONE, WAIT_NEXT_STATE, WAIT_OUTCOME, WAIT_SIM, WAIT_STATE, CellLoop, OnlineLoop, Pending, Step
+from .learner import Learner
+from .loop import (COUNTERS, DONE, WAIT_DECISION, WAIT_NEXT_STATE, WAIT_OUTCOME, WAIT_SIM, WAIT_STATE, CellLoop,
+                   OnlineLoop, Pending, Step)
 from .state import Observation
 from .visual import q_map_picture
 
 MAX_PENDING_IMAGES = 8  # unpaired heightmap images kept per topic
+SIM_GONE_AFTER_S = 1.0  # fleet: a command topic without its sim this long = the cell went away mid-primitive
+
+
+class CellPort:
+    """One cell as the policy sees it: its topics (relative, or under its namespace in a fleet), its loop state."""
+
+    def __init__(self, node: "PolicyNode", namespace: str, grid: HeightmapGrid, max_attempts: int) -> None:
+        self.namespace = namespace
+        self.label = names.cell_label(namespace) if namespace else ""
+        self.cell = CellLoop(grid, max_attempts=max_attempts)
+        self.pairs = StampPairer(MAX_PENDING_IMAGES)
+        self.last_loss, self.last_stats = math.nan, None
+        self.last_reset_request = 0.0
+        self.reset_future = None
+        self.sim_missing_since: float | None = None
+        topic = self.topic
+        stream, event = stream_qos(), stream_qos(EVENT_QUEUE_DEPTH)
+        self.grasp_pub = node.create_publisher(PoseStamped, topic(names.GRASP_COMMAND), event)
+        self.push_pub = node.create_publisher(PoseStamped, topic(names.PUSH_COMMAND), event)
+        self.metrics_pub = node.create_publisher(DiagnosticArray, topic(names.POLICY_METRICS), stream)
+        self.q_map_pub = node.create_publisher(Image, topic(names.Q_MAP), stream)
+        node.create_subscription(Image, topic(names.HEIGHTMAP_COLOR), lambda m: node._on_image(self, "color", m), stream)
+        node.create_subscription(Image, topic(names.HEIGHTMAP_DEPTH), lambda m: node._on_image(self, "depth", m), stream)
+        node.create_subscription(MapMetaData, topic(names.HEIGHTMAP_METADATA), lambda m: node._on_metadata(self, m),
+                                 latched_qos())
+        node.create_subscription(DiagnosticArray, topic(names.OUTCOME), lambda m: node._on_outcome(self, m), event)
+        node.create_subscription(String, topic(names.TARGET_SHAPE), node.conditioning.on_target_topic, latched_qos())
+        self.reset_client = node.create_client(Trigger, topic(names.RESET_SCENE_SERVICE))
+
+    def topic(self, name: str) -> str:
+        return names.absolute(name, self.namespace) if self.namespace else name
+
+    def where(self, name: str) -> str:
+        """A topic as log lines name it."""
+        return self.topic(name) if self.namespace else "/" + name
 
 
 class PolicyNode(Node):
@@ -58,37 +101,48 @@ class PolicyNode(Node):
             declare(self, *row)
         self.run_dir = Path(self._p("run_dir")).expanduser()
         self.checkpoint_dir = self.run_dir / "checkpoints"  # RunRecord's
+        self.declare_parameter("cells", "", ParameterDescriptor(
+            description=table.CELLS_DESCRIPTION, read_only=True, dynamic_typing=True))
+        for row in table.FLEET_PARAMETERS:
+            declare(self, *row)
+        try:
+            namespaces = names.cell_namespaces(self._p("cells") or [])
+        except (TypeError, ValueError) as error:
+            raise SystemExit(f"policy_node: bad cells parameter: {error}") from None
+        self.fleet = bool(namespaces)
         self.agent, extra = self._make_agent()
         self.agent.eval_mode = bool(self._p("eval"))
-        self.loop = OnlineLoop(self.agent, avoid_repeats=bool(self._p("avoid_repeats")))
-        self.cell = CellLoop(HeightmapGrid(workspace, self._p("resolution")), max_attempts=self._p("max_attempts"))
-        self.cell.counts.update({k: int(extra.get(k, 0)) for k in COUNTERS})
-        self.cell.actions = int(extra.get("actions", 0))
+        self.loop = OnlineLoop(self.agent, avoid_repeats=bool(self._p("avoid_repeats")), defer_decisions=self.fleet)
         self.conditioning = Conditioning(self, self.agent.config.use_target_mask)
-        self.run = RunRecord(self.run_dir, self.agent, self.cell, self._p("metrics_block"), self._p("algo_name"),
-                             resumed=bool(extra), log=self._log)
-        self.last_loss, self.last_stats = math.nan, None
-
-        stream, event = stream_qos(), stream_qos(EVENT_QUEUE_DEPTH)
-        self.grasp_pub = self.create_publisher(PoseStamped, names.GRASP_COMMAND, event)
-        self.push_pub = self.create_publisher(PoseStamped, names.PUSH_COMMAND, event)
-        self.metrics_pub = self.create_publisher(DiagnosticArray, names.POLICY_METRICS, stream)
-        self.q_map_pub = self.create_publisher(Image, names.Q_MAP, stream)
-        self._pairs = StampPairer(MAX_PENDING_IMAGES)
-        self.create_subscription(Image, names.HEIGHTMAP_COLOR, lambda m: self._on_image("color", m), stream)
-        self.create_subscription(Image, names.HEIGHTMAP_DEPTH, lambda m: self._on_image("depth", m), stream)
-        self.create_subscription(MapMetaData, names.HEIGHTMAP_METADATA, self._on_metadata, latched_qos())
-        self.create_subscription(DiagnosticArray, names.OUTCOME, self._on_outcome, event)
-        self.create_subscription(String, names.TARGET_SHAPE, self.conditioning.on_target_topic, latched_qos())
-        self.reset_client = self.create_client(Trigger, names.RESET_SCENE_SERVICE)
+        grid = HeightmapGrid(workspace, self._p("resolution"))
+        self.ports = [CellPort(self, ns, grid, self._p("max_attempts")) for ns in (namespaces or [""])]
+        self.learner = None
+        if self.fleet:
+            self.agent.start_acting_copy()
+            self.record = FleetRecord(self.run_dir, self.agent, self._p("metrics_block"), self._p("algo_name"),
+                                      resumed_extra=extra or None, log=self._log)
+            for port in self.ports:
+                resumed = self.record.cell_counts(port.label)
+                port.cell.counts.update({k: int(resumed.get(k, 0)) for k in COUNTERS})
+                port.cell.actions = int(resumed.get("actions", 0))
+            self._by_label = {port.label: port for port in self.ports}
+            self.learner = Learner(self.loop, self._p("updates_per_attempt"), self._on_learnt,
+                                   max_backlog=self._p("learner_backlog"), log=self._log)
+            self._decide_guard = self.create_guard_condition(self._decide_waiting)
+        else:
+            self.cell = self.ports[0].cell
+            self.cell.counts.update({k: int(extra.get(k, 0)) for k in COUNTERS})
+            self.cell.actions = int(extra.get("actions", 0))
+            self.run = RunRecord(self.run_dir, self.agent, self.cell, self._p("metrics_block"), self._p("algo_name"),
+                                 resumed=bool(extra), log=self._log)
         self.add_on_set_parameters_callback(self._on_set_parameters)
         self.add_post_set_parameters_callback(self._after_set_parameters)
-        self._last_reset_request = 0.0
-        self._reset_future = None
         self.create_timer(0.25, self._watchdog)
+        attempts = self.record.attempts_total if self.fleet else self.cell.counts["attempts"]
+        serving = f"{len(self.ports)} cells ({', '.join(p.namespace for p in self.ports)}), " if self.fleet else ""
         self.get_logger().info(
-            f"policy ready: replay {self.agent.config.replay}, {'eval' if self.agent.eval_mode else 'train'}, "
-            f"device {self.agent.device}, {self.cell.counts['attempts']} attempts so far, run_dir {self.run_dir}")
+            f"policy ready: {serving}replay {self.agent.config.replay}, {'eval' if self.agent.eval_mode else 'train'}, "
+            f"device {self.agent.device}, {attempts} attempts so far, run_dir {self.run_dir}")
         self.conditioning.describe()
 
     # --- parameters ------------------------------------------------------------------------
@@ -132,38 +186,43 @@ class PolicyNode(Node):
         if "eval" in values:
             self.agent.eval_mode = bool(values["eval"])
         if "max_attempts" in values:
-            self.cell.max_attempts = int(values["max_attempts"])
+            for port in self.ports:
+                port.cell.max_attempts = int(values["max_attempts"])
+        if "updates_per_attempt" in values and self.learner is not None:
+            self.learner.ratio = float(values["updates_per_attempt"])
         if "target_shape" in values or "identifier" in values:
             self.conditioning.describe()
 
     # --- inputs ----------------------------------------------------------------------------
-    def _on_metadata(self, msg: MapMetaData) -> None:
+    def _on_metadata(self, port: CellPort, msg: MapMetaData) -> None:
         try:
-            grid = grid_from_metadata(msg, self.cell.grid.workspace.z_max)
+            grid = grid_from_metadata(msg, port.cell.grid.workspace.z_max)
         except (ValueError, TypeError) as error:
-            self.get_logger().warn(f"ignoring unusable /heightmap/metadata: {error}", throttle_duration_sec=5.0)
+            self.get_logger().warn(f"ignoring unusable {port.where(names.HEIGHTMAP_METADATA)}: {error}",
+                                   throttle_duration_sec=5.0)
             return
-        old = self.cell.grid
-        reason = self.loop.new_grid(self.cell, grid)
+        old = port.cell.grid
+        reason = self.loop.new_grid(port.cell, grid)
         if reason:
-            self.get_logger().warn(f"ignoring /heightmap/metadata: {reason}", throttle_duration_sec=5.0)
+            self.get_logger().warn(f"ignoring {port.where(names.HEIGHTMAP_METADATA)}: {reason}", throttle_duration_sec=5.0)
             return
         if grid.shape != old.shape:
-            self._pairs.clear()  # validated against the old grid: forget them
+            port.pairs.clear()  # validated against the old grid: forget them
         if grid != old:
             ws = grid.workspace
-            self.get_logger().info(f"heightmap grid: {grid.height}x{grid.width} at {grid.resolution:.4g} m from "
-                                   f"({ws.x_min:.3f}, {ws.y_min:.3f})")
+            self.get_logger().info(f"{port.label + ' ' if port.label else ''}heightmap grid: {grid.height}x{grid.width} "
+                                   f"at {grid.resolution:.4g} m from ({ws.x_min:.3f}, {ws.y_min:.3f})")
+        self._after_loop(port)
 
-    def _on_image(self, kind: str, msg: Image) -> None:
+    def _on_image(self, port: CellPort, kind: str, msg: Image) -> None:
         stamp = to_nanoseconds(msg.header.stamp)
-        pair = self._pairs.offer(kind, stamp, msg)
+        pair = port.pairs.offer(kind, stamp, msg)
         if pair is not None:
-            observation = self._observation(*pair, stamp)
+            observation = self._observation(port, *pair, stamp)
             if observation is not None:
-                self._handle(self.loop.on_state(self.cell, observation, self.conditioning.target()))
+                self._handle(port, self.loop.on_state(port.cell, observation, self.conditioning.target()))
 
-    def _observation(self, color_msg: Image, depth_msg: Image, stamp: int) -> Observation | None:
+    def _observation(self, port: CellPort, color_msg: Image, depth_msg: Image, stamp: int) -> Observation | None:
         try:
             color = color_to_rgb(image_to_numpy(color_msg), color_msg.encoding)
             if depth_msg.encoding != "32FC1":
@@ -172,13 +231,13 @@ class PolicyNode(Node):
         except (ImageFormatError, ValueError) as error:
             self.get_logger().warn(f"dropping heightmap pair: {error}", throttle_duration_sec=5.0)
             return None
-        if observation.shape != self.cell.grid.shape:
-            self.get_logger().warn(f"heightmap {observation.shape} does not match the grid {self.cell.grid.shape}; "
-                                   "waiting for /heightmap/metadata", throttle_duration_sec=5.0)
+        if observation.shape != port.cell.grid.shape:
+            self.get_logger().warn(f"heightmap {observation.shape} does not match the grid {port.cell.grid.shape}; "
+                                   f"waiting for {port.where(names.HEIGHTMAP_METADATA)}", throttle_duration_sec=5.0)
             return None
         return self.conditioning.condition(observation)
 
-    def _on_outcome(self, msg: DiagnosticArray) -> None:
+    def _on_outcome(self, port: CellPort, msg: DiagnosticArray) -> None:
         stamp = to_nanoseconds(msg.header.stamp)
         for status in msg.status:
             try:
@@ -187,42 +246,79 @@ class PolicyNode(Node):
                 self.get_logger().warn(f"ignoring malformed outcome: {error}", throttle_duration_sec=5.0)
                 continue
             self.conditioning.on_outcome_target(outcome.target_shape)
-            step, warning = self.loop.on_outcome(self.cell, outcome, self.conditioning.target())
+            step, warning = self.loop.on_outcome(port.cell, outcome, self.conditioning.target())
             if warning:
-                self.get_logger().warn(warning, throttle_duration_sec=5.0)
-            self._handle(step)
+                self.get_logger().warn(f"{port.label + ': ' if port.label else ''}{warning}", throttle_duration_sec=5.0)
+            self._handle(port, step)
 
     # --- the loop's results ----------------------------------------------------------------
-    def _handle(self, result: Pending | Step | None) -> None:
+    def _handle(self, port: CellPort, result: Pending | Step | None) -> None:
         """Send a new command; for a completed step first send the next one, then learn and record."""
         if isinstance(result, Pending):
-            self._dispatch(result)
+            self._dispatch(port, result)
         elif isinstance(result, Step):
             if result.next_pending is not None:
-                self._dispatch(result.next_pending)  # the sim starts on it while we train below
-            stats = self.loop.learn(result)
-            if stats is not None:
-                self.last_stats, self.last_loss = stats, stats.loss
-            self._record(result)
+                self._dispatch(port, result.next_pending)  # the sim starts on it while we train below
+            if self.fleet:
+                if port.cell.awaiting is not result:  # else it goes to the learner with its s' decision
+                    self.learner.submit(port.label, result)
+            else:
+                stats = self.loop.learn(result)
+                if stats is not None:
+                    port.last_stats, port.last_loss = stats, stats.loss
+                self._record(port, result)
+        self._after_loop(port)
 
-    def _dispatch(self, pending: Pending) -> None:
-        self._send()
-        self._publish_q_map(pending)
+    def _after_loop(self, port: CellPort) -> None:
+        """Fleet: learn the steps whose deferred decision was dropped; batch the decisions now due."""
+        if not self.fleet:
+            return
+        while port.cell.stranded:
+            self.learner.submit(port.label, port.cell.stranded.pop(0))
+        if port.cell.phase == WAIT_DECISION:
+            self._decide_guard.trigger()
 
-    def _send(self) -> None:
+    def _decide_waiting(self) -> None:
+        """Fleet: one forward pass for every cell waiting on a decision, then each cell's command."""
+        ports = [port for port in self.ports if port.cell in self.loop.waiting([port.cell])]
+        if not ports:
+            return
+        decisions = self.agent.decide_many([p.cell.wanted for p in ports], [p.cell.avoid for p in ports])
+        for port, decision in zip(ports, decisions):
+            pending, step = self.loop.decided(port.cell, decision)
+            if pending is not None:
+                self._dispatch(port, pending)
+            if step is not None:
+                self.learner.submit(port.label, step)
+
+    def _on_learnt(self, label: str, step: Step) -> None:
+        """Fleet, on the learner thread: the step's row, the cell's metrics, checkpoints."""
+        port = self._by_label[label]
+        if step.stats is not None and not math.isnan(step.stats.loss):
+            port.last_stats, port.last_loss = step.stats, step.stats.loss
+        self.record.record(label, step, port.cell.counts, f"{time.time():.3f}")
+        mask = step.pending.state.mask
+        self._publish_metrics(port, step, int(mask.sum()) if mask is not None else -1)
+        self.record.after_attempt(step, self._p("checkpoint_every"))
+
+    def _dispatch(self, port: CellPort, pending: Pending) -> None:
+        self._send(port)
+        self._publish_q_map(port, pending)
+
+    def _send(self, port: CellPort) -> None:
         """Publish the pending command once the sim listens (a command nobody hears is lost)."""
-        pending = self.cell.pending
-        publisher = self.grasp_pub if pending.decision.primitive == "grasp" else self.push_pub
+        pending = port.cell.pending
+        publisher = port.grasp_pub if pending.decision.primitive == "grasp" else port.push_pub
         if publisher.get_subscription_count() < self._p("command_listeners"):
             return  # the watchdog retries
         # stamped with the state decided on
         publisher.publish(pose_stamped(*pending.pose, stamp=to_time_msg(pending.state.stamp_ns * 1e-9)))
-        self.loop.sent(self.cell)
+        self.loop.sent(port.cell)
 
-    def _record(self, step: Step) -> None:
+    def _record(self, port: CellPort, step: Step) -> None:
         self.run.record(step, f"{time.time():.3f}")
         mask = step.pending.state.mask
-        self._publish_metrics(step, int(mask.sum()) if mask is not None else -1)
+        self._publish_metrics(port, step, int(mask.sum()) if mask is not None else -1)
         self.run.after_attempt(step, self._p("checkpoint_every"))
 
     def _log(self, text: str) -> None:
@@ -233,62 +329,102 @@ class PolicyNode(Node):
 
     # --- time-outs and re-synchronisation --------------------------------------------------
     def _watchdog(self) -> None:
-        cell, waited = self.cell, self.cell.waited()
+        for port in self.ports:
+            self._watch(port)
+
+    def _watch(self, port: CellPort) -> None:
+        cell, waited = port.cell, port.cell.waited()
+        prefix = f"{port.label}: " if port.label else ""
         if cell.phase == WAIT_SIM and cell.pending is not None:
-            self._send()
+            self._send(port)
         elif cell.phase == WAIT_OUTCOME and waited > self._p("outcome_timeout"):
-            self.get_logger().warn(f"no outcome for {cell.pending.decision.primitive} after {waited:.0f} s: "
+            self.get_logger().warn(f"{prefix}no outcome for {cell.pending.decision.primitive} after {waited:.0f} s: "
                                    "re-synchronising")
-            self._handle(self.loop.outcome_timeout(cell))
+            self._handle(port, self.loop.outcome_timeout(cell))
+        elif cell.phase == WAIT_OUTCOME and self.fleet and self._sim_gone(port):
+            self.get_logger().warn(f"{prefix}its sim left during a {cell.pending.decision.primitive}: waiting for "
+                                   "the cell to come back")
+            self._handle(port, self.loop.outcome_timeout(cell))
         elif cell.phase == WAIT_NEXT_STATE and waited > self._p("state_timeout"):
-            self.get_logger().warn(f"no heightmap at/after the outcome after {waited:.0f} s: learning without s'")
-            self._handle(self.loop.state_lost(cell, self.conditioning.target()))
+            self.get_logger().warn(f"{prefix}no heightmap at/after the outcome after {waited:.0f} s: learning without s'")
+            self._handle(port, self.loop.state_lost(cell, self.conditioning.target()))
         elif cell.phase == DONE and not cell.finished():  # max_attempts was raised at runtime
             cell.set_phase(WAIT_STATE)
+        elif cell.phase == WAIT_DECISION:
+            self._decide_guard.trigger()
         elif cell.phase == WAIT_STATE:
             if cell.latest is not None and cell.pending is None and waited > 1.0:
-                self._handle(self.loop.act(cell, cell.latest))  # e.g. after a busy rejection
+                self._handle(port, self.loop.act(cell, cell.latest))  # e.g. after a busy rejection
             else:
-                self._request_frame(waited)
+                self._request_frame(port, waited)
 
-    def _request_frame(self, waited: float) -> None:
+    def _sim_gone(self, port: CellPort) -> bool:
+        """No one listens to the cell's commands any more (its sim was killed) for SIM_GONE_AFTER_S."""
+        publisher = port.grasp_pub if port.cell.pending.decision.primitive == "grasp" else port.push_pub
+        if publisher.get_subscription_count() > 0:
+            port.sim_missing_since = None
+            return False
+        now = time.monotonic()
+        if port.sim_missing_since is None:
+            port.sim_missing_since = now
+        if now - port.sim_missing_since < SIM_GONE_AFTER_S:
+            return False
+        port.sim_missing_since = None
+        return True
+
+    def _request_frame(self, port: CellPort, waited: float) -> None:
         after = self._p("request_frame_after")
         now = time.monotonic()
-        if after <= 0 or waited < after or now - self._last_reset_request < after:
+        if after <= 0 or waited < after or now - port.last_reset_request < after:
             return
-        if self._reset_future is not None and not self._reset_future.done():
+        if port.reset_future is not None and not port.reset_future.done():
             # unanswered for request_frame_after s: the server that took it is gone (a killed sim); ask again
-            self.reset_client.remove_pending_request(self._reset_future)
-            self._reset_future = None
-        if not self.reset_client.service_is_ready():
+            port.reset_client.remove_pending_request(port.reset_future)
+            port.reset_future = None
+        if not port.reset_client.service_is_ready():
             return
-        self._last_reset_request = now
-        self.cell.counts["resets_requested"] += 1
-        self.get_logger().info(f"no usable heightmap for {waited:.1f} s: asking for a new scene")
-        self._reset_future = self.reset_client.call_async(Trigger.Request())
+        port.last_reset_request = now
+        port.cell.counts["resets_requested"] += 1
+        self.get_logger().info(f"{port.label + ': ' if port.label else ''}no usable heightmap for {waited:.1f} s: "
+                               "asking for a new scene")
+        port.reset_future = port.reset_client.call_async(Trigger.Request())
 
     # --- outputs ---------------------------------------------------------------------------
-    def _publish_q_map(self, pending: Pending) -> None:
+    def _publish_q_map(self, port: CellPort, pending: Pending) -> None:
         d = pending.decision
-        if self.q_map_pub.get_subscription_count() == 0 or d.q_maps is None:
+        if port.q_map_pub.get_subscription_count() == 0 or d.q_maps is None:
             return
         picture = q_map_picture(d.q_map(), d.row, d.col, pending.pose[3])
-        self.q_map_pub.publish(numpy_to_image(picture, "rgb8", to_time_msg(pending.state.stamp_ns * 1e-9), names.WORLD_FRAME))
+        port.q_map_pub.publish(numpy_to_image(picture, "rgb8", to_time_msg(pending.state.stamp_ns * 1e-9),
+                                              names.WORLD_FRAME))
 
-    def _publish_metrics(self, step: Step, mask_cells: int) -> None:
-        values = metrics_values(self.cell, self.agent, self.run.successes, step.pending.decision, self.last_stats,
-                                self.last_loss, step.target, mask_cells)
-        status = DiagnosticStatus(name="policy_node", hardware_id="policy_node", message=self.cell.phase)
-        warn = self.cell.counts["timeouts"] or self.cell.counts["lost_states"]
+    def _publish_metrics(self, port: CellPort, step: Step, mask_cells: int) -> None:
+        successes = self.record.successes if self.fleet else self.run.successes
+        values = metrics_values(port.cell, self.agent, successes, step.pending.decision, port.last_stats,
+                                port.last_loss, step.target, mask_cells)
+        if self.fleet:
+            values.update(cell=port.label, fleet_attempts=self.record.attempts_total,
+                          **{f"learner_{k}": v for k, v in self.learner.stats().items()})
+        status = DiagnosticStatus(name="policy_node", hardware_id="policy_node", message=port.cell.phase)
+        warn = port.cell.counts["timeouts"] or port.cell.counts["lost_states"]
         status.level = DiagnosticStatus.WARN if warn else DiagnosticStatus.OK
         status.values = [KeyValue(key=k, value=(f"{v:.6g}" if isinstance(v, float) else str(v))) for k, v in values.items()]
         array = DiagnosticArray(status=[status])
         array.header.stamp = self.get_clock().now().to_msg()
-        self.metrics_pub.publish(array)
+        port.metrics_pub.publish(array)
 
     def on_shutdown(self) -> None:
         """Called by run_node on the way out: final checkpoint and tables."""
-        self.run.close()
+        if self.fleet:
+            for port in self.ports:  # steps still waiting on their s' decision: learnt without it
+                port.cell.forget_command()
+                while port.cell.stranded:
+                    self.learner.submit(port.label, port.cell.stranded.pop(0))
+            self.learner.close()  # learns what is queued first
+            self.record.close()
+            self._log(f"learner: {self.learner.stats()}")
+        else:
+            self.run.close()
 
 
 def main(args=None) -> int:

@@ -37,6 +37,14 @@ NODE_PARAMETERS = (
     ("request_frame_after", 5.0, "wall seconds without a usable heightmap before asking the sim for a "
      "new scene on /grasp_cell/reset_scene (0 = never)", 0.0, 3600.0, LIVE, None),
 )
+CELLS_DESCRIPTION = ("a fleet: the cells this learner serves, a count (2 = /cell_0, /cell_1) or their namespaces "
+                     "('cell_a,cell_b' or a string array); '' = the one cell of the node's own namespace")
+FLEET_PARAMETERS = (
+    ("updates_per_attempt", 1.0, "fleet: the learner's replay ratio, updates per completed step (< 1: some steps "
+     "are only stored; > 1: extra replayed minibatches)", 0.0, 16.0, LIVE, None),
+    ("learner_backlog", 8, "fleet: steps waiting for the learner beyond which it stores them without training, "
+     "so it never falls behind the cells", 1, 10**6, RUN, None),
+)
 GRID_NOTE = "until /heightmap/metadata arrives"
 RESOLUTION = ("resolution", 0.002, f"heightmap cell size (m) {GRID_NOTE}", 0.0005, 0.1, RUN, None)
 

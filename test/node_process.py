@@ -15,14 +15,17 @@ REPO = Path(__file__).resolve().parents[1]
 
 
 @contextmanager
-def node_process(module: str, *args: str, params: dict | None = None, log_path: Path | None = None):
-    """Run `python -m <module> [args] --ros-args -p k:=v ...` in this test's DDS domain."""
+def node_process(module: str, *args: str, params: dict | None = None, log_path: Path | None = None,
+                 namespace: str = "", env_extra: dict | None = None):
+    """Run `python -m <module> [args] --ros-args [-r __ns:=namespace] -p k:=v ...` in this test's DDS domain."""
     command = [sys.executable, "-m", module, *args]
-    if params:
+    if params or namespace:
         command += ["--ros-args"]
-        for key, value in params.items():
+        if namespace:
+            command += ["-r", f"__ns:={namespace}"]
+        for key, value in (params or {}).items():
             command += ["-p", f"{key}:={value}"]
-    env = dict(os.environ)
+    env = dict(os.environ, **(env_extra or {}))
     env["PYTHONPATH"] = str(REPO) + os.pathsep + env.get("PYTHONPATH", "")
     out = open(log_path, "w") if log_path else subprocess.DEVNULL
     process = subprocess.Popen(command, cwd=REPO, env=env, stdout=out, stderr=subprocess.STDOUT, start_new_session=True)

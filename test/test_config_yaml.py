@@ -16,7 +16,7 @@ CONFIG = Path(__file__).resolve().parents[1] / "config" / "grasp_cell.yaml"
 @pytest.mark.parametrize("node_name", ["grasp_sim_node", "heightmap_node", "policy_node"])
 def test_node_starts_with_the_shipped_yaml_and_takes_its_values(node_name, tmp_path):
     config = yaml.safe_load(CONFIG.read_text())
-    expected = {**config["/**"]["ros__parameters"], **config[node_name]["ros__parameters"]}
+    expected = {**config["/**"]["ros__parameters"], **config["/**/" + node_name]["ros__parameters"]}
     args = ("--ros-args", "--params-file", str(CONFIG))
     if node_name == "policy_node":
         args += ("-p", f"run_dir:={tmp_path}")

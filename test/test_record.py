@@ -51,14 +51,15 @@ def test_mcap_bag_reads_back_with_the_independent_mcap_reader(tmp_path):
         reader = make_reader(handle, decoder_factories=[DecoderFactory()])
         for schema, channel, message, decoded in reader.iter_decoded_messages():
             seen[channel.topic] = (schema.name, seen.get(channel.topic, (None, 0))[1] + 1)
-            if channel.topic == names.COLOR_IMAGE:
+            if channel.topic == names.absolute(names.COLOR_IMAGE):
                 images.append(decoded)
     for topic in (names.COLOR_IMAGE, names.DEPTH_IMAGE, names.CAMERA_POSE, names.SCENE, names.OUTCOME,
                   names.GRASP_COMMAND, names.JOINT_STATES, names.CLOCK):
-        assert topic in seen, topic
-        assert seen[topic][0] == names.TOPIC_TYPES[topic]
-        assert seen[topic][1] == counts[topic]
-    assert counts[names.COLOR_IMAGE] >= 4
+        recorded = names.absolute(topic)  # a root-namespace cell's topics
+        assert recorded in seen, recorded
+        assert seen[recorded][0] == names.TOPIC_TYPES[topic]
+        assert seen[recorded][1] == counts[recorded]
+    assert counts[names.absolute(names.COLOR_IMAGE)] >= 4
     # A decoded frame equals, byte for byte, a frame the live subscriber received.
     stamps = {(m.header.stamp.sec, m.header.stamp.nanosec): m for m in published}
     match = next(i for i in images if (i.header.stamp.sec, i.header.stamp.nanosec) in stamps)
@@ -75,11 +76,12 @@ def test_sqlite3_bag_reads_back_with_rosbags(tmp_path):
         per_topic = {}
         for connection, _, raw in reader.messages():
             per_topic[connection.topic] = per_topic.get(connection.topic, 0) + 1
-            if connection.topic == names.DEPTH_IMAGE:
+            if connection.topic == names.absolute(names.DEPTH_IMAGE):
                 depth = reader.deserialize(raw, connection.msgtype)
         types = {c.topic: c.msgtype for c in reader.connections}
-    assert per_topic[names.DEPTH_IMAGE] == counts[names.DEPTH_IMAGE] >= 4
-    assert types[names.OUTCOME] == "diagnostic_msgs/msg/DiagnosticArray"
+    depth_topic = names.absolute(names.DEPTH_IMAGE)
+    assert per_topic[depth_topic] == counts[depth_topic] >= 4
+    assert types[names.absolute(names.OUTCOME)] == "diagnostic_msgs/msg/DiagnosticArray"
     metres = np.frombuffer(depth.data, dtype=np.float32).reshape(depth.height, depth.width)
     assert 0.6 < np.nanmax(metres) < 0.75
 

@@ -98,6 +98,11 @@ def _image_array(msg) -> np.ndarray:
     raise ValueError(f"heightmap encoding {msg.encoding!r} is not rgb8/32FC1")
 
 
+def _cell_name(topic: str) -> str:
+    """A root-namespace cell's recorded topic ('/heightmap/color') as the contract names it."""
+    return topic.lstrip("/")
+
+
 def load_bag(paths) -> Dataset:
     """Read one or more bags (MCAP or sqlite3) into transitions."""
     from rosbags.highlevel import AnyReader
@@ -109,19 +114,21 @@ def load_bag(paths) -> Dataset:
     camera_messages = {}
     with AnyReader([Path(p) for p in paths]) as reader:
         for connection in reader.connections:
-            if connection.topic in CAMERA_TOPICS:
-                camera_messages[connection.topic] = camera_messages.get(connection.topic, 0) + connection.msgcount
-        connections = [c for c in reader.connections if c.topic in wanted]
+            topic = _cell_name(connection.topic)
+            if topic in CAMERA_TOPICS:
+                camera_messages[topic] = camera_messages.get(topic, 0) + connection.msgcount
+        connections = [c for c in reader.connections if _cell_name(c.topic) in wanted]
         for connection, log_time, raw in reader.messages(connections=connections):
             msg = reader.deserialize(raw, connection.msgtype)
-            if connection.topic == names.HEIGHTMAP_COLOR:
+            topic = _cell_name(connection.topic)
+            if topic == names.HEIGHTMAP_COLOR:
                 colors[_stamp_ns(msg.header)] = (log_time, msg)
-            elif connection.topic == names.HEIGHTMAP_DEPTH:
+            elif topic == names.HEIGHTMAP_DEPTH:
                 depths[_stamp_ns(msg.header)] = (log_time, msg)
-            elif connection.topic == names.HEIGHTMAP_METADATA:
+            elif topic == names.HEIGHTMAP_METADATA:
                 o, res = msg.origin.position, msg.resolution
                 grid = HeightmapGrid(Workspace(o.x, o.x + msg.width * res, o.y, o.y + msg.height * res, o.z, o.z + 1.0), res)
-            elif connection.topic == names.OUTCOME:
+            elif topic == names.OUTCOME:
                 for status in msg.status:
                     values = {kv.key: kv.value for kv in status.values}
                     try:
@@ -131,7 +138,7 @@ def load_bag(paths) -> Dataset:
                         continue
                     outcomes.append((log_time, outcome))
             else:
-                primitive = "grasp" if connection.topic == names.GRASP_COMMAND else "push"
+                primitive = "grasp" if topic == names.GRASP_COMMAND else "push"
                 commands.append((log_time, primitive, msg))
     pairs = sorted(set(colors) & set(depths))
     pair_logged = [max(colors[s][0], depths[s][0]) for s in pairs]
@@ -177,10 +184,10 @@ def load_camera_frames(paths) -> dict[int, dict[str, np.ndarray]]:
 
     frames: dict[int, dict[str, np.ndarray]] = {}
     with AnyReader([Path(p) for p in paths]) as reader:
-        connections = [c for c in reader.connections if c.topic in CAMERA_TOPICS]
+        connections = [c for c in reader.connections if _cell_name(c.topic) in CAMERA_TOPICS]
         for connection, _, raw in reader.messages(connections=connections):
             msg = reader.deserialize(raw, connection.msgtype)
-            image, transport = CAMERA_TOPICS[connection.topic]
+            image, transport = CAMERA_TOPICS[_cell_name(connection.topic)]
             if transport == "raw":
                 array = image_to_numpy(msg)
                 value = color_to_rgb(array, msg.encoding) if image == "color" else depth_to_metres(array, msg.encoding)

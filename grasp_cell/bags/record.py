@@ -23,15 +23,16 @@ from rosbags.typesys import Stores, get_typestore
 
 from cell_contract import names
 
-# the sim's relative names as a cell in the root namespace publishes them
-TF_TOPICS = tuple("/" + name for name in (names.TF, names.TF_STATIC, names.ROBOT_DESCRIPTION))
-DEFAULT_TOPICS = (
+# the cell's names as a cell in the root namespace publishes them
+TF_TOPICS = tuple(names.absolute(name) for name in (names.TF, names.TF_STATIC, names.ROBOT_DESCRIPTION))
+DEFAULT_TOPICS = tuple(names.absolute(name) for name in (
     names.CLOCK, names.COLOR_IMAGE, names.DEPTH_IMAGE, names.COLOR_CAMERA_INFO, names.DEPTH_CAMERA_INFO,
     names.CAMERA_POSE, names.JOINT_STATES, names.SCENE, names.GRASP_COMMAND, names.PUSH_COMMAND, names.OUTCOME,
     names.TARGET_SHAPE, names.HEIGHTMAP_COLOR, names.HEIGHTMAP_DEPTH, names.HEIGHTMAP_METADATA, names.POLICY_METRICS,
-) + TF_TOPICS
+)) + TF_TOPICS
 # --compressed: image_transport's compressed camera images instead of the raw ones (the heightmaps stay raw)
-COMPRESSED_INSTEAD = {names.COLOR_IMAGE: names.COLOR_IMAGE_COMPRESSED, names.DEPTH_IMAGE: names.DEPTH_IMAGE_COMPRESSED}
+COMPRESSED_INSTEAD = {names.absolute(names.COLOR_IMAGE): names.absolute(names.COLOR_IMAGE_COMPRESSED),
+                      names.absolute(names.DEPTH_IMAGE): names.absolute(names.DEPTH_IMAGE_COMPRESSED)}
 COMPRESSED_TOPICS = tuple(COMPRESSED_INSTEAD.get(topic, topic) for topic in DEFAULT_TOPICS)
 STORAGES = {"mcap": StoragePlugin.MCAP, "sqlite3": StoragePlugin.SQLITE3}
 TYPESTORE = get_typestore(Stores.ROS2_JAZZY)

@@ -12,6 +12,7 @@ import sys
 import time
 from pathlib import Path
 
+from cell_contract import names
 from cell_contract.dds import cell_environment
 from cell_contract.processes import stop_process_group
 
@@ -25,8 +26,11 @@ POLICY_NODES = ("policy_node", "scripted_policy")  # the nodes that send command
 REPO = Path(__file__).resolve().parents[2]
 
 
-def ros_args(params: dict | None = None, params_file: str | None = None) -> list[str]:
+def ros_args(params: dict | None = None, params_file: str | None = None, namespace: str = "") -> list[str]:
+    """--ros-args for a node; under `namespace` every name of the cell moves there, the clock included."""
     args = ["--ros-args"]
+    if namespace:
+        args += ["-r", f"__ns:={names.namespace_of(namespace)}", *names.clock_remap(namespace)]
     if params_file:
         args += ["--params-file", str(params_file)]
     for key, value in (params or {}).items():
@@ -36,10 +40,14 @@ def ros_args(params: dict | None = None, params_file: str | None = None) -> list
 
 class CellProcesses:
     """The nodes named in `node_params` (name -> parameters), each a subprocess logging to
-    `log_dir/<node>.log`."""
+    `log_dir/<node>.log`, all under `namespace` ('' = the root: a single cell).
 
-    def __init__(self, domain_id: int, log_dir: Path, node_params: dict[str, dict], params_file: str | None = None):
+    `env`: the environment to start them in (default: `cell_environment(domain_id)`)."""
+
+    def __init__(self, domain_id: int, log_dir: Path, node_params: dict[str, dict], params_file: str | None = None,
+                 namespace: str = "", env: dict | None = None):
         self.domain_id = domain_id
+        self.namespace = namespace
         self.log_dir = Path(log_dir)
         self.node_params = node_params
         self.params_file = params_file
@@ -48,7 +56,7 @@ class CellProcesses:
         if unknown:
             raise ValueError(f"unknown nodes {sorted(unknown)}; known: {sorted(NODE_MODULES)}")
         self.processes: dict[str, subprocess.Popen] = {}
-        self.env = cell_environment(domain_id)
+        self.env = dict(env) if env is not None else cell_environment(domain_id)
         self.env["PYTHONPATH"] = str(REPO) + os.pathsep + self.env.get("PYTHONPATH", "")
 
     def start(self, only: tuple[str, ...] | None = None) -> "CellProcesses":
@@ -58,12 +66,23 @@ class CellProcesses:
             if name in self.processes or (only is not None and name not in only):
                 continue
             command = [sys.executable, "-m", NODE_MODULES[name],
-                       *ros_args(self.node_params.get(name), self.params_file)]
+                       *ros_args(self.node_params.get(name), self.params_file, self.namespace)]
             log = open(self.log_dir / f"{name}.log", "ab")
             self.processes[name] = subprocess.Popen(command, env=self.env, stdout=log, stderr=subprocess.STDOUT,
                                                     start_new_session=True)
             log.close()
         return self
+
+    def kill(self) -> None:
+        """SIGKILL every node at once (a cell lost mid-primitive), and forget them, so `start` restarts them."""
+        for proc in self.processes.values():
+            try:
+                os.killpg(proc.pid, signal.SIGKILL)
+            except ProcessLookupError:
+                pass
+        for proc in self.processes.values():
+            proc.wait()
+        self.processes.clear()
 
     def dead(self) -> list[str]:
         return [name for name, proc in self.processes.items() if proc.poll() is not None]

@@ -7,6 +7,7 @@ from collections import deque
 
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
+from geometry_msgs.msg import PoseStamped
 from rclpy.context import Context
 from rclpy.executors import SingleThreadedExecutor
 
@@ -17,26 +18,67 @@ from cell_contract.sim_time import to_nanoseconds
 
 
 class OutcomeMonitor:
-    """Counts executed grasp attempts, their successes, pushes and scene resets on /grasp_cell/outcome."""
+    """Counts executed grasp attempts, their successes, pushes and scene resets on /grasp_cell/outcome, or on
+    each of a fleet's `namespaces` (then also per cell: `cell_grasps`, and `cells[i]` beside `outcomes[i]`)."""
 
-    def __init__(self, domain_id: int, window: int = 50):
+    def __init__(self, domain_id: int | None, window: int = 50, namespaces=("",)):
         self.context = Context()
-        rclpy.init(context=self.context, domain_id=domain_id)
+        if domain_id is None:
+            rclpy.init(context=self.context)
+        else:
+            rclpy.init(context=self.context, domain_id=domain_id)
         self.node = rclpy.create_node("grasp_cell_monitor", context=self.context)
         self.executor = SingleThreadedExecutor(context=self.context)
         self.executor.add_node(self.node)
         self.recent = deque(maxlen=window)
         self.grasps = self.successes = self.pushes = self.rejected = self.scene_resets = 0
         self.outcomes = []
-        self.node.create_subscription(DiagnosticArray, names.OUTCOME, self._on_outcome, stream_qos(EVENT_QUEUE_DEPTH))
+        self.cells: list[str] = []  # the cell of each outcome ('' for a single cell)
+        self.cell_grasps = {names.cell_label(ns) if ns else "": 0 for ns in namespaces}
+        for ns in namespaces:
+            label = names.cell_label(ns) if ns else ""
+            topic = names.absolute(names.OUTCOME, ns) if ns else names.OUTCOME
+            self.node.create_subscription(DiagnosticArray, topic, lambda m, c=label: self._on_outcome(m, c),
+                                          stream_qos(EVENT_QUEUE_DEPTH))
+            if ns:  # a fleet's learner reports its replay ratio and backlog with every cell's metrics
+                self.node.create_subscription(DiagnosticArray, names.absolute(names.POLICY_METRICS, ns),
+                                              self._on_metrics, stream_qos())
+                for command in (names.GRASP_COMMAND, names.PUSH_COMMAND):
+                    self.node.create_subscription(PoseStamped, names.absolute(command, ns),
+                                                  lambda m, c=label: self._on_command(c), stream_qos(EVENT_QUEUE_DEPTH))
+        self._learner: dict[str, str] = {}
+        self.cell_commands = dict.fromkeys(self.cell_grasps, 0)
+        self.cell_outcomes = dict.fromkeys(self.cell_grasps, 0)
 
-    def _on_outcome(self, msg: DiagnosticArray) -> None:
+    def _on_command(self, cell: str) -> None:
+        self.cell_commands[cell] += 1
+
+    def forget_in_flight(self, cell: str) -> None:
+        """The cell was killed: its command in flight will never see an outcome."""
+        self.cell_outcomes[cell] = self.cell_commands.get(cell, 0)
+
+    def in_flight(self, cell: str) -> bool:
+        """A fleet cell executes a command now (more commands heard than outcomes)."""
+        return self.cell_commands.get(cell, 0) > self.cell_outcomes.get(cell, 0)
+
+    def _on_metrics(self, msg: DiagnosticArray) -> None:
+        for status in msg.status:
+            self._learner.update({kv.key[len("learner_"):]: kv.value for kv in status.values
+                                  if kv.key.startswith("learner_")})
+
+    def learner_stats(self) -> dict[str, str]:
+        """The fleet learner's last reported counters (replay ratio, backlog, updates), as strings."""
+        return dict(self._learner)
+
+    def _on_outcome(self, msg: DiagnosticArray, cell: str = "") -> None:
         for status in msg.status:
             try:
                 outcome = from_status(status, to_nanoseconds(msg.header.stamp))
             except ValueError:
                 continue
             self.outcomes.append(outcome)
+            self.cells.append(cell)
+            self.cell_outcomes[cell] = self.cell_outcomes.get(cell, 0) + 1
             if not outcome.executed:
                 self.rejected += 1
                 continue
@@ -45,6 +87,7 @@ class OutcomeMonitor:
                 self.pushes += 1
             else:
                 self.grasps += 1
+                self.cell_grasps[cell] = self.cell_grasps.get(cell, 0) + 1
                 self.successes += outcome.success
                 self.recent.append(1.0 if outcome.success else 0.0)
 

@@ -314,11 +314,44 @@ def add_arguments(parser) -> None:
                      "the target mask from it (5-channel network)")
     parser.add_argument("--pushes", action="store_true", help="targeted mode: keep pushes (by default a targeted run is "
                      "grasp-only: with one target per scene a push series is worth as much as the target grasp)")
+    fleet = parser.add_argument_group("fleet (docs/fleet.md)")
+    fleet.add_argument("--cells", type=int, help="a fleet of N cells feeding one learner; --attempts then counts "
+                       "each cell's grasps")
+    fleet.add_argument("--role", choices=("all", "learner", "cell"), default="all",
+                       help="all: the N cells and the learner here (default); learner / cell: one part, for a "
+                       "fleet across hosts on the same ROS_DOMAIN_ID")
+    fleet.add_argument("--cell-index", type=int, default=0, help="--role cell: which cell this host runs (0..N-1)")
+    fleet.add_argument("--updates-per-attempt", type=float, help="the learner's replay ratio (default: the "
+                       "policy's parameter, 1.0)")
+    fleet.add_argument("--kill-cell-every", type=int, default=0, help="fault drill: SIGKILL one cell (in turn) "
+                       "every this many fleet attempts, mid-primitive, and restart it at once")
     parser.add_argument("--eval-from", metavar="CHECKPOINT_OR_MODEL", help="test a frozen policy: start from this "
                      "checkpoint or model ('default': the shipped network, models/default), greedy, no learning")
 
 
+def fleet_spec_from_args(args):
+    from .fleet import FleetSpec
+
+    if args.record:
+        raise SystemExit("--record is for a single cell (record a fleet's cell with `grasp_cell record`)")
+    single = spec_from_args(args)
+    policy = dict(single.node_params["policy_node"])
+    if args.updates_per_attempt is not None:
+        policy["updates_per_attempt"] = args.updates_per_attempt
+    return FleetSpec(name=single.name, attempts=args.attempts, cells=args.cells or 1, role=args.role,
+                     cell_index=args.cell_index, out=single.out, params_file=single.params_file, resume=args.resume,
+                     domain_id=args.domain_id, kill_cell_every=args.kill_cell_every,
+                     node_params={"grasp_sim_node": single.node_params["grasp_sim_node"],
+                                  "heightmap_node": single.node_params["heightmap_node"], "policy_node": policy})
+
+
 def main(args) -> int:
+    if getattr(args, "cells", None) or getattr(args, "role", "all") != "all":
+        from .fleet import report as fleet_report, run_fleet
+
+        summary = run_fleet(fleet_spec_from_args(args))
+        print(fleet_report(summary))
+        return 1 if summary["error"] else 0
     summary = run_cell(spec_from_args(args))
     print(report(summary))
     return 1 if summary["error"] else 0

@@ -1,0 +1,156 @@
+"""The fleet's ROS-free core: batched decisions equal single ones, deferred decisions in the loop, and the
+learner thread's replay ratio and backlog rule."""
+
+import copy
+import math
+import time
+
+import numpy as np
+import pytest
+import torch
+
+from cell_contract.grid import HeightmapGrid, Workspace
+from cell_contract.outcome import Outcome
+from policy_node.agent import AgentConfig, DQNAgent
+from policy_node.learner import Learner
+from policy_node.loop import WAIT_DECISION, WAIT_NEXT_STATE, WAIT_SIM, CellLoop, OnlineLoop
+from policy_node.state import Observation
+
+torch.set_num_threads(2)
+SIZE = 32
+GRID = HeightmapGrid(Workspace(0.0, SIZE * 0.002, 0.0, SIZE * 0.002, 0.0, 0.4), 0.002)
+
+
+def scene(seed: int, stamp_ns: int = 0) -> Observation:
+    rng = np.random.default_rng(seed)
+    color = rng.integers(0, 255, (SIZE, SIZE, 3), dtype=np.uint8)
+    depth = np.zeros((SIZE, SIZE), np.float32)
+    for _ in range(3):
+        r, c = rng.integers(4, SIZE - 4, 2)
+        depth[r - 3:r + 3, c - 3:c + 3] = rng.uniform(0.02, 0.05)
+    return Observation(color, depth, stamp_ns=stamp_ns)
+
+
+def config(**overrides) -> AgentConfig:
+    values = dict(network="small", num_rotations=4, batch_size=2, precision="fp32", seed=3, epsilon_start=0.5,
+                  epsilon_end=0.5)
+    values.update(overrides)
+    return AgentConfig(**values)
+
+
+@pytest.mark.parametrize("explore", [0.0, 0.5])
+def test_the_batched_decision_equals_the_single_decisions(explore):
+    single = DQNAgent(config(epsilon_start=explore, epsilon_end=explore))
+    batched = copy.deepcopy(single)
+    states = [scene(seed) for seed in range(4)]
+    avoids = [(), [(0, 1, 10, 10)], (), [(1, 0, 5, 5), (0, 2, 20, 20)]]
+    one_by_one = [single.decide(s, avoid=a) for s, a in zip(states, avoids)]
+    together = batched.decide_many(states, avoids)
+    assert len(together) == 4 and batched.steps == single.steps == 4
+    for a, b in zip(one_by_one, together):
+        assert (a.primitive, a.rotation, a.row, a.col, a.explored) == (b.primitive, b.rotation, b.row, b.col, b.explored)
+        assert math.isclose(a.q_value, b.q_value, rel_tol=1e-4, abs_tol=1e-6)
+        assert math.isclose(a.max_q, b.max_q, rel_tol=1e-4, abs_tol=1e-6)
+        torch.testing.assert_close(a.q_maps, b.q_maps, rtol=1e-4, atol=1e-6)
+
+
+def test_the_acting_copy_follows_the_trained_net_only_when_synced():
+    agent = DQNAgent(config(epsilon_start=0.0, epsilon_end=0.0, batch_size=0))
+    agent.start_acting_copy()
+    state = scene(1)
+    before = agent.q_maps(state).clone()
+    with torch.no_grad():
+        for p in agent.net.parameters():
+            p.add_(0.05)
+    torch.testing.assert_close(agent.q_maps(state), before)  # the acting copy has not moved
+    agent.sync_acting()
+    assert not torch.allclose(agent.q_maps(state), before)
+
+
+def outcome_for(pending, stamp_ns: int, **fields) -> Outcome:
+    x, y, z, yaw = pending.pose
+    return Outcome(pending.decision.primitive, True, x=x, y=y, z=z, yaw=yaw, stamp_ns=stamp_ns, **fields)
+
+
+def test_deferred_decisions_hold_the_step_until_its_s_prime_decision():
+    agent = DQNAgent(config(epsilon_start=0.0, epsilon_end=0.0, batch_size=0))
+    loop = OnlineLoop(agent, defer_decisions=True)
+    cells = [CellLoop(GRID), CellLoop(GRID)]
+    for k, cell in enumerate(cells):
+        assert loop.on_state(cell, scene(k, 100)) is None and cell.phase == WAIT_DECISION
+    waiting = loop.waiting(cells)
+    decisions = agent.decide_many([c.wanted for c in waiting], [c.avoid for c in waiting])
+    pendings = []
+    for cell, decision in zip(waiting, decisions):
+        pending, step = loop.decided(cell, decision)
+        assert step is None and cell.phase == WAIT_SIM and pending.decision is decision
+        loop.sent(cell)
+        pendings.append(pending)
+    # cell 0 completes: the step waits for the decision on s' and nothing is learnt yet
+    loop.on_outcome(cells[0], outcome_for(pendings[0], 200))
+    assert cells[0].phase == WAIT_NEXT_STATE
+    step = loop.on_state(cells[0], scene(5, 250))
+    assert step.next_pending is None and cells[0].awaiting is step and not step.learnt
+    assert cells[1].pending is pendings[1]  # the other cell's command is untouched
+    [decision] = agent.decide_many([cells[0].wanted], [cells[0].avoid])
+    pending, ready = loop.decided(cells[0], decision)
+    assert ready is step and step.reuse is decision and step.next_pending is pending
+    assert loop.learn(step) is not None and agent.updates == 1
+    # a cell forgotten while its step waited hands the step back to be learnt without it
+    loop.sent(cells[0])
+    loop.on_outcome(cells[0], outcome_for(pending, 300))
+    held = loop.on_state(cells[0], scene(6, 350))
+    assert cells[0].awaiting is held
+    cells[0].forget_command()
+    assert cells[0].stranded == [held] and cells[0].awaiting is None
+
+
+class Recorder:
+    def __init__(self):
+        self.steps = []
+
+    def __call__(self, cell, step):
+        self.steps.append((cell, step))
+
+
+def completed_steps(loop, count):
+    """`count` completed steps of one cell, each with its s' decision."""
+    cell, steps = CellLoop(GRID), []
+    pending = loop.act(cell, scene(0, 1))
+    for k in range(count):
+        loop.sent(cell)
+        loop.on_outcome(cell, outcome_for(pending, 10 * k + 5))
+        step = loop.on_state(cell, scene(k + 1, 10 * k + 6))
+        pending = step.next_pending
+        steps.append(step)
+    return steps
+
+
+@pytest.mark.parametrize("ratio, updates", [(1.0, 8), (0.25, 2), (0.5, 4), (2.0, 8)])
+def test_the_learner_trains_at_the_replay_ratio_and_stores_every_step(ratio, updates):
+    loop = OnlineLoop(DQNAgent(config(epsilon_start=0.0, epsilon_end=0.0)))
+    steps = completed_steps(loop, 8)
+    done = Recorder()
+    learner = Learner(loop, ratio, done, max_backlog=100)
+    for step in steps:
+        learner.submit("cell_0", step)
+    learner.close()
+    agent = loop.agent
+    assert len(done.steps) == 8 and len(agent.memory) == 8
+    assert learner.counters.updates == agent.updates == updates
+    assert learner.counters.extra_replay_updates == (8 if ratio == 2.0 else 0)
+    assert learner.stats()["achieved_updates_per_attempt"] == updates / 8
+
+
+def test_a_learner_behind_the_cells_stores_without_training_until_it_catches_up():
+    loop = OnlineLoop(DQNAgent(config(epsilon_start=0.0, epsilon_end=0.0)))
+    steps = completed_steps(loop, 12)
+    done = Recorder()
+    learner = Learner(loop, 1.0, done, max_backlog=3)
+    learner.call_soon(lambda: time.sleep(0.5))  # busy while every step queues up
+    for step in steps:
+        learner.submit("cell_0", step)
+    learner.close()
+    assert len(done.steps) == 12 and len(loop.agent.memory) == 12
+    assert learner.counters.skipped_for_backlog >= 8
+    assert learner.counters.updates + learner.counters.skipped_for_backlog == 12
