@@ -19,7 +19,7 @@ import threading
 import time
 from collections import deque
 from dataclasses import dataclass
-from typing import Callable
+from collections.abc import Callable
 
 from .loop import OnlineLoop, Step
 
@@ -106,7 +106,7 @@ class Learner:
                 self._guarded(task)
                 continue
             cell, step = item
-            self._guarded(lambda: self._learn(cell, step, self.plan(backlog)))
+            self._guarded(self._learn, cell, step, self.plan(backlog))
 
     def _learn(self, cell: str, step: Step, updates: int) -> None:
         start = time.perf_counter()
@@ -124,9 +124,9 @@ class Learner:
         self.counters.busy_s += time.perf_counter() - start
         self.on_learnt(cell, step)
 
-    def _guarded(self, work: Callable[[], None]) -> None:
+    def _guarded(self, work: Callable[..., None], *args) -> None:
         try:
-            work()
+            work(*args)
         except Exception as error:  # one bad step must not end learning for every cell
             self.errors += 1
             self.log(f"learner: {type(error).__name__}: {error}")

@@ -71,7 +71,7 @@ class CellLoop:
     actions: int = 0  # transitions completed (grasps + pushes + rejections)
     # deferred decisions only
     wanted: Observation | None = None  # the state to decide on
-    awaiting: "Step | None" = None  # the step whose max Q(s') is that decision's
+    awaiting: Step | None = None  # the step whose max Q(s') is that decision's
     stranded: list = field(default_factory=list)  # held steps whose decision will never come: learn as they are
 
     def set_phase(self, phase: str) -> None:
@@ -217,6 +217,12 @@ class OnlineLoop:
         if not outcome.executed:
             cell.counts["rejected"] += 1
         return self.complete(cell, next_obs if outcome.executed else None, target, act)
+
+    def clock_went_back(self, cell: CellLoop, obs: Observation) -> bool:
+        """A state older than the one the command in flight was decided on: the cell restarted (a new sim's
+        clock starts again), so no outcome nor s' will come for that command."""
+        return (cell.phase in (WAIT_SIM, WAIT_OUTCOME, WAIT_NEXT_STATE) and cell.pending is not None
+                and obs.stamp_ns < cell.pending.state.stamp_ns)
 
     def outcome_timeout(self, cell: CellLoop) -> Pending | None:
         """No outcome came: forget the command; act on a newer state if one came meanwhile."""

@@ -57,7 +57,7 @@ SIM_GONE_AFTER_S = 1.0  # fleet: a command topic without its sim this long = the
 class CellPort:
     """One cell as the policy sees it: its topics (relative, or under its namespace in a fleet), its loop state."""
 
-    def __init__(self, node: "PolicyNode", namespace: str, grid: HeightmapGrid, max_attempts: int) -> None:
+    def __init__(self, node: PolicyNode, namespace: str, grid: HeightmapGrid, max_attempts: int) -> None:
         self.namespace = namespace
         self.label = names.cell_label(namespace) if namespace else ""
         self.cell = CellLoop(grid, max_attempts=max_attempts)
@@ -219,8 +219,26 @@ class PolicyNode(Node):
         pair = port.pairs.offer(kind, stamp, msg)
         if pair is not None:
             observation = self._observation(port, *pair, stamp)
-            if observation is not None:
-                self._handle(port, self.loop.on_state(port.cell, observation, self.conditioning.target()))
+            if observation is None:
+                return
+            if self.fleet and self.loop.clock_went_back(port.cell, observation):
+                self._cell_restarted(port, observation)
+                return
+            self._handle(port, self.loop.on_state(port.cell, observation, self.conditioning.target()))
+
+    def _cell_restarted(self, port: CellPort, observation: Observation) -> None:
+        """Fleet: the cell came back (its clock started again) with a command of its old life in flight."""
+        cell = port.cell
+        cell.latest = observation
+        self.get_logger().warn(f"{port.label}: the cell restarted during a {cell.pending.decision.primitive}: "
+                               "acting on its first heightmap")
+        if cell.phase == WAIT_NEXT_STATE:
+            step = self.loop.state_lost(cell, self.conditioning.target())
+            self._handle(port, step)
+            if cell.phase == WAIT_STATE and cell.pending is None:
+                self._handle(port, self.loop.act(cell, observation))
+        else:
+            self._handle(port, self.loop.outcome_timeout(cell))
 
     def _observation(self, port: CellPort, color_msg: Image, depth_msg: Image, stamp: int) -> Observation | None:
         try:

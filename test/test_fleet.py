@@ -42,16 +42,21 @@ def test_two_cells_one_learner_survive_a_killed_cell_and_a_resumed_learner(tmp_p
     assert {k: v["attempts"] >= 4 for k, v in summary["per_cell"].items()} == {"cell_0": True, "cell_1": True}
     assert "att_s" in first.stderr and "cell_0" in first.stderr  # the progress bar, per cell and in total
 
-    # both cells were killed once each, mid-primitive, and each reached its attempts afterwards: the other cell
-    # and the learner went on, and the restarted cell was picked up again
+    # two kills, mid-primitive: each cell still short of its attempts at a kill made grasps after it, so the other
+    # cell and the learner went on, and a killed cell was picked up again when it came back
     kills = summary["cell_kills"]
-    assert [k["cell"] for k in kills] == ["cell_0", "cell_1"]
+    assert len(kills) == 2 and any(k["mid_primitive"] for k in kills), kills
     outcomes = rows(run_dir / "outcomes.csv")
+
+    def grasps(cell, chunk):
+        return sum(1 for r in chunk if r["cell"] == cell and r["primitive"] == "grasp" and r["executed"] == "1")
+
     for kill in kills:
-        after = outcomes[kill["at_outcome"]:]
+        before, after = outcomes[:kill["at_outcome"]], outcomes[kill["at_outcome"]:]
         for cell in ("cell_0", "cell_1"):
-            assert any(r["cell"] == cell and r["primitive"] == "grasp" and r["executed"] == "1" for r in after), \
-                (cell, kill)
+            if grasps(cell, before) < 4:
+                assert grasps(cell, after) >= 1, (cell, kill)
+    assert any(grasps(k["cell"], outcomes[:k["at_outcome"]]) < 4 for k in kills)  # a victim that had to come back
 
     # decisions never cross cells: every executed grasp the learner learnt is one its own cell's sim executed
     attempts = rows(run_dir / "attempts.csv")

@@ -38,7 +38,7 @@ def test_a_namespaced_cell_keeps_everything_inside_its_namespace(tmp_path):
 
             graph = probe.node
             for node in NODES:
-                assert probe.wait_for(lambda: (node, NAMESPACE) in graph.get_node_names_and_namespaces(), 30), node
+                assert probe.wait_for(lambda node=node: (node, NAMESPACE) in graph.get_node_names_and_namespaces(), 30), node
                 topics = {name for name, _ in graph.get_publisher_names_and_types_by_node(node, NAMESPACE)}
                 topics |= {name for name, _ in graph.get_subscriber_names_and_types_by_node(node, NAMESPACE)}
                 services = {name for name, _ in graph.get_service_names_and_types_by_node(node, NAMESPACE)}

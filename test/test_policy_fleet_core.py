@@ -154,3 +154,16 @@ def test_a_learner_behind_the_cells_stores_without_training_until_it_catches_up(
     assert len(done.steps) == 12 and len(loop.agent.memory) == 12
     assert learner.counters.skipped_for_backlog >= 8
     assert learner.counters.updates + learner.counters.skipped_for_backlog == 12
+
+
+def test_a_state_older_than_the_command_in_flight_means_the_cell_restarted():
+    loop = OnlineLoop(DQNAgent(config(epsilon_start=0.0, epsilon_end=0.0, batch_size=0)))
+    cell = CellLoop(GRID)
+    pending = loop.act(cell, scene(0, 5_000))
+    loop.sent(cell)
+    assert not loop.clock_went_back(cell, scene(1, 6_000))
+    assert loop.clock_went_back(cell, scene(2, 100))  # a new sim's clock starts again
+    fresh = scene(3, 200)
+    cell.latest = fresh
+    again = loop.outcome_timeout(cell)
+    assert again is not None and again.state is fresh and pending is not again

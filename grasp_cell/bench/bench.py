@@ -105,6 +105,28 @@ def run_soak(attempts: int, replay_capacity: int) -> dict:
     return report
 
 
+def run_fleet_bench(cells, attempts: int, ratio: float) -> dict:
+    """Only the fleet section (grasp_cell/bench/fleet.py): several whole cells, so not part of the default bench."""
+    from .fleet import bench_figures
+
+    report = report_header()
+    start = time.perf_counter()
+    report["fleet"] = bench_figures(cells=cells, attempts=attempts, ratio=ratio)
+    report["fleet"]["bench_wall_s"] = round(time.perf_counter() - start, 1)
+    report["load_average_at_end"] = [round(v, 2) for v in os.getloadavg()]
+    return report
+
+
+def run_fleet_soak(attempts: int, kill_every: int, replay_capacity: int) -> dict:
+    from .fleet import soak_figures
+
+    report = report_header()
+    start = time.perf_counter()
+    report["fleet_soak"] = soak_figures(attempts_total=attempts, kill_every=kill_every, replay_capacity=replay_capacity)
+    report["fleet_soak"]["bench_wall_s"] = round(time.perf_counter() - start, 1)
+    return report
+
+
 def add_arguments(parser) -> None:
     parser.add_argument("--only", nargs="*", choices=SECTION_NAMES, help="sections to run")
     parser.add_argument("--soak", action="store_true", help="only the soak: the whole cell for --soak-attempts grasp "
@@ -112,9 +134,25 @@ def add_arguments(parser) -> None:
     parser.add_argument("--soak-attempts", type=int, default=5000, help="soak length in grasp attempts (default 5000)")
     parser.add_argument("--soak-replay-capacity", type=int, default=1000,
                        help="the policy's replay_capacity during the soak (default 1000: fills early)")
+    parser.add_argument("--fleet", action="store_true", help="only the fleet: batched against single decisions, "
+                       "learner updates/s, N cells + 1 learner for each N of --fleet-cells (docs/fleet.md)")
+    parser.add_argument("--fleet-cells", type=int, nargs="+", default=[1, 2], help="fleet sizes (default 1 2)")
+    parser.add_argument("--fleet-attempts", type=int, default=20, help="grasp attempts per cell per fleet (default 20)")
+    parser.add_argument("--fleet-ratio", type=float, default=1.0, help="the learner's updates_per_attempt (default 1.0)")
+    parser.add_argument("--fleet-soak", action="store_true", help="only the fleet soak: 2 cells, one killed and "
+                       "restarted every --fleet-soak-kill-every attempts, learner RSS / descriptors, leaked processes")
+    parser.add_argument("--fleet-soak-attempts", type=int, default=10_000, help="fleet attempts in total (default 10000)")
+    parser.add_argument("--fleet-soak-kill-every", type=int, default=1000, help="default 1000")
 
 
 def main(args) -> int:
+    if getattr(args, "fleet", False) or getattr(args, "fleet_soak", False):
+        report = (run_fleet_soak(args.fleet_soak_attempts, args.fleet_soak_kill_every, args.soak_replay_capacity)
+                  if args.fleet_soak else run_fleet_bench(args.fleet_cells, args.fleet_attempts, args.fleet_ratio))
+        json.dump(report, sys.stdout, indent=2)
+        sys.stdout.write("\n")
+        section = report.get("fleet_soak") or {}
+        return 1 if section.get("error") or section.get("leaked_processes") else 0
     if getattr(args, "soak", False):
         report = run_soak(args.soak_attempts, args.soak_replay_capacity)
         json.dump(report, sys.stdout, indent=2)

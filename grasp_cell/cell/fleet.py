@@ -135,12 +135,18 @@ def run_fleet(spec: FleetSpec, stop: threading.Event | None = None) -> dict:
     os.environ.update({k: v for k, v in env.items() if k.startswith(("ROS_", "RMW_", "FASTRTPS"))})
     monitor = OutcomeMonitor(domain, namespaces=watched)
     groups = list(cells.values()) + ([learner] if learner else [])
-    for group in cells.values():
+    node_pids: set[int] = set()
+
+    def started(group: CellProcesses) -> None:
         group.start()
+        node_pids.update(proc.pid for proc in group.processes.values())
+
+    for group in cells.values():
+        started(group)
     if cells:
         _wait_for_outcome_publishers(monitor, [namespaces[k] for k in mine], groups)
     if learner is not None:
-        learner.start()
+        started(learner)
     labels = [names.cell_label(ns) for ns in watched]
     previous = _read_rows(run_dir / "outcomes.csv") if spec.resume and spec.role != "cell" else []
     # attempts is each cell's total: a resumed run goes on from the grasps its cells already made
@@ -166,19 +172,22 @@ def run_fleet(spec: FleetSpec, stop: threading.Event | None = None) -> dict:
                     elapsed = max(now - start, 1e-9)
                     rates = {label: f"{monitor.cell_grasps.get(label, 0) / elapsed:.2f}" for label in labels}
                     bar.set_postfix(att_s=f"{monitor.grasps / elapsed:.2f}", **rates)
-                victim = list(cells)[len(kills) % len(cells)] if cells else None
-                due = spec.kill_cell_every and cells and monitor.grasps >= next_kill
+                due = bool(spec.kill_cell_every and cells and monitor.grasps >= next_kill)
                 if due and kill_due_since is None:
                     kill_due_since = now
-                if due and (monitor.in_flight(names.cell_label(namespaces[victim]))
-                            or now - kill_due_since > KILL_WAIT_S):  # mid-primitive, if one comes in time
-                    kill_due_since = None
-                    cells[victim].kill()
-                    monitor.forget_in_flight(names.cell_label(namespaces[victim]))
-                    cells[victim].start()
-                    kills.append({"cell": names.cell_label(namespaces[victim]), "at_attempts": monitor.grasps,
-                                  "at_outcome": len(monitor.outcomes), "wall_s": round(now - start, 1)})
-                    next_kill += spec.kill_cell_every
+                if due:
+                    order = list(cells)[len(kills) % len(cells):] + list(cells)[:len(kills) % len(cells)]
+                    busy = [k for k in order if monitor.in_flight(names.cell_label(namespaces[k]))]
+                    if busy or now - kill_due_since > KILL_WAIT_S:  # mid-primitive, if one comes in time
+                        victim = busy[0] if busy else order[0]
+                        label = names.cell_label(namespaces[victim])
+                        kill_due_since = None
+                        cells[victim].kill()
+                        monitor.forget_in_flight(label)
+                        started(cells[victim])
+                        kills.append({"cell": label, "mid_primitive": bool(busy), "at_attempts": monitor.grasps,
+                                      "at_outcome": len(monitor.outcomes), "wall_s": round(now - start, 1)})
+                        next_kill += spec.kill_cell_every
                 if learner is not None and now - last_sample > SAMPLE_EVERY_S and learner.processes:
                     last_sample = now
                     usage = _resources(learner.processes["policy_node"].pid)
@@ -208,6 +217,8 @@ def run_fleet(spec: FleetSpec, stop: threading.Event | None = None) -> dict:
         all_rows = previous + rows
         atomic_write_csv(run_dir / "outcomes.csv", list(all_rows[0]), all_rows)
     per_cell = {label: {"attempts": monitor.cell_grasps.get(label, 0), "before_resume": already[label],
+                        "commands": monitor.cell_commands.get(label, 0),
+                        "heightmap_frames": monitor.heightmap_frames.get(label),
                         "attempts_per_s": round(monitor.cell_grasps.get(label, 0) / wall, 3) if wall else None}
                 for label in labels}
     summary = {
@@ -216,7 +227,7 @@ def run_fleet(spec: FleetSpec, stop: threading.Event | None = None) -> dict:
         "successes": monitor.successes, "pushes": monitor.pushes, "wall_s": round(wall, 1),
         "attempts_per_s": round(monitor.grasps / wall, 3) if wall else None, "per_cell": per_cell,
         "learner": monitor.learner_stats(), "learner_resources": samples, "cell_kills": kills,
-        "node_params": spec.node_params, "domain_id": domain, "exit_codes": exit_codes, "error": error,
+        "node_params": spec.node_params, "node_pids": sorted(node_pids), "domain_id": domain, "exit_codes": exit_codes, "error": error,
     }
     atomic_write_json(run_dir / ("summary.json" if spec.role != "cell" else f"summary-{labels[0]}.json"), summary,
                       default=str)

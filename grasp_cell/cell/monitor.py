@@ -13,7 +13,7 @@ from rclpy.executors import SingleThreadedExecutor
 
 from cell_contract import names
 from cell_contract.outcome import from_status
-from cell_contract.qos import EVENT_QUEUE_DEPTH, stream_qos
+from cell_contract.qos import EVENT_QUEUE_DEPTH, latched_qos, stream_qos
 from cell_contract.sim_time import to_nanoseconds
 
 
@@ -43,12 +43,28 @@ class OutcomeMonitor:
             if ns:  # a fleet's learner reports its replay ratio and backlog with every cell's metrics
                 self.node.create_subscription(DiagnosticArray, names.absolute(names.POLICY_METRICS, ns),
                                               self._on_metrics, stream_qos())
+                self.node.create_subscription(DiagnosticArray, f"{names.namespace_of(ns)}/heightmap_node/status",
+                                              lambda m, c=label: self._on_heightmap_status(m, c), latched_qos())
                 for command in (names.GRASP_COMMAND, names.PUSH_COMMAND):
                     self.node.create_subscription(PoseStamped, names.absolute(command, ns),
                                                   lambda m, c=label: self._on_command(c), stream_qos(EVENT_QUEUE_DEPTH))
         self._learner: dict[str, str] = {}
         self.cell_commands = dict.fromkeys(self.cell_grasps, 0)
+        self.heightmap_frames: dict[str, int] = {}  # per cell, from its heightmap node's own count
+        self._frames_base: dict[str, tuple[int, int]] = {}
         self.cell_outcomes = dict.fromkeys(self.cell_grasps, 0)
+
+    def _on_heightmap_status(self, msg: DiagnosticArray, cell: str) -> None:
+        for status in msg.status:
+            for kv in status.values:
+                if kv.key == "frames_processed" and kv.value.isdigit():
+                    # a restarted heightmap node counts from 0 again: add what the previous one had made
+                    base, last = self._frames_base.get(cell, (0, 0))
+                    value = int(kv.value)
+                    if value < last:
+                        base += last
+                    self._frames_base[cell] = (base, value)
+                    self.heightmap_frames[cell] = base + value
 
     def _on_command(self, cell: str) -> None:
         self.cell_commands[cell] += 1
