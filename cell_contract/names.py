@@ -1,4 +1,4 @@
-"""Topic, service and frame names of the cell (see msgs_doc/ and DESIGN.md).
+"""Topic, service and frame names of the cell (see msgs_doc/ and docs/architecture.md).
 
 Every name is relative, so one cell runs under a namespace (`--ros-args -r __ns:=/cell_3` publishes
 /cell_3/camera/color/image_raw, /cell_3/clock, ...) and many cells share one DDS domain; in the root

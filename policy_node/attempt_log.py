@@ -8,7 +8,7 @@ Pure Python; the node writes through these so a test can read the same files bac
   crash between checkpoints does not leave rows the resumed run will write again.
 - A fleet (one learner, several cells: `FleetRecord`) writes the same files with a `cell` column first;
   `action` and `attempt` then count the whole fleet's, in the order the learner learnt them.
-- metrics.csv: the targeted-grasping report's format `algo,ts,#episodes,success`: one row per block of
+- metrics.csv: the targeted-shape paper's format `algo,ts,#episodes,success`: one row per block of
   `block` grasp attempts, ts = grasp attempts so far, success = the block's success ratio (targeted
   mode: target hits / attempts). Rewritten whole (temporary file + rename) when a block completes.
 """

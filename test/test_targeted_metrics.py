@@ -1,4 +1,4 @@
-"""The shape report's metrics (targeted_metrics) on synthetic outcomes.csv files written the way
+"""The targeted-shape paper's metrics (targeted_metrics) on synthetic outcomes.csv files written the way
 `grasp_cell run` writes them, and the run flags that start a targeted cell."""
 
 import csv
@@ -6,9 +6,10 @@ import json
 
 import pytest
 
+from cell_contract.files import atomic_write_csv
 from cell_contract.outcome import Outcome
 from grasp_cell.cli import build_parser
-from grasp_cell.cell.run import read_outcomes_csv, spec_from_args, write_outcomes_csv
+from grasp_cell.cell.run import OUTCOME_COLUMNS, outcome_rows, read_outcomes_csv, spec_from_args
 from grasp_cell.targeted.metrics import episodes_from_outcomes, evaluate_run, success_rows, time_to_grasp
 
 S = 1_000_000_000  # ns per second
@@ -30,7 +31,7 @@ class Stream:
         return self
 
     def rows(self, tmp_path):
-        write_outcomes_csv(self.outcomes, tmp_path / "outcomes.csv")
+        atomic_write_csv(tmp_path / "outcomes.csv", OUTCOME_COLUMNS, outcome_rows(self.outcomes))
         return read_outcomes_csv(tmp_path / "outcomes.csv")
 
 
@@ -59,7 +60,7 @@ def test_episodes_end_at_a_lift_or_a_reset(tmp_path):
     assert ttg["successful_episodes"] == 2 and ttg["actions"]["mean"] == 2.0 and ttg["sim_s"]["mean"] == pytest.approx(5.0)
 
 
-def test_success_rows_are_blocks_of_n_episodes_in_the_reports_format(tmp_path):
+def test_success_rows_are_blocks_of_n_episodes_in_the_papers_format(tmp_path):
     s = Stream()
     for lifted in ("cube", "cube", "cuboid", "cube", "cube", "cube", "novel"):
         s.add(lifted=lifted)
