@@ -71,10 +71,10 @@ class CellConfig:
     # Render the table and the parked arm once (grasp_sim_node.backdrop) and each frame only the objects:
     # the same images at a fraction of the cost. False draws the whole scene every frame.
     static_backdrop: bool = True
-    # Bullet's constraint solver iterations per step. PyBullet's default, 50, costs a third more CPU per action
-    # for the same outcomes: 20 gave the same grasp success (97.7 %, 300 scripted grasps on 10 seeds) and
-    # pushes, at 0.66x the CPU time (results/physics-solver/outcomes.json, grasp_sim_node.outcome_study).
-    solver_iterations: int = 20
+    # Bullet's constraint solver iterations per step (PyBullet's default). 20 saves 30-35 % of the CPU per action
+    # and keeps the outcomes of the old training shapes, but not of the blocks set: grasp success 62 -> 54 %,
+    # pushes that move an object 93 -> 77 % (results/physics-solver/, grasp_sim_node.outcome_study).
+    solver_iterations: int = 50
 
     def __post_init__(self) -> None:
         if self.object_set not in OBJECT_SETS:

@@ -73,7 +73,7 @@ def report_header() -> dict:
     }
 
 
-def run_bench(only: list[str] | None = None) -> dict:
+def run_bench(only: list[str] | None = None, cell_attempts: int = 100) -> dict:
     report = report_header()
     for section, module_name in SECTIONS:
         if only and section not in only:
@@ -85,7 +85,7 @@ def run_bench(only: list[str] | None = None) -> dict:
             continue
         start = time.perf_counter()
         try:
-            report[section] = module.bench_figures()
+            report[section] = module.bench_figures(attempts=cell_attempts) if section == "cell" else module.bench_figures()
         except Exception as error:  # one failing section must not hide the others
             report[section] = {"error": repr(error)}
         report[section]["bench_wall_s"] = round(time.perf_counter() - start, 1)
@@ -107,6 +107,8 @@ def run_soak(attempts: int, replay_capacity: int) -> dict:
 
 def add_arguments(parser) -> None:
     parser.add_argument("--only", nargs="*", choices=SECTION_NAMES, help="sections to run")
+    parser.add_argument("--cell-attempts", type=int, default=100,
+                        help="grasp attempts of the whole-cell section (default 100; the first 10 actions are not timed)")
     parser.add_argument("--soak", action="store_true", help="only the soak: the whole cell for --soak-attempts grasp "
                        "attempts, node RSS / file descriptors sampled from /proc, leaked processes checked")
     parser.add_argument("--soak-attempts", type=int, default=5000, help="soak length in grasp attempts (default 5000)")
@@ -120,7 +122,7 @@ def main(args) -> int:
         json.dump(report, sys.stdout, indent=2)
         sys.stdout.write("\n")
         return 1 if report["soak"]["error"] or report["soak"]["leaked_processes"] else 0
-    report = run_bench(args.only)
+    report = run_bench(args.only, args.cell_attempts)
     json.dump(report, sys.stdout, indent=2)
     sys.stdout.write("\n")
     return 0
