@@ -22,7 +22,10 @@ def test_limits_spread_the_parts_over_the_cores_and_compare_the_cell():
     assert out["parts_ms_total"] == 200.0  # the cell's one learn thread's update, not the 2-thread one
     assert out["limit_attempts_per_s"] == 10.0  # 2 cores / 200 ms
     assert out["critical_path_attempts_per_s"] == pytest.approx(1e3 / (150 + 5), abs=0.01)
-    assert out["cell_ratio_to_sim_only"] == {"value": 0.7, "reference": CELL_RATIO_TARGET, "comparison": ">=", "ok": True}
+    ratio = out["cell_ratio_to_sim_only"]
+    assert {k: ratio[k] for k in ("value", "reference", "comparison", "ok")} == {
+        "value": 0.7, "reference": CELL_RATIO_TARGET, "comparison": ">=", "ok": True}
+    assert "sim's own attempt rate" in ratio["reference_note"]  # a target names what it compares with
     assert out["cell_ratio_to_limit"] == 0.63
     assert sum(out["share_of_parts"].values()) == pytest.approx(1.0, abs=0.01)
 

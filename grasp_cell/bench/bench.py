@@ -58,7 +58,9 @@ def limits(report: dict) -> dict:
         out["sim_only_grasp_attempts_per_s"] = sim_only
     if cell is not None and sim_only:
         out["cell_ratio_to_sim_only"] = {"value": round(cell / sim_only, 3), "reference": CELL_RATIO_TARGET,
-                                         "comparison": ">=", "ok": cell / sim_only >= CELL_RATIO_TARGET}
+                                         "comparison": ">=", "ok": cell / sim_only >= CELL_RATIO_TARGET,
+                                         "reference_note": "target: the whole cell with training keeps at least "
+                                                           f"{CELL_RATIO_TARGET:.0%} of the sim's own attempt rate"}
     if cell is not None and "limit_attempts_per_s" in out:
         out["cell_ratio_to_limit"] = round(cell / out["limit_attempts_per_s"], 3)
         out["cell_ratio_to_critical_path"] = round(cell / out["critical_path_attempts_per_s"], 3)
