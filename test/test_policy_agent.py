@@ -186,6 +186,7 @@ def test_checkpoint_round_trip(tmp_path):
     assert len(list(tmp_path.glob("replay-*.npz"))) == 1
 
 
+@pytest.mark.slow  # trains two agents side by side
 def test_resume_continues_exactly(tmp_path):
     seeds = list(range(10, 22))
     straight = DQNAgent(small_config())
@@ -301,6 +302,7 @@ def test_avoid_skips_actions_that_already_failed_here():
     assert second.q_value <= first.q_value
 
 
+@pytest.mark.slow  # trains two agents side by side
 def test_updates_on_executed_windows_match_updates_on_full_q_maps():
     """The windowed trunk (PixelQNetwork.executed_q) trains exactly as picking the pixel from full Q maps."""
     from policy_node.bench import synthetic_tabletop

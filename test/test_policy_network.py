@@ -254,7 +254,8 @@ def _executed_cells(size, n, rotations):
     return torch.arange(n) % rotations, rows, cols
 
 
-@pytest.mark.parametrize("preset,size", [("small", (224, 224)), ("small", (96, 130)), ("large", (112, 112))])
+@pytest.mark.parametrize("preset,size", [("small", (224, 224)), ("small", (96, 130)),
+                                         pytest.param("large", (112, 112), marks=pytest.mark.slow)])
 def test_executed_q_gives_the_full_maps_values_and_gradients_at_the_executed_cells(preset, size):
     net = _with_biases(NetworkConfig.preset(preset))
     n = 16
