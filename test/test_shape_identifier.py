@@ -7,6 +7,8 @@ import numpy as np
 import pytest
 import torch
 
+from cell_contract.shapes import BLOCK_SHAPES, SHAPES
+
 from grasp_cell.targeted.identify import (IdentifierProtocol, colour_only_label, evaluate, generate_set, mask_component_hits,
                                    recolour_objects, train_identifier)
 from policy_node.shape_identifier import (BACKGROUND, CLASSES, IdentifierConfig, IdentifierError, ShapeIdentifier,
@@ -136,5 +138,8 @@ def test_corrupt_foreign_and_unsafe_files_are_refused(tmp_path):
 
 
 def test_class_names():
-    assert CLASSES[BACKGROUND] == "background" and CLASSES[1:] == ("cube", "cuboid", "cylinder", "triangular_prism",
-                                                                   "half_cylinder", "novel")
+    # The old training shapes keep their indices (new names go after them, `novel` last), so the class map's
+    # meaning for those shapes never moves; identifier files record the list and refuse another one.
+    assert CLASSES[BACKGROUND] == "background" and CLASSES[1:] == SHAPES
+    assert CLASSES[1:6] == ("cube", "cuboid", "cylinder", "triangular_prism", "half_cylinder") and CLASSES[-1] == "novel"
+    assert set(BLOCK_SHAPES) <= set(CLASSES)
