@@ -115,7 +115,7 @@ class AgentConfig:
     seed: int = 0
     device: str = "auto"  # 'auto' = CUDA when available
     precision: str = "auto"  # 'auto' = bf16 convolutions on CPUs with native bf16 (AMX), else fp32; 'fp32'; 'bf16'
-    threads: int = 0  # torch intra-op threads for decisions; 0 = every core this process may use
+    threads: int = 0  # torch intra-op threads for decisions; 0 = the faster of every core and one (ThreadChooser)
     learn_threads: int = 0  # ... for updates; 0 = every core but one (in the cell the sim runs meanwhile)
 
     def __post_init__(self) -> None:
@@ -228,6 +228,38 @@ def resolve_threads(threads: int, learn_threads: int) -> tuple[int, int]:
     return (threads if threads > 0 else cores), (learn_threads if learn_threads > 0 else max(1, cores - 1))
 
 
+class ThreadChooser:
+    """The decision's torch thread count when it is automatic: the faster of every core and one, by a
+    running mean of each, the slower one re-timed every `probe_every` decisions.
+
+    Why: the decision runs while the sim waits for it, so unloaded it gets every core (35 vs ~60 ms); but on
+    a machine that other work oversubscribes, an OpenMP team whose second thread is descheduled stalls at
+    every barrier (measured beside other cells: 2.2 s on 2 threads, 0.7 s on 1). The Q maps are the same
+    bit for bit on either count (test_policy_agent), so the choice changes nothing but the time.
+    """
+
+    def __init__(self, cores: int, probe_every: int = 25, smoothing: float = 0.3) -> None:
+        self.options = (cores, 1) if cores > 1 else (1,)
+        self.probe_every = probe_every
+        self.smoothing = smoothing
+        self.mean_ms: dict[int, float] = {}
+        self.decisions = 0
+
+    def choose(self) -> int:
+        self.decisions += 1
+        untried = [count for count in self.options if count not in self.mean_ms]
+        if untried:
+            return untried[0]
+        best = min(self.options, key=self.mean_ms.__getitem__)
+        if len(self.options) > 1 and self.decisions % self.probe_every == 0:
+            return next(count for count in self.options if count != best)
+        return best
+
+    def record(self, threads: int, ms: float) -> None:
+        previous = self.mean_ms.get(threads)
+        self.mean_ms[threads] = ms if previous is None else (1 - self.smoothing) * previous + self.smoothing * ms
+
+
 def _use_threads(count: int) -> None:
     if torch.get_num_threads() != count:
         torch.set_num_threads(count)  # ~0.1 ms
@@ -272,6 +304,7 @@ class DQNAgent:
         self.config = config
         self.eval_mode = bool(eval_mode)
         self.decide_threads, self.learn_threads = resolve_threads(config.threads, config.learn_threads)
+        self.thread_chooser = ThreadChooser(self.decide_threads) if config.threads == 0 else None
         self.device = resolve_device(config.device)
         self.compute_dtype = resolve_precision(config.precision, self.device)  # None = fp32
         with torch.random.fork_rng(devices=[]):
@@ -344,9 +377,12 @@ class DQNAgent:
         for a grasp, its symmetric one). Without it a frozen greedy policy repeats a failed grasp forever on a
         scene it did not change. max_q stays the unmasked-by-avoid maximum (it is a value of the state).
         """
-        _use_threads(self.decide_threads)
+        threads = self.thread_chooser.choose() if self.thread_chooser else self.decide_threads
+        _use_threads(threads)
         start = time.perf_counter()
         q = self.q_maps(obs)
+        if self.thread_chooser:
+            self.thread_chooser.record(threads, (time.perf_counter() - start) * 1e3)
         masks = valid_masks(obs.depth, self.config)
         state_masked = self._masked(q, masks)
         max_q = float(state_masked.max())

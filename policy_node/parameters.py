@@ -65,7 +65,7 @@ AGENT_PARAMETERS = (
     ("network", _d.network, "Q network size", None, None, RUN, ("small", "large")),
     ("precision", _d.precision, "auto = bf16 convolutions on CPUs with native bf16", None, None, RUN, PRECISIONS),
     ("device", _d.device, "auto (CUDA when available), cpu, cuda, cuda:N", None, None, RUN, None),
-    ("threads", _d.threads, "torch threads for decisions (0 = every core)", 0, 256, RUN, None),
+    ("threads", _d.threads, "torch threads for decisions (0 = the faster of every core and one, re-timed as it runs)", 0, 256, RUN, None),
     ("learn_threads", _d.learn_threads, "torch threads for updates, which overlap the sim's next "
      "primitive (0 = every core but one)", 0, 256, RUN, None),
     ("seed", _d.seed, "seed of the network init, exploration and replay sampling", 0, 2**31 - 1, RUN, None),

@@ -325,3 +325,26 @@ def test_updates_on_executed_windows_match_updates_on_full_q_maps():
         assert stats_a.loss == pytest.approx(stats_b.loss, rel=1e-4, abs=1e-7)
     for p_a, p_b in zip(windowed.net.parameters(), full_maps.net.parameters()):
         assert torch.allclose(p_a, p_b, rtol=1e-4, atol=1e-6)
+
+
+def test_automatic_decision_threads_pick_the_faster_count_and_change_no_q_value():
+    from policy_node.agent import ThreadChooser
+    from policy_node.bench import synthetic_tabletop
+
+    chooser = ThreadChooser(2, probe_every=5)
+    picks = []
+    for _ in range(20):
+        threads = chooser.choose()
+        picks.append(threads)
+        chooser.record(threads, 10.0 if threads == 1 else 30.0)  # one thread is the faster here
+    assert picks[:2] == [2, 1] and picks[-2] == 1
+    assert [k + 1 for k, t in enumerate(picks) if t == 2][1:] == [5, 10, 15, 20]  # the slower re-timed every fifth
+    assert ThreadChooser(1).options == (1,)
+
+    agent = DQNAgent(AgentConfig(seed=0), eval_mode=True)
+    obs = synthetic_tabletop(1)
+    torch.set_num_threads(1)
+    one = agent.q_maps(obs)
+    torch.set_num_threads(2)
+    two = agent.q_maps(obs)
+    assert torch.equal(one, two)  # bit for bit: the thread count is a matter of time only
