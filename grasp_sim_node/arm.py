@@ -35,6 +35,9 @@ FINGER_OPEN = 0.04  # metres per finger (8 cm opening)
 ARM_FORCE = 240.0
 FINGER_FORCE = 60.0
 IK_EVERY = 4  # physics steps between IK solutions along a Cartesian path
+# A guarded move that stops backs off this far (m): about one IK chunk of a descent (5 mm), the depth
+# the fingertips sink into a surface before the stop is seen.
+STOP_BACK_OFF = 0.005
 
 
 def hand_orientation(closing_yaw: float) -> tuple[float, float, float, float]:
@@ -174,7 +177,11 @@ class PandaArm:
             self._hold(self.solve_ik(waypoint, orientation), self._finger_target)
             step_fn(IK_EVERY)
             if stop_when is not None and stop_when():
-                self._hold(self.solve_ik(self.tool_pose()[0], orientation), self._finger_target)
+                # back off to where the touch began: held where it was pushed to, the hand kept
+                # pressing at full force with the fingertips sunk into what they stood on
+                self._hold(self.solve_ik(self.tool_pose()[0] + (0.0, 0.0, STOP_BACK_OFF), orientation),
+                           self._finger_target)
+                step_fn(IK_EVERY)
                 return False
         return True
 

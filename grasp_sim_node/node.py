@@ -211,11 +211,17 @@ class GraspSimNode(Node):
                 primitive, xyz, yaw = self._commands.get(timeout=0.2)
             except queue.Empty:
                 continue
+            accepting = False
             try:
                 with self._lock:
                     self._pace_origin = (time.monotonic(), self.cell.sim_time)
                     execute = self.cell.grasp if primitive == "grasp" else self.cell.push
                     outcome = execute(*xyz, yaw)
+                    # A command sent on this outcome is the next one, not a collision: accept it from
+                    # now on (it runs once this lock is released, after s' is out). Cleared only after
+                    # publishing, a policy that answers the outcome at once was told "busy".
+                    self._busy.clear()
+                    accepting = True
                     self._publish_outcome(outcome)
                     self._publish_state()  # s': the first frame at or after the outcome stamp
                 self.get_logger().info(
@@ -227,7 +233,8 @@ class GraspSimNode(Node):
                     return  # shutting down mid-primitive: nothing left to publish to
                 self.get_logger().error(f"{primitive} failed: {error!r}")
             finally:
-                self._busy.clear()
+                if not accepting:  # else the flag may already be a newly accepted command's
+                    self._busy.clear()
 
     def _on_reset(self, request, response):
         if self._busy.is_set():

@@ -19,23 +19,33 @@ def test_the_oracle_clears_isolated_blocks_through_the_real_nodes(tmp_path):
     # camera_rate 0: frames (and markers) only after primitives, so the oracle must not miss the one
     # that comes before its outcome
     probe = RosProbe("oracle_probe")  # listening before the nodes start: the first outcome comes fast
+
+    def one_scene():
+        """The first two outcomes of one scene, in order (discovery may cost the probe the very first)."""
+        got = [from_status(m.status[0]) for m in probe.messages[names.OUTCOME]]
+        for first, second in zip(got, got[1:]):
+            if first.reset_reason == "" and second.reset_reason == "cleared":
+                return [first, second]
+        return None
+
     try:
         probe.subscribe(names.OUTCOME, DiagnosticArray, False)
         with node_process("grasp_sim_node.node", params={"scene_file": str(scene), "camera_rate": 0.0},
                           log_path=sim_log) as sim, \
                 node_process("scripted_policy_node.node", params={"mode": "oracle"}, log_path=oracle_log) as oracle:
-            got = probe.wait_for(lambda: len(probe.messages[names.OUTCOME]) >= 2, 120)
+            got = probe.wait_for(lambda: one_scene() is not None or len(probe.messages[names.OUTCOME]) >= 6, 120)
             logs = f"sim: {sim_log.read_text()[-1500:]}\noracle: {oracle_log.read_text()[-1500:]}"
             assert got, logs
             assert sim.poll() is None and oracle.poll() is None, logs
-        outcomes = [from_status(m.status[0]) for m in probe.messages[names.OUTCOME][:2]]
+        outcomes = one_scene()
+        everything = [from_status(m.status[0]) for m in probe.messages[names.OUTCOME]]
     finally:
         probe.close()
-    assert [o.primitive for o in outcomes] == ["grasp", "grasp"] and all(o.executed for o in outcomes)
-    assert all(o.success and not o.double_lift and o.objects_removed == 1 for o in outcomes), outcomes
-    assert sorted(o.object_shape for o in outcomes) == ["bar", "flat_bar"]
-    assert [o.reset_reason for o in outcomes] == ["", "cleared"] and outcomes[1].scene_objects == 2
-
+    # every command the oracle sent was executed (none came while the sim was busy) and took a block
+    assert outcomes is not None and all(o.executed for o in everything), everything
+    assert all(o.primitive == "grasp" and o.success and not o.double_lift and o.objects_removed == 1
+               for o in everything), everything
+    assert sorted(o.object_shape for o in outcomes) == ["bar", "flat_bar"] and outcomes[1].scene_objects == 2
 
 def test_scene_file_set_at_runtime_a_bad_one_refused_and_reset_scene_reloads_it(tmp_path):
     from rcl_interfaces.srv import SetParameters
