@@ -298,7 +298,7 @@ class PolicyNode(Node):
 
     def _decide_waiting(self) -> None:
         """Fleet: one forward pass for every cell waiting on a decision, then each cell's command."""
-        ports = [port for port in self.ports if port.cell in self.loop.waiting([port.cell])]
+        ports = [port for port in self.ports if self.loop.waiting([port.cell])]
         if not ports:
             return
         decisions = self.agent.decide_many([p.cell.wanted for p in ports], [p.cell.avoid for p in ports])

@@ -198,7 +198,8 @@ def run_fleet(spec: FleetSpec, stop: threading.Event | None = None) -> dict:
                     group, name = dead[0]
                     error = f"{name} ({group.namespace or 'learner'}) exited:\n{group.log_tail(name)}"
                     break
-                if now - last_progress > STALL_TIMEOUT_S:
+                # a split role waits for the other hosts as long as it takes; once attempts flow, a stall is an error
+                if (heard or spec.role == "all") and now - last_progress > STALL_TIMEOUT_S:
                     error = f"no outcome for {STALL_TIMEOUT_S:.0f} s; see {run_dir / 'logs'}"
                     break
     except KeyboardInterrupt:
