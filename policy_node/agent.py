@@ -59,13 +59,16 @@ MODEL_FORMAT = "grasp_cell.policy-network/1"
 MODEL_FILE = "policy.pt"
 OPTIMIZERS = ("adam", "sgd")
 
-# The trained network shipped with the repository (`grasp_cell evaluate --model default`)
-DEFAULT_MODEL = Path(__file__).resolve().parents[1] / "models" / "default"
+# The trained networks shipped with the repository (`grasp_cell evaluate --model default`, `--model targeted`)
+SHIPPED_MODELS_DIR = Path(__file__).resolve().parents[1] / "models"
+SHIPPED_MODELS = ("default", "targeted")
+DEFAULT_MODEL = SHIPPED_MODELS_DIR / "default"
 
 
 def shipped_model(name: str | os.PathLike) -> Path:
-    """'default' -> the shipped model's directory; any other name is a path (~ expanded)."""
-    return DEFAULT_MODEL if str(name) == "default" else Path(name).expanduser()
+    """A shipped model's name ('default', 'targeted') -> its directory under models/; any other name is a
+    path (~ expanded)."""
+    return SHIPPED_MODELS_DIR / str(name) if str(name) in SHIPPED_MODELS else Path(name).expanduser()
 
 
 # Fields that define the network's shape: a checkpoint only loads into an agent that agrees on them.
@@ -433,6 +436,17 @@ class DQNAgent:
                         next_value=t.next_value if t.future else 0.0, future=t.future, predicted=d.q_value,
                         scene_reset=t.scene_reset, step=self.steps)
         return LearnStats(y, loss, replay_loss, replayed, (time.perf_counter() - start) * 1e3, len(self.memory))
+
+    def remember(self, t: Transition) -> None:
+        """Store `t` in the replay memory without an update of its own (replay trains on it later), e.g. a
+        hindsight-relabelled experience. No-op in eval mode."""
+        if self.eval_mode:
+            return
+        d = t.decision
+        y = dqn_label(t.reward, t.next_value, self.config.gamma, t.future)
+        self.memory.add(t.state, d.primitive_index, d.rotation, d.row, d.col, t.reward, y, next_state=t.next_state,
+                        next_value=t.next_value if t.future else 0.0, future=t.future, predicted=d.q_value,
+                        scene_reset=t.scene_reset, step=self.steps, side=True)
 
     # -- checkpoints -------------------------------------------------------------------------------
 

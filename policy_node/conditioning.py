@@ -81,6 +81,10 @@ class Conditioning:
             self.logger.warn(problem, throttle_duration_sec=5.0)
         return observation
 
+    def relabel(self, observation: Observation, shape: str) -> Observation | None:
+        """The observation conditioned on `shape` (the loop's hindsight relabelling)."""
+        return self.conditioner.relabel(observation, shape)
+
     def on_target_topic(self, msg) -> None:
         self.sim_target_topic = True
         self._note_sim_target(msg.data)

@@ -17,16 +17,24 @@ greedy action would be chosen, and rejected, again). `act` takes a decision made
 decisions for several waiting cells can come from one batched forward pass.
 
 The avoid list holds the last AVOID_LIMIT failed actions, in the node and in the env's cell_dqn alike.
+
+Hindsight relabelling (targeted mode, after Andrychowicz et al. 2017, Hindsight Experience Replay): a grasp
+that lifted shape B while the target was A earns -1 for A, and it is also exactly what a policy told to
+grasp B should have done. With a `relabel` callable (the state conditioned on another target: its target
+mask remade for B) `learn` also stores that second experience, (s conditioned on B, a, +1, no future: the
+episode of target B ends with the lift), in the replay memory. It costs no sim time, only one target mask.
 """
 
 from __future__ import annotations
 
 import math
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 from cell_contract.grid import HeightmapGrid
 from cell_contract.outcome import Outcome
+from cell_contract.shapes import NOVEL_SHAPE, SHAPES
 
 from .agent import Decision, DQNAgent, LearnStats, Transition
 from .geometry import action_pose
@@ -114,13 +122,38 @@ def judge_target_hit(outcome: Outcome, target: str) -> bool:
     return outcome.target_hit if outcome.target_shape else (bool(target) and outcome.object_shape == target)
 
 
+# (state, shape) -> the state conditioned on `shape` as the target, or None when that cannot be made
+Relabel = Callable[[Observation, str], "Observation | None"]
+
+
+def hindsight_transition(step: Step, relabel: Relabel | None,
+                         reward_config: RewardConfig = RewardConfig()) -> Transition | None:
+    """The relabelled experience of a targeted grasp that lifted another known shape: its state
+    conditioned on the lifted shape, the same action, the target reward, no future term. None for any
+    other step (untargeted, a miss, a push, a hit, a novel or unnamed object) or when no state can be made."""
+    outcome, decision = step.outcome, step.pending.decision
+    lifted = outcome.object_shape
+    if (relabel is None or not step.target or decision.primitive != "grasp" or not outcome.executed
+            or not outcome.success or step.target_hit or lifted == step.target
+            or lifted not in SHAPES or lifted == NOVEL_SHAPE):
+        return None
+    state = relabel(step.pending.state, lifted)
+    if state is None:
+        return None
+    return Transition(state, decision, reward_config.target_reward, False, None, 0.0, outcome.scene_reset)
+
+
 class OnlineLoop:
     """The online loop's rules over one agent; every method works on the `CellLoop` it is given."""
 
-    def __init__(self, agent: DQNAgent, avoid_repeats: bool = True, reward_config: RewardConfig = RewardConfig()) -> None:
+    def __init__(self, agent: DQNAgent, avoid_repeats: bool = True, reward_config: RewardConfig = RewardConfig(),
+                 relabel: Relabel | None = None) -> None:
+        """`relabel`: turns on hindsight relabelling (module docstring); None: off."""
         self.agent = agent
         self.avoid_repeats = avoid_repeats
         self.reward_config = reward_config
+        self.relabel = relabel
+        self.hindsight_stored = 0  # relabelled experiences added to the replay memory
 
     # --- deciding ------------------------------------------------------------------------------
     def act(self, cell: CellLoop, obs: Observation, decision: Decision | None = None) -> Pending | None:
@@ -278,4 +311,8 @@ class OnlineLoop:
         pending = step.pending
         step.stats = self.agent.learn(Transition(pending.state, pending.decision, step.result.reward, step.result.future,
                                                  step.next_state, next_value, step.outcome.scene_reset))
+        relabelled = hindsight_transition(step, self.relabel, self.reward_config)
+        if relabelled is not None:
+            self.agent.remember(relabelled)
+            self.hindsight_stored += 1
         return step.stats

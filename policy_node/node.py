@@ -65,6 +65,8 @@ class PolicyNode(Node):
         self.cell.counts.update({k: int(extra.get(k, 0)) for k in COUNTERS})
         self.cell.actions = int(extra.get("actions", 0))
         self.conditioning = Conditioning(self, self.agent.config.use_target_mask)
+        if self._p("hindsight"):
+            self.loop.relabel = self.conditioning.relabel
         self.run = RunRecord(self.run_dir, self.agent, self.cell, self._p("metrics_block"), self._p("algo_name"),
                              resumed=bool(extra), log=self._log)
         self.last_loss, self.last_stats = math.nan, None

@@ -26,6 +26,8 @@ NODE_PARAMETERS = (
      "the outcome's target_shape wins when set)", None, None, LIVE, ("",) + SHAPES),
     ("identifier", "", "shape identifier file (grasp_cell identify): given at start, the network takes a "
      "5th input channel, the target's mask from it ('' = none: 4 channels)", None, None, LIVE, None),
+    ("hindsight", True, "targeted mode with an identifier: a lift of another shape is also stored as a success "
+     "for that shape (its mask remade; no sim cost)", None, None, RUN, None),
     ("max_attempts", 0, "stop acting after this many grasp attempts (0 = never)", 0, 10**9, LIVE, None),
     ("checkpoint_every", 50, "grasp attempts between checkpoints (0 = only at shutdown)", 0, 10**6, LIVE, None),
     ("metrics_block", 50, "grasp attempts per metrics.csv row", 1, 10**6, RUN, None),

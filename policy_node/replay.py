@@ -147,11 +147,15 @@ class ReplayMemory:
 
     def add(self, state: Observation, primitive: int, rotation: int, row: int, col: int, reward: float,
             label: float, next_state: Observation | None = None, next_value: float = 0.0,
-            future: bool = False, predicted: float = 0.0, scene_reset: bool = False, step: int = 0) -> int:
-        """Append one experience (evicting the oldest when full); returns its logical index."""
+            future: bool = False, predicted: float = 0.0, scene_reset: bool = False, step: int = 0,
+            side: bool = False) -> int:
+        """Append one experience (evicting the oldest when full); returns its logical index. `side`: an
+        experience beside the stream (e.g. a hindsight relabelling), which leaves the link to the last s'
+        in place, so that the next experience's state is still stored once."""
         state_ref = self._store(state)
         next_ref = self._store(next_state) if next_state is not None else -1
-        self._last_next = (next_state, next_ref) if next_state is not None else None
+        if not side:
+            self._last_next = (next_state, next_ref) if next_state is not None else None
         if self._size == self.capacity:
             old = self._head
             self._release(int(self._cols["state_ref"][old]))

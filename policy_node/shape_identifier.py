@@ -3,7 +3,9 @@
 The identifier is a small fully-convolutional network that labels every heightmap cell with one of
 `CLASSES` = ("background",) + cell_contract.shapes.SHAPES from the colour and depth heightmaps:
 
-    input (4, H, W): colour and depth normalised as the policy's own input (`state.py`)
+    input (4, H, W): colour and depth normalised as the policy's own input (`state.py`); with
+           `inputs="depth"` the network reads the depth channel only, so no colour can decide a label
+           (colours carry no signal once every object may wear any colour: `random_colours`)
     stem   3x3 conv, stride 2 -> `stem_width` channels at 1/2 resolution (4 mm cells)
     down   3x3 conv, stride 2 -> `trunk_width` channels at 1/4 (8 mm cells)
     context one residual 3x3 conv per entry of `dilations` (1, 2, 4): the receptive field reaches about
@@ -52,6 +54,20 @@ from .state import COLOR_MEAN, COLOR_STD, DEPTH_CLIP_M, DEPTH_SCALE_M, Observati
 CLASSES = ("background",) + SHAPES
 BACKGROUND = 0
 IDENTIFIER_FORMAT = "grasp_cell.shape_identifier/1"
+# What the segmenter reads: all four channels, or the depth heightmap alone (geometry only)
+IDENTIFIER_INPUTS = ("colour_depth", "depth")
+DEPTH_CHANNEL = 3  # of identifier_input
+
+
+# A targeted model directory carries the identifier its mask channel was trained with under this name
+BUNDLED_IDENTIFIER_FILE = "identifier.pt"
+
+
+def bundled_identifier(model: str | os.PathLike) -> Path | None:
+    """The identifier file shipped beside a model (a model directory, or the .pt file in one), or None."""
+    model = Path(model).expanduser()
+    candidate = (model if model.is_dir() else model.parent) / BUNDLED_IDENTIFIER_FILE
+    return candidate if candidate.is_file() else None
 
 
 class IdentifierError(ValueError):
@@ -72,10 +88,15 @@ class IdentifierConfig:
     stem_width: int = 16  # channels at 1/2 resolution
     trunk_width: int = 32  # channels at 1/4 resolution
     dilations: tuple[int, ...] = (1, 2, 4)  # one residual context convolution each
+    inputs: str = "colour_depth"  # one of IDENTIFIER_INPUTS: what the network reads of identifier_input
     # target_mask drops same-class fragments smaller than this (100 cells = 4 cm^2; a cube's top is ~400). Measured on
     # held-out scenes (results/identifier/metrics.json, sweep): 20 -> 86 % of cube-mask components are cubes, 100 -> 95 %,
     # with every visible cube still found
     min_blob_cells: int = 100
+
+    def __post_init__(self) -> None:
+        if self.inputs not in IDENTIFIER_INPUTS:
+            raise ValueError(f"identifier inputs must be one of {IDENTIFIER_INPUTS}, got {self.inputs!r}")
 
     def to_dict(self) -> dict:
         data = asdict(self)
@@ -97,7 +118,8 @@ class ShapeSegmenter(nn.Module):
         super().__init__()
         self.config = config
         stem, trunk = config.stem_width, config.trunk_width
-        self.stem = nn.Conv2d(4, stem, 3, stride=2, padding=1)
+        self.depth_only = config.inputs == "depth"
+        self.stem = nn.Conv2d(1 if self.depth_only else 4, stem, 3, stride=2, padding=1)
         self.down = nn.Conv2d(stem, trunk, 3, stride=2, padding=1)
         self.context = nn.ModuleList(nn.Conv2d(trunk, trunk, 3, padding=d, dilation=d) for d in config.dilations)
         self.head = nn.Conv2d(trunk, len(CLASSES), 1)
@@ -105,6 +127,8 @@ class ShapeSegmenter(nn.Module):
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         size = x.shape[-2:]
+        if self.depth_only:
+            x = x[:, DEPTH_CHANNEL:DEPTH_CHANNEL + 1]
         half = F.relu(self.stem(x))
         features = F.relu(self.down(half))
         for conv in self.context:
@@ -279,3 +303,12 @@ class TargetConditioner:
             except Exception as exc:  # a failing identifier must not stop the policy: act without the mask
                 problem = f"identifier failed ({type(exc).__name__}: {exc}); mask left empty"
         return Observation(obs.color, obs.depth, mask, obs.stamp_ns), problem
+
+    def relabel(self, obs: Observation, shape: str) -> Observation | None:
+        """`obs` conditioned on `shape` as if it were the target (hindsight relabelling, see loop.py): its
+        mask channel remade for `shape`; None when no such mask can be made (no mask channel, no identifier,
+        an identifier failure)."""
+        if not self.active(shape):
+            return None
+        relabelled, problem = self.condition(obs, shape)
+        return None if problem else relabelled

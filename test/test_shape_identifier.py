@@ -136,5 +136,7 @@ def test_corrupt_foreign_and_unsafe_files_are_refused(tmp_path):
 
 
 def test_class_names():
-    assert CLASSES[BACKGROUND] == "background" and CLASSES[1:] == ("cube", "cuboid", "cylinder", "triangular_prism",
-                                                                   "half_cylinder", "novel")
+    # old files keep their meaning: the first names keep their indices, new ones go before novel
+    assert CLASSES[BACKGROUND] == "background" and CLASSES[1:6] == ("cube", "cuboid", "cylinder", "triangular_prism",
+                                                                    "half_cylinder")
+    assert CLASSES[-1] == "novel" and set(CLASSES[6:-1]) == {"bar", "flat_bar", "plate", "arch"}

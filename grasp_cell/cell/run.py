@@ -258,8 +258,14 @@ def targeted_policy_params(args) -> dict:
     if getattr(args, "eval_from", None):
         from policy_node.agent import shipped_model  # torch: only when a frozen policy is tested
 
-        params["init_checkpoint"] = str(shipped_model(args.eval_from).resolve())
+        from policy_node.shape_identifier import bundled_identifier
+
+        model = shipped_model(args.eval_from).resolve()
+        params["init_checkpoint"] = str(model)
         params["eval"] = "true"
+        bundled = bundled_identifier(model)
+        if bundled is not None and "identifier" not in params:  # a targeted model brings its own identifier
+            params["identifier"] = str(bundled)
     return params
 
 
@@ -313,7 +319,8 @@ def add_arguments(parser) -> None:
     parser.add_argument("--pushes", action="store_true", help="targeted mode: keep pushes (by default a targeted run is "
                      "grasp-only: with one target per scene a push series is worth as much as the target grasp)")
     parser.add_argument("--eval-from", metavar="CHECKPOINT_OR_MODEL", help="test a frozen policy: start from this "
-                     "checkpoint or model ('default': the shipped network, models/default), greedy, no learning")
+                     "checkpoint or model ('default', 'targeted': the shipped networks under models/), greedy, no learning; a "
+                     "model directory holding identifier.pt brings its identifier along")
 
 
 def main(args) -> int:

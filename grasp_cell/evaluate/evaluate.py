@@ -128,9 +128,14 @@ def node_params(args, case: Case, seed: int, cell_dir: Path, model: Path | None)
         sim["random_colours"] = "true"
     params = {"grasp_sim_node": sim, "heightmap_node": {}}
     if args.policy == "learned":
+        from policy_node.shape_identifier import bundled_identifier
+
         params["policy_node"] = {"seed": seed, "run_dir": str(cell_dir.resolve()), "eval": "true",
                                  "init_checkpoint": str(model), "grasp_only": "true" if args.no_push else "false",
                                  "checkpoint_every": 0}
+        bundled = bundled_identifier(model)
+        if bundled is not None:  # a targeted model's mask channel needs its identifier
+            params["policy_node"]["identifier"] = str(bundled)
     else:
         params["scripted_policy"] = {"mode": args.policy, "seed": seed}
     return params

@@ -3,7 +3,9 @@
 Reads a training checkpoint (a run directory's checkpoints/, or the checkpoint directory itself), writes
 OUT/policy.pt (config, fp32 weights, counters, a description; no optimizer, no replay memory; loaded with
 torch.load(weights_only=True) by policy_node's init_checkpoint, `grasp_cell run --eval-from` and
-`grasp_cell evaluate --model`) and OUT/model.json, the same description for people.
+`grasp_cell evaluate --model`) and OUT/model.json, the same description for people. A targeted network (its
+5th input channel is the target mask) is shipped with the identifier it was trained with, OUT/identifier.pt
+(`--identifier`, else the training run's own), which `--eval-from` and `--model` then load along with it.
 """
 
 from __future__ import annotations
@@ -35,10 +37,28 @@ def describe(source: Path, extra: dict, training_command: str | None) -> dict:
     return description
 
 
+def run_identifier(source: Path, given: str | None) -> Path:
+    """The identifier a targeted network goes with: `given`, else the one its training run used."""
+    if given:
+        path = Path(given).expanduser()
+    else:
+        summary = source / "summary.json"
+        run = json.loads(summary.read_text()) if summary.is_file() else {}
+        named = run.get("node_params", {}).get("policy_node", {}).get("identifier")
+        if not named:
+            raise SystemExit("grasp_cell export-model: a targeted network needs its identifier (--identifier FILE)")
+        path = Path(named)
+    if not path.is_file():
+        raise SystemExit(f"grasp_cell export-model: no identifier file at {path}")
+    return path
+
+
 def add_arguments(parser) -> None:
     parser.add_argument("source", help="a run directory (its checkpoints/) or a checkpoint directory")
     parser.add_argument("--out", default="models/default", help="model directory (default models/default)")
     parser.add_argument("--training-command", help="the command that trained it, recorded in the description")
+    parser.add_argument("--identifier", help="targeted network: the identifier file to ship beside it (default: the "
+                        "training run's identifier parameter)")
 
 
 def main(args) -> int:
@@ -50,6 +70,10 @@ def main(args) -> int:
     except CheckpointError as error:
         raise SystemExit(f"grasp_cell export-model: {error}") from None
     description = describe(source, extra, args.training_command)
+    identifier = None
+    if agent.config.use_target_mask:
+        identifier = run_identifier(source, args.identifier)
+        description["identifier"] = str(identifier)
     path = agent.export_model(Path(args.out), description)
     size = path.stat().st_size
     if size > MAX_MODEL_BYTES:
@@ -57,5 +81,9 @@ def main(args) -> int:
         raise SystemExit(f"grasp_cell export-model: {size} bytes is over {MAX_MODEL_BYTES} (the network is too big to ship)")
     atomic_write_json(Path(args.out) / "model.json", {**description, "file": path.name, "bytes": size,
                                                       "network": agent.config.network, "config": agent.config.to_dict()})
+    if identifier is not None:
+        from policy_node.shape_identifier import BUNDLED_IDENTIFIER_FILE, load_identifier, save_identifier
+
+        save_identifier(Path(args.out) / BUNDLED_IDENTIFIER_FILE, load_identifier(identifier))
     print(f"{path}: {size / 1e6:.2f} MB, trained {description['training_attempts']} attempts")
     return 0

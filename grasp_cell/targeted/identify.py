@@ -39,7 +39,7 @@ from cell_contract.shapes import OBJECT_SETS, SHAPES, TRAINING_SHAPES
 from grasp_sim_node.cell import CellConfig, GraspCell
 from grasp_sim_node.objects import SHAPE_COLOURS
 from heightmap_node.projection import Projector
-from policy_node.shape_identifier import (BACKGROUND, CLASSES, IdentifierConfig, ShapeIdentifier, ShapeSegmenter,
+from policy_node.shape_identifier import (BACKGROUND, CLASSES, IDENTIFIER_INPUTS, IdentifierConfig, ShapeIdentifier, ShapeSegmenter,
                                           blob_labels, class_index, identifier_input, keep_blobs, load_identifier,
                                           save_identifier)
 
@@ -58,6 +58,7 @@ class IdentifierProtocol:
     snapshots_per_scene: int = 3  # the scene as dropped + after (snapshots - 1) random primitives
     train_seed: int = 1001  # sim seed of the training scenes
     heldout_seed: int = 2002  # sim seed of the held-out scenes (never seen in training)
+    random_colours: bool = False  # the sim gives every object a random colour (grasp_sim_node random_colours)
     # training
     steps: int = 2000
     batch_size: int = 8
@@ -135,7 +136,8 @@ def generate_set(scenes: int, seed: int, protocol: IdentifierProtocol, progress:
     grid = HeightmapGrid()
     projector = Projector(grid)
     rng = np.random.default_rng(seed)
-    cell = GraspCell(CellConfig(seed=seed, object_set=protocol.object_set, num_objects=protocol.num_objects))
+    cell = GraspCell(CellConfig(seed=seed, object_set=protocol.object_set, num_objects=protocol.num_objects,
+                                random_colours=protocol.random_colours))
     samples = []
     try:
         for scene in tqdm(range(scenes), desc=desc, unit="scene", disable=not progress, dynamic_ncols=True, mininterval=1.0):
@@ -254,14 +256,44 @@ def colour_only_label(mean_rgb: np.ndarray, tolerance: float) -> int:
     return class_index(shape if distance <= tolerance else "novel")
 
 
+class ColourOnlyClassifier:
+    """What colour alone tells: each object's mean colour (chromaticity and brightness) against the
+    per-class mean colours of the training objects, nearest wins. Fitted on the training scenes as they
+    were rendered, so with the sim's fixed shape colours it reads the colour table, and with random colours
+    it should do no better than guessing."""
+
+    def __init__(self, data: LabelledSet, min_cells: int) -> None:
+        features, classes = [], []
+        for k in range(len(data)):
+            ids = data.object_ids[k]
+            for object_id in np.unique(ids):
+                cells = ids == object_id
+                if object_id == NO_OBJECT or cells.sum() < min_cells:
+                    continue
+                features.append(self.feature(data.color[k][cells].mean(0)))
+                classes.append(int(data.labels[k][cells][0]))
+        features, classes = np.array(features), np.array(classes)
+        self.classes = np.unique(classes)
+        self.centroids = np.stack([features[classes == c].mean(0) for c in self.classes])
+
+    @staticmethod
+    def feature(mean_rgb: np.ndarray) -> np.ndarray:
+        return np.append(_chromaticity(mean_rgb), float(np.mean(mean_rgb)) / 255.0)
+
+    def label(self, mean_rgb: np.ndarray) -> int:
+        distances = np.linalg.norm(self.centroids - self.feature(mean_rgb), axis=1)
+        return int(self.classes[int(np.argmin(distances))])
+
+
 def evaluate(identifier: ShapeIdentifier, data: LabelledSet, protocol: IdentifierProtocol,
-             recolour_seed: int | None = None) -> dict:
+             recolour_seed: int | None = None, colour_classifier: ColourOnlyClassifier | None = None) -> dict:
     """Held-out scores of `identifier` on `data` (recoloured per object when `recolour_seed` is given)."""
     rng = np.random.default_rng(recolour_seed) if recolour_seed is not None else None
     n = len(CLASSES)
     cell_confusion = np.zeros((n, n), dtype=np.int64)  # object cells only: truth x prediction
     blob_confusion = np.zeros((n, n), dtype=np.int64)
     colour_baseline_hits = blobs = 0
+    fitted_confusion = np.zeros((n, n), dtype=np.int64)
     mask_iou = {shape: [] for shape in SHAPES}
     mask_components = {shape: [0, 0] for shape in SHAPES}  # [components, those that are an object of the shape]
     for k in range(len(data)):
@@ -277,6 +309,8 @@ def evaluate(identifier: ShapeIdentifier, data: LabelledSet, protocol: Identifie
             blob_confusion[true_class, label] += 1
             blobs += 1
             colour_baseline_hits += colour_only_label(color[cells].mean(0), protocol.colour_baseline_tolerance) == true_class
+            if colour_classifier is not None:
+                fitted_confusion[true_class, colour_classifier.label(color[cells].mean(0))] += 1
         for shape in SHAPES:
             truth_mask = truth == class_index(shape)
             made = identifier.target_mask(color, data.depth[k], shape)
@@ -287,7 +321,13 @@ def evaluate(identifier: ShapeIdentifier, data: LabelledSet, protocol: Identifie
             mask_components[shape][1] += right
     blob_truth = blob_confusion.sum(1)
     majority = int(np.argmax(blob_truth))
-    return {
+    fitted = {}
+    if colour_classifier is not None:
+        fitted = {"blob_colour_only_fitted": _ratio(np.trace(fitted_confusion), blobs),
+                  "blob_colour_only_fitted_recall": {CLASSES[c]: _ratio(fitted_confusion[c, c], blob_truth[c])
+                                                     for c in range(1, n) if blob_truth[c]},
+                  "blob_chance_uniform": _ratio(1, int((blob_truth > 0).sum()))}
+    return fitted | {
         "samples": len(data),
         "object_cells": int(cell_confusion.sum()),
         "cell_accuracy_on_objects": _ratio(np.trace(cell_confusion), cell_confusion.sum()),
@@ -366,11 +406,13 @@ def run_protocol(protocol: IdentifierProtocol, weights: Path, progress: bool = T
     model, losses = train_identifier(train, protocol, progress)
     trained = time.monotonic()
     identifier = ShapeIdentifier(model)
+    colour_only = ColourOnlyClassifier(train, protocol.min_blob_cells)
     metrics = {
         "protocol": protocol.to_dict(),
         "classes": list(CLASSES),
-        "heldout_plain": evaluate(identifier, heldout, protocol),
-        "heldout_recoloured": evaluate(identifier, heldout, protocol, recolour_seed=protocol.heldout_seed),
+        "heldout_plain": evaluate(identifier, heldout, protocol, colour_classifier=colour_only),
+        "heldout_recoloured": evaluate(identifier, heldout, protocol, recolour_seed=protocol.heldout_seed,
+                                       colour_classifier=colour_only),
         "train_plain": evaluate(identifier, LabelledSet(*(a[:len(heldout)] for a in (train.color, train.depth, train.labels,
                                                                                      train.object_ids))), protocol),
         "final_loss_mean_last_100": round(float(np.mean(losses[-100:])), 4),
@@ -455,6 +497,12 @@ def add_arguments(parser) -> None:
     parser.add_argument("--recolour-probability", type=float,
                           help="per object and training sample: replace its hue (default 0.5)")
     parser.add_argument("--seed", type=int, help="network init and augmentation seed (default 0)")
+    parser.add_argument("--random-colours", action="store_true",
+                        help="the sim gives every object a random colour (training and held-out scenes)")
+    parser.add_argument("--inputs", choices=IDENTIFIER_INPUTS,
+                        help="what the network reads: colour_depth (default) or depth (geometry only)")
+    parser.add_argument("--train-seed", type=int, help="sim seed of the training scenes (default 1001)")
+    parser.add_argument("--heldout-seed", type=int, help="sim seed of the held-out scenes (default 2002)")
     parser.add_argument("--threads", type=int, help="torch threads (default: torch's)")
     parser.add_argument("--quiet", action="store_true", help="no progress bars")
     parser.add_argument("--rescore", action="store_true", help="no training: score the existing --weights file again on "
@@ -475,11 +523,15 @@ def main(args) -> int:
     overrides = {k: v for k, v in {
         "train_scenes": args.train_scenes, "heldout_scenes": args.heldout_scenes, "steps": args.steps,
         "object_set": args.object_set, "num_objects": args.num_objects, "recolour_probability": args.recolour_probability,
-        "seed": args.seed, "torch_threads": args.threads,
+        "seed": args.seed, "torch_threads": args.threads, "train_seed": args.train_seed, "heldout_seed": args.heldout_seed,
+        "random_colours": True if args.random_colours else None,
     }.items() if v is not None}
-    if args.min_blob_cells is not None:
-        overrides["architecture"] = IdentifierConfig(min_blob_cells=args.min_blob_cells)
+    architecture = {k: v for k, v in {"min_blob_cells": args.min_blob_cells, "inputs": args.inputs}.items() if v is not None}
+    if architecture:
+        overrides["architecture"] = IdentifierConfig(**architecture)
     protocol = IdentifierProtocol(**overrides)
+    if protocol.train_seed == protocol.heldout_seed:
+        raise SystemExit("grasp_cell identify: --train-seed and --heldout-seed must differ (held-out scenes are unseen)")
     metrics = run_protocol(protocol, weights, progress=not args.quiet)
     atomic_write_json(metrics_path, metrics)
     print_metrics(metrics, weights, metrics_path)
@@ -491,7 +543,8 @@ def print_metrics(metrics: dict, weights: Path, metrics_path: Path) -> None:
         s = metrics[name]
         print(f"{name}: cells on objects {s['cell_accuracy_on_objects']}, blobs {s['blob_accuracy']} of {s['blobs']} "
               f"(chance {s['blob_chance_majority_class']} = always {s['blob_majority_class']}; colour-only baseline "
-              f"{s['blob_colour_only_baseline']}); target-mask IoU {s['target_mask_iou_mean']}, component precision "
+              f"{s['blob_colour_only_baseline']}; fitted colour-only {s.get('blob_colour_only_fitted')}); recall "
+              f"{s['blob_recall']}; target-mask IoU {s['target_mask_iou_mean']}, component precision "
               f"{s['target_mask_component_precision']}")
     print("held-out blob confusion (plain):\n" + confusion_summary(metrics["heldout_plain"]))
     print("held-out blob confusion (recoloured):\n" + confusion_summary(metrics["heldout_recoloured"]))

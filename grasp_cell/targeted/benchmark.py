@@ -1,0 +1,238 @@
+"""`grasp_cell targeted-benchmark`: the targeted test. A frozen policy through the real nodes over DDS, one
+cell per test seed, every object a random colour (so colour says nothing about shape), a new target drawn
+for every scene among the object set's shapes.
+
+Per test seed: the first `--episodes` episodes (grasp_cell.targeted.metrics: an episode ends with a lift or
+a scene reset). Reported per seed and as the mean over seeds with a 95 % Student-t interval over seeds (the
+seeds are the independent units: every scene of one seed comes from one sim stream):
+
+- success ratio: episodes that lifted the target / episodes (the targeted-shape paper's metric);
+- target-hit rate per grasp: target lifts / grasp attempts; wrong-object lifts per grasp;
+- per target shape (pooled over seeds); actions and sim seconds per successful episode;
+- chance: a picker that lifts a uniformly random object of the scene each episode, under the sim's scene
+  rule (the first object dropped has the target shape, the others are drawn uniformly from the set; the
+  scene is redrawn once no target is left or it is empty), estimated by Monte Carlo.
+
+Seeds. The training run's summary.json names the seeds it trained on (sim and policy); the identifier file
+names its training and held-out (selection) scene seeds. The test seeds must be none of them: the command
+refuses to run otherwise, and benchmark.json records all three sets.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from pathlib import Path
+
+import numpy as np
+
+from cell_contract.files import atomic_savefig, atomic_write_json
+from cell_contract.shapes import OBJECT_SETS
+
+from .metrics import Episode, episodes_from_outcomes, first_state_stamp_ns, read_rows
+
+DEFAULT_TEST_SEEDS = (5101, 5102, 5103, 5104, 5105)
+T_975 = {1: 12.706, 2: 4.303, 3: 3.182, 4: 2.776, 5: 2.571, 6: 2.447, 7: 2.365, 8: 2.306, 9: 2.262, 10: 2.228}
+
+
+class SeedOverlap(ValueError):
+    """A test seed was used for training or for choosing something."""
+
+
+def recorded_seeds(train_summary: dict, identifier_metadata: dict | None = None) -> dict[str, list[int]]:
+    """{'training': seeds the policy (and identifier) trained on, 'selection': seeds that chose anything}."""
+    training, selection = set(), set()
+    for node in ("grasp_sim_node", "policy_node"):
+        seed = train_summary.get("node_params", {}).get(node, {}).get("seed")
+        training.add(int(seed) if seed is not None else 0)  # an unset seed is the nodes' default, 0
+    protocol = (identifier_metadata or {}).get("protocol", {})
+    if "train_seed" in protocol:
+        training.add(int(protocol["train_seed"]))
+    if "heldout_seed" in protocol:
+        selection.add(int(protocol["heldout_seed"]))
+    return {"training": sorted(training), "selection": sorted(selection)}
+
+
+def check_disjoint(test_seeds, recorded: dict[str, list[int]]) -> None:
+    """SeedOverlap naming every test seed that is also a training or selection seed (or a repeated one)."""
+    test = [int(s) for s in test_seeds]
+    problems = [f"test seed {s} repeated" for s in sorted({s for s in test if test.count(s) > 1})]
+    for role, seeds in recorded.items():
+        shared = sorted(set(test) & set(seeds))
+        if shared:
+            problems.append(f"test seeds {shared} are {role} seeds")
+    if problems:
+        raise SeedOverlap("; ".join(problems))
+
+
+def t_interval(values) -> dict:
+    values = [float(v) for v in values]
+    mean = float(np.mean(values)) if values else None
+    if len(values) < 2:
+        return {"mean": mean, "ci95": None, "n": len(values)}
+    half = T_975.get(len(values) - 1, 1.96) * float(np.std(values, ddof=1)) / math.sqrt(len(values))
+    return {"mean": round(mean, 4), "ci95": [round(mean - half, 4), round(mean + half, 4)], "n": len(values)}
+
+
+def seed_scores(episodes: list[Episode], count: int) -> dict:
+    """The first `count` episodes' figures (fewer when the run made fewer)."""
+    used = episodes[:count]
+    grasps = sum(e.grasps for e in used)
+    hits = [e for e in used if e.hit]
+    wrong = sum(e.end == "other" for e in used)
+    by_target: dict[str, list[int]] = {}
+    for e in used:
+        by_target.setdefault(e.target_shape, []).append(int(e.hit))
+    timed = [e.sim_s for e in hits if e.sim_s is not None]
+    return {
+        "episodes": len(used), "grasps": grasps, "target_lifts": len(hits), "wrong_lifts": wrong,
+        "resets_without_lift": sum(e.end == "reset" for e in used),
+        "success_ratio": round(len(hits) / len(used), 4) if used else None,
+        "target_hit_per_grasp": round(len(hits) / grasps, 4) if grasps else None,
+        "wrong_lifts_per_grasp": round(wrong / grasps, 4) if grasps else None,
+        "actions_per_success": round(sum(e.actions for e in used) / len(hits), 3) if hits else None,
+        "sim_s_per_success": round(float(np.mean(timed)), 3) if timed else None,
+        "by_target": {k: [sum(v), len(v)] for k, v in sorted(by_target.items())},
+    }
+
+
+def random_pick_chance(num_objects: int, shapes: int, episodes: int = 200_000, seed: int = 0) -> float:
+    """Monte Carlo success ratio of lifting a uniformly random object each episode (module docstring)."""
+    rng = np.random.default_rng(seed)
+    hits, targets, left = 0, 0, 0
+    for _ in range(episodes):
+        if targets == 0 or left == 0:
+            left = num_objects
+            targets = 1 + int(rng.binomial(num_objects - 1, 1.0 / shapes))
+        if rng.random() < targets / left:
+            hits += 1
+            targets -= 1
+        left -= 1
+    return round(hits / episodes, 4)
+
+
+def aggregate(per_seed: dict[int, dict]) -> dict:
+    scores = [per_seed[s] for s in sorted(per_seed)]
+    pooled: dict[str, list[int]] = {}
+    for score in scores:
+        for shape, (hit, n) in score["by_target"].items():
+            pooled.setdefault(shape, [0, 0])
+            pooled[shape][0] += hit
+            pooled[shape][1] += n
+    summary = {name: t_interval([s[name] for s in scores if s[name] is not None])
+               for name in ("success_ratio", "target_hit_per_grasp", "wrong_lifts_per_grasp", "actions_per_success",
+                            "sim_s_per_success")}
+    summary["success_by_target"] = {k: {"success_ratio": round(h / n, 4), "episodes": n} for k, (h, n) in pooled.items()}
+    summary["episodes"] = sum(s["episodes"] for s in scores)
+    summary["grasps"] = sum(s["grasps"] for s in scores)
+    return summary
+
+
+def plot(per_seed: dict[int, dict], summary: dict, chance: float, png: Path, title: str) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, (left, right) = plt.subplots(1, 2, figsize=(10, 3.6))
+    seeds = sorted(per_seed)
+    left.bar([str(s) for s in seeds], [per_seed[s]["success_ratio"] for s in seeds], color="tab:blue")
+    mean = summary["success_ratio"]
+    left.axhline(mean["mean"], color="k", label=f"mean {mean['mean']:.3f}")
+    if mean["ci95"]:
+        left.axhspan(*mean["ci95"], color="k", alpha=0.15, label="95 % CI over seeds")
+    left.axhline(chance, color="tab:red", ls="--", label=f"random object {chance:.3f}")
+    left.set(ylim=(0, 1), xlabel="test seed", ylabel="success ratio", title="per test seed")
+    left.legend(fontsize=7, loc="lower right")
+    by_target = summary["success_by_target"]
+    right.bar(list(by_target), [v["success_ratio"] for v in by_target.values()], color="tab:green")
+    right.set(ylim=(0, 1), ylabel="success ratio", title="per target shape (pooled)")
+    right.tick_params(axis="x", rotation=45, labelsize=7)
+    fig.suptitle(title, fontsize=9)
+    fig.tight_layout()
+    atomic_savefig(fig, png)
+    plt.close(fig)
+
+
+def add_arguments(parser) -> None:
+    parser.add_argument("--model", required=True, help="checkpoint or model directory, or a shipped name ('targeted')")
+    parser.add_argument("--train-run", required=True, help="the training run directory (its summary.json names the "
+                        "training seeds)")
+    parser.add_argument("--identifier", help="identifier file (default: the one shipped beside the model)")
+    parser.add_argument("--seeds", type=int, nargs="+", default=list(DEFAULT_TEST_SEEDS),
+                        help=f"test seeds (default {' '.join(map(str, DEFAULT_TEST_SEEDS))})")
+    parser.add_argument("--episodes", type=int, default=50, help="episodes scored per seed (default 50)")
+    parser.add_argument("--attempts", type=int, default=90, help="grasp attempts per seed, enough for --episodes")
+    parser.add_argument("--object-set", choices=OBJECT_SETS, default="blocks")
+    parser.add_argument("--num-objects", type=int, default=8)
+    parser.add_argument("--fixed-colours", action="store_true", help="the shapes' own colours (not the benchmark)")
+    parser.add_argument("--label", default="policy", help="name of this row")
+    parser.add_argument("--out", default="results/targeted-v2/test", help="results directory (default "
+                        "results/targeted-v2/test); cells run under runs/targeted-benchmark/")
+
+
+def main(args) -> int:
+    from cell_contract.shapes import BLOCK_SHAPES
+    from grasp_cell.cell.run import RunSpec, git_commit, run_cell
+    from grasp_sim_node.objects import TARGET_SHAPES_OF_SET
+    from policy_node.agent import shipped_model
+    from policy_node.shape_identifier import bundled_identifier, load_identifier
+
+    model = shipped_model(args.model).resolve()
+    identifier = Path(args.identifier).resolve() if args.identifier else bundled_identifier(model)
+    if identifier is None:
+        raise SystemExit("grasp_cell targeted-benchmark: no identifier (--identifier, or one shipped beside the model)")
+    train_summary_path = Path(args.train_run) / "summary.json"
+    train_summary = json.loads(train_summary_path.read_text())
+    recorded = recorded_seeds(train_summary, load_identifier(identifier).metadata)
+    try:
+        check_disjoint(args.seeds, recorded)
+    except SeedOverlap as error:
+        raise SystemExit(f"grasp_cell targeted-benchmark: {error}") from None
+    out = Path(args.out) / args.label
+    per_seed, cells = {}, {}
+    start = time.monotonic()
+    for seed in args.seeds:
+        spec = RunSpec(name=f"{args.label}-seed{seed}", attempts=args.attempts, out=Path("runs/targeted-benchmark"),
+                       node_params={
+                           "grasp_sim_node": {"seed": seed, "object_set": args.object_set, "num_objects": args.num_objects,
+                                              "camera_rate": 0.5, "target_shape": "cube", "retarget_each_scene": "true",
+                                              "random_colours": "false" if args.fixed_colours else "true"},
+                           "heightmap_node": {},
+                           "policy_node": {"seed": seed, "run_dir": str(Path(f"runs/targeted-benchmark/{args.label}-seed{seed}").resolve()),
+                                           "eval": "true", "init_checkpoint": str(model), "identifier": str(identifier),
+                                           "grasp_only": "true", "checkpoint_every": 0}})
+        summary = run_cell(spec)
+        if summary.get("error"):
+            raise SystemExit(f"grasp_cell targeted-benchmark: seed {seed}: {summary['error']}")
+        episodes = episodes_from_outcomes(read_rows(spec.run_dir / "outcomes.csv"),
+                                          first_state_stamp_ns(spec.run_dir / "attempts.csv"))
+        per_seed[seed] = seed_scores(episodes, args.episodes)
+        cells[seed] = str(spec.run_dir)
+    shapes = TARGET_SHAPES_OF_SET.get(args.object_set, BLOCK_SHAPES)
+    chance = random_pick_chance(args.num_objects, len(shapes))
+    summary = aggregate(per_seed)
+    document = {
+        "what": "targeted test: frozen policy through the real nodes, a target drawn per scene, "
+                + ("the shapes' own colours" if args.fixed_colours else "every object a random colour"),
+        "label": args.label, "model": str(model), "identifier": str(identifier),
+        "object_set": args.object_set, "num_objects": args.num_objects, "random_colours": not args.fixed_colours,
+        "episodes_per_seed": args.episodes, "attempts_per_seed": args.attempts,
+        "seeds": {"test": list(args.seeds), **recorded, "training_run": str(Path(args.train_run))},
+        "per_seed": {str(k): v for k, v in per_seed.items()},
+        "summary": summary,
+        "chance_random_object": chance,
+        "target_shapes": list(shapes),
+        "cells": {str(k): v for k, v in cells.items()},
+        "wall_s": round(time.monotonic() - start, 1),
+        "commit": git_commit(),
+    }
+    atomic_write_json(out / "benchmark.json", document)
+    plot(per_seed, summary, chance, out / "benchmark.png", f"{args.label}: {args.object_set}, random colours, "
+         f"{len(args.seeds)} test seeds x {args.episodes} episodes")
+    ratio = summary["success_ratio"]
+    print(f"{args.label}: success ratio {ratio['mean']} (95 % CI over seeds {ratio['ci95']}); per grasp target hit "
+          f"{summary['target_hit_per_grasp']['mean']}, wrong lifts {summary['wrong_lifts_per_grasp']['mean']}; chance "
+          f"{chance}; {out / 'benchmark.json'}")
+    return 0
