@@ -23,6 +23,12 @@ that lifted shape B while the target was A earns -1 for A, and it is also exactl
 grasp B should have done. With a `relabel` callable (the state conditioned on another target: its target
 mask remade for B) `learn` also stores that second experience, (s conditioned on B, a, +1, no future: the
 episode of target B ends with the lift), in the replay memory. It costs no sim time, only one target mask.
+
+Deferred decisions (`OnlineLoop(defer_decisions=True)`, a learner serving several cells): `act` only notes
+the state the cell waits on (phase WAIT_DECISION); the caller decides for every waiting cell in one batched
+forward pass and hands each decision back with `decided`. A step whose s' waits on such a decision is held
+by the cell (`awaiting`) until then, so max Q(s') still comes from that decision; nothing is learnt inside
+the loop (the caller's learner does it, a rejected step included: the avoid list keeps it from recurring).
 """
 
 from __future__ import annotations
@@ -42,6 +48,7 @@ from .rewards import RewardConfig, RewardResult, change_detected, compute_reward
 from .state import Observation
 
 WAIT_STATE, WAIT_SIM, WAIT_OUTCOME, WAIT_NEXT_STATE, DONE = "wait_state", "wait_sim", "wait_outcome", "wait_next_state", "done"
+WAIT_DECISION = "wait_decision"  # deferred: a state noted, its decision not yet made
 # Failed actions remembered while the scene stays unchanged: enough to walk off a dead spot, bounded so a
 # cell stuck on a scene that never changes does not mask ever more of the heightmap.
 AVOID_LIMIT = 32
@@ -73,6 +80,10 @@ class CellLoop:
     latest: Observation | None = None
     counts: dict[str, int] = field(default_factory=lambda: dict.fromkeys(COUNTERS, 0))
     actions: int = 0  # transitions completed (grasps + pushes + rejections)
+    # deferred decisions only
+    wanted: Observation | None = None  # the state to decide on
+    awaiting: Step | None = None  # the step whose max Q(s') is that decision's
+    stranded: list = field(default_factory=list)  # held steps whose decision will never come: learn as they are
 
     def set_phase(self, phase: str) -> None:
         self.phase = phase
@@ -85,8 +96,11 @@ class CellLoop:
         return self.max_attempts > 0 and self.counts["attempts"] >= self.max_attempts
 
     def forget_command(self) -> None:
-        """Drop the command in flight (and its outcome) and wait for a state."""
-        self.pending, self.outcome = None, None
+        """Drop the command in flight (and its outcome, and a deferred decision) and wait for a state."""
+        self.pending, self.outcome, self.wanted = None, None, None
+        if self.awaiting is not None:
+            self.stranded.append(self.awaiting)
+            self.awaiting = None
         self.set_phase(WAIT_STATE)
 
 
@@ -147,11 +161,12 @@ class OnlineLoop:
     """The online loop's rules over one agent; every method works on the `CellLoop` it is given."""
 
     def __init__(self, agent: DQNAgent, avoid_repeats: bool = True, reward_config: RewardConfig = RewardConfig(),
-                 relabel: Relabel | None = None) -> None:
+                 defer_decisions: bool = False, relabel: Relabel | None = None) -> None:
         """`relabel`: turns on hindsight relabelling (module docstring); None: off."""
         self.agent = agent
         self.avoid_repeats = avoid_repeats
         self.reward_config = reward_config
+        self.defer_decisions = defer_decisions
         self.relabel = relabel
         self.hindsight_stored = 0  # relabelled experiences added to the replay memory
 
@@ -161,12 +176,30 @@ class OnlineLoop:
         if cell.finished():
             cell.set_phase(DONE)
             return None
+        if decision is None and self.defer_decisions:
+            cell.wanted = obs
+            cell.set_phase(WAIT_DECISION)
+            return None
+        cell.wanted = None
         decision = decision or self.agent.decide(obs, avoid=cell.avoid)
         pose = action_pose(cell.grid, decision.rotation, decision.row, decision.col, obs.depth,
                            self.agent.config.num_rotations)
         cell.pending = Pending(obs, decision, pose)
         cell.set_phase(WAIT_SIM)
         return cell.pending
+
+    def waiting(self, cells) -> list[CellLoop]:
+        """The cells whose deferred decision is due."""
+        return [cell for cell in cells if cell.phase == WAIT_DECISION and cell.wanted is not None]
+
+    def decided(self, cell: CellLoop, decision: Decision) -> tuple[Pending | None, Step | None]:
+        """A deferred decision on `cell.wanted`: (the command to send, the held step now ready to learn)."""
+        obs, step = cell.wanted, cell.awaiting
+        cell.awaiting = None
+        pending = self.act(cell, obs, decision)
+        if step is not None:
+            step.reuse, step.next_pending = decision, pending
+        return pending, step
 
     def sent(self, cell: CellLoop) -> None:
         cell.pending.sent = time.monotonic()
@@ -219,6 +252,12 @@ class OnlineLoop:
         if not outcome.executed:
             cell.counts["rejected"] += 1
         return self.complete(cell, next_obs if outcome.executed else None, target, act)
+
+    def clock_went_back(self, cell: CellLoop, obs: Observation) -> bool:
+        """A state older than the one the command in flight was decided on: the cell restarted (a new sim's
+        clock starts again), so no outcome nor s' will come for that command."""
+        return (cell.phase in (WAIT_SIM, WAIT_OUTCOME, WAIT_NEXT_STATE) and cell.pending is not None
+                and obs.stamp_ns < cell.pending.state.stamp_ns)
 
     def outcome_timeout(self, cell: CellLoop) -> Pending | None:
         """No outcome came: forget the command; act on a newer state if one came meanwhile."""
@@ -286,7 +325,7 @@ class OnlineLoop:
         cell.actions += 1
         step = Step(pending, outcome, result, target, target_hit, next_state, None, cell.actions,
                     cell.counts["attempts"])
-        if not outcome.executed:
+        if not outcome.executed and not self.defer_decisions:
             self.learn(step)
         if cell.finished():
             cell.set_phase(DONE)
@@ -294,12 +333,17 @@ class OnlineLoop:
             cell.set_phase(WAIT_STATE)
         else:
             step.next_pending = self.act(cell, acting_on)
-            if acting_on is next_state:
+            if step.next_pending is None and cell.phase == WAIT_DECISION:
+                if acting_on is next_state:
+                    cell.awaiting = step
+            elif acting_on is next_state:
                 step.reuse = step.next_pending.decision
         return step
 
-    def learn(self, step: Step) -> LearnStats | None:
-        """agent.learn on the step's (s, a, r, s') (once); max Q(s') from the decision on s' when there is one."""
+    def learn(self, step: Step, update: bool = True) -> LearnStats | None:
+        """agent.learn on the step's (s, a, r, s') (once); max Q(s') from the decision on s' when there is one.
+
+        `update=False`: store the experience without a gradient step (a learner below one update per step)."""
         if step.learnt:
             return step.stats
         step.learnt = True
@@ -309,10 +353,11 @@ class OnlineLoop:
         if step.result.future and step.next_state is not None:
             next_value = step.reuse.max_q if step.reuse is not None else self.agent.max_q(step.next_state)
         pending = step.pending
-        step.stats = self.agent.learn(Transition(pending.state, pending.decision, step.result.reward, step.result.future,
-                                                 step.next_state, next_value, step.outcome.scene_reset))
+        transition = Transition(pending.state, pending.decision, step.result.reward, step.result.future,
+                                step.next_state, next_value, step.outcome.scene_reset)
+        step.stats = self.agent.learn(transition) if update else self.agent.remember(transition)
         relabelled = hindsight_transition(step, self.relabel, self.reward_config)
         if relabelled is not None:
-            self.agent.remember(relabelled)
+            self.agent.remember(relabelled, side=True)
             self.hindsight_stored += 1
         return step.stats
