@@ -114,6 +114,8 @@ class PolicyNode(Node):
         self.agent.eval_mode = bool(self._p("eval"))
         self.loop = OnlineLoop(self.agent, avoid_repeats=bool(self._p("avoid_repeats")), defer_decisions=self.fleet)
         self.conditioning = Conditioning(self, self.agent.config.use_target_mask)
+        if self._p("hindsight"):
+            self.loop.relabel = self.conditioning.relabel
         grid = HeightmapGrid(workspace, self._p("resolution"))
         self.ports = [CellPort(self, ns, grid, self._p("max_attempts")) for ns in (namespaces or [""])]
         self.learner = None
