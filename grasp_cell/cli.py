@@ -13,8 +13,10 @@ SUBCOMMANDS = (
      "performance figures as JSON on stdout"),
     ("run", "grasp_cell.cell.run",
      "the whole cell in one command, with a progress bar"),
+    ("study", "grasp_cell.study.driver",
+     "the replay-tail study with a shift: novelty and conflict protocols, frozen probes, paired seeds, 95 %% CIs"),
     ("experiment", "grasp_cell.study.experiment",
-     "the replay-tail study (strategies x seeds, floors, novelty)"),
+     "the first replay-tail study (train then mixed objects, mean +- std over seeds), kept to reproduce its tables"),
     ("screen", "grasp_cell.study.screen",
      "score learner settings offline on a finished run's experiences (how well Q predicts each grasp before training on it)"),
     ("evaluate", "grasp_cell.evaluate.evaluate",
@@ -29,6 +31,9 @@ SUBCOMMANDS = (
      "SB3 DQN / DDPG and the cell's pixel DQN on GraspCell-v0, success ratio at checkpoints (the targeted-shape paper's protocol)"),
     ("identify", "grasp_cell.targeted.identify",
      "train the shape identifier on sim ground truth and score it on held-out scenes (plain and recoloured)"),
+    ("targeted-benchmark", "grasp_cell.targeted.benchmark",
+     "the targeted test: a frozen policy on random-colour scenes, a target per scene, several test seeds disjoint from "
+     "the training and selection seeds, 95 %% CIs over seeds"),
     ("targeted-metrics", "grasp_cell.targeted.metrics",
      "the targeted-shape paper's success ratio and time to grasp from a targeted run directory (outcomes.csv)"),
 )

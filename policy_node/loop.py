@@ -17,16 +17,30 @@ greedy action would be chosen, and rejected, again). `act` takes a decision made
 decisions for several waiting cells can come from one batched forward pass.
 
 The avoid list holds the last AVOID_LIMIT failed actions, in the node and in the env's cell_dqn alike.
+
+Hindsight relabelling (targeted mode, after Andrychowicz et al. 2017, Hindsight Experience Replay): a grasp
+that lifted shape B while the target was A earns -1 for A, and it is also exactly what a policy told to
+grasp B should have done. With a `relabel` callable (the state conditioned on another target: its target
+mask remade for B) `learn` also stores that second experience, (s conditioned on B, a, +1, no future: the
+episode of target B ends with the lift), in the replay memory. It costs no sim time, only one target mask.
+
+Deferred decisions (`OnlineLoop(defer_decisions=True)`, a learner serving several cells): `act` only notes
+the state the cell waits on (phase WAIT_DECISION); the caller decides for every waiting cell in one batched
+forward pass and hands each decision back with `decided`. A step whose s' waits on such a decision is held
+by the cell (`awaiting`) until then, so max Q(s') still comes from that decision; nothing is learnt inside
+the loop (the caller's learner does it, a rejected step included: the avoid list keeps it from recurring).
 """
 
 from __future__ import annotations
 
 import math
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 from cell_contract.grid import HeightmapGrid
 from cell_contract.outcome import Outcome
+from cell_contract.shapes import NOVEL_SHAPE, SHAPES
 
 from .agent import Decision, DQNAgent, LearnStats, Transition
 from .geometry import action_pose
@@ -34,6 +48,7 @@ from .rewards import RewardConfig, RewardResult, change_detected, compute_reward
 from .state import Observation
 
 WAIT_STATE, WAIT_SIM, WAIT_OUTCOME, WAIT_NEXT_STATE, DONE = "wait_state", "wait_sim", "wait_outcome", "wait_next_state", "done"
+WAIT_DECISION = "wait_decision"  # deferred: a state noted, its decision not yet made
 # Failed actions remembered while the scene stays unchanged: enough to walk off a dead spot, bounded so a
 # cell stuck on a scene that never changes does not mask ever more of the heightmap.
 AVOID_LIMIT = 32
@@ -65,6 +80,10 @@ class CellLoop:
     latest: Observation | None = None
     counts: dict[str, int] = field(default_factory=lambda: dict.fromkeys(COUNTERS, 0))
     actions: int = 0  # transitions completed (grasps + pushes + rejections)
+    # deferred decisions only
+    wanted: Observation | None = None  # the state to decide on
+    awaiting: Step | None = None  # the step whose max Q(s') is that decision's
+    stranded: list = field(default_factory=list)  # held steps whose decision will never come: learn as they are
 
     def set_phase(self, phase: str) -> None:
         self.phase = phase
@@ -77,8 +96,11 @@ class CellLoop:
         return self.max_attempts > 0 and self.counts["attempts"] >= self.max_attempts
 
     def forget_command(self) -> None:
-        """Drop the command in flight (and its outcome) and wait for a state."""
-        self.pending, self.outcome = None, None
+        """Drop the command in flight (and its outcome, and a deferred decision) and wait for a state."""
+        self.pending, self.outcome, self.wanted = None, None, None
+        if self.awaiting is not None:
+            self.stranded.append(self.awaiting)
+            self.awaiting = None
         self.set_phase(WAIT_STATE)
 
 
@@ -114,13 +136,39 @@ def judge_target_hit(outcome: Outcome, target: str) -> bool:
     return outcome.target_hit if outcome.target_shape else (bool(target) and outcome.object_shape == target)
 
 
+# (state, shape) -> the state conditioned on `shape` as the target, or None when that cannot be made
+Relabel = Callable[[Observation, str], "Observation | None"]
+
+
+def hindsight_transition(step: Step, relabel: Relabel | None,
+                         reward_config: RewardConfig = RewardConfig()) -> Transition | None:
+    """The relabelled experience of a targeted grasp that lifted another known shape: its state
+    conditioned on the lifted shape, the same action, the target reward, no future term. None for any
+    other step (untargeted, a miss, a push, a hit, a novel or unnamed object) or when no state can be made."""
+    outcome, decision = step.outcome, step.pending.decision
+    lifted = outcome.object_shape
+    if (relabel is None or not step.target or decision.primitive != "grasp" or not outcome.executed
+            or not outcome.success or step.target_hit or lifted == step.target
+            or lifted not in SHAPES or lifted == NOVEL_SHAPE):
+        return None
+    state = relabel(step.pending.state, lifted)
+    if state is None:
+        return None
+    return Transition(state, decision, reward_config.target_reward, False, None, 0.0, outcome.scene_reset)
+
+
 class OnlineLoop:
     """The online loop's rules over one agent; every method works on the `CellLoop` it is given."""
 
-    def __init__(self, agent: DQNAgent, avoid_repeats: bool = True, reward_config: RewardConfig = RewardConfig()) -> None:
+    def __init__(self, agent: DQNAgent, avoid_repeats: bool = True, reward_config: RewardConfig = RewardConfig(),
+                 defer_decisions: bool = False, relabel: Relabel | None = None) -> None:
+        """`relabel`: turns on hindsight relabelling (module docstring); None: off."""
         self.agent = agent
         self.avoid_repeats = avoid_repeats
         self.reward_config = reward_config
+        self.defer_decisions = defer_decisions
+        self.relabel = relabel
+        self.hindsight_stored = 0  # relabelled experiences added to the replay memory
 
     # --- deciding ------------------------------------------------------------------------------
     def act(self, cell: CellLoop, obs: Observation, decision: Decision | None = None) -> Pending | None:
@@ -128,12 +176,30 @@ class OnlineLoop:
         if cell.finished():
             cell.set_phase(DONE)
             return None
+        if decision is None and self.defer_decisions:
+            cell.wanted = obs
+            cell.set_phase(WAIT_DECISION)
+            return None
+        cell.wanted = None
         decision = decision or self.agent.decide(obs, avoid=cell.avoid)
         pose = action_pose(cell.grid, decision.rotation, decision.row, decision.col, obs.depth,
                            self.agent.config.num_rotations)
         cell.pending = Pending(obs, decision, pose)
         cell.set_phase(WAIT_SIM)
         return cell.pending
+
+    def waiting(self, cells) -> list[CellLoop]:
+        """The cells whose deferred decision is due."""
+        return [cell for cell in cells if cell.phase == WAIT_DECISION and cell.wanted is not None]
+
+    def decided(self, cell: CellLoop, decision: Decision) -> tuple[Pending | None, Step | None]:
+        """A deferred decision on `cell.wanted`: (the command to send, the held step now ready to learn)."""
+        obs, step = cell.wanted, cell.awaiting
+        cell.awaiting = None
+        pending = self.act(cell, obs, decision)
+        if step is not None:
+            step.reuse, step.next_pending = decision, pending
+        return pending, step
 
     def sent(self, cell: CellLoop) -> None:
         cell.pending.sent = time.monotonic()
@@ -186,6 +252,12 @@ class OnlineLoop:
         if not outcome.executed:
             cell.counts["rejected"] += 1
         return self.complete(cell, next_obs if outcome.executed else None, target, act)
+
+    def clock_went_back(self, cell: CellLoop, obs: Observation) -> bool:
+        """A state older than the one the command in flight was decided on: the cell restarted (a new sim's
+        clock starts again), so no outcome nor s' will come for that command."""
+        return (cell.phase in (WAIT_SIM, WAIT_OUTCOME, WAIT_NEXT_STATE) and cell.pending is not None
+                and obs.stamp_ns < cell.pending.state.stamp_ns)
 
     def outcome_timeout(self, cell: CellLoop) -> Pending | None:
         """No outcome came: forget the command; act on a newer state if one came meanwhile."""
@@ -253,7 +325,7 @@ class OnlineLoop:
         cell.actions += 1
         step = Step(pending, outcome, result, target, target_hit, next_state, None, cell.actions,
                     cell.counts["attempts"])
-        if not outcome.executed:
+        if not outcome.executed and not self.defer_decisions:
             self.learn(step)
         if cell.finished():
             cell.set_phase(DONE)
@@ -261,12 +333,17 @@ class OnlineLoop:
             cell.set_phase(WAIT_STATE)
         else:
             step.next_pending = self.act(cell, acting_on)
-            if acting_on is next_state:
+            if step.next_pending is None and cell.phase == WAIT_DECISION:
+                if acting_on is next_state:
+                    cell.awaiting = step
+            elif acting_on is next_state:
                 step.reuse = step.next_pending.decision
         return step
 
-    def learn(self, step: Step) -> LearnStats | None:
-        """agent.learn on the step's (s, a, r, s') (once); max Q(s') from the decision on s' when there is one."""
+    def learn(self, step: Step, update: bool = True) -> LearnStats | None:
+        """agent.learn on the step's (s, a, r, s') (once); max Q(s') from the decision on s' when there is one.
+
+        `update=False`: store the experience without a gradient step (a learner below one update per step)."""
         if step.learnt:
             return step.stats
         step.learnt = True
@@ -276,6 +353,11 @@ class OnlineLoop:
         if step.result.future and step.next_state is not None:
             next_value = step.reuse.max_q if step.reuse is not None else self.agent.max_q(step.next_state)
         pending = step.pending
-        step.stats = self.agent.learn(Transition(pending.state, pending.decision, step.result.reward, step.result.future,
-                                                 step.next_state, next_value, step.outcome.scene_reset))
+        transition = Transition(pending.state, pending.decision, step.result.reward, step.result.future,
+                                step.next_state, next_value, step.outcome.scene_reset)
+        step.stats = self.agent.learn(transition) if update else self.agent.remember(transition)
+        relabelled = hindsight_transition(step, self.relabel, self.reward_config)
+        if relabelled is not None:
+            self.agent.remember(relabelled, side=True)
+            self.hindsight_stored += 1
         return step.stats
