@@ -58,6 +58,16 @@ def _fp32_decisions(network: str, device: str, repeats: int, scenes) -> list[flo
     return [agent.decide(scenes[k % len(scenes)]).decision_ms for k in range(repeats)]
 
 
+def _automatic_thread_decisions(network: str, device: str, precision: str, repeats: int, scenes) -> tuple[list[float], dict]:
+    """Decisions as the cell makes them by default (threads 0: ThreadChooser), after it has timed both counts."""
+    agent = DQNAgent(AgentConfig(network=network, device=device, precision=precision, seed=0), eval_mode=True)
+    for k in range(4):
+        agent.decide(scenes[k % len(scenes)])
+    times = [agent.decide(scenes[k % len(scenes)]).decision_ms for k in range(repeats)]
+    chooser = agent.thread_chooser
+    return times, ({str(t): round(ms, 1) for t, ms in chooser.mean_ms.items()} if chooser else {})
+
+
 def _updates_on(threads: int, network: str, device: str, precision: str, repeats: int, scenes) -> list[float]:
     agent = DQNAgent(AgentConfig(network=network, device=device, precision=precision, seed=0, learn_threads=threads))
     times = []
@@ -99,6 +109,7 @@ def bench_figures(repeats: int = 20, threads: int = 2, device: str = "cpu", netw
             online.append((time.perf_counter() - start) * 1e3)
         sizes = [encode_state(s).nbytes for s in scenes]
         fp32 = _fp32_decisions(network, device, max(5, repeats // 2), scenes) if agent.compute_dtype is not None else None
+        automatic, automatic_means = _automatic_thread_decisions(network, device, precision, max(6, repeats // 2), scenes)
         cell_threads = resolve_threads(0, 0)[1]
         cell_updates = (_updates_on(cell_threads, network, device, precision, max(5, repeats // 2), scenes)
                         if cell_threads != threads else None)
@@ -129,6 +140,11 @@ def bench_figures(repeats: int = 20, threads: int = 2, device: str = "cpu", netw
         dec32.update(reference=DECISION_TARGET_MS, comparison="<=", ok=dec32["value"] <= DECISION_TARGET_MS,
                      reference_name="the same decision with precision=fp32 (no bf16 autocast)")
         figures["decision_ms_fp32"] = dec32
+    auto = _median_ms(automatic)
+    auto.update(reference=DECISION_TARGET_MS, comparison="<=", ok=auto["value"] <= DECISION_TARGET_MS,
+                mean_ms_by_threads=automatic_means,
+                reference_name="the decision as the cell makes it (threads 0: the faster of every core and one)")
+    figures["decision_ms_automatic_threads"] = auto
     figures["update_ms"] = upd
     if cell_updates is not None:
         cell = _median_ms(cell_updates)

@@ -11,7 +11,8 @@ def report(**cell):
         "sim": {"sim_physics_ms_per_grasp": {"value": 100.0}, "sim_render_ms_640x480": {"value": 10.0},
                 "sim_only_grasp_attempts_per_s": {"value": 9.0}},
         "heightmap": {"heightmap_fast_ms_median": 3.0},
-        "policy": {"decision_ms": {"value": 37.0}, "update_ms": {"value": 40.0}, "update_ms_cell_threads": {"value": 50.0}},
+        "policy": {"decision_ms": {"value": 60.0}, "decision_ms_automatic_threads": {"value": 37.0},
+                   "update_ms": {"value": 40.0}, "update_ms_cell_threads": {"value": 50.0}},
         "transport": {"image_one_way_ms_640x480_rgb8": {"value": 2.5}},
         **({"cell": {"cell_grasp_attempts_per_s": {"value": cell["rate"]}}} if cell else {}),
     }
@@ -19,7 +20,7 @@ def report(**cell):
 
 def test_limits_spread_the_parts_over_the_cores_and_compare_the_cell():
     out = limits(report(rate=6.3))
-    assert out["parts_ms_total"] == 200.0  # the cell's one learn thread's update, not the 2-thread one
+    assert out["parts_ms_total"] == 200.0  # the cell's own decision threads and one learn thread's update
     assert out["limit_attempts_per_s"] == 10.0  # 2 cores / 200 ms
     assert out["critical_path_attempts_per_s"] == pytest.approx(1e3 / (150 + 5), abs=0.01)
     ratio = out["cell_ratio_to_sim_only"]

@@ -35,7 +35,8 @@ def limits(report: dict) -> dict:
         "physics_ms": _value(report, "sim", "sim_physics_ms_per_grasp"),
         "render_ms": _value(report, "sim", "sim_render_ms_640x480"),
         "heightmap_ms": _value(report, "heightmap", "heightmap_fast_ms_median"),
-        "decision_ms": _value(report, "policy", "decision_ms"),
+        # as the cell decides (its thread count chosen by timing), else on the section's fixed threads
+        "decision_ms": _value(report, "policy", "decision_ms_automatic_threads") or _value(report, "policy", "decision_ms"),
         "update_ms": _value(report, "policy", "update_ms_cell_threads") or _value(report, "policy", "update_ms"),
     }
     out: dict = {"parts_ms_per_attempt": parts, "cores": cores}
