@@ -31,7 +31,7 @@ SUBCOMMANDS = (
      "SB3 DQN / DDPG and the cell's pixel DQN on GraspCell-v0, success ratio at checkpoints (the targeted-shape paper's protocol)"),
     ("identify", "grasp_cell.targeted.identify",
      "train the shape identifier on sim ground truth and score it on held-out scenes (plain and recoloured)"),
-    ("targeted-benchmark", "grasp_cell.targeted.benchmark",
+    ("targeted-benchmark", "grasp_cell.evaluate.targeted",
      "the targeted test: a frozen policy on random-colour scenes, a target per scene, several test seeds disjoint from "
      "the training and selection seeds, 95 %% CIs over seeds"),
     ("targeted-metrics", "grasp_cell.targeted.metrics",

@@ -7,8 +7,8 @@ import json
 
 import pytest
 
-from grasp_cell.targeted import benchmark
-from grasp_cell.targeted.benchmark import (SeedOverlap, check_disjoint, random_pick_chance, recorded_seeds, seed_scores,
+from grasp_cell.evaluate import targeted as benchmark
+from grasp_cell.evaluate.targeted import (SeedOverlap, check_disjoint, random_pick_chance, recorded_seeds, seed_scores,
                                            t_interval)
 from grasp_cell.targeted.metrics import Episode
 from policy_node.shape_identifier import ShapeSegmenter, save_identifier

@@ -16,7 +16,6 @@ the next segment and its probes are done (the last segment's stays: the trained 
 
 from __future__ import annotations
 
-import csv
 import json
 import shutil
 import signal

@@ -30,7 +30,7 @@ import numpy as np
 from cell_contract.files import atomic_savefig, atomic_write_json
 from cell_contract.shapes import OBJECT_SETS
 
-from .metrics import Episode, episodes_from_outcomes, first_state_stamp_ns, read_rows
+from grasp_cell.targeted.metrics import Episode, episodes_from_outcomes, first_state_stamp_ns, read_rows
 
 DEFAULT_TEST_SEEDS = (5101, 5102, 5103, 5104, 5105)
 T_975 = {1: 12.706, 2: 4.303, 3: 3.182, 4: 2.776, 5: 2.571, 6: 2.447, 7: 2.365, 8: 2.306, 9: 2.262, 10: 2.228}
