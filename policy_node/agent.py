@@ -62,13 +62,16 @@ MODEL_FORMAT = "grasp_cell.policy-network/1"
 MODEL_FILE = "policy.pt"
 OPTIMIZERS = ("adam", "sgd")
 
-# The trained network shipped with the repository (`grasp_cell evaluate --model default`)
-DEFAULT_MODEL = Path(__file__).resolve().parents[1] / "models" / "default"
+# The trained networks shipped with the repository (`grasp_cell evaluate --model default`, `--model targeted`)
+SHIPPED_MODELS_DIR = Path(__file__).resolve().parents[1] / "models"
+SHIPPED_MODELS = ("default", "targeted")
+DEFAULT_MODEL = SHIPPED_MODELS_DIR / "default"
 
 
 def shipped_model(name: str | os.PathLike) -> Path:
-    """'default' -> the shipped model's directory; any other name is a path (~ expanded)."""
-    return DEFAULT_MODEL if str(name) == "default" else Path(name).expanduser()
+    """A shipped model's name ('default', 'targeted') -> its directory under models/; any other name is a
+    path (~ expanded)."""
+    return SHIPPED_MODELS_DIR / str(name) if str(name) in SHIPPED_MODELS else Path(name).expanduser()
 
 
 # Fields that define the network's shape: a checkpoint only loads into an agent that agrees on them.
@@ -514,12 +517,13 @@ class DQNAgent:
     def label_of(self, t: Transition) -> float:
         return dqn_label(t.reward, t.next_value, self.config.gamma, t.future)
 
-    def remember(self, t: Transition) -> LearnStats | None:
-        """Store a transition without training on it (a learner below one update per attempt). No-op in eval."""
+    def remember(self, t: Transition, side: bool = False) -> LearnStats | None:
+        """Store a transition without training on it (a learner below one update per attempt; a hindsight-
+        relabelled experience, `side=True`: beside the stream, see ReplayMemory.add). No-op in eval."""
         if self.eval_mode:
             return None
         y = self.label_of(t)
-        self._store(t, y)
+        self._store(t, y, side)
         return LearnStats(y, math.nan, math.nan, 0, 0.0, len(self.memory))
 
     def replay_update(self) -> tuple[float, int]:
@@ -546,11 +550,11 @@ class DQNAgent:
         self.replay_updates += 1
         return replay_loss, int(indices.size)
 
-    def _store(self, t: Transition, y: float) -> None:
+    def _store(self, t: Transition, y: float, side: bool = False) -> None:
         d = t.decision
         self.memory.add(t.state, d.primitive_index, d.rotation, d.row, d.col, t.reward, y, next_state=t.next_state,
                         next_value=t.next_value if t.future else 0.0, future=t.future, predicted=d.q_value,
-                        scene_reset=t.scene_reset, step=self.steps)
+                        scene_reset=t.scene_reset, step=self.steps, side=side)
 
     # -- checkpoints -------------------------------------------------------------------------------
 

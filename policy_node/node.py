@@ -114,6 +114,8 @@ class PolicyNode(Node):
         self.agent.eval_mode = bool(self._p("eval"))
         self.loop = OnlineLoop(self.agent, avoid_repeats=bool(self._p("avoid_repeats")), defer_decisions=self.fleet)
         self.conditioning = Conditioning(self, self.agent.config.use_target_mask)
+        if self._p("hindsight"):
+            self.loop.relabel = self.conditioning.relabel
         grid = HeightmapGrid(workspace, self._p("resolution"))
         self.ports = [CellPort(self, ns, grid, self._p("max_attempts")) for ns in (namespaces or [""])]
         self.learner = None
@@ -298,7 +300,7 @@ class PolicyNode(Node):
 
     def _decide_waiting(self) -> None:
         """Fleet: one forward pass for every cell waiting on a decision, then each cell's command."""
-        ports = [port for port in self.ports if port.cell in self.loop.waiting([port.cell])]
+        ports = [port for port in self.ports if self.loop.waiting([port.cell])]
         if not ports:
             return
         decisions = self.agent.decide_many([p.cell.wanted for p in ports], [p.cell.avoid for p in ports])

@@ -258,8 +258,14 @@ def targeted_policy_params(args) -> dict:
     if getattr(args, "eval_from", None):
         from policy_node.agent import shipped_model  # torch: only when a frozen policy is tested
 
-        params["init_checkpoint"] = str(shipped_model(args.eval_from).resolve())
+        from policy_node.shape_identifier import bundled_identifier
+
+        model = shipped_model(args.eval_from).resolve()
+        params["init_checkpoint"] = str(model)
         params["eval"] = "true"
+        bundled = bundled_identifier(model)
+        if bundled is not None and "identifier" not in params:  # a targeted model brings its own identifier
+            params["identifier"] = str(bundled)
     return params
 
 
@@ -324,7 +330,8 @@ def add_arguments(parser) -> None:
     fleet.add_argument("--kill-cell-every", type=int, default=0, help="fault drill: SIGKILL one cell (in turn) "
                        "every this many fleet attempts, mid-primitive, and restart it at once")
     parser.add_argument("--eval-from", metavar="CHECKPOINT_OR_MODEL", help="test a frozen policy: start from this "
-                     "checkpoint or model ('default': the shipped network, models/default), greedy, no learning")
+                     "checkpoint or model ('default', 'targeted': the shipped networks under models/), greedy, no learning; a "
+                     "model directory holding identifier.pt brings its identifier along")
 
 
 def fleet_spec_from_args(args):
