@@ -13,7 +13,11 @@
    gives the training shapes away (the colour-only baseline below shows how far); the recoloured score is
    what the network knows about geometry. Figures: per-cell accuracy over object cells, per-object (blob)
    accuracy by majority vote, a blob confusion matrix, per-shape recall, the majority-class chance level,
-   the colour-only baseline, the target-mask IoU per shape and the identifier's time per 224 x 224 frame.
+   the colour-only baselines (the sim's colour table, and a nearest-mean-colour classifier fitted on the
+   training scenes), the target-mask IoU per shape and the identifier's time per 224 x 224 frame.
+
+With `--random-colours` the sim itself gives every object a random colour (training and held-out scenes), so
+colour says nothing about shape; `--inputs depth` makes the network read the depth heightmap alone.
 
 Weights go to `--weights` (default runs/identifier/shape_identifier.pt, git-ignored); metrics to
 `--metrics` (default results/identifier/metrics.json). Both files are written atomically.
