@@ -318,7 +318,8 @@ class PolicyNode(Node):
             port.last_stats, port.last_loss = step.stats, step.stats.loss
         self.record.record(label, step, port.cell.counts, f"{time.time():.3f}")
         mask = step.pending.state.mask
-        self._publish_metrics(port, step, int(mask.sum()) if mask is not None else -1)
+        if rclpy.ok():  # the steps learnt during shutdown have no one to tell
+            self._publish_metrics(port, step, int(mask.sum()) if mask is not None else -1)
         self.record.after_attempt(step, self._p("checkpoint_every"))
 
     def _dispatch(self, port: CellPort, pending: Pending) -> None:
@@ -436,8 +437,10 @@ class PolicyNode(Node):
     def on_shutdown(self) -> None:
         """Called by run_node on the way out: final checkpoint and tables."""
         if self.fleet:
-            for port in self.ports:  # steps still waiting on their s' decision: learnt without it
-                port.cell.forget_command()
+            for port in self.ports:
+                if port.cell.phase == WAIT_NEXT_STATE:  # executed, s' not in yet (its cell stopped first)
+                    self.learner.submit(port.label, self.loop.state_lost(port.cell, self.conditioning.target()))
+                port.cell.forget_command()  # steps still waiting on their s' decision: learnt without it
                 while port.cell.stranded:
                     self.learner.submit(port.label, port.cell.stranded.pop(0))
             self.learner.close()  # learns what is queued first
