@@ -45,7 +45,7 @@ def test_the_command_refuses_a_training_seed_before_starting_a_cell(tmp_path):
     identifier = save_identifier(tmp_path / "identifier.pt", ShapeSegmenter(), IDENTIFIER_META)
     args = argparse.Namespace(model=str(tmp_path / "no-model"), train_run=str(run), identifier=str(identifier),
                               seeds=[5101, 1001], episodes=50, attempts=90, object_set="blocks", num_objects=8,
-                              fixed_colours=False, label="x", out=str(tmp_path / "out"))
+                              fixed_colours=False, target_blind=False, label="x", out=str(tmp_path / "out"))
     with pytest.raises(SystemExit, match=r"test seeds \[1001\] are training seeds"):
         benchmark.main(args)
     assert not (tmp_path / "out").exists()

@@ -36,6 +36,10 @@ DEFAULT_TEST_SEEDS = (5101, 5102, 5103, 5104, 5105)
 T_975 = {1: 12.706, 2: 4.303, 3: 3.182, 4: 2.776, 5: 2.571, 6: 2.447, 7: 2.365, 8: 2.306, 9: 2.262, 10: 2.228}
 
 
+# --target-blind: no such file, so policy_node keeps its 5-channel network and an all-zero mask
+BLIND_IDENTIFIER = "no-identifier:target-blind"
+
+
 class SeedOverlap(ValueError):
     """A test seed was used for training or for choosing something."""
 
@@ -167,6 +171,9 @@ def add_arguments(parser) -> None:
     parser.add_argument("--object-set", choices=OBJECT_SETS, default="blocks")
     parser.add_argument("--num-objects", type=int, default=8)
     parser.add_argument("--fixed-colours", action="store_true", help="the shapes' own colours (not the benchmark)")
+    parser.add_argument("--target-blind", action="store_true", help="the policy's target mask all zeros (its identifier "
+                        "parameter names no file, so the node's fallback applies): what the network does with no "
+                        "information about the target, as a policy that sees only colour has under random colours")
     parser.add_argument("--label", default="policy", help="name of this row")
     parser.add_argument("--out", default="results/targeted-v2/test", help="results directory (default "
                         "results/targeted-v2/test); cells run under runs/targeted-benchmark/")
@@ -201,7 +208,8 @@ def main(args) -> int:
                                               "random_colours": "false" if args.fixed_colours else "true"},
                            "heightmap_node": {},
                            "policy_node": {"seed": seed, "run_dir": str(Path(f"runs/targeted-benchmark/{args.label}-seed{seed}").resolve()),
-                                           "eval": "true", "init_checkpoint": str(model), "identifier": str(identifier),
+                                           "eval": "true", "init_checkpoint": str(model),
+                                           "identifier": BLIND_IDENTIFIER if args.target_blind else str(identifier),
                                            "grasp_only": "true", "checkpoint_every": 0}})
         summary = run_cell(spec)
         if summary.get("error"):
@@ -216,7 +224,7 @@ def main(args) -> int:
     document = {
         "what": "targeted test: frozen policy through the real nodes, a target drawn per scene, "
                 + ("the shapes' own colours" if args.fixed_colours else "every object a random colour"),
-        "label": args.label, "model": str(model), "identifier": str(identifier),
+        "label": args.label, "model": str(model), "identifier": str(identifier), "target_blind": bool(args.target_blind),
         "object_set": args.object_set, "num_objects": args.num_objects, "random_colours": not args.fixed_colours,
         "episodes_per_seed": args.episodes, "attempts_per_seed": args.attempts,
         "seeds": {"test": list(args.seeds), **recorded, "training_run": str(Path(args.train_run))},
