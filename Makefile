@@ -5,7 +5,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.grasp_cell-installed
 
-.PHONY: demo test test-fast lint bench clean-venv
+.PHONY: demo demo-train test test-fast lint bench clean-venv
 
 INTERFACES := interfaces/build_interfaces.py interfaces/wheel_targets.cmake \
 	$(wildcard interfaces/*/package.xml interfaces/*/CMakeLists.txt interfaces/*/msg/*.msg)
@@ -19,7 +19,12 @@ $(STAMP): requirements.txt setup.py package.xml $(INTERFACES)
 		echo "WARNING: tf2_msgs was not built: grasp_sim_node will not publish /tf and /tf_static"
 	touch $(STAMP)
 
+# the shipped network (models/default) on 3 test runs of 10-object clutter: the benchmark's table in a few minutes
 demo: $(STAMP)
+	$(BIN)/grasp_cell evaluate --clutter 10 --runs 3 --model default --out runs/demo-$$(date +%Y%m%d-%H%M%S)
+
+# learning from scratch: 30 grasp attempts of online training
+demo-train: $(STAMP)
 	$(BIN)/grasp_cell run --attempts 30
 
 # every test (CI runs this)

@@ -260,7 +260,7 @@ def main(args) -> int:
         share.spec.progress_position = position % args.parallel
     print(f"{sum(c.runs for c in cases)} test runs of {policy} on {len(cases)} case(s), {len(shares)} cell(s), "
           f"{len(shares) - len(todo)} already done, {args.parallel} at a time", flush=True)
-    start = time.monotonic()
+    start, commit = time.monotonic(), git_commit()  # the code the cells start with, whatever lands meanwhile
     errors = []
     stop = threading.Event()  # Ctrl-C: the running cells stop cleanly; a rerun resumes the unfinished ones
     with ThreadPoolExecutor(max_workers=args.parallel) as pool:
@@ -282,7 +282,7 @@ def main(args) -> int:
         "max_failed_actions": MAX_FAILED_ACTIONS,
         "action_cap": {c.name: args.action_cap or default_action_cap(c.objects) for c in cases},
         "cells": {s.spec.name: {"seed": s.seed, "runs": s.spec.scene_resets} for s in shares},
-        "commit": git_commit(), "wall_s": round(wall, 1), "errors": errors,
+        "commit": commit, "wall_s": round(wall, 1), "errors": errors,
         "machine": f"{platform.machine()}, {os.cpu_count()} CPUs, {platform.platform()}",
     })
     print(table(rows))
