@@ -26,6 +26,8 @@ NODE_PARAMETERS = (
      "the outcome's target_shape wins when set)", None, None, LIVE, ("",) + SHAPES),
     ("identifier", "", "shape identifier file (grasp_cell identify): given at start, the network takes a "
      "5th input channel, the target's mask from it ('' = none: 4 channels)", None, None, LIVE, None),
+    ("hindsight", True, "targeted mode with an identifier: a lift of another shape is also stored as a success "
+     "for that shape (its mask remade; no sim cost)", None, None, RUN, None),
     ("max_attempts", 0, "stop acting after this many grasp attempts (0 = never)", 0, 10**9, LIVE, None),
     ("checkpoint_every", 50, "grasp attempts between checkpoints (0 = only at shutdown)", 0, 10**6, LIVE, None),
     ("metrics_block", 50, "grasp attempts per metrics.csv row", 1, 10**6, RUN, None),
@@ -36,6 +38,14 @@ NODE_PARAMETERS = (
     ("state_timeout", 10.0, "wall seconds to wait for s' after an outcome", 0.5, 3600.0, LIVE, None),
     ("request_frame_after", 5.0, "wall seconds without a usable heightmap before asking the sim for a "
      "new scene on /grasp_cell/reset_scene (0 = never)", 0.0, 3600.0, LIVE, None),
+)
+CELLS_DESCRIPTION = ("a fleet: the cells this learner serves, a count (2 = /cell_0, /cell_1) or their namespaces "
+                     "('cell_a,cell_b' or a string array); '' = the one cell of the node's own namespace")
+FLEET_PARAMETERS = (
+    ("updates_per_attempt", 1.0, "fleet: the learner's replay ratio, updates per completed step (< 1: some steps "
+     "are only stored; > 1: extra replayed minibatches)", 0.0, 16.0, LIVE, None),
+    ("learner_backlog", 8, "fleet: steps waiting for the learner beyond which it stores them without training, "
+     "so it never falls behind the cells", 1, 10**6, RUN, None),
 )
 GRID_NOTE = "until /heightmap/metadata arrives"
 RESOLUTION = ("resolution", 0.002, f"heightmap cell size (m) {GRID_NOTE}", 0.0005, 0.1, RUN, None)
@@ -65,7 +75,7 @@ AGENT_PARAMETERS = (
     ("network", _d.network, "Q network size", None, None, RUN, ("small", "large")),
     ("precision", _d.precision, "auto = bf16 convolutions on CPUs with native bf16", None, None, RUN, PRECISIONS),
     ("device", _d.device, "auto (CUDA when available), cpu, cuda, cuda:N", None, None, RUN, None),
-    ("threads", _d.threads, "torch threads for decisions (0 = every core)", 0, 256, RUN, None),
+    ("threads", _d.threads, "torch threads for decisions (0 = the faster of every core and one, re-timed as it runs)", 0, 256, RUN, None),
     ("learn_threads", _d.learn_threads, "torch threads for updates, which overlap the sim's next "
      "primitive (0 = every core but one)", 0, 256, RUN, None),
     ("seed", _d.seed, "seed of the network init, exploration and replay sampling", 0, 2**31 - 1, RUN, None),
