@@ -64,6 +64,9 @@ def test_metrics_follow_vpg_definitions():
     assert doc["per_run"][0] == {"completed": True, "grasps": 4, "grasp_successes": 3, "pushes": 1, "objects_removed": 4}
     assert runs_of(json.loads(json.dumps(doc))) == runs
     assert "| x | 3 | 66.7 [" in table([("x", doc)])
+    # more objects removed than actions (a double lift clearing the scene) is an efficiency of 1, not above
+    lucky = evaluation([RunResult(True, 1, 1, 0, 2)], "s", "oracle", None, 2)
+    assert lucky["action_efficiency"] == {"mean": 1.0, "ci95": [1.0, 1.0]}
 
 
 def test_tabulate_reads_evaluation_files(tmp_path):

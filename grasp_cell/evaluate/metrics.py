@@ -13,7 +13,8 @@ completed: the scene was cleared (`reset_reason` 'cleared') rather than ended by
 Over runs, VPG's definitions (its evaluate.py averages per-trial rates):
 - completion: share of runs completed;
 - grasp success: mean over runs of successful grasps / grasps (runs without a grasp left out);
-- action efficiency: mean over completed runs of objects removed / actions (pushes count);
+- action efficiency: mean over completed runs of objects removed / actions (pushes count), at most 1 per run
+  (a double lift, or blocks knocked out of the workspace, can remove more objects than there were actions);
 - grasp_to_push_ratio: mean over runs of grasps / actions (VPG's "grasp to push ratio", a share in [0, 1]).
 VPG takes grasp success and the ratio over completed runs only; here they are over every run, because the
 floors seldom complete and a rate over a handful of lucky runs says little.
@@ -112,7 +113,7 @@ def per_run_values(runs: list[RunResult], groups=None) -> dict[str, tuple[np.nda
     }
     value = {
         "completion": lambda r: float(r.completed), "grasp_success": lambda r: r.grasp_successes / r.grasps,
-        "action_efficiency": lambda r: r.objects_removed / r.actions, "grasp_to_push_ratio": lambda r: r.grasps / r.actions,
+        "action_efficiency": lambda r: min(1.0, r.objects_removed / r.actions), "grasp_to_push_ratio": lambda r: r.grasps / r.actions,
     }
     result = {}
     for name in METRICS:
