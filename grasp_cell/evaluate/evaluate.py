@@ -24,11 +24,11 @@ import shutil
 import sys
 import threading
 import time
-from concurrent.futures import ThreadPoolExecutor, wait
 from dataclasses import dataclass, field
 from pathlib import Path
 
 from cell_contract.files import atomic_write_json
+from grasp_cell.cell.parallel import run_in_parallel
 from grasp_cell.cell.run import RunSpec, git_commit, read_outcomes_csv, run_cell
 
 from .metrics import evaluation, runs_of, segment_runs, table
@@ -266,19 +266,7 @@ def main(args) -> int:
     print(f"{sum(c.runs for c in cases)} test runs of {policy} on {len(cases)} case(s), {len(shares)} cell(s), "
           f"{len(shares) - len(todo)} already done, {args.parallel} at a time", flush=True)
     start, commit = time.monotonic(), git_commit()  # the code the cells start with, whatever lands meanwhile
-    errors = []
-    stop = threading.Event()  # Ctrl-C: the running cells stop cleanly; a rerun resumes the unfinished ones
-    with ThreadPoolExecutor(max_workers=args.parallel) as pool:
-        futures = [pool.submit(_execute, share, stop) for share in todo]
-        try:
-            for share, future in zip(todo, futures):
-                result = future.result()
-                if result.get("error"):
-                    errors.append(f"{share.spec.name}: {result['error'][:800]}")
-        except KeyboardInterrupt:
-            stop.set()
-            wait(futures)
-            errors.append("interrupted")
+    errors = run_in_parallel(todo, _execute, args.parallel, lambda share: share.spec.name)
     wall = time.monotonic() - start
     rows = write_results(args, cases, out, model)
     atomic_write_json(out / "protocol.json", {

@@ -15,7 +15,6 @@ import platform
 import shutil
 import time
 import threading
-from concurrent.futures import ThreadPoolExecutor, wait
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
@@ -26,6 +25,7 @@ from cell_contract.files import atomic_savefig, atomic_write_json, atomic_write_
 from cell_contract.shapes import OBJECT_SETS
 
 from grasp_cell.plots import sliding_mean
+from grasp_cell.cell.parallel import run_in_parallel
 from grasp_cell.cell.run import RunSpec, git_commit, grasp_successes, read_outcomes_csv, run_cell
 from .stats import percent, run_statistics, strategy_summary
 
@@ -211,20 +211,7 @@ def main(args) -> int:
     for position, spec in enumerate(todo):
         spec.progress_position = position % max(1, args.parallel)
     start = time.monotonic()
-    errors = []
-    stop = threading.Event()  # Ctrl-C: every running cell stops cleanly, unstarted runs are skipped
-    with ThreadPoolExecutor(max_workers=max(1, args.parallel)) as pool:
-        futures = [pool.submit(_execute, spec, stop) for spec in todo]
-        try:
-            for spec, future in zip(todo, futures):
-                result = future.result()
-                if result.get("error"):
-                    errors.append(f"{spec.name}: {result['error'][:500]}")
-        except KeyboardInterrupt:
-            stop.set()
-            print("interrupted: stopping the running cells; finished runs are kept, rerun to resume", flush=True)
-            wait(futures)
-            errors.append("interrupted")
+    errors = run_in_parallel(todo, _execute, args.parallel, lambda spec: spec.name, error_chars=500)
     summarise(protocol, specs, out, time.monotonic() - start)
     print((out / "summary.md").read_text())
     for error in errors:
