@@ -86,7 +86,7 @@ def test_compressed_bag_is_five_times_smaller_for_the_same_attempts(two_bags_of_
     assert len(raw.transitions) >= 5
     for a, b in zip(raw.transitions, compressed.transitions):
         assert np.array_equal(a.color, b.color) and np.array_equal(a.depth, b.depth, equal_nan=True)
-    assert counts[names.COLOR_IMAGE_COMPRESSED] >= summary["attempts"]
+    assert counts[names.absolute(names.COLOR_IMAGE_COMPRESSED)] >= summary["attempts"]
     ratio = bag_bytes(raw_bag) / bag_bytes(compressed_bag)
     print(f"raw {bag_bytes(raw_bag)} B, compressed {bag_bytes(compressed_bag)} B: {ratio:.1f}x")
     assert ratio >= 5.0

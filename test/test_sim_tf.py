@@ -134,6 +134,6 @@ def test_without_tf2_msgs_the_cell_runs_and_says_why_there_is_no_tf(tmp_path, mo
             published = {name for name, _ in probe.node.get_publisher_names_and_types_by_node("grasp_sim_node", "/no_tf")}
         finally:
             probe.close()
-    assert names.JOINT_STATES in published and names.COLOR_IMAGE in published
+    assert names.absolute(names.JOINT_STATES, "/no_tf") in published and names.absolute(names.COLOR_IMAGE, "/no_tf") in published
     assert not {"/no_tf/" + names.TF, "/no_tf/" + names.TF_STATIC} & published
     assert "tf2_msgs is not importable: /tf and /tf_static are not published" in log.read_text()
