@@ -113,22 +113,22 @@ def build_summary(protocol: StudyProtocol, runs) -> dict:
 
 # --- summary.md -------------------------------------------------------------------------------------
 
-def _pct(value: dict) -> str:
+def _interval(value: dict, show) -> str:
+    """'mean [lo, hi]' of a statistic, each number written by `show`; 'mean (n=N)' when too few seeds for an interval."""
     if value["mean"] is None:
         return "–"
     if value["ci95"] is None:
-        return f"{percent(value['mean'])} (n={value['n']})"
+        return f"{show(value['mean'])} (n={value['n']})"
     lo, hi = value["ci95"]
-    return f"{percent(value['mean'])} [{percent(lo)}, {percent(hi)}]"
+    return f"{show(value['mean'])} [{show(lo)}, {show(hi)}]"
+
+
+def _pct(value: dict) -> str:
+    return _interval(value, percent)
 
 
 def _count(value: dict) -> str:
-    if value["mean"] is None:
-        return "–"
-    if value["ci95"] is None:
-        return f"{value['mean']:.0f} (n={value['n']})"
-    lo, hi = value["ci95"]
-    return f"{value['mean']:.0f} [{lo:.0f}, {hi:.0f}]"
+    return _interval(value, lambda x: f"{x:.0f}")
 
 
 def summary_markdown(summary: dict, protocol: StudyProtocol) -> str:
