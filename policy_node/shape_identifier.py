@@ -14,8 +14,11 @@ The identifier is a small fully-convolutional network that labels every heightma
            edges), upsampled bilinearly to (H, W)
 
 About 33 k parameters; a 224 x 224 target mask costs about 10 ms on one thread of this (shared) 2-core
-CPU. Any H, W works (fully convolutional), but the weights only mean something at the 2 mm cells they
-were trained on.
+CPU. Larger variants (IdentifierConfig): more stem convolutions, a stage at 1/8 resolution (16 mm cells, its
+own residual context convolutions, added back into the 1/4 features: more context per FLOP), batch norm, and
+`symmetries`: the class logits averaged over up to 8 turned / mirrored copies of the heightmap (exact for
+an orthographic top-down map; each copy costs one forward pass). Any H, W works (fully convolutional),
+but the weights only mean something at the 2 mm cells they were trained on.
 
 Blob labels: `blob_labels(class_map, object_ids)` gives each object (ground truth, for scoring) the
 majority class of its cells. `target_mask` has no ground truth: it keeps the connected components of the
@@ -89,6 +92,15 @@ class IdentifierConfig:
     trunk_width: int = 32  # channels at 1/4 resolution
     dilations: tuple[int, ...] = (1, 2, 4)  # one residual context convolution each
     inputs: str = "colour_depth"  # one of IDENTIFIER_INPUTS: what the network reads of identifier_input
+    stem_convs: int = 1  # 3x3 convolutions at 1/2 resolution (the first has stride 2)
+    # a stage at 1/8 resolution (16 mm cells; 0 = none): stride-2 conv to `deep_width` channels, one residual
+    # context convolution per entry of `deep_dilations`, upsampled and added to the 1/4 features before `dilations`
+    deep_width: int = 0
+    deep_dilations: tuple[int, ...] = (1, 2)
+    batch_norm: bool = False  # after every hidden convolution (deeper networks train steadily with it)
+    # class logits averaged over this many of the heightmap's 8 symmetries (quarter turns, then mirrored): the heightmap
+    # is orthographic, so a turned or mirrored scene is the same scene; each one more costs one more forward pass
+    symmetries: int = 1
     # target_mask drops same-class fragments smaller than this (100 cells = 4 cm^2; a cube's top is ~400). Measured on
     # held-out scenes (results/identifier/metrics.json, sweep): 20 -> 86 % of cube-mask components are cubes, 100 -> 95 %,
     # with every visible cube still found
@@ -97,17 +109,21 @@ class IdentifierConfig:
     def __post_init__(self) -> None:
         if self.inputs not in IDENTIFIER_INPUTS:
             raise ValueError(f"identifier inputs must be one of {IDENTIFIER_INPUTS}, got {self.inputs!r}")
+        if not 1 <= self.symmetries <= 8:
+            raise ValueError(f"identifier symmetries must be 1 to 8, got {self.symmetries}")
 
     def to_dict(self) -> dict:
         data = asdict(self)
         data["dilations"] = list(self.dilations)
+        data["deep_dilations"] = list(self.deep_dilations)
         return data
 
     @classmethod
     def from_dict(cls, data: dict) -> IdentifierConfig:
         values = dict(data)
-        if "dilations" in values:
-            values["dilations"] = tuple(int(d) for d in values["dilations"])
+        for name in ("dilations", "deep_dilations"):
+            if name in values:
+                values[name] = tuple(int(d) for d in values[name])
         return config_from_dict(cls, values, "identifier")
 
 
@@ -119,9 +135,22 @@ class ShapeSegmenter(nn.Module):
         self.config = config
         stem, trunk = config.stem_width, config.trunk_width
         self.depth_only = config.inputs == "depth"
-        self.stem = nn.Conv2d(1 if self.depth_only else 4, stem, 3, stride=2, padding=1)
-        self.down = nn.Conv2d(stem, trunk, 3, stride=2, padding=1)
-        self.context = nn.ModuleList(nn.Conv2d(trunk, trunk, 3, padding=d, dilation=d) for d in config.dilations)
+        norm = config.batch_norm
+
+        def block(channels_in: int, channels_out: int, stride: int = 1, dilation: int = 1) -> nn.Module:
+            conv = nn.Conv2d(channels_in, channels_out, 3, stride=stride, padding=dilation, dilation=dilation, bias=not norm)
+            return nn.Sequential(conv, nn.BatchNorm2d(channels_out)) if norm else conv
+
+        self.stem = block(1 if self.depth_only else 4, stem, stride=2)
+        self.stem_more = nn.ModuleList(block(stem, stem) for _ in range(config.stem_convs - 1))
+        self.down = block(stem, trunk, stride=2)
+        self.deep = self.deep_context = self.deep_up = None
+        if config.deep_width:
+            self.deep = block(trunk, config.deep_width, stride=2)
+            self.deep_context = nn.ModuleList(block(config.deep_width, config.deep_width, dilation=d)
+                                              for d in config.deep_dilations)
+            self.deep_up = nn.Conv2d(config.deep_width, trunk, 1)
+        self.context = nn.ModuleList(block(trunk, trunk, dilation=d) for d in config.dilations)
         self.head = nn.Conv2d(trunk, len(CLASSES), 1)
         self.skip = nn.Conv2d(stem, len(CLASSES), 1)
 
@@ -130,7 +159,15 @@ class ShapeSegmenter(nn.Module):
         if self.depth_only:
             x = x[:, DEPTH_CHANNEL:DEPTH_CHANNEL + 1]
         half = F.relu(self.stem(x))
+        for conv in self.stem_more:
+            half = half + F.relu(conv(half))
         features = F.relu(self.down(half))
+        if self.deep is not None:
+            deep = F.relu(self.deep(features))
+            for conv in self.deep_context:
+                deep = deep + F.relu(conv(deep))
+            features = features + F.interpolate(self.deep_up(deep), size=features.shape[-2:], mode="bilinear",
+                                                align_corners=False)
         for conv in self.context:
             features = features + F.relu(conv(features))
         logits = F.interpolate(self.head(features), size=half.shape[-2:], mode="bilinear", align_corners=False)
@@ -196,7 +233,14 @@ class ShapeIdentifier:
         x = identifier_input(color, depth)[None].to(self.device)
         if self.threads > 0 and torch.get_num_threads() != self.threads:
             torch.set_num_threads(self.threads)
-        return self.model(x)[0].float()
+        count = self.config.symmetries
+        if count == 1:
+            return self.model(x)[0].float()
+        views = [torch.rot90(torch.flip(x, (3,)) if k >= 4 else x, k % 4, (2, 3)) for k in range(count)]
+        logits = self.model(torch.cat(views)).float()
+        back = [torch.rot90(logits[k:k + 1], -(k % 4), (2, 3)) for k in range(count)]
+        back = [torch.flip(view, (3,)) if k >= 4 else view for k, view in enumerate(back)]
+        return torch.cat(back).mean(0)
 
     def predict(self, color: np.ndarray, depth: np.ndarray) -> np.ndarray:
         """(H, W) int64 class map, indices into CLASSES."""

@@ -9,8 +9,9 @@ import torch
 
 from cell_contract.shapes import BLOCK_SHAPES, SHAPES
 
-from grasp_cell.targeted.identify import (IdentifierProtocol, colour_only_label, evaluate, generate_set, mask_component_hits,
-                                   recolour_objects, train_identifier)
+from grasp_cell.targeted.identify import (IdentifierProtocol, LabelledSet, cached_set, class_weights, colour_only_label,
+                                          evaluate, generate_set, mask_component_hits, recolour_objects, set_cache_key,
+                                          split_validation, train_identifier)
 from policy_node.shape_identifier import (BACKGROUND, CLASSES, IdentifierConfig, IdentifierError, ShapeIdentifier,
                                           ShapeSegmenter, blob_labels, class_index, keep_blobs, load_identifier,
                                           save_identifier)
@@ -143,3 +144,77 @@ def test_class_names():
     assert CLASSES[BACKGROUND] == "background" and CLASSES[1:] == SHAPES
     assert CLASSES[1:6] == ("cube", "cuboid", "cylinder", "triangular_prism", "half_cylinder") and CLASSES[-1] == "novel"
     assert set(BLOCK_SHAPES) <= set(CLASSES)
+
+
+def test_a_deeper_network_with_batch_norm_round_trips_and_old_files_still_load(tmp_path):
+    torch.manual_seed(4)
+    deep = IdentifierConfig(inputs="depth", stem_width=8, stem_convs=2, trunk_width=16, dilations=(1,), deep_width=24,
+                            deep_dilations=(1, 2), batch_norm=True)
+    model = ShapeSegmenter(deep)
+    model.train()
+    model(torch.randn(2, 4, 64, 64))  # batch-norm running statistics move away from their initial values
+    loaded = load_identifier(save_identifier(tmp_path / "deep.pt", model, {}))
+    assert loaded.config == deep
+    rng = np.random.default_rng(2)
+    color = rng.integers(0, 256, (56, 40, 3), dtype=np.uint8)
+    depth = rng.uniform(0, 0.05, (56, 40)).astype(np.float32)
+    np.testing.assert_array_equal(loaded.predict(color, depth), ShapeIdentifier(model).predict(color, depth))
+    # a file written before these fields existed holds neither them nor batch-norm weights: it loads as the small network
+    payload = torch.load(save_identifier(tmp_path / "small.pt", ShapeSegmenter(), {}), weights_only=True)
+    for name in ("stem_convs", "deep_width", "deep_dilations", "batch_norm", "symmetries"):
+        del payload["config"][name]
+    torch.save(payload, tmp_path / "old.pt")
+    assert load_identifier(tmp_path / "old.pt").config == IdentifierConfig()
+
+
+def test_averaging_over_symmetries_makes_the_class_map_turn_and_mirror_with_the_scene():
+    torch.manual_seed(5)
+    identifier = ShapeIdentifier(ShapeSegmenter(IdentifierConfig(inputs="depth", symmetries=8)))
+    plain = ShapeIdentifier(ShapeSegmenter(IdentifierConfig(inputs="depth")))
+    rng = np.random.default_rng(3)
+    color = rng.integers(0, 256, (48, 48, 3), dtype=np.uint8)
+    depth = rng.uniform(0, 0.05, (48, 48)).astype(np.float32)
+    logits = identifier.logits(color, depth)
+    turned = identifier.logits(np.ascontiguousarray(np.rot90(color)), np.ascontiguousarray(np.rot90(depth)))
+    mirrored = identifier.logits(np.ascontiguousarray(color[:, ::-1]), np.ascontiguousarray(depth[:, ::-1]))
+    torch.testing.assert_close(torch.rot90(logits, 1, (1, 2)), turned, atol=1e-5, rtol=1e-5)
+    torch.testing.assert_close(torch.flip(logits, (2,)), mirrored, atol=1e-5, rtol=1e-5)
+    # a single pass has no such guarantee (random weights are not symmetric)
+    single = plain.logits(color, depth)
+    assert not torch.allclose(torch.rot90(single, 1, (1, 2)),
+                              plain.logits(np.ascontiguousarray(np.rot90(color)), np.ascontiguousarray(np.rot90(depth))),
+                              atol=1e-4)
+    with pytest.raises(ValueError, match="symmetries"):
+        IdentifierConfig(symmetries=9)
+
+
+def test_class_weights_balance_the_object_classes_and_validation_scenes_come_first():
+    labels = np.zeros((4, 10, 10), np.uint8)
+    labels[:, :2, :2] = class_index("cube")  # 16 cells
+    labels[:, 5:, 5:] = class_index("bar")  # 100 cells
+    data = LabelledSet(np.zeros((4, 10, 10, 3), np.uint8), np.zeros((4, 10, 10), np.float32), labels,
+                       np.arange(4)[:, None, None] * np.ones((4, 10, 10), np.int32))
+    balanced = class_weights(data, IdentifierProtocol(class_weighting="balanced", background_weight=0.3))
+    cube, bar = balanced[class_index("cube")], balanced[class_index("bar")]
+    assert float(cube * 16) == pytest.approx(float(bar * 100)) and float(cube + bar) == pytest.approx(2.0)
+    assert float(balanced[BACKGROUND]) == pytest.approx(0.3) and float(balanced[class_index("arch")]) == 1.0
+    assert float(class_weights(data, IdentifierProtocol())[class_index("cube")]) == 1.0
+    with pytest.raises(ValueError, match="class_weighting"):
+        class_weights(data, IdentifierProtocol(class_weighting="inverse"))
+    train, validation = split_validation(data, IdentifierProtocol(train_scenes=4, validation_scenes=1, snapshots_per_scene=1))
+    assert list(validation.object_ids[:, 0, 0]) == [0] and list(train.object_ids[:, 0, 0]) == [1, 2, 3]
+    assert split_validation(data, IdentifierProtocol(train_scenes=4))[1] is None
+
+
+def test_a_cached_set_serves_any_shorter_request_as_its_first_scenes(tmp_path):
+    protocol = IdentifierProtocol(object_set="train", num_objects=3, snapshots_per_scene=2)
+    generated = generate_set(3, 21, protocol, progress=False, cache=tmp_path)
+    key = set_cache_key(21, protocol)
+    assert [p.name for p in tmp_path.iterdir()] == [f"{key}-3scenes.npz"]
+    shorter = generate_set(2, 21, protocol, progress=False, cache=tmp_path)  # from the file, no sim
+    assert len(shorter) == 4
+    np.testing.assert_array_equal(shorter.depth, generated.depth[:4])
+    np.testing.assert_array_equal(shorter.object_ids, generated.object_ids[:4])
+    fresh = generate_set(2, 21, protocol, progress=False)  # the sim again: the same first scenes
+    np.testing.assert_array_equal(fresh.labels, shorter.labels)
+    assert cached_set(tmp_path, 4, 21, protocol) is None and cached_set(tmp_path, 2, 22, protocol) is None

@@ -14,7 +14,7 @@ from grasp_cell.targeted.metrics import Episode
 from policy_node.shape_identifier import ShapeSegmenter, save_identifier
 
 TRAIN_SUMMARY = {"node_params": {"grasp_sim_node": {"seed": 0, "object_set": "blocks"}, "policy_node": {"seed": 3}}}
-IDENTIFIER_META = {"protocol": {"train_seed": 1001, "heldout_seed": 2002}}
+IDENTIFIER_META = {"protocol": {"train_seed": 1001, "heldout_seed": 2002}, "command": "grasp_cell identify --steps 1"}
 
 
 def test_recorded_seeds_come_from_the_run_summary_and_the_identifier():
@@ -101,7 +101,10 @@ def test_a_targeted_model_ships_with_its_identifier_and_brings_it_to_eval_from(t
     shipped = out / BUNDLED_IDENTIFIER_FILE
     assert bundled_identifier(out) == shipped and bundled_identifier(out / "policy.pt") == shipped
     assert load_identifier(shipped).metadata["protocol"] == IDENTIFIER_META["protocol"]
-    assert json.loads((out / "model.json").read_text())["identifier"] == str(identifier)
+    description = json.loads((out / "model.json").read_text())
+    # the description names the shipped file and how it was trained, never the path it was exported from
+    assert description["identifier"] == BUNDLED_IDENTIFIER_FILE
+    assert description["identifier_command"] == IDENTIFIER_META["command"]
     params = targeted_policy_params(argparse.Namespace(target_shape="cube", retarget=True, eval_from=str(out)))
     assert params["identifier"] == str(shipped.resolve()) and params["eval"] == "true"
     # an untargeted model has none

@@ -72,8 +72,12 @@ def main(args) -> int:
     description = describe(source, extra, args.training_command)
     identifier = None
     if agent.config.use_target_mask:
-        identifier = run_identifier(source, args.identifier)
-        description["identifier"] = str(identifier)
+        from policy_node.shape_identifier import BUNDLED_IDENTIFIER_FILE, load_identifier, save_identifier
+
+        identifier = load_identifier(run_identifier(source, args.identifier))
+        # the file as shipped beside the network, and how it was made (never a path outside the model directory)
+        description["identifier"] = BUNDLED_IDENTIFIER_FILE
+        description["identifier_command"] = identifier.metadata.get("command") or None
     path = agent.export_model(Path(args.out), description)
     size = path.stat().st_size
     if size > MAX_MODEL_BYTES:
@@ -82,8 +86,6 @@ def main(args) -> int:
     atomic_write_json(Path(args.out) / "model.json", {**description, "file": path.name, "bytes": size,
                                                       "network": agent.config.network, "config": agent.config.to_dict()})
     if identifier is not None:
-        from policy_node.shape_identifier import BUNDLED_IDENTIFIER_FILE, load_identifier, save_identifier
-
-        save_identifier(Path(args.out) / BUNDLED_IDENTIFIER_FILE, load_identifier(identifier))
+        save_identifier(Path(args.out) / BUNDLED_IDENTIFIER_FILE, identifier)
     print(f"{path}: {size / 1e6:.2f} MB, trained {description['training_attempts']} attempts")
     return 0

@@ -6,8 +6,13 @@
    random grasps / pushes at object cells (fewer objects, toppled and shoved ones, as the policy sees them).
    Labels: `ground_truth.labelled_heightmaps` (which object each heightmap cell shows, and its shape: the
    same ground truth the sim publishes as /grasp_cell/scene markers, cell-exact).
-2. Training: cross-entropy per cell on random crops, background down-weighted, random quarter-turns and
-   flips, and, with probability `recolour_probability` per object, its hue replaced by a random one.
+   With `--cache DIR` the sets are kept as npz files and reused (a set of N scenes is the first N of a longer
+   one with the same seed). `--validation-scenes V` keeps the first V training-seed scenes out of training and
+   scores them as "validation", for choosing settings without touching the held-out seed.
+2. Training: cross-entropy per cell on random crops, background down-weighted (object classes weighted 1, or
+   inversely to their cell counts with `--class-weighting balanced`), random quarter-turns and flips, and,
+   with probability `recolour_probability` per object, its hue replaced by a random one (not for a
+   depth-only network, which never reads colour).
 3. Scoring on the held-out scenes, twice: as rendered ("plain") and with every object recoloured to a random
    hue ("recoloured"). Each training shape has one fixed colour in this sim, so on plain scenes colour alone
    gives the training shapes away (the colour-only baseline below shows how far); the recoloured score is
@@ -27,6 +32,8 @@ from __future__ import annotations
 
 import json
 import math
+import shlex
+import sys
 import time
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
@@ -37,7 +44,7 @@ import torch
 import torch.nn.functional as F
 from tqdm import tqdm
 
-from cell_contract.files import atomic_write_json
+from cell_contract.files import atomic_write, atomic_write_json
 from cell_contract.grid import HeightmapGrid
 from cell_contract.shapes import OBJECT_SETS, SHAPES, TRAINING_SHAPES
 from grasp_sim_node.cell import CellConfig, GraspCell
@@ -71,6 +78,10 @@ class IdentifierProtocol:
     lr_final_fraction: float = 0.05  # cosine decay to lr * this
     weight_decay: float = 1e-4
     background_weight: float = 0.2  # object cells are ~6 % of a heightmap
+    # per-cell loss weight of each object class: "none" (1), or "balanced" (inverse to its share of the training
+    # object cells, mean 1), so small shapes (cubes, cylinders) weigh as much as large ones (bars, arches)
+    class_weighting: str = "none"
+    validation_scenes: int = 0  # the first scenes of the training seed, kept out of training, scored to choose settings
     recolour_probability: float = 0.5  # per object and sample: hue replaced, so geometry must carry the label
     # torch threads (0 = torch's default). One: on this 2-core machine, shared with other runs, a training step
     # took 94 ms on 1 thread and 1056 ms on 2 (OpenMP barriers stall when a core is busy elsewhere)
@@ -134,9 +145,49 @@ def _random_primitive(cell: GraspCell, object_ids: np.ndarray, depth: np.ndarray
         cell.push(float(x) - 0.05 * math.cos(yaw), float(y) - 0.05 * math.sin(yaw), 0.02, yaw)  # through it
 
 
+CACHE_EVERY_SCENES = 40  # a cached set being generated is written this often (usable before it is finished)
+
+
+def set_cache_key(seed: int, protocol: IdentifierProtocol) -> str:
+    """What determines a generated set apart from its length: a set of N scenes is the first N scenes of any
+    longer set with the same key (the sim and the primitives' generator are seeded, scenes come in order)."""
+    return (f"{protocol.object_set}-n{protocol.num_objects}-seed{seed}-snap{protocol.snapshots_per_scene}"
+            f"-{'rc' if protocol.random_colours else 'plain'}")
+
+
+def save_set(path: Path, data: LabelledSet, scenes: int) -> None:
+    def write(handle) -> None:
+        np.savez_compressed(handle, color=data.color, depth=data.depth, labels=data.labels, object_ids=data.object_ids,
+                            scenes=np.int64(scenes))
+    atomic_write(path, write)
+
+
+def cached_set(cache: Path, scenes: int, seed: int, protocol: IdentifierProtocol) -> LabelledSet | None:
+    """The first `scenes` scenes of the longest cached set with this key holding at least that many, or None."""
+    key = set_cache_key(seed, protocol)
+    longest = None
+    for path in cache.glob(f"{key}-*scenes.npz"):
+        held = int(path.name[len(key) + 1:-len("scenes.npz")])
+        if held >= scenes and (longest is None or held > longest[0]):
+            longest = (held, path)
+    if longest is None:
+        return None
+    with np.load(longest[1]) as stored:
+        n = scenes * protocol.snapshots_per_scene
+        return LabelledSet(stored["color"][:n], stored["depth"][:n], stored["labels"][:n], stored["object_ids"][:n])
+
+
 def generate_set(scenes: int, seed: int, protocol: IdentifierProtocol, progress: bool = True,
-                 desc: str = "scenes") -> LabelledSet:
-    """`scenes` x `snapshots_per_scene` labelled heightmap samples from a sim cell seeded with `seed`."""
+                 desc: str = "scenes", cache: Path | None = None) -> LabelledSet:
+    """`scenes` x `snapshots_per_scene` labelled heightmap samples from a sim cell seeded with `seed`.
+
+    With `cache` (a directory): taken from a cached set when one holds enough scenes, else generated and
+    written there (every CACHE_EVERY_SCENES scenes, the partial set replacing the previous one)."""
+    if cache is not None:
+        found = cached_set(cache, scenes, seed, protocol)
+        if found is not None:
+            return found
+        cache.mkdir(parents=True, exist_ok=True)
     grid = HeightmapGrid()
     projector = Projector(grid)
     rng = np.random.default_rng(seed)
@@ -152,10 +203,25 @@ def generate_set(scenes: int, seed: int, protocol: IdentifierProtocol, progress:
                 samples.append((hm.color, hm.depth, class_labels(hm.object_ids, hm.shapes), hm.object_ids))
                 if snapshot + 1 < protocol.snapshots_per_scene:
                     _random_primitive(cell, hm.object_ids, hm.depth, grid, rng)
+            if cache is not None and (scene + 1 == scenes or (scene + 1) % CACHE_EVERY_SCENES == 0):
+                _cache_partial(cache, set_cache_key(seed, protocol), _stack(samples), scene + 1)
     finally:
         cell.close()
+    return _stack(samples)
+
+
+def _stack(samples: list) -> LabelledSet:
     color, depth, labels, ids = (np.stack(part) for part in zip(*samples))
     return LabelledSet(color, depth.astype(np.float32), labels, ids.astype(np.int32))
+
+
+def _cache_partial(cache: Path, key: str, data: LabelledSet, scenes: int) -> None:
+    path = cache / f"{key}-{scenes}scenes.npz"
+    save_set(path, data, scenes)
+    for older in cache.glob(f"{key}-*scenes.npz"):
+        held = int(older.name[len(key) + 1:-len("scenes.npz")])
+        if held < scenes:  # a prefix of the set just written
+            older.unlink(missing_ok=True)
 
 
 def recolour_objects(color: np.ndarray, object_ids: np.ndarray, rng: np.random.Generator,
@@ -195,8 +261,11 @@ def training_batch(data: LabelledSet, protocol: IdentifierProtocol, rng: np.rand
     """(N, 4, crop, crop) inputs and (N, crop, crop) int64 labels, augmented."""
     crop = min(protocol.crop_cells, data.labels.shape[1], data.labels.shape[2])
     inputs, targets = [], []
+    recolour = protocol.architecture.inputs != "depth"  # a depth-only network never sees the colours
     for index in rng.integers(len(data), size=protocol.batch_size):
-        color = recolour_objects(data.color[index], data.object_ids[index], rng, protocol.recolour_probability)
+        color = data.color[index]
+        if recolour:
+            color = recolour_objects(color, data.object_ids[index], rng, protocol.recolour_probability)
         r0, c0 = _crop_origin(data.labels[index], crop, rng)
         window = (slice(r0, r0 + crop), slice(c0, c0 + crop))
         x = identifier_input(color[window], data.depth[index][window])
@@ -210,6 +279,37 @@ def training_batch(data: LabelledSet, protocol: IdentifierProtocol, rng: np.rand
     return torch.stack(inputs), torch.stack(targets)
 
 
+CLASS_WEIGHTINGS = ("none", "balanced")
+
+
+def class_weights(data: LabelledSet, protocol: IdentifierProtocol) -> torch.Tensor:
+    """Cross-entropy weight per class: `background_weight` for the table, and per object class 1 or, with
+    class_weighting="balanced", the inverse of its share of the object cells (normalised to mean 1 over the
+    classes present; absent classes 1)."""
+    if protocol.class_weighting not in CLASS_WEIGHTINGS:
+        raise ValueError(f"class_weighting must be one of {CLASS_WEIGHTINGS}, got {protocol.class_weighting!r}")
+    weights = torch.ones(len(CLASSES))
+    if protocol.class_weighting == "balanced":
+        counts = np.bincount(data.labels.ravel(), minlength=len(CLASSES)).astype(np.float64)
+        present = [c for c in range(len(CLASSES)) if c != BACKGROUND and counts[c] > 0]
+        inverse = np.array([1.0 / counts[c] for c in present])
+        weights[present] = torch.tensor(inverse / inverse.mean(), dtype=torch.float32)
+    weights[BACKGROUND] = protocol.background_weight
+    return weights
+
+
+def split_validation(data: LabelledSet, protocol: IdentifierProtocol) -> tuple[LabelledSet, LabelledSet | None]:
+    """(training part, validation part): the first `validation_scenes` scenes (all their snapshots) held out, so the
+    validation scenes stay the same whatever the number of training scenes."""
+    if protocol.validation_scenes <= 0:
+        return data, None
+    if protocol.validation_scenes >= protocol.train_scenes:
+        raise ValueError("validation_scenes must be fewer than train_scenes")
+    cut = protocol.validation_scenes * protocol.snapshots_per_scene
+    parts = (data.color, data.depth, data.labels, data.object_ids)
+    return LabelledSet(*(a[cut:] for a in parts)), LabelledSet(*(a[:cut] for a in parts))
+
+
 def train_identifier(data: LabelledSet, protocol: IdentifierProtocol, progress: bool = True) -> tuple[ShapeSegmenter, list[float]]:
     """Train a ShapeSegmenter on `data`; returns it and the loss of every step."""
     use_threads(protocol.torch_threads)
@@ -220,8 +320,7 @@ def train_identifier(data: LabelledSet, protocol: IdentifierProtocol, progress: 
     final = protocol.lr_final_fraction
     schedule = torch.optim.lr_scheduler.LambdaLR(
         optimizer, lambda step: final + (1 - final) * 0.5 * (1 + math.cos(math.pi * min(step, protocol.steps) / protocol.steps)))
-    weights = torch.ones(len(CLASSES))
-    weights[BACKGROUND] = protocol.background_weight
+    weights = class_weights(data, protocol)
     losses = []
     model.train()
     with tqdm(range(protocol.steps), desc="train identifier", unit="step", disable=not progress, dynamic_ncols=True,
@@ -400,36 +499,54 @@ def use_threads(count: int) -> None:
         torch.set_num_threads(count)
 
 
-def run_protocol(protocol: IdentifierProtocol, weights: Path, progress: bool = True) -> dict:
-    """Generate, train, score and save; returns the metrics."""
+def run_protocol(protocol: IdentifierProtocol, weights: Path, progress: bool = True, cache: Path | None = None,
+                 validation_only: bool = False, command: str = "") -> dict:
+    """Generate, train, score and save; returns the metrics. With `validation_only` the held-out scenes are
+    neither generated nor scored (settings are chosen on the validation scenes of the training seed)."""
     use_threads(protocol.torch_threads)
     start = time.monotonic()
-    train = generate_set(protocol.train_scenes, protocol.train_seed, protocol, progress, "train scenes")
-    heldout = generate_set(protocol.heldout_scenes, protocol.heldout_seed, protocol, progress, "held-out scenes")
+    train = generate_set(protocol.train_scenes, protocol.train_seed, protocol, progress, "train scenes", cache)
+    train, validation = split_validation(train, protocol)
+    if validation_only and validation is None:
+        raise SystemExit("grasp_cell identify: --validation-only needs --validation-scenes")
+    heldout = None if validation_only else generate_set(protocol.heldout_scenes, protocol.heldout_seed, protocol,
+                                                        progress, "held-out scenes", cache)
     generated = time.monotonic()
     model, losses = train_identifier(train, protocol, progress)
     trained = time.monotonic()
     identifier = ShapeIdentifier(model)
     colour_only = ColourOnlyClassifier(train, protocol.min_blob_cells)
-    metrics = {
-        "protocol": protocol.to_dict(),
-        "classes": list(CLASSES),
-        "heldout_plain": evaluate(identifier, heldout, protocol, colour_classifier=colour_only),
-        "heldout_recoloured": evaluate(identifier, heldout, protocol, recolour_seed=protocol.heldout_seed,
-                                       colour_classifier=colour_only),
-        "train_plain": evaluate(identifier, LabelledSet(*(a[:len(heldout)] for a in (train.color, train.depth, train.labels,
-                                                                                     train.object_ids))), protocol),
+    some_training = LabelledSet(*(a[:60] for a in (train.color, train.depth, train.labels, train.object_ids)))
+    metrics = {"protocol": protocol.to_dict(), "classes": list(CLASSES)}
+    if command:
+        metrics["command"] = command
+    if validation is not None:
+        metrics["validation"] = evaluate(identifier, validation, protocol, colour_classifier=colour_only)
+    if heldout is not None:
+        metrics["heldout_plain"] = evaluate(identifier, heldout, protocol, colour_classifier=colour_only)
+        metrics["heldout_recoloured"] = evaluate(identifier, heldout, protocol, recolour_seed=protocol.heldout_seed,
+                                                 colour_classifier=colour_only)
+    metrics |= {
+        "train_plain": evaluate(identifier, some_training, protocol),
+        "parameters": sum(p.numel() for p in model.parameters()),
         "final_loss_mean_last_100": round(float(np.mean(losses[-100:])), 4),
-        "target_mask_min_blob_cells_sweep": min_blob_sweep(identifier, heldout),
-        "time_per_frame_ms": time_per_frame_ms(identifier, heldout),
+        "loss_mean_per_tenth": [round(float(np.mean(part)), 4) for part in np.array_split(np.array(losses), 10)],
+    }
+    if heldout is not None:
+        metrics["target_mask_min_blob_cells_sweep"] = min_blob_sweep(identifier, heldout)
+    metrics |= {
+        "time_per_frame_ms": time_per_frame_ms(identifier, heldout or validation),
         "wall_s": {"data": round(generated - start, 1), "training": round(trained - generated, 1),
                    "scoring": round(time.monotonic() - trained, 1)},
         "weights_file": str(weights),
         "torch_version": str(torch.__version__),
     }
-    save_identifier(weights, identifier, {"protocol": protocol.to_dict(),
-                                          "heldout_blob_accuracy": metrics["heldout_plain"]["blob_accuracy"],
-                                          "heldout_recoloured_blob_accuracy": metrics["heldout_recoloured"]["blob_accuracy"]})
+    metadata = {"protocol": protocol.to_dict(), "command": command}
+    for name, key in (("validation", "validation_blob_accuracy"), ("heldout_plain", "heldout_blob_accuracy"),
+                      ("heldout_recoloured", "heldout_recoloured_blob_accuracy")):
+        if name in metrics:
+            metadata[key] = metrics[name]["blob_accuracy"]
+    save_identifier(weights, identifier, metadata)
     return metrics
 
 
@@ -459,31 +576,44 @@ def min_blob_sweep(identifier: ShapeIdentifier, data: LabelledSet, values=MIN_BL
 
 
 def rescore(weights: Path, metrics_path: Path, progress: bool = True, min_blob_cells: int | None = None,
-            weights_out: Path | None = None) -> dict:
-    """Score an existing identifier file again on its protocol's held-out scenes (regenerated: the sim is
-    seeded) and refresh those entries of the metrics file, keeping the training record. With
-    `min_blob_cells`, the target-mask threshold is changed first and the file written to `weights_out`
-    (same weights, new post-processing)."""
+            weights_out: Path | None = None, cache: Path | None = None, symmetries: int | None = None,
+            validation_only: bool = False) -> dict:
+    """Score an existing identifier file again on its protocol's validation scenes (when it kept any) and held-out
+    scenes (regenerated: the sim is seeded) and refresh those entries of the metrics file, keeping the training
+    record. With `min_blob_cells` or `symmetries`, that post-processing is changed first and the file written to
+    `weights_out` (same weights). With `validation_only`, the held-out scenes are left alone."""
     identifier = load_identifier(weights)
     protocol = IdentifierProtocol.from_dict(identifier.metadata["protocol"])
-    if min_blob_cells is not None:
+    changes = {k: int(v) for k, v in {"min_blob_cells": min_blob_cells, "symmetries": symmetries}.items() if v is not None}
+    if changes:
         if weights_out is None:
-            raise SystemExit("--min-blob-cells with --rescore needs --weights-out (the file it changes is not overwritten)")
-        identifier.model.config = replace(identifier.model.config, min_blob_cells=int(min_blob_cells))
+            raise SystemExit("--min-blob-cells or --symmetries with --rescore needs --weights-out (the file it changes is "
+                             "not overwritten)")
+        identifier.model.config = replace(identifier.model.config, **changes)
         identifier.config = identifier.model.config
         protocol = replace(protocol, architecture=identifier.config)
         save_identifier(weights_out, identifier, {"protocol": protocol.to_dict(), "derived_from": str(weights)})
         identifier = load_identifier(weights_out)
     use_threads(protocol.torch_threads)
     start = time.monotonic()
-    heldout = generate_set(protocol.heldout_scenes, protocol.heldout_seed, protocol, progress, "held-out scenes")
     metrics = json.loads(metrics_path.read_text()) if metrics_path.is_file() else {"protocol": protocol.to_dict()}
     metrics["scored_file"] = str(weights_out or weights)
     metrics["scored_min_blob_cells"] = identifier.config.min_blob_cells
-    metrics["heldout_plain"] = evaluate(identifier, heldout, protocol)
-    metrics["heldout_recoloured"] = evaluate(identifier, heldout, protocol, recolour_seed=protocol.heldout_seed)
-    metrics["target_mask_min_blob_cells_sweep"] = min_blob_sweep(identifier, heldout)
-    metrics["time_per_frame_ms"] = time_per_frame_ms(identifier, heldout)
+    metrics["scored_symmetries"] = identifier.config.symmetries
+    validation = None
+    if protocol.validation_scenes > 0:
+        train = generate_set(protocol.train_scenes, protocol.train_seed, protocol, progress, "train scenes", cache)
+        validation = split_validation(train, protocol)[1]
+        metrics["validation"] = evaluate(identifier, validation, protocol)
+    elif validation_only:
+        raise SystemExit("grasp_cell identify: --validation-only: this file kept no validation scenes")
+    heldout = None
+    if not validation_only:
+        heldout = generate_set(protocol.heldout_scenes, protocol.heldout_seed, protocol, progress, "held-out scenes", cache)
+        metrics["heldout_plain"] = evaluate(identifier, heldout, protocol)
+        metrics["heldout_recoloured"] = evaluate(identifier, heldout, protocol, recolour_seed=protocol.heldout_seed)
+        metrics["target_mask_min_blob_cells_sweep"] = min_blob_sweep(identifier, heldout)
+    metrics["time_per_frame_ms"] = time_per_frame_ms(identifier, heldout or validation)
     metrics["rescored_wall_s"] = round(time.monotonic() - start, 1)
     return metrics
 
@@ -514,13 +644,33 @@ def add_arguments(parser) -> None:
     parser.add_argument("--min-blob-cells", type=int, help="target_mask drops same-class fragments smaller than this "
                           "(default 100); with --rescore: change an existing file's setting, written to --weights-out")
     parser.add_argument("--weights-out", help="with --rescore --min-blob-cells: where the changed file goes")
+    parser.add_argument("--batch-size", type=int, help="training crops per step (default 8)")
+    parser.add_argument("--crop-cells", type=int, help="side of the square training crops (default 128)")
+    parser.add_argument("--lr", type=float, help="AdamW learning rate, cosine-decayed (default 3e-3)")
+    parser.add_argument("--class-weighting", choices=CLASS_WEIGHTINGS,
+                        help="object classes' loss weights: none (default) or balanced (inverse to their cell share)")
+    parser.add_argument("--architecture", help="JSON object of IdentifierConfig fields, e.g. '{\"trunk_width\": 48, "
+                        "\"deep_width\": 64, \"batch_norm\": true}' (default: the 33 k-parameter network)")
+    parser.add_argument("--validation-scenes", type=int, help="the first N training-seed scenes are held out of training and "
+                        "scored as 'validation' (for choosing settings; default 0)")
+    parser.add_argument("--validation-only", action="store_true", help="with --validation-scenes: do not generate or score "
+                        "the held-out scenes (choose settings first, score the chosen file with --rescore)")
+    parser.add_argument("--symmetries", type=int, help="class logits averaged over this many of the heightmap's 8 "
+                        "symmetries (default 1); with --rescore: change an existing file's setting, written to --weights-out")
+    parser.add_argument("--cache", help="directory of generated scene sets (npz, reused when the seed, set, colours and "
+                        "snapshots match and enough scenes are held)")
 
 
 def main(args) -> int:
     weights, metrics_path = Path(args.weights), Path(args.metrics)
+    cache = Path(args.cache) if args.cache else None
+    command = "grasp_cell identify " + shlex.join(sys.argv[2:]) if sys.argv[1:2] == ["identify"] else ""
     if args.rescore:
         metrics = rescore(weights, metrics_path, not args.quiet, args.min_blob_cells,
-                          Path(args.weights_out) if args.weights_out else None)
+                          Path(args.weights_out) if args.weights_out else None, cache, args.symmetries,
+                          args.validation_only)
+        if command:
+            metrics["rescore_command"] = command
         atomic_write_json(metrics_path, metrics)
         print_metrics(metrics, weights, metrics_path)
         return 0
@@ -528,28 +678,39 @@ def main(args) -> int:
         "train_scenes": args.train_scenes, "heldout_scenes": args.heldout_scenes, "steps": args.steps,
         "object_set": args.object_set, "num_objects": args.num_objects, "recolour_probability": args.recolour_probability,
         "seed": args.seed, "torch_threads": args.threads, "train_seed": args.train_seed, "heldout_seed": args.heldout_seed,
-        "random_colours": True if args.random_colours else None,
+        "random_colours": True if args.random_colours else None, "batch_size": args.batch_size,
+        "crop_cells": args.crop_cells, "lr": args.lr, "class_weighting": args.class_weighting,
+        "validation_scenes": args.validation_scenes,
     }.items() if v is not None}
-    architecture = {k: v for k, v in {"min_blob_cells": args.min_blob_cells, "inputs": args.inputs}.items() if v is not None}
+    architecture = json.loads(args.architecture) if args.architecture else {}
+    if not isinstance(architecture, dict):
+        raise SystemExit("grasp_cell identify: --architecture takes a JSON object")
+    architecture |= {k: v for k, v in {"min_blob_cells": args.min_blob_cells, "inputs": args.inputs,
+                                       "symmetries": args.symmetries}.items() if v is not None}
     if architecture:
-        overrides["architecture"] = IdentifierConfig(**architecture)
+        try:
+            overrides["architecture"] = IdentifierConfig.from_dict(architecture)
+        except (TypeError, ValueError) as error:
+            raise SystemExit(f"grasp_cell identify: --architecture: {error}") from None
     protocol = IdentifierProtocol(**overrides)
     if protocol.train_seed == protocol.heldout_seed:
         raise SystemExit("grasp_cell identify: --train-seed and --heldout-seed must differ (held-out scenes are unseen)")
-    metrics = run_protocol(protocol, weights, progress=not args.quiet)
+    metrics = run_protocol(protocol, weights, progress=not args.quiet, cache=cache, validation_only=args.validation_only,
+                           command=command)
     atomic_write_json(metrics_path, metrics)
     print_metrics(metrics, weights, metrics_path)
     return 0
 
 
 def print_metrics(metrics: dict, weights: Path, metrics_path: Path) -> None:
-    for name in ("heldout_plain", "heldout_recoloured"):
+    for name in ("validation", "heldout_plain", "heldout_recoloured"):
+        if name not in metrics:
+            continue
         s = metrics[name]
         print(f"{name}: cells on objects {s['cell_accuracy_on_objects']}, blobs {s['blob_accuracy']} of {s['blobs']} "
               f"(chance {s['blob_chance_majority_class']} = always {s['blob_majority_class']}; colour-only baseline "
               f"{s['blob_colour_only_baseline']}; fitted colour-only {s.get('blob_colour_only_fitted')}); recall "
               f"{s['blob_recall']}; target-mask IoU {s['target_mask_iou_mean']}, component precision "
               f"{s['target_mask_component_precision']}")
-    print("held-out blob confusion (plain):\n" + confusion_summary(metrics["heldout_plain"]))
-    print("held-out blob confusion (recoloured):\n" + confusion_summary(metrics["heldout_recoloured"]))
+        print(f"{name} blob confusion:\n" + confusion_summary(s))
     print(f"time per 224x224 frame: {metrics['time_per_frame_ms']}; weights {weights}; metrics {metrics_path}")
