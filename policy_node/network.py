@@ -77,18 +77,26 @@ def rotation_matrices(angles: torch.Tensor, height: int, width: int) -> torch.Te
     return theta
 
 
+def rotation_grid(angles: torch.Tensor, height: int, width: int) -> torch.Tensor:
+    """(N, H, W, 2) grid_sample grid of rotate() for each angle (fp32)."""
+    theta = rotation_matrices(angles.float(), height, width)
+    return F.affine_grid(theta, [angles.shape[0], 1, height, width], align_corners=False)
+
+
+def sample(images: torch.Tensor, grid: torch.Tensor) -> torch.Tensor:
+    """Bilinear grid_sample with zeros outside, always in fp32 (also under bf16 autocast)."""
+    with torch.autocast(device_type=images.device.type, enabled=False):  # sampling grids stay exact (fp32)
+        return F.grid_sample(images.float(), grid, mode="bilinear", padding_mode="zeros", align_corners=False)
+
+
 def rotate(images: torch.Tensor, angles: torch.Tensor) -> torch.Tensor:
     """Rotate each image of (N, C, H, W) about its centre: out(u) = in(c + R(angle) (u - c)).
 
     Content at offset p in the input appears at offset R(-angle) p: an edge along `angle` ends up along +col.
     Bilinear, zeros outside, always in fp32 (also under bf16 autocast).
     """
-    n, _, height, width = images.shape
-    with torch.autocast(device_type=images.device.type, enabled=False):  # sampling grids stay exact (fp32)
-        images = images.float()
-        theta = rotation_matrices(angles.float(), height, width)
-        grid = F.affine_grid(theta, [n, 1, height, width], align_corners=False)
-        return F.grid_sample(images, grid, mode="bilinear", padding_mode="zeros", align_corners=False)
+    with torch.autocast(device_type=images.device.type, enabled=False):
+        return sample(images, rotation_grid(angles, *images.shape[2:]))
 
 
 def padded_side(height: int, width: int, multiple: int = 4) -> int:
@@ -97,17 +105,29 @@ def padded_side(height: int, width: int, multiple: int = 4) -> int:
     return side
 
 
-def upsample_crop(q: torch.Tensor, scale: int, crop: tuple[int, int, int, int]) -> torch.Tensor:
-    """Bilinear x`scale` upsampling of q, cropped to (top, left, height, width) at the upsampled scale.
-
-    Only the low-resolution cells under the crop (plus one cell of margin, so no output pixel sees the
-    edge clamping) are upsampled: identical to upsampling everything and cropping, at half the cost.
-    """
+def upsample_source(low_size: tuple[int, int], scale: int, crop: tuple[int, int, int, int]) -> tuple[int, int, int, int]:
+    """(r0, r1, c0, c1): the low-resolution cells `upsample_crop` reads for `crop` (those under it, plus one
+    cell of margin so no output pixel sees the edge clamping)."""
     top, left, height, width = crop
-    low_h, low_w = q.shape[2:]
+    low_h, low_w = low_size
     r0, c0 = max(0, top // scale - 1), max(0, left // scale - 1)
     r1, c1 = min(low_h, -(-(top + height) // scale) + 1), min(low_w, -(-(left + width) // scale) + 1)
-    up = F.interpolate(q[:, :, r0:r1, c0:c1], scale_factor=scale, mode="bilinear", align_corners=False)
+    return r0, r1, c0, c1
+
+
+def upsample_crop(q: torch.Tensor, scale: int, crop: tuple[int, int, int, int],
+                  source: tuple[int, int, int, int] | None = None) -> torch.Tensor:
+    """Bilinear x`scale` upsampling of q, cropped to (top, left, height, width) at the upsampled scale.
+
+    Only the low-resolution cells under the crop (`upsample_source`) are upsampled: identical to upsampling
+    everything and cropping, at half the cost. With `source`, q holds just those cells, already cut out.
+    """
+    top, left, height, width = crop
+    if source is None:
+        source = upsample_source(q.shape[2:], scale, crop)
+        q = q[:, :, source[0]:source[1], source[2]:source[3]]
+    r0, _, c0, _ = source
+    up = F.interpolate(q, scale_factor=scale, mode="bilinear", align_corners=False)
     dr, dc = top - r0 * scale, left - c0 * scale
     return up[:, :, dr: dr + height, dc: dc + width]
 
@@ -174,6 +194,23 @@ class PixelQNetwork(nn.Module):
             torch.arange(cfg.num_rotations, dtype=torch.float32) * (2.0 * math.pi / cfg.num_rotations),
             persistent=False,
         )
+        # rotation_grid of every rotation index, by (direction, side, device): affine_grid's batched matrix
+        # product cost as much as the grid_sample itself, for grids that never change
+        self._grids: dict[tuple, torch.Tensor] = {}
+
+    def rotation_grids(self, side: int, back: bool = False) -> torch.Tensor:
+        """(num_rotations, side, side, 2): rotation_grid of every rotation index's angle (its negative with
+        `back`) on a square of `side`, computed once; the same values as computing them afresh."""
+        key = (back, side, self.angles.device)
+        grids = self._grids.get(key)
+        if grids is None:
+            with torch.inference_mode(False), torch.no_grad():  # usable by later training passes too
+                grids = rotation_grid(-self.angles if back else self.angles, side, side)
+            self._grids[key] = grids
+        return grids
+
+    def _rotation_indices(self, rotations: torch.Tensor) -> torch.Tensor:
+        return rotations.to(self.device).long() % self.cfg.num_rotations
 
     @property
     def device(self) -> torch.device:
@@ -206,10 +243,10 @@ class PixelQNetwork(nn.Module):
 
     def rotated_q(self, padded: torch.Tensor, crop: tuple[int, int, int, int], rotations: torch.Tensor) -> torch.Tensor:
         """Q maps (N, num_primitives, H, W) of prepared images at the given rotation indices."""
-        angles = self.angles[rotations.to(self.device).long() % self.cfg.num_rotations]
-        rotated = rotate(padded, angles).contiguous(memory_format=torch.channels_last)
+        index = self._rotation_indices(rotations)
+        rotated = sample(padded, self.rotation_grids(padded.shape[-1])[index]).contiguous(memory_format=torch.channels_last)
         q = self.trunk(rotated)  # (N, primitives, P/2, P/2) in each image's action frame
-        q = rotate(q.contiguous(), -angles)  # back to world-aligned cells (fp32)
+        q = sample(q.contiguous(), self.rotation_grids(q.shape[-1], back=True)[index])  # back to world-aligned cells
         return upsample_crop(q, 2 * self.cfg.input_downsample, crop)
 
     def forward(self, x: torch.Tensor, rotations: torch.Tensor) -> torch.Tensor:
@@ -241,14 +278,14 @@ class PixelQNetwork(nn.Module):
         if window is None or window >= side:
             q = self.rotated_q(padded, crop, rotations)
             return q[torch.arange(n, device=q.device), :, rows.to(q.device).long(), cols.to(q.device).long()]
-        angles = self.angles[rotations.to(self.device).long() % self.cfg.num_rotations]
-        rotated = rotate(padded, angles)
+        index = self._rotation_indices(rotations)
+        angles = self.angles[index]
         scale = 2 * self.cfg.input_downsample  # heightmap cells per trunk output cell
         out_side = side // 2
         # where each executed cell sits in the trunk's output, by the very affine map rotate() samples with
         top, left = crop[0], crop[1]
-        u = (cols.to(rotated).float() + left + 0.5) / scale - 0.5  # rotated-back map, pixel coordinates
-        v = (rows.to(rotated).float() + top + 0.5) / scale - 0.5
+        u = (cols.to(angles).float() + left + 0.5) / scale - 0.5  # rotated-back map, pixel coordinates
+        v = (rows.to(angles).float() + top + 0.5) / scale - 0.5
         normalised = torch.stack([(2 * u + 1) / out_side - 1, (2 * v + 1) / out_side - 1, torch.ones_like(u)], 1)
         sampled = torch.bmm(rotation_matrices(-angles.float(), out_side, out_side), normalised[:, :, None])[:, :, 0]
         centre = ((sampled + 1) * out_side - 1) / 2  # (N, 2): (col, row) in trunk output cells
@@ -256,15 +293,23 @@ class PixelQNetwork(nn.Module):
         centre_input = 2 * centre + 0.5  # the same place in rotated-input pixels
         starts = torch.round((centre_input - window / 2) / stride) * stride
         starts = starts.clamp(0, side - window).long().tolist()
-        pieces = torch.stack([rotated[k, :, r0: r0 + window, c0: c0 + window] for k, (c0, r0) in enumerate(starts)])
+        # grid_sample computes each output pixel from its grid point alone, so sampling only the window's grid
+        # points gives the window of the whole rotated image, bit for bit, at a sixth of the work
+        grids, index = self.rotation_grids(side), index.tolist()
+        pieces = sample(padded, torch.stack([grids[index[k], r0: r0 + window, c0: c0 + window]
+                                             for k, (c0, r0) in enumerate(starts)]))
         q_window = self.trunk(pieces.contiguous(memory_format=torch.channels_last))
         half = window // 2
         full = torch.stack([
             F.pad(q_window[k], (c0 // 2, out_side - half - c0 // 2, r0 // 2, out_side - half - r0 // 2))
             for k, (c0, r0) in enumerate(starts)])
-        q = rotate(full, -angles)
-        cells = [upsample_crop(q[k: k + 1], scale, (top + int(r), left + int(c), 1, 1))[0, :, 0, 0]
-                 for k, (r, c) in enumerate(zip(rows.tolist(), cols.tolist()))]
+        back = self.rotation_grids(out_side, back=True)
+        cells = []
+        for k, (r, c) in enumerate(zip(rows.tolist(), cols.tolist())):
+            cell = (top + int(r), left + int(c), 1, 1)
+            source = upsample_source((out_side, out_side), scale, cell)  # likewise: only the cells it reads
+            low = sample(full[k: k + 1], back[index[k]: index[k] + 1, source[0]: source[1], source[2]: source[3]])
+            cells.append(upsample_crop(low, scale, cell, source)[0, :, 0, 0])
         return torch.stack(cells)
 
     def _window_side(self) -> int | None:

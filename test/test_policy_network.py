@@ -277,3 +277,22 @@ def test_a_window_smaller_than_the_receptive_field_is_caught(monkeypatch):
     full = net(x, rotations)[torch.arange(n), :, rows, cols]
     monkeypatch.setattr(net, "_window_side", lambda: 24)  # the comparison above would fail for this
     assert not torch.allclose(net.executed_q(x, rotations, rows, cols), full, rtol=0, atol=1e-6 * full.detach().abs().max().item())
+
+
+def test_cached_rotation_grids_give_the_q_maps_of_fresh_rotations_bit_for_bit():
+    """q_maps samples with grids computed once per size; the maps are those of rotate() computing them afresh,
+    and grids first built inside inference mode still serve a training pass."""
+    from policy_node.network import upsample_crop
+    net = _with_biases(NetworkConfig())
+    x = torch.randn(1, 4, 224, 224, generator=torch.Generator().manual_seed(4))
+    with torch.inference_mode():
+        cached = net.q_maps(x)
+        padded, crop = net.prepare(x)
+        angles = net.angles
+        q = net.trunk(rotate(padded.expand(len(angles), -1, -1, -1), angles).contiguous(memory_format=torch.channels_last))
+        fresh = upsample_crop(rotate(q.contiguous(), -angles), 2 * net.cfg.input_downsample, crop).transpose(0, 1)
+    assert torch.equal(cached, fresh)
+    rotations, rows, cols = _executed_cells((224, 224), 4, net.cfg.num_rotations)
+    q = net.executed_q(x.expand(4, -1, -1, -1), rotations, rows, cols)
+    q.sum().backward()
+    assert all(p.grad is not None for p in net.trunk.parameters())
