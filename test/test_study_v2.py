@@ -188,3 +188,25 @@ def test_help_and_plan_print_without_running(tiny):
                              str(out / "planned"), "--plan"], cwd=REPO, capture_output=True, text=True)
     assert result.returncode == 0 and "novelty/tail-seed0: 0/8 steps" in result.stdout, result.stderr[-2000:]
     assert not (out / "planned").exists()
+
+
+def test_runs_committed_under_results_count_as_finished_on_a_fresh_clone(tmp_path):
+    """A fresh clone holds the finished runs under results/ and no run directories: they are not run again,
+    and the summary still counts them."""
+    committed = REPO / "results" / "study-v2"
+    finished = sorted(p.parent.relative_to(committed / "runs").as_posix()
+                      for p in (committed / "runs").glob("*/*/summary.json"))
+    assert finished, "results/study-v2 holds no finished run"
+    protocol = committed / "protocol.yaml"
+    plan = subprocess.run([sys.executable, "-m", "grasp_cell.cli", "study", "--protocol", str(protocol),
+                           "--out", str(tmp_path / "runs"), "--results", str(committed), "--plan"],
+                          cwd=REPO, capture_output=True, text=True)
+    assert plan.returncode == 0, plan.stderr[-2000:]
+    states = dict(line.split(": ", 1) for line in plan.stdout.splitlines() if ": " in line)
+    assert {run: states[run] for run in finished} == dict.fromkeys(finished, "finished")
+    assert any(state.endswith("steps") for state in states.values())  # the others are still to run
+    # without the results tree the same runs are not finished: the state comes from there
+    bare = subprocess.run([sys.executable, "-m", "grasp_cell.cli", "study", "--protocol", str(protocol),
+                           "--out", str(tmp_path / "runs"), "--plan"], cwd=REPO, capture_output=True, text=True)
+    assert f"{finished[0]}: finished" not in bare.stdout
+    assert not (tmp_path / "runs").exists()

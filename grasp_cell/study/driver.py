@@ -10,8 +10,9 @@ summary.json.
 Resuming: a step is done when its cell directory has a summary.json without error and with its attempts
 (and, for a training segment, its checkpoint); done steps are skipped, a step that is not done is deleted
 and run again from the previous checkpoint, so a killed run restarts cleanly at the step it was in.
-Finished runs (summary.json in the run directory) are skipped. Checkpoints of a segment are deleted once
-the next segment and its probes are done (the last segment's stays: the trained policy).
+Finished runs (summary.json in the run directory, or in the copy committed under --results) are skipped.
+Checkpoints of a segment are deleted once the next segment and its probes are done (the last segment's
+stays: the trained policy).
 """
 
 from __future__ import annotations
@@ -54,6 +55,7 @@ class StudyRun:
     agent: str
     seed: int
     out: Path
+    published: Path | None = None  # the results tree (--results) where finished runs are committed
 
     @property
     def name(self) -> str:
@@ -62,6 +64,16 @@ class StudyRun:
     @property
     def run_dir(self) -> Path:
         return self.out / self.shift.name / self.name
+
+    @property
+    def files_dir(self) -> Path:
+        """Where the finished run's files are: its run directory, or else its copy in the results tree (a
+        fresh clone has the committed runs there and no run directories)."""
+        if self.published is not None and not (self.run_dir / "summary.json").is_file():
+            copy = self.published / "runs" / self.shift.name / self.name
+            if (copy / "summary.json").is_file():
+                return copy
+        return self.run_dir
 
     @property
     def learner(self) -> bool:
@@ -124,7 +136,7 @@ class StudyRun:
 
     # --- state on disk --------------------------------------------------------------------
     def finished(self) -> bool:
-        return (self.run_dir / "summary.json").is_file()
+        return (self.files_dir / "summary.json").is_file()
 
     def step_done(self, step: Step) -> bool:
         cell_dir = self.run_dir / step.name
@@ -271,9 +283,11 @@ def run_tiers(protocol: StudyProtocol) -> list[tuple[str, ...]]:
     return [tier for tier in tiers if tier]
 
 
-def study_runs(protocol: StudyProtocol, out: Path) -> list[StudyRun]:
-    """Tier by tier (run_tiers), seed by seed inside a tier, each shift protocol."""
-    return [StudyRun(protocol, shift, agent, seed, out) for tier in run_tiers(protocol) for seed in protocol.seeds
+def study_runs(protocol: StudyProtocol, out: Path, published: Path | None = None) -> list[StudyRun]:
+    """Tier by tier (run_tiers), seed by seed inside a tier, each shift protocol; a run already committed
+    under `published` (the results tree) counts as finished."""
+    return [StudyRun(protocol, shift, agent, seed, out, published) for tier in run_tiers(protocol)
+            for seed in protocol.seeds
             for shift in protocol.protocols.values() for agent in tier if agent not in shift.skip]
 
 
@@ -310,14 +324,15 @@ def main(args) -> int:
         return 2
     out = Path(args.out)
     results = Path(args.results) if args.results else out
-    runs = study_runs(protocol, out)
+    published = Path(args.results) if args.results else None
+    runs = study_runs(protocol, out, published)
     if args.plan or args.summary_only:
         if args.plan:
             for run in runs:
                 done = sum(run.step_done(s) for s in run.steps())
                 print(f"{run.shift.name}/{run.name}: {'finished' if run.finished() else f'{done}/{len(run.steps())} steps'}")
         if args.summary_only:
-            write_study_summary(full, study_runs(full, out), results)
+            write_study_summary(full, study_runs(full, out, published), results)
             print((results / "summary.md").read_text())
         return 0
     stop = threading.Event()
@@ -345,7 +360,7 @@ def main(args) -> int:
             _log(f"{run.shift.name}/{run.name} finished in {time.monotonic() - started:.0f} s")
             if args.results:
                 publish_run(run, results)
-            write_study_summary(full, study_runs(full, out), results)
+            write_study_summary(full, study_runs(full, out, published), results)
     finally:
         for sig, handler in previous.items():
             signal.signal(sig, handler)

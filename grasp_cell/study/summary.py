@@ -45,7 +45,7 @@ def _finished_runs(runs) -> dict:
     """(protocol, agent) -> {seed: (run, summary)} of the runs whose summary.json exists."""
     found: dict = {}
     for run in runs:
-        path = run.run_dir / "summary.json"
+        path = run.files_dir / "summary.json"
         if path.is_file():
             found.setdefault((run.shift.name, run.agent), {})[run.seed] = (run, json.loads(path.read_text()))
     return found
@@ -223,7 +223,7 @@ def plot_protocol(protocol: StudyProtocol, name: str, found: dict, summary: dict
     figure, axes = plt.subplots(figsize=(9, 4.8), dpi=110)
     for agent in protocol.agents:
         per_seed = found.get((name, agent), {})
-        curves = [sliding_mean(_scores(run.run_dir, shift.metric), CURVE_WINDOW) for run, _ in per_seed.values()]
+        curves = [sliding_mean(_scores(run.files_dir, shift.metric), CURVE_WINDOW) for run, _ in per_seed.values()]
         curves = [c for c in curves if len(c)]
         if not curves:
             continue
