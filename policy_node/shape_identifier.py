@@ -249,8 +249,12 @@ class ShapeIdentifier:
 
     def target_mask(self, color: np.ndarray, depth: np.ndarray, shape: str) -> np.ndarray:
         """(H, W) bool: the cells of the objects identified as `shape` (whole blobs, see keep_blobs)."""
-        target = class_index(shape)
-        return keep_blobs(self.predict(color, depth) == target, self.config.min_blob_cells)
+        class_index(shape)  # an unknown shape fails before the forward pass
+        return self.mask_of(self.predict(color, depth), shape)
+
+    def mask_of(self, class_map: np.ndarray, shape: str) -> np.ndarray:
+        """target_mask from a class map that predict() already made (no second forward pass)."""
+        return keep_blobs(class_map == class_index(shape), self.config.min_blob_cells)
 
 
 # -- files ------------------------------------------------------------------------------------------

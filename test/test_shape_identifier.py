@@ -218,3 +218,21 @@ def test_a_cached_set_serves_any_shorter_request_as_its_first_scenes(tmp_path):
     fresh = generate_set(2, 21, protocol, progress=False)  # the sim again: the same first scenes
     np.testing.assert_array_equal(fresh.labels, shorter.labels)
     assert cached_set(tmp_path, 4, 21, protocol) is None and cached_set(tmp_path, 2, 22, protocol) is None
+
+
+def test_training_can_continue_from_an_identifiers_weights():
+    rng = np.random.default_rng(6)
+    labels = np.zeros((3, 40, 40), np.uint8)
+    labels[:, 10:20, 10:20] = class_index("cube")
+    data = LabelledSet(rng.integers(0, 256, (3, 40, 40, 3), dtype=np.uint8), rng.uniform(0, 0.05, (3, 40, 40)).astype(np.float32),
+                       labels, np.where(labels > 0, 0, -1).astype(np.int32))
+    protocol = IdentifierProtocol(steps=2, batch_size=2, crop_cells=32, lr=1e-9, lr_final_fraction=1.0,
+                                  architecture=IdentifierConfig(inputs="depth", trunk_width=8, stem_width=4, dilations=(1,)))
+    torch.manual_seed(7)
+    start = ShapeSegmenter(protocol.architecture)
+    continued, _ = train_identifier(data, protocol, progress=False, start=start)
+    fresh, _ = train_identifier(data, protocol, progress=False)
+    # a learning rate of 1e-9 leaves the weights where they started: at `start`'s, not at a new initialisation
+    for name, value in start.state_dict().items():
+        torch.testing.assert_close(continued.state_dict()[name], value, atol=1e-6, rtol=0)
+    assert not torch.allclose(fresh.state_dict()["stem.weight"], start.state_dict()["stem.weight"])

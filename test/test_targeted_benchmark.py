@@ -104,7 +104,9 @@ def test_a_targeted_model_ships_with_its_identifier_and_brings_it_to_eval_from(t
     description = json.loads((out / "model.json").read_text())
     # the description names the shipped file and how it was trained, never the path it was exported from
     assert description["identifier"] == BUNDLED_IDENTIFIER_FILE
-    assert description["identifier_command"] == IDENTIFIER_META["command"]
+    assert description["identifier_commands"] == [IDENTIFIER_META["command"]]
+    chained = {"command": "grasp_cell identify --continue-from a.pt", "continued_from": {"command": "grasp_cell identify"}}
+    assert export.identifier_commands(chained) == ["grasp_cell identify", "grasp_cell identify --continue-from a.pt"]
     params = targeted_policy_params(argparse.Namespace(target_shape="cube", retarget=True, eval_from=str(out)))
     assert params["identifier"] == str(shipped.resolve()) and params["eval"] == "true"
     # an untargeted model has none

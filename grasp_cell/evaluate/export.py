@@ -53,6 +53,16 @@ def run_identifier(source: Path, given: str | None) -> Path:
     return path
 
 
+def identifier_commands(metadata: dict) -> list[str]:
+    """The commands that made an identifier, first to last (a run continued from another file names it)."""
+    commands, record = [], metadata
+    while record:
+        if record.get("command"):
+            commands.insert(0, record["command"])
+        record = record.get("continued_from")
+    return commands
+
+
 def add_arguments(parser) -> None:
     parser.add_argument("source", help="a run directory (its checkpoints/) or a checkpoint directory")
     parser.add_argument("--out", default="models/default", help="model directory (default models/default)")
@@ -77,7 +87,7 @@ def main(args) -> int:
         identifier = load_identifier(run_identifier(source, args.identifier))
         # the file as shipped beside the network, and how it was made (never a path outside the model directory)
         description["identifier"] = BUNDLED_IDENTIFIER_FILE
-        description["identifier_command"] = identifier.metadata.get("command") or None
+        description["identifier_commands"] = identifier_commands(identifier.metadata)
     path = agent.export_model(Path(args.out), description)
     size = path.stat().st_size
     if size > MAX_MODEL_BYTES:

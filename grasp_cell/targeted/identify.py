@@ -82,6 +82,7 @@ class IdentifierProtocol:
     # object cells, mean 1), so small shapes (cubes, cylinders) weigh as much as large ones (bars, arches)
     class_weighting: str = "none"
     validation_scenes: int = 0  # the first scenes of the training seed, kept out of training, scored to choose settings
+    continued_from: str = ""  # the identifier file whose weights training started from ("" = from scratch)
     recolour_probability: float = 0.5  # per object and sample: hue replaced, so geometry must carry the label
     # torch threads (0 = torch's default). One: on this 2-core machine, shared with other runs, a training step
     # took 94 ms on 1 thread and 1056 ms on 2 (OpenMP barriers stall when a core is busy elsewhere)
@@ -310,12 +311,16 @@ def split_validation(data: LabelledSet, protocol: IdentifierProtocol) -> tuple[L
     return LabelledSet(*(a[cut:] for a in parts)), LabelledSet(*(a[:cut] for a in parts))
 
 
-def train_identifier(data: LabelledSet, protocol: IdentifierProtocol, progress: bool = True) -> tuple[ShapeSegmenter, list[float]]:
-    """Train a ShapeSegmenter on `data`; returns it and the loss of every step."""
+def train_identifier(data: LabelledSet, protocol: IdentifierProtocol, progress: bool = True,
+                     start: ShapeSegmenter | None = None) -> tuple[ShapeSegmenter, list[float]]:
+    """Train a ShapeSegmenter on `data` (from scratch, or on from `start`'s weights with a fresh learning-rate
+    schedule); returns it and the loss of every step."""
     use_threads(protocol.torch_threads)
     torch.manual_seed(protocol.seed)
     rng = np.random.default_rng(protocol.seed)
     model = ShapeSegmenter(protocol.architecture)
+    if start is not None:
+        model.load_state_dict(start.state_dict())
     optimizer = torch.optim.AdamW(model.parameters(), lr=protocol.lr, weight_decay=protocol.weight_decay)
     final = protocol.lr_final_fraction
     schedule = torch.optim.lr_scheduler.LambdaLR(
@@ -416,7 +421,7 @@ def evaluate(identifier: ShapeIdentifier, data: LabelledSet, protocol: Identifie
                 fitted_confusion[true_class, colour_classifier.label(color[cells].mean(0))] += 1
         for shape in SHAPES:
             truth_mask = truth == class_index(shape)
-            made = identifier.target_mask(color, data.depth[k], shape)
+            made = identifier.mask_of(predicted, shape)
             if truth_mask.sum() >= protocol.min_blob_cells:
                 mask_iou[shape].append(float((made & truth_mask).sum() / max(1, (made | truth_mask).sum())))
             found, right = mask_component_hits(made, ids, truth, class_index(shape))
@@ -512,7 +517,8 @@ def run_protocol(protocol: IdentifierProtocol, weights: Path, progress: bool = T
     heldout = None if validation_only else generate_set(protocol.heldout_scenes, protocol.heldout_seed, protocol,
                                                         progress, "held-out scenes", cache)
     generated = time.monotonic()
-    model, losses = train_identifier(train, protocol, progress)
+    start_from = load_identifier(protocol.continued_from) if protocol.continued_from else None
+    model, losses = train_identifier(train, protocol, progress, start_from.model if start_from else None)
     trained = time.monotonic()
     identifier = ShapeIdentifier(model)
     colour_only = ColourOnlyClassifier(train, protocol.min_blob_cells)
@@ -542,6 +548,9 @@ def run_protocol(protocol: IdentifierProtocol, weights: Path, progress: bool = T
         "torch_version": str(torch.__version__),
     }
     metadata = {"protocol": protocol.to_dict(), "command": command}
+    if start_from is not None:  # how the starting weights were made, so the chain of commands stays on record
+        metadata["continued_from"] = {k: start_from.metadata.get(k) for k in ("command", "continued_from", "protocol")
+                                      if start_from.metadata.get(k)}
     for name, key in (("validation", "validation_blob_accuracy"), ("heldout_plain", "heldout_blob_accuracy"),
                       ("heldout_recoloured", "heldout_recoloured_blob_accuracy")):
         if name in metrics:
@@ -657,6 +666,8 @@ def add_arguments(parser) -> None:
                         "the held-out scenes (choose settings first, score the chosen file with --rescore)")
     parser.add_argument("--symmetries", type=int, help="class logits averaged over this many of the heightmap's 8 "
                         "symmetries (default 1); with --rescore: change an existing file's setting, written to --weights-out")
+    parser.add_argument("--continue-from", help="identifier file to continue training from (its architecture and weights; "
+                        "a fresh learning-rate schedule of --steps)")
     parser.add_argument("--cache", help="directory of generated scene sets (npz, reused when the seed, set, colours and "
                         "snapshots match and enough scenes are held)")
 
@@ -680,9 +691,13 @@ def main(args) -> int:
         "seed": args.seed, "torch_threads": args.threads, "train_seed": args.train_seed, "heldout_seed": args.heldout_seed,
         "random_colours": True if args.random_colours else None, "batch_size": args.batch_size,
         "crop_cells": args.crop_cells, "lr": args.lr, "class_weighting": args.class_weighting,
-        "validation_scenes": args.validation_scenes,
+        "validation_scenes": args.validation_scenes, "continued_from": args.continue_from,
     }.items() if v is not None}
     architecture = json.loads(args.architecture) if args.architecture else {}
+    if args.continue_from:
+        if architecture:
+            raise SystemExit("grasp_cell identify: --continue-from takes the architecture of the file it continues")
+        architecture = load_identifier(Path(args.continue_from)).config.to_dict()
     if not isinstance(architecture, dict):
         raise SystemExit("grasp_cell identify: --architecture takes a JSON object")
     architecture |= {k: v for k, v in {"min_blob_cells": args.min_blob_cells, "inputs": args.inputs,
