@@ -9,6 +9,9 @@ from pathlib import Path
 import pytest
 
 REPO = Path(__file__).resolve().parents[1]
+# Enough attempts for both halves of the novelty schedule; four runs (two learners, two floors) of a few
+# attempts check every file, the summary and resume as well as longer runs would.
+ATTEMPTS, NOVELTY_AFTER = 6, 3
 
 
 def experiment(out: Path, *flags: str) -> subprocess.CompletedProcess:
@@ -19,8 +22,8 @@ def experiment(out: Path, *flags: str) -> subprocess.CompletedProcess:
 @pytest.fixture(scope="module")
 def study(tmp_path_factory):
     out = tmp_path_factory.mktemp("study")
-    flags = ("--attempts", "12", "--seeds", "0", "--strategies", "tail", "uniform", "--floors", "random", "heuristic",
-             "--novelty-after", "6")
+    flags = ("--attempts", str(ATTEMPTS), "--seeds", "0", "--strategies", "tail", "uniform", "--floors", "random",
+             "heuristic", "--novelty-after", str(NOVELTY_AFTER))
     result = experiment(out, *flags)
     assert result.returncode == 0, result.stdout[-3000:] + result.stderr[-3000:]
     return out, flags, result
@@ -32,7 +35,7 @@ def test_every_output_file_with_the_right_columns(study):
         run = out / name
         with open(run / "outcomes.csv") as handle:
             rows = list(csv.DictReader(handle))
-        assert sum(1 for r in rows if r["primitive"] == "grasp" and r["executed"] == "1") >= 12
+        assert sum(1 for r in rows if r["primitive"] == "grasp" and r["executed"] == "1") >= ATTEMPTS
         assert (run / "learning_curve.png").stat().st_size > 0
         assert json.loads((run / "summary.json").read_text())["error"] is None
     for name in ("tail-seed0", "uniform-seed0"):
@@ -46,7 +49,7 @@ def test_every_output_file_with_the_right_columns(study):
                     "first_200_after_novelty_mean", "last_500_mean", "attempts_to_80", "seeds"):
             assert key in stats
         assert 0.0 <= stats["overall_mean"] <= 1.0 and stats["seeds"] == [0]
-    assert summary["protocol"]["attempts"] == 12 and summary["protocol"]["novelty_after"] == 6
+    assert summary["protocol"]["attempts"] == ATTEMPTS and summary["protocol"]["novelty_after"] == NOVELTY_AFTER
     assert "| tail |" in (out / "summary.md").read_text()
     assert (out / "success_vs_attempts.png").stat().st_size > 0
 
@@ -64,8 +67,8 @@ def test_summary_only_tabulates_a_subset_without_running(study):
     out, flags, _ = study
     stamp = (out / "tail-seed0" / "summary.json").stat().st_mtime_ns
     # one more seed and one more strategy than were run: nothing starts, the table has what exists
-    result = experiment(out, "--attempts", "12", "--seeds", "0", "1", "--strategies", "tail", "uniform", "tail_prioritized",
-                        "--floors", "random", "--novelty-after", "6", "--summary-only")
+    result = experiment(out, "--attempts", str(ATTEMPTS), "--seeds", "0", "1", "--strategies", "tail", "uniform",
+                        "tail_prioritized", "--floors", "random", "--novelty-after", str(NOVELTY_AFTER), "--summary-only")
     assert result.returncode == 0, result.stderr[-2000:]
     assert not (out / "tail-seed1").exists() and not (out / "tail_prioritized-seed0").exists()
     assert (out / "tail-seed0" / "summary.json").stat().st_mtime_ns == stamp

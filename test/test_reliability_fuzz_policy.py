@@ -1,7 +1,7 @@
 """Malformed input never kills policy_node: >= 1000 fuzzed messages on each of its five subscriptions
 (/heightmap/color, /heightmap/depth, /heightmap/metadata, /grasp_cell/outcome, /grasp_cell/target_shape),
 then it still runs a
-normal step of its loop: valid metadata + a valid 224 x 224 heightmap pair -> a command for that state;
+normal step of its loop: valid metadata + a valid 112 x 112 heightmap pair -> a command for that state;
 a valid outcome + s' -> it learns (finite loss) and sends the next command.
 
 This process plays an adversarial cell. Besides the random outcomes it answers some of the policy's
@@ -10,7 +10,7 @@ far in the future or at 0, WARN rejections, absurd counters, NaN z/yaw, unknown 
 decide -> learn -> decide path runs on hostile states (NaN/inf/negative/huge heights) too, not only the
 validation in front of it.
 
-Pacing: every round publishes one message per topic (the images are 224 x 224, 150-200 KB), then waits
+Pacing: every round publishes one message per topic (the images are 112 x 112, 40-50 KB), then waits
 until the node answered a parameter-service call made after them. The service is served by the same
 single-threaded executor as the subscriptions, and in one executor cycle rclpy takes ready subscription
 messages before it serves ready services, so the node is never more than about one round behind: the
@@ -32,7 +32,7 @@ from sensor_msgs.msg import Image
 from std_msgs.msg import String
 
 from cell_contract import names
-from cell_contract.grid import HeightmapGrid
+from cell_contract.grid import HeightmapGrid, Workspace
 from cell_contract.images import numpy_to_image
 from cell_contract.outcome import OUTCOME_KEYS, Outcome, to_status
 from cell_contract.qos import stream_qos
@@ -43,11 +43,13 @@ from node_process import node_process
 from ros_probe import RosProbe
 
 MESSAGES_PER_TOPIC = 1000
-GRID = HeightmapGrid()  # the default 224 x 224 grid at 2 mm
+# A 112 x 112 grid at 4 mm (policy_node's resolution parameter): the policy decides and learns on ~200 hostile
+# states, and a decision on this grid costs about a quarter of one on the default 224 x 224 grid.
+GRID = HeightmapGrid(Workspace(), 0.004)
 H, W = GRID.shape
 HOSTILE_HEIGHTS = (np.nan, np.inf, -np.inf, -1.0, -1e30, 1e30, 3.4e38, 1e-45, 0.0, 0.05, 7.0)
 POLICY_PARAMS = {"outcome_timeout": 0.5, "state_timeout": 0.5, "request_frame_after": 0.0, "checkpoint_every": 0,
-                 "threads": 1, "learn_threads": 1, "seed": 5}
+                 "threads": 1, "learn_threads": 1, "seed": 5, "resolution": GRID.resolution}
 REJECTION_WARNINGS = ("ignoring unusable /heightmap/metadata", "ignoring malformed outcome", "dropping heightmap pair",
                       "does not match the grid", "outcome for another command", "unexpected",
                       "names an unknown target_shape")
@@ -68,13 +70,13 @@ def fuzz_metadata(rng: np.random.Generator) -> MapMetaData:
     msg = default_metadata()
     if rng.random() < 0.5:
         return msg
-    nasty = (math.nan, math.inf, -math.inf, 0.0, -0.0, -0.002, 1e-45, 1e-30, 1e38, 3.4e38, 0.004, 0.001)
+    nasty = (math.nan, math.inf, -math.inf, 0.0, -0.0, -0.004, 1e-45, 1e-30, 1e38, 3.4e38, 0.002, 0.001)
     if rng.random() < 0.7:
         msg.resolution = float(rng.choice(nasty))
     if rng.random() < 0.5:
-        msg.width = int(rng.choice([0, 1, 2**32 - 1, 2**31, 112, 448, int(rng.integers(0, 2**32))]))
+        msg.width = int(rng.choice([0, 1, 2**32 - 1, 2**31, W // 2, 4 * W, int(rng.integers(0, 2**32))]))
     if rng.random() < 0.5:
-        msg.height = int(rng.choice([0, 1, 2**32 - 1, 2**31, 112, 448, int(rng.integers(0, 2**32))]))
+        msg.height = int(rng.choice([0, 1, 2**32 - 1, 2**31, H // 2, 4 * H, int(rng.integers(0, 2**32))]))
     p = msg.origin.position
     for axis in "xyz":
         if rng.random() < 0.4:
@@ -114,10 +116,10 @@ def fuzz_stamp(rng: np.random.Generator, counter: int) -> Time:
 
 def _hostile_depth(rng) -> np.ndarray:
     depth = np.full((H, W), 1e-4, np.float32)
-    depth[60:100, 60:100] = 0.04
+    depth[30:50, 30:50] = 0.04
     for _ in range(int(rng.integers(1, 4))):
         r, c = rng.integers(0, H, 2)
-        depth[r:r + int(rng.integers(1, 120)), c:c + int(rng.integers(1, 120))] = rng.choice(HOSTILE_HEIGHTS)
+        depth[r:r + int(rng.integers(1, 60)), c:c + int(rng.integers(1, 60))] = rng.choice(HOSTILE_HEIGHTS)
     if rng.random() < 0.2:
         depth[:] = rng.choice(HOSTILE_HEIGHTS)  # all NaN, all inf, all negative, ...
     return depth
@@ -129,7 +131,7 @@ def fuzz_heightmap_pair(rng: np.random.Generator, stamp: Time) -> tuple[Image, I
     depth_msg = numpy_to_image(_hostile_depth(rng), "32FC1", stamp, names.WORLD_FRAME)
     kind = int(rng.integers(9))
     if kind == 1:  # the wrong size, for one or both
-        h, w = (int(v) for v in rng.choice([(223, 224), (224, 223), (1, 1), (448, 448), (112, 112), (224, 1)]))
+        h, w = (int(v) for v in rng.choice([(H - 1, W), (H, W - 1), (1, 1), (2 * H, 2 * W), (H // 2, W // 2), (H, 1)]))
         color_msg = numpy_to_image(rng.integers(0, 256, (h, w, 3), dtype=np.uint8), "rgb8", stamp)
         if rng.random() < 0.5:
             depth_msg = numpy_to_image(np.zeros((h, w), np.float32), "32FC1", stamp)
@@ -181,9 +183,9 @@ def hostile_outcome(rng: np.random.Generator, primitive: str, command: PoseStamp
 def scene(shift: int) -> tuple[np.ndarray, np.ndarray]:
     color = np.full((H, W, 3), (120, 110, 100), np.uint8)
     depth = np.full((H, W), np.nan, np.float32)  # empty cells are NaN, as heightmap_node publishes them
-    r0, c0 = 90 + shift, 100 - shift
-    color[r0:r0 + 20, c0:c0 + 20] = (200, 40, 40)
-    depth[r0:r0 + 20, c0:c0 + 20] = 0.04
+    r0, c0 = 45 + shift // 2, 50 - shift // 2
+    color[r0:r0 + 10, c0:c0 + 10] = (200, 40, 40)
+    depth[r0:r0 + 10, c0:c0 + 10] = 0.04
     return color, depth
 
 

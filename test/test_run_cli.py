@@ -1,5 +1,5 @@
 """`grasp_cell run`: the whole cell (real sim, heightmap and policy nodes over DDS) in one
-command; 20 attempts leave every file, and --resume continues from the checkpoint."""
+command; 10 attempts leave every file, and --resume continues from the checkpoint."""
 
 import csv
 import json
@@ -8,19 +8,28 @@ import subprocess
 import sys
 from pathlib import Path
 
+import yaml
+
 REPO = Path(__file__).resolve().parents[1]
+ATTEMPTS, MORE = 10, 5
+SMALL = {  # small images and a coarse grid: the same files and the same resume on a loaded machine
+    "/**": {"ros__parameters": {"resolution": 0.004}},
+    "/**/grasp_sim_node": {"ros__parameters": {"camera_width": 160, "camera_height": 120, "num_objects": 4}},
+}
 
 
 def run(out: Path, *flags: str) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "grasp_cell.cli", "run", "--out", str(out), "--name", "cli", *flags],
-                          cwd=REPO, capture_output=True, text=True, timeout=400)
+    params = out / "small.yaml"
+    params.write_text(yaml.safe_dump(SMALL))
+    return subprocess.run([sys.executable, "-m", "grasp_cell.cli", "run", "--out", str(out), "--name", "cli",
+                           "--params", str(params), *flags], cwd=REPO, capture_output=True, text=True, timeout=400)
 
 
 def test_run_then_resume(tmp_path):
-    first = run(tmp_path, "--attempts", "20", "--seed", "3")
+    first = run(tmp_path, "--attempts", str(ATTEMPTS), "--seed", "3")
     assert first.returncode == 0, first.stdout[-2000:] + first.stderr[-3000:]
     run_dir = tmp_path / "cli"
-    assert "20 grasp attempts" in first.stdout and "lifted by shape" in first.stdout
+    assert f"{ATTEMPTS} grasp attempts" in first.stdout and "lifted by shape" in first.stdout
     for name in ("attempts.csv", "metrics.csv", "outcomes.csv", "learning_curve.png", "summary.json"):
         assert (run_dir / name).is_file(), name
     assert any((run_dir / "checkpoints").iterdir())
@@ -35,11 +44,11 @@ def test_run_then_resume(tmp_path):
     refused = run(tmp_path, "--attempts", "5")
     assert refused.returncode != 0 and "exists" in (refused.stderr + refused.stdout)
 
-    second = run(tmp_path, "--attempts", "5", "--seed", "3", "--resume")
+    second = run(tmp_path, "--attempts", str(MORE), "--seed", "3", "--resume")
     assert second.returncode == 0, second.stdout[-2000:] + second.stderr[-3000:]
     summary = json.loads((run_dir / "summary.json").read_text())
-    assert summary["attempts"] >= 25  # outcomes.csv holds both legs
+    assert summary["attempts"] >= ATTEMPTS + MORE  # outcomes.csv holds both legs
     log = (run_dir / "logs" / "policy_node.log").read_text()
     assert "loaded checkpoint" in log
     resumed_at = [int(n) for n in re.findall(r"(\d+) attempts so far", log)][-1]
-    assert resumed_at >= 15  # at most the attempts since the last checkpoint are lost
+    assert resumed_at >= ATTEMPTS - 5  # at most the attempts since the last checkpoint are lost
