@@ -37,6 +37,8 @@ import math
 import os
 import threading
 import time
+import weakref
+from collections import OrderedDict
 from contextlib import contextmanager, nullcontext
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -52,7 +54,7 @@ from cell_contract.names import PRIMITIVES
 from .geometry import GRASP, PUSH, NUM_ROTATIONS, symmetric_rotation
 from .network import PRECISIONS, NetworkConfig, PixelQNetwork, autocast, resolve_device, resolve_precision
 from .payloads import config_from_dict, load_payload
-from .replay import REPLAY_STRATEGIES, ReplayFormatError, ReplayMemory, make_sampler
+from .replay import DECODE_CACHE_STATES, REPLAY_STRATEGIES, ReplayFormatError, ReplayMemory, make_sampler
 from .rewards import label as dqn_label
 from .state import Observation, batch_inputs, input_channels
 
@@ -272,6 +274,38 @@ class ThreadChooser:
         self.mean_ms[threads] = ms if previous is None else (1 - self.smoothing) * previous + self.smoothing * ms
 
 
+class PreparedInputs:
+    """Network inputs already prepared (normalised, downsampled, padded: PixelQNetwork.prepare), by observation
+    object, the most recent `capacity`.
+
+    Why: the replay tail replays the same decoded states (ReplayMemory keeps them) again and again, and
+    preparing the ~9 states of one update took a tenth of its CPU time. An observation is immutable and the
+    network's preparation depends only on its config, so a kept input is exactly a fresh one. Entries hold
+    the observation weakly and are checked against it, so an id reused by a new object is never mistaken.
+    """
+
+    def __init__(self, capacity: int = DECODE_CACHE_STATES) -> None:
+        self.capacity = capacity
+        self._items: OrderedDict[int, tuple[weakref.ref, object]] = OrderedDict()
+
+    def __len__(self) -> int:
+        return len(self._items)
+
+    def get(self, obs: Observation, make):
+        """make(obs), or the value kept from an earlier call for the same object."""
+        key = id(obs)
+        item = self._items.get(key)
+        if item is not None and item[0]() is obs:
+            self._items.move_to_end(key)
+            return item[1]
+        value = make(obs)
+        self._items[key] = (weakref.ref(obs), value)
+        self._items.move_to_end(key)
+        while len(self._items) > self.capacity:
+            self._items.popitem(last=False)
+        return value
+
+
 def _use_threads(count: int) -> None:
     if torch.get_num_threads() != count:
         torch.set_num_threads(count)  # ~0.1 ms
@@ -332,6 +366,7 @@ class DQNAgent:
         self.epsilon = EpsilonSchedule(config.epsilon_start, config.epsilon_end, config.epsilon_decay_steps)
         self.sampler = make_sampler(config.replay, config.tail_length, config.tail_fraction, config.priority_exponent)
         self.memory = ReplayMemory(config.replay_capacity)
+        self.prepared = PreparedInputs()
         self.steps = 0  # training decisions taken (drives epsilon)
         self.updates = 0  # online optimizer steps
         self.replay_updates = 0  # replay optimizer steps
@@ -473,8 +508,18 @@ class DQNAgent:
 
     # -- learning ----------------------------------------------------------------------------------
 
-    def _gradient_step(self, states, primitives, rotations, rows, cols, labels) -> tuple[float, np.ndarray]:
-        """One optimizer step of Huber(Q(s, a), y) on the executed pixels; returns (loss, predictions)."""
+    def _prepared_inputs(self, observations, keep: bool) -> tuple[torch.Tensor, tuple[int, int, int, int]]:
+        """PixelQNetwork.prepare of the observations' network inputs; with `keep`, each observation's is kept
+        (PreparedInputs) for when the same object comes back."""
+        if not keep:
+            return self.net.prepare(self._input(observations))
+        made = [self.prepared.get(obs, lambda o: self.net.prepare(self._input([o]))) for obs in observations]
+        return torch.cat([padded for padded, _ in made]), made[0][1]
+
+    def _gradient_step(self, states, primitives, rotations, rows, cols, labels,
+                       keep: bool = False) -> tuple[float, np.ndarray]:
+        """One optimizer step of Huber(Q(s, a), y) on the executed pixels; returns (loss, predictions).
+        `keep`: the states are the replay memory's decoded ones, which come back (their inputs are kept)."""
         cfg = self.config
         n = len(states)
         index = list(range(n))
@@ -487,12 +532,13 @@ class DQNAgent:
         unique: dict[int, int] = {}  # a state drawn twice, or a grasp and its half turn, is prepared once
         for obs in states:
             unique.setdefault(id(obs), len(unique))
-        x = self._input(list({id(obs): obs for obs in states}.values()))
+        distinct = list({id(obs): obs for obs in states}.values())
         self.net.train()
         pick = lambda values, dtype=torch.long: torch.tensor([values[i] for i in index], dtype=dtype, device=self.device)  # noqa: E731
         with autocast(self.device, self.compute_dtype):  # the trunk sees only each executed cell's window
-            q = self.net.executed_q(x, torch.tensor(rot, device=self.device), pick(rows), pick(cols),
-                                    images=pick([unique[id(obs)] for obs in states])).float()
+            prepared = self._prepared_inputs(distinct, keep)
+            q = self.net.executed_q(None, torch.tensor(rot, device=self.device), pick(rows), pick(cols),
+                                    images=pick([unique[id(obs)] for obs in states]), prepared=prepared).float()
         loss, predicted = executed_pixel_loss(q, pick(primitives), pick([float(v) for v in labels], torch.float32),
                                               cfg.huber_delta)
         self.optimizer.zero_grad(set_to_none=True)
@@ -544,7 +590,7 @@ class DQNAgent:
             labels = [dqn_label(s.reward, v, cfg.gamma, s.future) for s, v in zip(samples, new_next)]
         replay_loss, predicted = self._gradient_step(
             [s.state for s in samples], [s.primitive for s in samples], [s.rotation for s in samples],
-            [s.row for s in samples], [s.col for s in samples], labels)
+            [s.row for s in samples], [s.col for s in samples], labels, keep=True)
         self.memory.update(indices, predicted=predicted, label=labels if cfg.replay_relabel else None,
                            next_value=new_next)
         self.replay_updates += 1

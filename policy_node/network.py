@@ -174,11 +174,14 @@ class Trunk(nn.Module):
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         fine = F.relu(self.down1(x), inplace=True)
         coarse = self.blocks(F.relu(self.down2(fine), inplace=True))
-        skips = self.skip(fine).chunk(self.num_primitives, dim=1)
+        # each head's share of the skip as its own convolution: adding a channel slice of one channels-last
+        # output strides through memory (the same values, 0.75-0.94x the time of the heads)
+        skip_weights = self.skip.weight.chunk(self.num_primitives, dim=0)
+        skip_biases = self.skip.bias.chunk(self.num_primitives, dim=0)
         outs = []
-        for head, skip, out in zip(self.head_coarse, skips, self.head_out):
+        for head, weight, bias, out in zip(self.head_coarse, skip_weights, skip_biases, self.head_out):
             up = F.interpolate(head(coarse), scale_factor=2, mode="bilinear", align_corners=False)
-            outs.append(out(F.relu(up.add_(skip), inplace=True)))
+            outs.append(out(F.relu(up.add_(F.conv2d(fine, weight, bias)), inplace=True)))
         return torch.cat(outs, 1)
 
 
@@ -256,10 +259,12 @@ class PixelQNetwork(nn.Module):
         padded, crop = self.prepare(x)
         return self.rotated_q(padded, crop, rotations)
 
-    def executed_q(self, x: torch.Tensor, rotations: torch.Tensor, rows: torch.Tensor, cols: torch.Tensor,
-                   images: torch.Tensor | None = None) -> torch.Tensor:
+    def executed_q(self, x: torch.Tensor | None, rotations: torch.Tensor, rows: torch.Tensor, cols: torch.Tensor,
+                   images: torch.Tensor | None = None,
+                   prepared: tuple[torch.Tensor, tuple[int, int, int, int]] | None = None) -> torch.Tensor:
         """(N, num_primitives): Q of image x[images[n]] (default x[n]) at rotation rotations[n] and heightmap
-        cell (rows[n], cols[n]); `images` lets samples of one state share its preparation.
+        cell (rows[n], cols[n]); `images` lets samples of one state share its preparation. `prepared`: what
+        `prepare(x)` returns, when the caller kept it (x is then unused and may be None).
 
         The same values as forward(x, rotations)[n, :, rows[n], cols[n]], and the same gradients: that cell
         reads the trunk's output at a few cells around where it rotates to (bilinear rotation back, bilinear
@@ -267,10 +272,10 @@ class PixelQNetwork(nn.Module):
         runs on that window alone, aligned to the trunk's stride and kept inside the padded square (whose
         zero border the full pass also sees); everything outside it is left at zero and reaches no used value.
         """
-        n = x.shape[0] if images is None else images.shape[0]
+        padded, crop = prepared if prepared is not None else self.prepare(x)
+        n = padded.shape[0] if images is None else images.shape[0]
         if rotations.shape != (n,) or rows.shape != (n,) or cols.shape != (n,):
             raise ValueError(f"need one rotation, row and col per sample for {n} samples")
-        padded, crop = self.prepare(x)
         if images is not None:
             padded = padded[images.to(padded.device).long()]
         side = padded.shape[-1]

@@ -310,8 +310,9 @@ def test_updates_on_executed_windows_match_updates_on_full_q_maps():
     config = AgentConfig(seed=4, precision="fp32", batch_size=4, threads=1, learn_threads=1)
     windowed, full_maps = DQNAgent(config), DQNAgent(config)
 
-    def from_full_maps(x, rotations, rows, cols, images=None):
-        q = full_maps.net(x if images is None else x[images], rotations)
+    def from_full_maps(x, rotations, rows, cols, images=None, prepared=None):
+        padded, crop = prepared if prepared is not None else full_maps.net.prepare(x)
+        q = full_maps.net.rotated_q(padded if images is None else padded[images], crop, rotations)
         return q[torch.arange(q.shape[0]), :, rows, cols]
 
     full_maps.net.executed_q = from_full_maps
@@ -348,3 +349,34 @@ def test_automatic_decision_threads_pick_the_faster_count_and_change_no_q_value(
     torch.set_num_threads(2)
     two = agent.q_maps(obs)
     assert torch.equal(one, two)  # bit for bit: the thread count is a matter of time only
+
+
+def test_kept_inputs_of_replayed_states_leave_the_same_weights_bit_for_bit():
+    """Replayed states' prepared inputs are kept (PreparedInputs); training with them kept and without gives
+    the same weights exactly, and an entry serves only the very object it was made for."""
+    from policy_node.agent import PreparedInputs
+    from policy_node.bench import synthetic_tabletop
+
+    config = AgentConfig(seed=5, precision="fp32", batch_size=4, threads=1, learn_threads=1)
+    kept, fresh = DQNAgent(config), DQNAgent(config)
+    fresh.prepared.capacity = 0  # every input prepared afresh
+    scenes = [synthetic_tabletop(seed) for seed in range(3)]
+    for k in range(6):
+        s, s_next = scenes[k % 3], scenes[(k + 1) % 3]
+        a, b = kept.decide(s), fresh.decide(s)
+        assert (a.primitive, a.rotation, a.row, a.col) == (b.primitive, b.rotation, b.row, b.col)
+        kept.learn(Transition(s, a, float(k % 2), True, s_next, a.max_q))
+        fresh.learn(Transition(s, b, float(k % 2), True, s_next, b.max_q))
+    assert len(kept.prepared) > 0 and len(fresh.prepared) == 0
+    for p_a, p_b in zip(kept.net.parameters(), fresh.net.parameters()):
+        assert torch.equal(p_a, p_b)
+
+    made = []
+    inputs = PreparedInputs(capacity=2)
+    first, second, third = (synthetic_tabletop(seed) for seed in range(3))
+    make = lambda obs: made.append(obs) or len(made)  # noqa: E731
+    assert inputs.get(first, make) == 1 and inputs.get(first, make) == 1
+    twin = Observation(first.color, first.depth)  # equal content, another object: its own entry
+    assert inputs.get(twin, make) == 2
+    inputs.get(second, make), inputs.get(third, make)  # capacity 2: first is dropped
+    assert inputs.get(first, make) == 5 and len(inputs) == 2
