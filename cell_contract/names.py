@@ -8,6 +8,10 @@ Frames are the same in every cell: each cell's TF tree travels on its own <names
 (bags, monitors, a learner serving several cells).
 """
 
+# The sim's node name: a learner tells a restarted sim from its killed predecessor by the new command
+# subscription of a node of this name (a recorder or monitor listening to the commands is not a sim).
+SIM_NODE = "grasp_sim_node"
+
 WORLD_FRAME = "world"
 CAMERA_OPTICAL_FRAME = "camera_color_optical_frame"
 

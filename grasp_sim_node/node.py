@@ -35,7 +35,7 @@ from cell_contract.node_main import run_node
 from cell_contract.outcome import to_status
 from cell_contract.messages import pose_stamped
 from cell_contract.params import WORKSPACE_PARAMETERS, check_choice, declare, declare_workspace, workspace_from
-from cell_contract.qos import EVENT_QUEUE_DEPTH, latched_qos, stream_qos
+from cell_contract.qos import EVENT_QUEUE_DEPTH, event_qos, latched_qos, stream_qos
 from cell_contract.sim_time import to_time_msg
 
 from .camera import CameraConfig
@@ -51,7 +51,7 @@ MARKER_TYPES = {"cylinder": Marker.CYLINDER}  # every other object is shown as i
 
 class GraspSimNode(Node):
     def __init__(self):
-        super().__init__("grasp_sim_node")
+        super().__init__(names.SIM_NODE)
         self._declare_parameters()
         self.cell = GraspCell(self._cell_config())
         self._lock = threading.Lock()  # the PyBullet client is used by one thread at a time
@@ -71,7 +71,7 @@ class GraspSimNode(Node):
         self.pose_pub = self.create_publisher(PoseStamped, names.CAMERA_POSE, latched)
         self.joint_pub = self.create_publisher(JointState, names.JOINT_STATES, stream)
         self.scene_pub = self.create_publisher(MarkerArray, names.SCENE, latched)
-        self.outcome_pub = self.create_publisher(DiagnosticArray, names.OUTCOME, stream_qos(EVENT_QUEUE_DEPTH))
+        self.outcome_pub = self.create_publisher(DiagnosticArray, names.OUTCOME, event_qos())
         self.target_pub = self.create_publisher(String, names.TARGET_SHAPE, latched)
         self._published_target = None
         self.description_pub = self.create_publisher(String, names.ROBOT_DESCRIPTION, latched)

@@ -66,6 +66,8 @@ class CellPort:
         self.last_reset_request = 0.0
         self.reset_future = None
         self.sim_missing_since: float | None = None
+        self.sim_endpoints: frozenset = frozenset()  # the sim's command subscriptions when the command went out
+        self.last_sim_check = 0.0
         topic = self.topic
         stream, event = stream_qos(), stream_qos(EVENT_QUEUE_DEPTH)
         self.grasp_pub = node.create_publisher(PoseStamped, topic(names.GRASP_COMMAND), event)
@@ -335,6 +337,8 @@ class PolicyNode(Node):
         # stamped with the state decided on
         publisher.publish(pose_stamped(*pending.pose, stamp=to_time_msg(pending.state.stamp_ns * 1e-9)))
         self.loop.sent(port.cell)
+        if self.fleet:
+            port.sim_endpoints = self._sim_endpoints(publisher)
 
     def _record(self, port: CellPort, step: Step) -> None:
         self.run.record(step, f"{time.time():.3f}")
@@ -366,6 +370,15 @@ class PolicyNode(Node):
             self.get_logger().warn(f"{prefix}its sim left during a {cell.pending.decision.primitive}: waiting for "
                                    "the cell to come back")
             self._handle(port, self.loop.outcome_timeout(cell))
+        elif cell.phase in (WAIT_OUTCOME, WAIT_NEXT_STATE) and self.fleet and self._sim_replaced(port):
+            # a killed sim's subscription lingers until its DDS lease ends, and a young sim's clock may not
+            # have gone back far enough to show in the stamps: the new sim's subscription shows the restart
+            self.get_logger().warn(f"{prefix}a new sim joined during a {cell.pending.decision.primitive}: the "
+                                   "cell restarted")
+            if cell.phase == WAIT_NEXT_STATE:
+                self._handle(port, self.loop.state_lost(cell, self.conditioning.target()))
+            else:
+                self._handle(port, self.loop.outcome_timeout(cell))
         elif cell.phase == WAIT_NEXT_STATE and waited > self._p("state_timeout"):
             self.get_logger().warn(f"{prefix}no heightmap at/after the outcome after {waited:.0f} s: learning without s'")
             self._handle(port, self.loop.state_lost(cell, self.conditioning.target()))
@@ -392,6 +405,20 @@ class PolicyNode(Node):
             return False
         port.sim_missing_since = None
         return True
+
+    def _sim_endpoints(self, publisher) -> frozenset:
+        return frozenset(tuple(info.endpoint_gid) for info in self.get_subscriptions_info_by_topic(publisher.topic_name)
+                         if info.node_name == names.SIM_NODE)
+
+    def _sim_replaced(self, port: CellPort) -> bool:
+        """A sim subscribes to the cell's commands that did not when the command in flight went out (checked
+        once a second: a graph query)."""
+        now = time.monotonic()
+        if not port.sim_endpoints or now - port.last_sim_check < 1.0:
+            return False
+        port.last_sim_check = now
+        publisher = port.grasp_pub if port.cell.pending.decision.primitive == "grasp" else port.push_pub
+        return bool(self._sim_endpoints(publisher) - port.sim_endpoints)
 
     def _request_frame(self, port: CellPort, waited: float) -> None:
         after = self._p("request_frame_after")

@@ -201,6 +201,8 @@ def run_fleet(spec: FleetSpec, stop: threading.Event | None = None) -> dict:
                 # a split role waits for the other hosts as long as it takes; once attempts flow, a stall is an error
                 if (heard or spec.role == "all") and now - last_progress > STALL_TIMEOUT_S:
                     error = f"no outcome for {STALL_TIMEOUT_S:.0f} s; see {run_dir / 'logs'}"
+                    if learner is not None:
+                        error += f"\nlearner log:\n{learner.log_tail('policy_node')}"
                     break
     except KeyboardInterrupt:
         error = "interrupted"
@@ -214,6 +216,11 @@ def run_fleet(spec: FleetSpec, stop: threading.Event | None = None) -> dict:
         monitor.close()
 
     rows = [{"cell": cell, **row} for cell, row in zip(monitor.cells, _outcome_rows(monitor.outcomes))]
+    if spec.role == "learner":
+        # a learner host joins cells already running: its monitor first gets each cell's last few outcomes
+        # (the outcome topic keeps them for late readers); the ones a resumed run already recorded go
+        recorded = {tuple(sorted(row.items())) for row in previous}
+        rows = [row for row in rows if tuple(sorted(row.items())) not in recorded]
     if rows or previous:
         all_rows = previous + rows
         atomic_write_csv(run_dir / "outcomes.csv", list(all_rows[0]), all_rows)

@@ -13,7 +13,7 @@ from rclpy.executors import SingleThreadedExecutor
 
 from cell_contract import names
 from cell_contract.outcome import from_status
-from cell_contract.qos import EVENT_QUEUE_DEPTH, latched_qos, stream_qos
+from cell_contract.qos import EVENT_QUEUE_DEPTH, event_qos, latched_qos, stream_qos
 from cell_contract.sim_time import to_nanoseconds
 
 
@@ -38,8 +38,9 @@ class OutcomeMonitor:
         for ns in namespaces:
             label = names.cell_label(ns) if ns else ""
             topic = names.absolute(names.OUTCOME, ns) if ns else names.OUTCOME
+            # transient local: a restarted cell's first outcomes still arrive when this reader matches late
             self.node.create_subscription(DiagnosticArray, topic, lambda m, c=label: self._on_outcome(m, c),
-                                          stream_qos(EVENT_QUEUE_DEPTH))
+                                          event_qos())
             if ns:  # a fleet's learner reports its replay ratio and backlog with every cell's metrics
                 self.node.create_subscription(DiagnosticArray, names.absolute(names.POLICY_METRICS, ns),
                                               self._on_metrics, stream_qos())
