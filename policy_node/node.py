@@ -374,7 +374,9 @@ class PolicyNode(Node):
             # a killed sim's subscription lingers until its DDS lease ends, and a young sim's clock may not
             # have gone back far enough to show in the stamps: the new sim's subscription shows the restart
             self.get_logger().warn(f"{prefix}a new sim joined during a {cell.pending.decision.primitive}: the "
-                                   "cell restarted")
+                                   "cell restarted; acting on its first heightmap")
+            cell.latest = None  # the killed sim's last frame: its scene is gone
+            port.pairs.clear()
             if cell.phase == WAIT_NEXT_STATE:
                 self._handle(port, self.loop.state_lost(cell, self.conditioning.target()))
             else:

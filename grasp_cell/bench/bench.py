@@ -120,12 +120,13 @@ def run_fleet_bench(cells, attempts: int, ratio: float) -> dict:
     return report
 
 
-def run_fleet_soak(attempts: int, kill_every: int, replay_capacity: int) -> dict:
+def run_fleet_soak(attempts: int, kill_every: int, replay_capacity: int, params_file: str | None = None) -> dict:
     from .fleet import soak_figures
 
     report = report_header()
     start = time.perf_counter()
-    report["fleet_soak"] = soak_figures(attempts_total=attempts, kill_every=kill_every, replay_capacity=replay_capacity)
+    report["fleet_soak"] = soak_figures(attempts_total=attempts, kill_every=kill_every, replay_capacity=replay_capacity,
+                                        params_file=params_file)
     report["fleet_soak"]["bench_wall_s"] = round(time.perf_counter() - start, 1)
     return report
 
@@ -148,11 +149,14 @@ def add_arguments(parser) -> None:
                        "restarted every --fleet-soak-kill-every attempts, learner RSS / descriptors, leaked processes")
     parser.add_argument("--fleet-soak-attempts", type=int, default=10_000, help="fleet attempts in total (default 10000)")
     parser.add_argument("--fleet-soak-kill-every", type=int, default=1000, help="default 1000")
+    parser.add_argument("--fleet-soak-params", help="ROS parameter YAML for the soak's nodes, as `grasp_cell run --params` "
+                        "(e.g. smaller camera images and grid: the same code paths in less machine time)")
 
 
 def main(args) -> int:
     if getattr(args, "fleet", False) or getattr(args, "fleet_soak", False):
-        report = (run_fleet_soak(args.fleet_soak_attempts, args.fleet_soak_kill_every, args.soak_replay_capacity)
+        report = (run_fleet_soak(args.fleet_soak_attempts, args.fleet_soak_kill_every, args.soak_replay_capacity,
+                                 args.fleet_soak_params)
                   if args.fleet_soak else run_fleet_bench(args.fleet_cells, args.fleet_attempts, args.fleet_ratio))
         json.dump(report, sys.stdout, indent=2)
         sys.stdout.write("\n")

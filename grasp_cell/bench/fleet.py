@@ -169,7 +169,7 @@ def bench_figures(cells=(1, 2), attempts: int = 20, ratio: float = RECOMMENDED_R
 
 
 def soak_figures(attempts_total: int = 10_000, kill_every: int = 1000, replay_capacity: int = 1000,
-                 out: str = "runs", seed: int = 0) -> dict:
+                 out: str = "runs", seed: int = 0, params_file: str | None = None) -> dict:
     """2 cells for `attempts_total` attempts, one killed and restarted every `kill_every`; RSS, fds, leaks."""
     from grasp_cell.cell.fleet import FleetSpec, run_fleet
 
@@ -179,7 +179,8 @@ def soak_figures(attempts_total: int = 10_000, kill_every: int = 1000, replay_ca
     spec = FleetSpec(name=name, attempts=-(-attempts_total // 2), cells=2, out=Path(out), kill_cell_every=kill_every,
                      show_progress=sys.stderr.isatty(),
                      node_params={"grasp_sim_node": {"seed": seed, "camera_rate": 0.5}, "heightmap_node": {},
-                                  "policy_node": {"seed": seed, "replay_capacity": replay_capacity}})
+                                  "policy_node": {"seed": seed, "replay_capacity": replay_capacity}},
+                     params_file=params_file)
     summary = run_fleet(spec)
     time.sleep(0.5)
     leaked = group_members(summary["node_pids"])  # start_new_session: pgid = the node's pid
@@ -195,7 +196,7 @@ def soak_figures(attempts_total: int = 10_000, kill_every: int = 1000, replay_ca
         "attempts": summary["attempts"], "target_attempts": attempts_total, "wall_s": summary["wall_s"],
         "attempts_per_s": summary["attempts_per_s"], "per_cell": summary["per_cell"],
         "cell_kills": len(summary["cell_kills"]), "error": summary["error"], "exit_codes": summary["exit_codes"],
-        "leaked_processes": len(leaked), "replay_capacity": replay_capacity,
+        "leaked_processes": len(leaked), "replay_capacity": replay_capacity, "params_file": params_file,
         "learner_rss_mb_first": samples[0]["rss_mb"] if samples else None,
         "learner_rss_mb_when_full": after[0]["rss_mb"] if after else None,
         "learner_rss_mb_end": samples[-1]["rss_mb"] if samples else None,
