@@ -409,9 +409,11 @@ class DQNAgent:
 
     @torch.inference_mode()
     def q_maps(self, obs: Observation) -> torch.Tensor:
-        """(2, R, H, W) Q maps of one state (channel order PRIMITIVES)."""
+        """(2, R, H, W) Q maps of one state (channel order PRIMITIVES); grasp_only: the push maps are -inf
+        (never computed: valid_masks allows no push, so no decision or max_q reads them)."""
+        heads = (GRASP,) if self.config.grasp_only else None
         with self._acting() as net, autocast(self.device, self.compute_dtype):
-            return net.q_maps(self._input([obs])).float()
+            return net.q_maps(self._input([obs]), heads).float()
 
     @torch.inference_mode()
     def q_maps_many(self, observations) -> torch.Tensor:

@@ -171,7 +171,8 @@ class Trunk(nn.Module):
         """
         return 15 + 8 * len(self.blocks)
 
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
+    def forward(self, x: torch.Tensor, heads: tuple[int, ...] | None = None) -> torch.Tensor:
+        """(N, primitives, P/2, P/2); with `heads`, only those primitives' channels, in that order."""
         fine = F.relu(self.down1(x), inplace=True)
         coarse = self.blocks(F.relu(self.down2(fine), inplace=True))
         # each head's share of the skip as its own convolution: adding a channel slice of one channels-last
@@ -179,7 +180,8 @@ class Trunk(nn.Module):
         skip_weights = self.skip.weight.chunk(self.num_primitives, dim=0)
         skip_biases = self.skip.bias.chunk(self.num_primitives, dim=0)
         outs = []
-        for head, weight, bias, out in zip(self.head_coarse, skip_weights, skip_biases, self.head_out):
+        for k in range(self.num_primitives) if heads is None else heads:
+            head, weight, bias, out = self.head_coarse[k], skip_weights[k], skip_biases[k], self.head_out[k]
             up = F.interpolate(head(coarse), scale_factor=2, mode="bilinear", align_corners=False)
             outs.append(out(F.relu(up.add_(F.conv2d(fine, weight, bias)), inplace=True)))
         return torch.cat(outs, 1)
@@ -244,11 +246,18 @@ class PixelQNetwork(nn.Module):
         padded = F.pad(small, (left, side - w - left, top, side - h - top))
         return padded, (top * down, left * down, height, width)
 
-    def rotated_q(self, padded: torch.Tensor, crop: tuple[int, int, int, int], rotations: torch.Tensor) -> torch.Tensor:
-        """Q maps (N, num_primitives, H, W) of prepared images at the given rotation indices."""
+    def rotated_q(self, padded: torch.Tensor, crop: tuple[int, int, int, int], rotations: torch.Tensor,
+                  heads: tuple[int, ...] | None = None) -> torch.Tensor:
+        """Q maps (N, num_primitives, H, W) of prepared images at the given rotation indices (with `heads`,
+        (N, len(heads), H, W): only those primitives)."""
         index = self._rotation_indices(rotations)
         rotated = sample(padded, self.rotation_grids(padded.shape[-1])[index]).contiguous(memory_format=torch.channels_last)
-        q = self.trunk(rotated)  # (N, primitives, P/2, P/2) in each image's action frame
+        if heads is None:
+            q = self.trunk(rotated)  # (N, primitives, P/2, P/2) in each image's action frame
+        elif isinstance(self.trunk, Trunk):
+            q = self.trunk(rotated, heads)
+        else:
+            q = self.trunk(rotated)[:, list(heads)]
         q = sample(q.contiguous(), self.rotation_grids(q.shape[-1], back=True)[index])  # back to world-aligned cells
         return upsample_crop(q, 2 * self.cfg.input_downsample, crop)
 
@@ -327,15 +336,23 @@ class PixelQNetwork(nn.Module):
         needed = 2 * 3 + radius + 2 + 1
         return 8 * math.ceil(2 * needed / 8)
 
-    def q_maps(self, x: torch.Tensor) -> torch.Tensor:
-        """All rotations of one image x (1, C, H, W) or (C, H, W) -> (num_primitives, R, H, W)."""
+    def q_maps(self, x: torch.Tensor, heads: tuple[int, ...] | None = None) -> torch.Tensor:
+        """All rotations of one image x (1, C, H, W) or (C, H, W) -> (num_primitives, R, H, W).
+
+        `heads`: compute only those primitives (a grasp-only agent never reads the push maps: its head is
+        a seventh of the decision's work); the others' maps are -inf, the value of an invalid action.
+        """
         if x.ndim == 3:
             x = x[None]
         if x.shape[0] != 1:
             raise ValueError("q_maps takes one image; use forward() for batches")
         r = self.cfg.num_rotations
         padded, crop = self.prepare(x)
-        q = self.rotated_q(padded.expand(r, -1, -1, -1), crop, torch.arange(r, device=x.device))
+        q = self.rotated_q(padded.expand(r, -1, -1, -1), crop, torch.arange(r, device=x.device), heads)
+        if heads is not None:
+            full = q.new_full((r, self.cfg.num_primitives, *q.shape[2:]), -math.inf)
+            full[:, list(heads)] = q
+            q = full
         return q.transpose(0, 1)
 
     def q_maps_many(self, x: torch.Tensor) -> torch.Tensor:

@@ -380,3 +380,23 @@ def test_kept_inputs_of_replayed_states_leave_the_same_weights_bit_for_bit():
     assert inputs.get(twin, make) == 2
     inputs.get(second, make), inputs.get(third, make)  # capacity 2: first is dropped
     assert inputs.get(first, make) == 5 and len(inputs) == 2
+
+
+def test_a_grasp_only_agent_skips_the_push_head_and_decides_the_same():
+    """grasp_only decisions compute no push maps (-inf there) and choose exactly what the full maps give."""
+    from policy_node.bench import synthetic_tabletop
+    from policy_node.network import PixelQNetwork
+
+    config = AgentConfig(seed=6, precision="fp32", batch_size=2, threads=1, learn_threads=1, grasp_only=True)
+    skipping, both = DQNAgent(config), DQNAgent(config)
+    both.net.q_maps = lambda x, heads=None: PixelQNetwork.q_maps(both.net, x)  # every head, as before
+    scenes = [synthetic_tabletop(seed) for seed in range(3)]
+    for k in range(5):
+        s, s_next = scenes[k % 3], scenes[(k + 1) % 3]
+        a, b = skipping.decide(s), both.decide(s)
+        assert (a.primitive, a.rotation, a.row, a.col, a.explored) == (b.primitive, b.rotation, b.row, b.col, b.explored)
+        assert a.primitive == "grasp" and a.max_q == b.max_q and a.q_value == b.q_value
+        assert torch.equal(a.q_maps[GRASP], b.q_maps[GRASP])
+        assert torch.isneginf(a.q_maps[PUSH]).all() and torch.isfinite(b.q_maps[PUSH]).all()
+        skipping.learn(Transition(s, a, float(k % 2), True, s_next, a.max_q))
+        both.learn(Transition(s, b, float(k % 2), True, s_next, b.max_q))
