@@ -77,18 +77,26 @@ def rotation_matrices(angles: torch.Tensor, height: int, width: int) -> torch.Te
     return theta
 
 
+def rotation_grid(angles: torch.Tensor, height: int, width: int) -> torch.Tensor:
+    """(N, H, W, 2) grid_sample grid of rotate() for each angle (fp32)."""
+    theta = rotation_matrices(angles.float(), height, width)
+    return F.affine_grid(theta, [angles.shape[0], 1, height, width], align_corners=False)
+
+
+def sample(images: torch.Tensor, grid: torch.Tensor) -> torch.Tensor:
+    """Bilinear grid_sample with zeros outside, always in fp32 (also under bf16 autocast)."""
+    with torch.autocast(device_type=images.device.type, enabled=False):  # sampling grids stay exact (fp32)
+        return F.grid_sample(images.float(), grid, mode="bilinear", padding_mode="zeros", align_corners=False)
+
+
 def rotate(images: torch.Tensor, angles: torch.Tensor) -> torch.Tensor:
     """Rotate each image of (N, C, H, W) about its centre: out(u) = in(c + R(angle) (u - c)).
 
     Content at offset p in the input appears at offset R(-angle) p: an edge along `angle` ends up along +col.
     Bilinear, zeros outside, always in fp32 (also under bf16 autocast).
     """
-    n, _, height, width = images.shape
-    with torch.autocast(device_type=images.device.type, enabled=False):  # sampling grids stay exact (fp32)
-        images = images.float()
-        theta = rotation_matrices(angles.float(), height, width)
-        grid = F.affine_grid(theta, [n, 1, height, width], align_corners=False)
-        return F.grid_sample(images, grid, mode="bilinear", padding_mode="zeros", align_corners=False)
+    with torch.autocast(device_type=images.device.type, enabled=False):
+        return sample(images, rotation_grid(angles, *images.shape[2:]))
 
 
 def padded_side(height: int, width: int, multiple: int = 4) -> int:
@@ -97,17 +105,29 @@ def padded_side(height: int, width: int, multiple: int = 4) -> int:
     return side
 
 
-def upsample_crop(q: torch.Tensor, scale: int, crop: tuple[int, int, int, int]) -> torch.Tensor:
-    """Bilinear x`scale` upsampling of q, cropped to (top, left, height, width) at the upsampled scale.
-
-    Only the low-resolution cells under the crop (plus one cell of margin, so no output pixel sees the
-    edge clamping) are upsampled: identical to upsampling everything and cropping, at half the cost.
-    """
+def upsample_source(low_size: tuple[int, int], scale: int, crop: tuple[int, int, int, int]) -> tuple[int, int, int, int]:
+    """(r0, r1, c0, c1): the low-resolution cells `upsample_crop` reads for `crop` (those under it, plus one
+    cell of margin so no output pixel sees the edge clamping)."""
     top, left, height, width = crop
-    low_h, low_w = q.shape[2:]
+    low_h, low_w = low_size
     r0, c0 = max(0, top // scale - 1), max(0, left // scale - 1)
     r1, c1 = min(low_h, -(-(top + height) // scale) + 1), min(low_w, -(-(left + width) // scale) + 1)
-    up = F.interpolate(q[:, :, r0:r1, c0:c1], scale_factor=scale, mode="bilinear", align_corners=False)
+    return r0, r1, c0, c1
+
+
+def upsample_crop(q: torch.Tensor, scale: int, crop: tuple[int, int, int, int],
+                  source: tuple[int, int, int, int] | None = None) -> torch.Tensor:
+    """Bilinear x`scale` upsampling of q, cropped to (top, left, height, width) at the upsampled scale.
+
+    Only the low-resolution cells under the crop (`upsample_source`) are upsampled: identical to upsampling
+    everything and cropping, at half the cost. With `source`, q holds just those cells, already cut out.
+    """
+    top, left, height, width = crop
+    if source is None:
+        source = upsample_source(q.shape[2:], scale, crop)
+        q = q[:, :, source[0]:source[1], source[2]:source[3]]
+    r0, _, c0, _ = source
+    up = F.interpolate(q, scale_factor=scale, mode="bilinear", align_corners=False)
     dr, dc = top - r0 * scale, left - c0 * scale
     return up[:, :, dr: dr + height, dc: dc + width]
 
@@ -151,14 +171,19 @@ class Trunk(nn.Module):
         """
         return 15 + 8 * len(self.blocks)
 
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
+    def forward(self, x: torch.Tensor, heads: tuple[int, ...] | None = None) -> torch.Tensor:
+        """(N, primitives, P/2, P/2); with `heads`, only those primitives' channels, in that order."""
         fine = F.relu(self.down1(x), inplace=True)
         coarse = self.blocks(F.relu(self.down2(fine), inplace=True))
-        skips = self.skip(fine).chunk(self.num_primitives, dim=1)
+        # each head's share of the skip as its own convolution: adding a channel slice of one channels-last
+        # output strides through memory (the same values, 0.75-0.94x the time of the heads)
+        skip_weights = self.skip.weight.chunk(self.num_primitives, dim=0)
+        skip_biases = self.skip.bias.chunk(self.num_primitives, dim=0)
         outs = []
-        for head, skip, out in zip(self.head_coarse, skips, self.head_out):
+        for k in range(self.num_primitives) if heads is None else heads:
+            head, weight, bias, out = self.head_coarse[k], skip_weights[k], skip_biases[k], self.head_out[k]
             up = F.interpolate(head(coarse), scale_factor=2, mode="bilinear", align_corners=False)
-            outs.append(out(F.relu(up.add_(skip), inplace=True)))
+            outs.append(out(F.relu(up.add_(F.conv2d(fine, weight, bias)), inplace=True)))
         return torch.cat(outs, 1)
 
 
@@ -174,6 +199,23 @@ class PixelQNetwork(nn.Module):
             torch.arange(cfg.num_rotations, dtype=torch.float32) * (2.0 * math.pi / cfg.num_rotations),
             persistent=False,
         )
+        # rotation_grid of every rotation index, by (direction, side, device): affine_grid's batched matrix
+        # product cost as much as the grid_sample itself, for grids that never change
+        self._grids: dict[tuple, torch.Tensor] = {}
+
+    def rotation_grids(self, side: int, back: bool = False) -> torch.Tensor:
+        """(num_rotations, side, side, 2): rotation_grid of every rotation index's angle (its negative with
+        `back`) on a square of `side`, computed once; the same values as computing them afresh."""
+        key = (back, side, self.angles.device)
+        grids = self._grids.get(key)
+        if grids is None:
+            with torch.inference_mode(False), torch.no_grad():  # usable by later training passes too
+                grids = rotation_grid(-self.angles if back else self.angles, side, side)
+            self._grids[key] = grids
+        return grids
+
+    def _rotation_indices(self, rotations: torch.Tensor) -> torch.Tensor:
+        return rotations.to(self.device).long() % self.cfg.num_rotations
 
     @property
     def device(self) -> torch.device:
@@ -204,12 +246,19 @@ class PixelQNetwork(nn.Module):
         padded = F.pad(small, (left, side - w - left, top, side - h - top))
         return padded, (top * down, left * down, height, width)
 
-    def rotated_q(self, padded: torch.Tensor, crop: tuple[int, int, int, int], rotations: torch.Tensor) -> torch.Tensor:
-        """Q maps (N, num_primitives, H, W) of prepared images at the given rotation indices."""
-        angles = self.angles[rotations.to(self.device).long() % self.cfg.num_rotations]
-        rotated = rotate(padded, angles).contiguous(memory_format=torch.channels_last)
-        q = self.trunk(rotated)  # (N, primitives, P/2, P/2) in each image's action frame
-        q = rotate(q.contiguous(), -angles)  # back to world-aligned cells (fp32)
+    def rotated_q(self, padded: torch.Tensor, crop: tuple[int, int, int, int], rotations: torch.Tensor,
+                  heads: tuple[int, ...] | None = None) -> torch.Tensor:
+        """Q maps (N, num_primitives, H, W) of prepared images at the given rotation indices (with `heads`,
+        (N, len(heads), H, W): only those primitives)."""
+        index = self._rotation_indices(rotations)
+        rotated = sample(padded, self.rotation_grids(padded.shape[-1])[index]).contiguous(memory_format=torch.channels_last)
+        if heads is None:
+            q = self.trunk(rotated)  # (N, primitives, P/2, P/2) in each image's action frame
+        elif isinstance(self.trunk, Trunk):
+            q = self.trunk(rotated, heads)
+        else:
+            q = self.trunk(rotated)[:, list(heads)]
+        q = sample(q.contiguous(), self.rotation_grids(q.shape[-1], back=True)[index])  # back to world-aligned cells
         return upsample_crop(q, 2 * self.cfg.input_downsample, crop)
 
     def forward(self, x: torch.Tensor, rotations: torch.Tensor) -> torch.Tensor:
@@ -219,10 +268,12 @@ class PixelQNetwork(nn.Module):
         padded, crop = self.prepare(x)
         return self.rotated_q(padded, crop, rotations)
 
-    def executed_q(self, x: torch.Tensor, rotations: torch.Tensor, rows: torch.Tensor, cols: torch.Tensor,
-                   images: torch.Tensor | None = None) -> torch.Tensor:
+    def executed_q(self, x: torch.Tensor | None, rotations: torch.Tensor, rows: torch.Tensor, cols: torch.Tensor,
+                   images: torch.Tensor | None = None,
+                   prepared: tuple[torch.Tensor, tuple[int, int, int, int]] | None = None) -> torch.Tensor:
         """(N, num_primitives): Q of image x[images[n]] (default x[n]) at rotation rotations[n] and heightmap
-        cell (rows[n], cols[n]); `images` lets samples of one state share its preparation.
+        cell (rows[n], cols[n]); `images` lets samples of one state share its preparation. `prepared`: what
+        `prepare(x)` returns, when the caller kept it (x is then unused and may be None).
 
         The same values as forward(x, rotations)[n, :, rows[n], cols[n]], and the same gradients: that cell
         reads the trunk's output at a few cells around where it rotates to (bilinear rotation back, bilinear
@@ -230,10 +281,10 @@ class PixelQNetwork(nn.Module):
         runs on that window alone, aligned to the trunk's stride and kept inside the padded square (whose
         zero border the full pass also sees); everything outside it is left at zero and reaches no used value.
         """
-        n = x.shape[0] if images is None else images.shape[0]
+        padded, crop = prepared if prepared is not None else self.prepare(x)
+        n = padded.shape[0] if images is None else images.shape[0]
         if rotations.shape != (n,) or rows.shape != (n,) or cols.shape != (n,):
             raise ValueError(f"need one rotation, row and col per sample for {n} samples")
-        padded, crop = self.prepare(x)
         if images is not None:
             padded = padded[images.to(padded.device).long()]
         side = padded.shape[-1]
@@ -241,14 +292,14 @@ class PixelQNetwork(nn.Module):
         if window is None or window >= side:
             q = self.rotated_q(padded, crop, rotations)
             return q[torch.arange(n, device=q.device), :, rows.to(q.device).long(), cols.to(q.device).long()]
-        angles = self.angles[rotations.to(self.device).long() % self.cfg.num_rotations]
-        rotated = rotate(padded, angles)
+        index = self._rotation_indices(rotations)
+        angles = self.angles[index]
         scale = 2 * self.cfg.input_downsample  # heightmap cells per trunk output cell
         out_side = side // 2
         # where each executed cell sits in the trunk's output, by the very affine map rotate() samples with
         top, left = crop[0], crop[1]
-        u = (cols.to(rotated).float() + left + 0.5) / scale - 0.5  # rotated-back map, pixel coordinates
-        v = (rows.to(rotated).float() + top + 0.5) / scale - 0.5
+        u = (cols.to(angles).float() + left + 0.5) / scale - 0.5  # rotated-back map, pixel coordinates
+        v = (rows.to(angles).float() + top + 0.5) / scale - 0.5
         normalised = torch.stack([(2 * u + 1) / out_side - 1, (2 * v + 1) / out_side - 1, torch.ones_like(u)], 1)
         sampled = torch.bmm(rotation_matrices(-angles.float(), out_side, out_side), normalised[:, :, None])[:, :, 0]
         centre = ((sampled + 1) * out_side - 1) / 2  # (N, 2): (col, row) in trunk output cells
@@ -256,15 +307,23 @@ class PixelQNetwork(nn.Module):
         centre_input = 2 * centre + 0.5  # the same place in rotated-input pixels
         starts = torch.round((centre_input - window / 2) / stride) * stride
         starts = starts.clamp(0, side - window).long().tolist()
-        pieces = torch.stack([rotated[k, :, r0: r0 + window, c0: c0 + window] for k, (c0, r0) in enumerate(starts)])
+        # grid_sample computes each output pixel from its grid point alone, so sampling only the window's grid
+        # points gives the window of the whole rotated image, bit for bit, at a sixth of the work
+        grids, index = self.rotation_grids(side), index.tolist()
+        pieces = sample(padded, torch.stack([grids[index[k], r0: r0 + window, c0: c0 + window]
+                                             for k, (c0, r0) in enumerate(starts)]))
         q_window = self.trunk(pieces.contiguous(memory_format=torch.channels_last))
         half = window // 2
         full = torch.stack([
             F.pad(q_window[k], (c0 // 2, out_side - half - c0 // 2, r0 // 2, out_side - half - r0 // 2))
             for k, (c0, r0) in enumerate(starts)])
-        q = rotate(full, -angles)
-        cells = [upsample_crop(q[k: k + 1], scale, (top + int(r), left + int(c), 1, 1))[0, :, 0, 0]
-                 for k, (r, c) in enumerate(zip(rows.tolist(), cols.tolist()))]
+        back = self.rotation_grids(out_side, back=True)
+        cells = []
+        for k, (r, c) in enumerate(zip(rows.tolist(), cols.tolist())):
+            cell = (top + int(r), left + int(c), 1, 1)
+            source = upsample_source((out_side, out_side), scale, cell)  # likewise: only the cells it reads
+            low = sample(full[k: k + 1], back[index[k]: index[k] + 1, source[0]: source[1], source[2]: source[3]])
+            cells.append(upsample_crop(low, scale, cell, source)[0, :, 0, 0])
         return torch.stack(cells)
 
     def _window_side(self) -> int | None:
@@ -277,15 +336,23 @@ class PixelQNetwork(nn.Module):
         needed = 2 * 3 + radius + 2 + 1
         return 8 * math.ceil(2 * needed / 8)
 
-    def q_maps(self, x: torch.Tensor) -> torch.Tensor:
-        """All rotations of one image x (1, C, H, W) or (C, H, W) -> (num_primitives, R, H, W)."""
+    def q_maps(self, x: torch.Tensor, heads: tuple[int, ...] | None = None) -> torch.Tensor:
+        """All rotations of one image x (1, C, H, W) or (C, H, W) -> (num_primitives, R, H, W).
+
+        `heads`: compute only those primitives (a grasp-only agent never reads the push maps: its head is
+        a seventh of the decision's work); the others' maps are -inf, the value of an invalid action.
+        """
         if x.ndim == 3:
             x = x[None]
         if x.shape[0] != 1:
             raise ValueError("q_maps takes one image; use forward() for batches")
         r = self.cfg.num_rotations
         padded, crop = self.prepare(x)
-        q = self.rotated_q(padded.expand(r, -1, -1, -1), crop, torch.arange(r, device=x.device))
+        q = self.rotated_q(padded.expand(r, -1, -1, -1), crop, torch.arange(r, device=x.device), heads)
+        if heads is not None:
+            full = q.new_full((r, self.cfg.num_primitives, *q.shape[2:]), -math.inf)
+            full[:, list(heads)] = q
+            q = full
         return q.transpose(0, 1)
 
     def q_maps_many(self, x: torch.Tensor) -> torch.Tensor:
