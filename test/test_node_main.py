@@ -1,6 +1,5 @@
 """cell_contract.node_main.run_node: a stop signal, however it lands, ends in on_shutdown and exit 0."""
 
-import os
 import subprocess
 import sys
 import textwrap
@@ -39,7 +38,7 @@ NODE = textwrap.dedent("""
 
 
 def test_a_signal_during_a_publishing_callback_and_another_during_shutdown_exit_cleanly():
-    env = dict(os.environ, **cell_environment(private_domain_id()), PYTHONPATH=str(REPO))
+    env = dict(cell_environment(private_domain_id()), PYTHONPATH=str(REPO))  # the whole environment, DDS set
     result = subprocess.run([sys.executable, "-c", NODE], env=env, capture_output=True, text=True, timeout=60)
     assert result.returncode == 0, result.stdout[-2000:] + result.stderr[-3000:]
     assert "on_shutdown finished" in result.stdout

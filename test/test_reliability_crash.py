@@ -44,6 +44,10 @@ CHECKPOINT_EVERY = 5
 LOADED = re.compile(r"loaded checkpoint (\S+) \(step (\d+), (\d+) experiences\)")
 SO_FAR = re.compile(r"(\d+) attempts so far")
 POLICY = {"threads": 1, "learn_threads": 1, "seed": 2, "request_frame_after": 1.0}
+# (b): small images and a coarse grid (112 x 112 heightmaps) make each attempt cheap; the timeout and the
+# restart do not depend on the image size
+GRID = {"resolution": 0.004}
+SMALL_SIM = {"camera_width": 160, "camera_height": 120, "num_objects": 4}
 
 
 @contextmanager
@@ -169,8 +173,8 @@ def test_kill9_policy_then_resume_loses_at_most_checkpoint_every_attempts(tmp_pa
 # --- (b) -----------------------------------------------------------------------------------------------
 
 def test_kill9_sim_mid_primitive_policy_times_out_and_resumes_with_a_new_sim(tmp_path):
-    sim = {"seed": 4, "camera_rate": 0.0, "real_time_factor": 1.0}
-    policy = dict(POLICY, run_dir=str(tmp_path / "run"), outcome_timeout=3.0, checkpoint_every=0)
+    sim = dict(SMALL_SIM, seed=4, camera_rate=0.0, real_time_factor=1.0)
+    policy = dict(POLICY, **GRID, run_dir=str(tmp_path / "run"), outcome_timeout=3.0, checkpoint_every=0)
     probe = RosProbe("crash_probe_sim")
     commands: list[float] = []
     for topic in (names.GRASP_COMMAND, names.PUSH_COMMAND):
@@ -178,7 +182,7 @@ def test_kill9_sim_mid_primitive_policy_times_out_and_resumes_with_a_new_sim(tmp
     probe.subscribe(names.OUTCOME, DiagnosticArray, depth=200)
     outcomes = probe.messages[names.OUTCOME]
     try:
-        with cell(tmp_path / "logs", {"grasp_sim_node": sim, "heightmap_node": {}, "policy_node": policy}) as nodes:
+        with cell(tmp_path / "logs", {"grasp_sim_node": sim, "heightmap_node": GRID, "policy_node": policy}) as nodes:
             assert probe.wait_for(lambda: len(outcomes) >= 2, 70), nodes.log_tail("policy_node")
             sent = len(commands)
             assert probe.wait_for(lambda: len(commands) > sent, 30), "no further command"

@@ -12,8 +12,18 @@ from grasp_sim_node.objects import BLOCK_SHAPES, TRAINING_SHAPES
 
 
 @pytest.fixture
-def cell():
+def clutter():
+    """The default scene: eight blocks dropped and settled."""
     cell = GraspCell(CellConfig(seed=3))
+    yield cell
+    cell.close()
+
+
+@pytest.fixture
+def cell():
+    """One object dropped, for tests that replace the scene (`isolate`) or need none: the same arm, table and
+    physics without settling eight blocks first."""
+    cell = GraspCell(CellConfig(seed=3, num_objects=1))
     yield cell
     cell.close()
 
@@ -45,13 +55,13 @@ def top_of(cell, obj):
     return position, high[2]
 
 
-def test_default_scene_is_cluttered_blocks(cell):
-    assert len(cell.objects) == 8
-    assert {o.shape for o in cell.objects} <= set(BLOCK_SHAPES)
-    ws = cell.config.workspace
-    positions = np.array([cell.object_pose(o)[0] for o in cell.objects])
+def test_default_scene_is_cluttered_blocks(clutter):
+    assert len(clutter.objects) == 8
+    assert {o.shape for o in clutter.objects} <= set(BLOCK_SHAPES)
+    ws = clutter.config.workspace
+    positions = np.array([clutter.object_pose(o)[0] for o in clutter.objects])
     assert all(ws.contains(x, y) for x, y, _ in positions)
-    for obj in cell.objects:
+    for obj in clutter.objects:
         assert 0.038 <= max(obj.scale[:2]) <= 0.106
     distances = np.linalg.norm(positions[:, None, :2] - positions[None, :, :2], axis=2) + np.eye(8)
     assert (distances.min(axis=1) < 0.10).mean() >= 0.5  # most objects have a close neighbour
@@ -183,12 +193,12 @@ def test_centre_pixel_depth_lands_on_table(cell):
     assert np.isfinite(depth).all()  # the table fills the view
 
 
-def test_empty_scene_is_reset(cell):
-    obj = isolate(cell, "cube")
-    (x, y, _), top = top_of(cell, obj)
-    outcome = cell.grasp(x, y, top, 0.0)
+def test_empty_scene_is_reset(clutter):
+    obj = isolate(clutter, "cube")
+    (x, y, _), top = top_of(clutter, obj)
+    outcome = clutter.grasp(x, y, top, 0.0)
     assert outcome.success and outcome.scene_reset
-    assert outcome.objects_remaining == len(cell.objects) == 8
+    assert outcome.objects_remaining == len(clutter.objects) == 8
 
 
 def test_novel_and_mixed_sets():
@@ -273,11 +283,11 @@ def test_retargeting_draws_each_scene_its_own_target_and_the_outcome_keeps_the_a
     cell.close()
 
 
-def test_labelled_render_marks_each_object_pixel_with_its_id(cell):
-    rgb, depth, object_ids = cell.render_labelled()
+def test_labelled_render_marks_each_object_pixel_with_its_id(clutter):
+    rgb, depth, object_ids = clutter.render_labelled()
     assert object_ids.shape == depth.shape and object_ids.dtype == np.int32
     seen = set(np.unique(object_ids)) - {-1}
-    assert seen and seen <= {o.object_id for o in cell.objects}
+    assert seen and seen <= {o.object_id for o in clutter.objects}
     assert np.nanmedian(depth[object_ids >= 0]) < np.nanmedian(depth[object_ids < 0])  # objects are nearer
 
 
