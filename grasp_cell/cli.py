@@ -39,18 +39,24 @@ SUBCOMMANDS = (
 )
 
 
-def build_parser() -> argparse.ArgumentParser:
+def build_parser(only: str | None = None) -> argparse.ArgumentParser:
+    """Every subcommand with its arguments; with `only`, the arguments of that one alone (a name that is no
+    subcommand: none), so its module is the only one imported (others bring torch and PyBullet, seconds each)."""
     parser = argparse.ArgumentParser(prog="grasp_cell", description=__doc__)
     commands = parser.add_subparsers(dest="command", required=True)
     for name, module_name, help_text in SUBCOMMANDS:
         sub = commands.add_parser(name, help=help_text)
-        importlib.import_module(module_name).add_arguments(sub)
+        if only is None or name == only:
+            importlib.import_module(module_name).add_arguments(sub)
         sub.set_defaults(handler=module_name)
     return parser
 
 
 def main(argv=None) -> int:
-    args = build_parser().parse_args(argv)
+    argv = sys.argv[1:] if argv is None else list(argv)
+    # the top level has no options of its own, so the first word that is not one names the subcommand
+    chosen = next((word for word in argv if not word.startswith("-")), "")
+    args = build_parser(only=chosen).parse_args(argv)
     return int(importlib.import_module(args.handler).main(args) or 0)
 
 

@@ -52,3 +52,15 @@ def test_run_then_resume(tmp_path):
     assert "loaded checkpoint" in log
     resumed_at = [int(n) for n in re.findall(r"(\d+) attempts so far", log)][-1]
     assert resumed_at >= ATTEMPTS - 5  # at most the attempts since the last checkpoint are lost
+
+
+def test_a_subcommand_imports_its_own_module_only():
+    """`grasp_cell run` (and `grasp_cell --help`) need neither torch nor PyBullet: other subcommands' modules do."""
+    code = ("import sys; from grasp_cell.cli import build_parser; "
+            "assert build_parser(only='run').parse_args(['run', '--attempts', '3']).attempts == 3; "
+            "build_parser(only=''); print(sorted(m for m in ('torch', 'pybullet') if m in sys.modules))")
+    result = subprocess.run([sys.executable, "-c", code], cwd=REPO, capture_output=True, text=True, timeout=120)
+    assert result.returncode == 0 and result.stdout.strip() == "[]", result.stdout + result.stderr[-2000:]
+    from grasp_cell.cli import build_parser  # without `only`: every subcommand with its arguments
+
+    assert build_parser().parse_args(["baselines", "--algo", "dqn"]).algo == "dqn"
