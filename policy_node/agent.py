@@ -281,7 +281,8 @@ class PreparedInputs:
     Why: the replay tail replays the same decoded states (ReplayMemory keeps them) again and again, and
     preparing the ~9 states of one update took a tenth of its CPU time. An observation is immutable and the
     network's preparation depends only on its config, so a kept input is exactly a fresh one. Entries hold
-    the observation weakly and are checked against it, so an id reused by a new object is never mistaken.
+    the observation weakly and are checked against it, so an id reused by a new object is never mistaken,
+    and an entry goes when its observation does (the replay memory dropped it from its decoded states).
     """
 
     def __init__(self, capacity: int = DECODE_CACHE_STATES) -> None:
@@ -291,6 +292,12 @@ class PreparedInputs:
     def __len__(self) -> int:
         return len(self._items)
 
+    def _forget(self, key: int, ref: weakref.ref) -> None:
+        """An observation was freed: drop its input now (not when it ages out), unless the id was reused."""
+        item = self._items.get(key)
+        if item is not None and item[0] is ref:
+            del self._items[key]
+
     def get(self, obs: Observation, make):
         """make(obs), or the value kept from an earlier call for the same object."""
         key = id(obs)
@@ -299,7 +306,7 @@ class PreparedInputs:
             self._items.move_to_end(key)
             return item[1]
         value = make(obs)
-        self._items[key] = (weakref.ref(obs), value)
+        self._items[key] = (weakref.ref(obs, lambda ref, key=key: self._forget(key, ref)), value)
         self._items.move_to_end(key)
         while len(self._items) > self.capacity:
             self._items.popitem(last=False)

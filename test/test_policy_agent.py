@@ -380,6 +380,9 @@ def test_kept_inputs_of_replayed_states_leave_the_same_weights_bit_for_bit():
     assert inputs.get(twin, make) == 2
     inputs.get(second, make), inputs.get(third, make)  # capacity 2: first is dropped
     assert inputs.get(first, make) == 5 and len(inputs) == 2
+    made.clear()
+    del first, twin, second  # freed observations take their inputs with them
+    assert len(inputs) == 1 and inputs.get(third, make) == 4
 
 
 def test_a_grasp_only_agent_skips_the_push_head_and_decides_the_same():
