@@ -68,6 +68,14 @@ def _automatic_thread_decisions(network: str, device: str, precision: str, repea
     return times, ({str(t): round(ms, 1) for t, ms in chooser.mean_ms.items()} if chooser else {})
 
 
+def _grasp_only_decisions(network: str, device: str, precision: str, threads: int, repeats: int, scenes) -> list[float]:
+    agent = DQNAgent(AgentConfig(network=network, device=device, precision=precision, seed=0, threads=threads,
+                                 grasp_only=True), eval_mode=True)
+    for k in range(3):
+        agent.decide(scenes[k])
+    return [agent.decide(scenes[k % len(scenes)]).decision_ms for k in range(repeats)]
+
+
 def _updates_on(threads: int, network: str, device: str, precision: str, repeats: int, scenes) -> list[float]:
     agent = DQNAgent(AgentConfig(network=network, device=device, precision=precision, seed=0, learn_threads=threads))
     times = []
@@ -110,6 +118,7 @@ def bench_figures(repeats: int = 20, threads: int = 2, device: str = "cpu", netw
         sizes = [encode_state(s).nbytes for s in scenes]
         fp32 = _fp32_decisions(network, device, max(5, repeats // 2), scenes) if agent.compute_dtype is not None else None
         automatic, automatic_means = _automatic_thread_decisions(network, device, precision, max(6, repeats // 2), scenes)
+        grasp_only = _grasp_only_decisions(network, device, precision, threads, max(5, repeats // 2), scenes)
         cell_threads = resolve_threads(0, 0)[1]
         cell_updates = (_updates_on(cell_threads, network, device, precision, max(5, repeats // 2), scenes)
                         if cell_threads != threads else None)
@@ -145,6 +154,10 @@ def bench_figures(repeats: int = 20, threads: int = 2, device: str = "cpu", netw
                 mean_ms_by_threads=automatic_means,
                 reference_name="the decision as the cell makes it (threads 0: the faster of every core and one)")
     figures["decision_ms_automatic_threads"] = auto
+    only = _median_ms(grasp_only)
+    only.update(reference=DECISION_TARGET_MS, comparison="<=", ok=only["value"] <= DECISION_TARGET_MS,
+                reference_name=f"the same decision for a grasp_only agent (no push head computed), {threads} threads")
+    figures["decision_ms_grasp_only"] = only
     figures["update_ms"] = upd
     if cell_updates is not None:
         cell = _median_ms(cell_updates)

@@ -14,7 +14,9 @@ def report(**cell):
         "policy": {"decision_ms": {"value": 60.0}, "decision_ms_automatic_threads": {"value": 37.0},
                    "update_ms": {"value": 40.0}, "update_ms_cell_threads": {"value": 50.0}},
         "transport": {"image_one_way_ms_640x480_rgb8": {"value": 2.5}},
-        **({"cell": {"cell_grasp_attempts_per_s": {"value": cell["rate"]}}} if cell else {}),
+        **({"cell": {"cell_grasp_attempts_per_s": {"value": cell["rate"], **({"actions_per_s": cell["actions"]}
+                                                                            if "actions" in cell else {})}}}
+           if cell else {}),
     }
 
 
@@ -29,6 +31,16 @@ def test_limits_spread_the_parts_over_the_cores_and_compare_the_cell():
     assert "sim's own attempt rate" in ratio["reference_note"]  # a target names what it compares with
     assert out["cell_ratio_to_limit"] == 0.63
     assert sum(out["share_of_parts"].values()) == pytest.approx(1.0, abs=0.01)
+
+
+def test_limits_compare_the_cells_actions_with_the_chain_too():
+    """Pushes are actions but no grasp attempts: the per-action ratio says how much of the chain is left apart
+    from them."""
+    chain = 1e3 / (150 + 5)
+    out = limits(report(rate=3.0, actions=5.0))
+    assert out["cell_ratio_to_critical_path"] == round(3.0 / round(chain, 2), 3)
+    assert out["cell_actions_ratio_to_critical_path"] == round(5.0 / round(chain, 2), 3)
+    assert "cell_actions_ratio_to_critical_path" not in limits(report(rate=3.0))
 
 
 def test_limits_without_the_cell_or_a_part_say_only_what_was_measured():

@@ -12,7 +12,7 @@ from policy_node.state import encode_state
 def test_bench_figures_are_json_and_carry_their_references():
     figures = bench_figures(repeats=2)
     json.dumps(figures)
-    for key in ("decision_ms", "update_ms", "online_update_ms", "replay_bytes_per_experience"):
+    for key in ("decision_ms", "decision_ms_grasp_only", "update_ms", "online_update_ms", "replay_bytes_per_experience"):
         assert figures[key]["value"] > 0 and "reference_name" in figures[key]
     assert figures["decision_ms"]["reference"] == DECISION_TARGET_MS
     assert figures["replay_bytes_per_experience"]["reference"] == 100_000

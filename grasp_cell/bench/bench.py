@@ -65,6 +65,12 @@ def limits(report: dict) -> dict:
     if cell is not None and "limit_attempts_per_s" in out:
         out["cell_ratio_to_limit"] = round(cell / out["limit_attempts_per_s"], 3)
         out["cell_ratio_to_critical_path"] = round(cell / out["critical_path_attempts_per_s"], 3)
+        actions = report["cell"]["cell_grasp_attempts_per_s"].get("actions_per_s")
+        if isinstance(actions, (int, float)):
+            out["cell_actions_ratio_to_critical_path"] = round(actions / out["critical_path_attempts_per_s"], 3)
+            out["cell_actions_note"] = ("the cell's actions/s over the chain: a push is an action like a grasp (decision, "
+                                        "primitive, s') but no grasp attempt, so this is the share the cell reaches "
+                                        "apart from the pushes it chose")
     return out
 
 
