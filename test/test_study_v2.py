@@ -20,7 +20,8 @@ BLOCKS, NOVEL = "blocks", "irregular"  # the object sets before and after the sh
 TINY = {
     "schema": 2, "name": "tiny", "attempts": 4, "shift_after": 2, "seeds": [0],
     "strategies": ["tail"], "floors": ["random"], "oracle": False,
-    "probe_points": [0, 2, 4], "probe_attempts": 2, "recovery_final_points": [4],
+    # one grasp per probe (each probe is a cell of its own): the checks below need no more
+    "probe_points": [0, 2, 4], "probe_attempts": 1, "recovery_final_points": [4],
     "learner": {"batch_size": 2}, "sim": {"num_objects": 3, "camera_rate": 0.5}, "probe_sim": {}, "probe_policy": {"grasp_only": True},
     "probe_seeds": {"pre": 990001, "post": 990002},
     "protocols": {
@@ -124,7 +125,7 @@ def test_a_run_killed_mid_segment_resumes_cleanly(tiny):
     with open(run / "probes.csv") as handle:
         probes = list(csv.DictReader(handle))
     assert [(p["attempt"], p["task"]) for p in probes] == [(str(a), t) for a in (0, 2, 4) for t in ("pre", "post")]
-    assert all(int(p["grasps"]) == 2 for p in probes)
+    assert all(int(p["grasps"]) == TINY["probe_attempts"] for p in probes)
     # a probe is frozen: the policy did not learn (no update times) and kept no checkpoint
     with open(run / "probe-0002-post" / "attempts.csv") as handle:
         assert all(r["update_ms"] == "" for r in csv.DictReader(handle))
