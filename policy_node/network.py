@@ -171,14 +171,19 @@ class Trunk(nn.Module):
         """
         return 15 + 8 * len(self.blocks)
 
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
+    def forward(self, x: torch.Tensor, heads: tuple[int, ...] | None = None) -> torch.Tensor:
+        """(N, primitives, P/2, P/2); with `heads`, only those primitives' channels, in that order."""
         fine = F.relu(self.down1(x), inplace=True)
         coarse = self.blocks(F.relu(self.down2(fine), inplace=True))
-        skips = self.skip(fine).chunk(self.num_primitives, dim=1)
+        # each head's share of the skip as its own convolution: adding a channel slice of one channels-last
+        # output strides through memory (the same values, 0.75-0.94x the time of the heads)
+        skip_weights = self.skip.weight.chunk(self.num_primitives, dim=0)
+        skip_biases = self.skip.bias.chunk(self.num_primitives, dim=0)
         outs = []
-        for head, skip, out in zip(self.head_coarse, skips, self.head_out):
+        for k in range(self.num_primitives) if heads is None else heads:
+            head, weight, bias, out = self.head_coarse[k], skip_weights[k], skip_biases[k], self.head_out[k]
             up = F.interpolate(head(coarse), scale_factor=2, mode="bilinear", align_corners=False)
-            outs.append(out(F.relu(up.add_(skip), inplace=True)))
+            outs.append(out(F.relu(up.add_(F.conv2d(fine, weight, bias)), inplace=True)))
         return torch.cat(outs, 1)
 
 
@@ -241,11 +246,18 @@ class PixelQNetwork(nn.Module):
         padded = F.pad(small, (left, side - w - left, top, side - h - top))
         return padded, (top * down, left * down, height, width)
 
-    def rotated_q(self, padded: torch.Tensor, crop: tuple[int, int, int, int], rotations: torch.Tensor) -> torch.Tensor:
-        """Q maps (N, num_primitives, H, W) of prepared images at the given rotation indices."""
+    def rotated_q(self, padded: torch.Tensor, crop: tuple[int, int, int, int], rotations: torch.Tensor,
+                  heads: tuple[int, ...] | None = None) -> torch.Tensor:
+        """Q maps (N, num_primitives, H, W) of prepared images at the given rotation indices (with `heads`,
+        (N, len(heads), H, W): only those primitives)."""
         index = self._rotation_indices(rotations)
         rotated = sample(padded, self.rotation_grids(padded.shape[-1])[index]).contiguous(memory_format=torch.channels_last)
-        q = self.trunk(rotated)  # (N, primitives, P/2, P/2) in each image's action frame
+        if heads is None:
+            q = self.trunk(rotated)  # (N, primitives, P/2, P/2) in each image's action frame
+        elif isinstance(self.trunk, Trunk):
+            q = self.trunk(rotated, heads)
+        else:
+            q = self.trunk(rotated)[:, list(heads)]
         q = sample(q.contiguous(), self.rotation_grids(q.shape[-1], back=True)[index])  # back to world-aligned cells
         return upsample_crop(q, 2 * self.cfg.input_downsample, crop)
 
@@ -256,10 +268,12 @@ class PixelQNetwork(nn.Module):
         padded, crop = self.prepare(x)
         return self.rotated_q(padded, crop, rotations)
 
-    def executed_q(self, x: torch.Tensor, rotations: torch.Tensor, rows: torch.Tensor, cols: torch.Tensor,
-                   images: torch.Tensor | None = None) -> torch.Tensor:
+    def executed_q(self, x: torch.Tensor | None, rotations: torch.Tensor, rows: torch.Tensor, cols: torch.Tensor,
+                   images: torch.Tensor | None = None,
+                   prepared: tuple[torch.Tensor, tuple[int, int, int, int]] | None = None) -> torch.Tensor:
         """(N, num_primitives): Q of image x[images[n]] (default x[n]) at rotation rotations[n] and heightmap
-        cell (rows[n], cols[n]); `images` lets samples of one state share its preparation.
+        cell (rows[n], cols[n]); `images` lets samples of one state share its preparation. `prepared`: what
+        `prepare(x)` returns, when the caller kept it (x is then unused and may be None).
 
         The same values as forward(x, rotations)[n, :, rows[n], cols[n]], and the same gradients: that cell
         reads the trunk's output at a few cells around where it rotates to (bilinear rotation back, bilinear
@@ -267,10 +281,10 @@ class PixelQNetwork(nn.Module):
         runs on that window alone, aligned to the trunk's stride and kept inside the padded square (whose
         zero border the full pass also sees); everything outside it is left at zero and reaches no used value.
         """
-        n = x.shape[0] if images is None else images.shape[0]
+        padded, crop = prepared if prepared is not None else self.prepare(x)
+        n = padded.shape[0] if images is None else images.shape[0]
         if rotations.shape != (n,) or rows.shape != (n,) or cols.shape != (n,):
             raise ValueError(f"need one rotation, row and col per sample for {n} samples")
-        padded, crop = self.prepare(x)
         if images is not None:
             padded = padded[images.to(padded.device).long()]
         side = padded.shape[-1]
@@ -322,15 +336,23 @@ class PixelQNetwork(nn.Module):
         needed = 2 * 3 + radius + 2 + 1
         return 8 * math.ceil(2 * needed / 8)
 
-    def q_maps(self, x: torch.Tensor) -> torch.Tensor:
-        """All rotations of one image x (1, C, H, W) or (C, H, W) -> (num_primitives, R, H, W)."""
+    def q_maps(self, x: torch.Tensor, heads: tuple[int, ...] | None = None) -> torch.Tensor:
+        """All rotations of one image x (1, C, H, W) or (C, H, W) -> (num_primitives, R, H, W).
+
+        `heads`: compute only those primitives (a grasp-only agent never reads the push maps: its head is
+        a seventh of the decision's work); the others' maps are -inf, the value of an invalid action.
+        """
         if x.ndim == 3:
             x = x[None]
         if x.shape[0] != 1:
             raise ValueError("q_maps takes one image; use forward() for batches")
         r = self.cfg.num_rotations
         padded, crop = self.prepare(x)
-        q = self.rotated_q(padded.expand(r, -1, -1, -1), crop, torch.arange(r, device=x.device))
+        q = self.rotated_q(padded.expand(r, -1, -1, -1), crop, torch.arange(r, device=x.device), heads)
+        if heads is not None:
+            full = q.new_full((r, self.cfg.num_primitives, *q.shape[2:]), -math.inf)
+            full[:, list(heads)] = q
+            q = full
         return q.transpose(0, 1)
 
     def q_maps_many(self, x: torch.Tensor) -> torch.Tensor:
