@@ -43,7 +43,10 @@ for k in range(reps):
             for key, v in spans.items():
                 T[(name,) + key].append(v * 1e3)
     same &= out["A"] == out["B"]
-print("threads", threads, "reps", reps, what, "same decisions:", same)
+weights_a = torch.cat([p.detach().flatten() for p in a.net.parameters()])
+weights_b = torch.cat([p.detach().flatten() for p in b.net.parameters()])
+print("threads", threads, "reps", reps, what, "same decisions:", same,
+      "weights max abs diff:", float((weights_a - weights_b).abs().max()))
 for p in ("decide", "learn"):
     for c in ("cpu", "wall"):
         ma, mb = statistics.median(T[("A", p, c)]), statistics.median(T[("B", p, c)])
