@@ -7,6 +7,7 @@ The echo process republishes every image it gets; one-way latency = round trip /
 from __future__ import annotations
 
 import os
+import signal
 import statistics
 import subprocess
 import sys
@@ -21,6 +22,7 @@ PING, PONG = "/bench/ping", "/bench/pong"
 
 def _echo() -> None:
     import rclpy
+    from rclpy.executors import ExternalShutdownException
     from sensor_msgs.msg import Image
 
     from cell_contract.qos import stream_qos
@@ -31,7 +33,7 @@ def _echo() -> None:
     node.create_subscription(Image, PING, pong.publish, stream_qos(2))
     try:
         rclpy.spin(node)
-    except KeyboardInterrupt:
+    except (KeyboardInterrupt, ExternalShutdownException):
         pass
 
 
@@ -78,8 +80,17 @@ def _round_trips(env: dict, count: int, width: int, height: int) -> list[float]:
         rclpy.try_shutdown(context=context)
         os.environ.clear()
         os.environ.update(saved)
-        echo.terminate()
-        echo.wait(timeout=10)
+        _stop(echo)
+
+
+def _stop(process: subprocess.Popen, timeout: float = 10.0) -> None:
+    """SIGINT (rclpy's own clean stop), then SIGKILL if it lingers: the echo never outlives the figure."""
+    process.send_signal(signal.SIGINT)
+    try:
+        process.wait(timeout=timeout)
+    except subprocess.TimeoutExpired:
+        process.kill()
+        process.wait()
 
 
 def _spin(node, context, timeout: float) -> None:
