@@ -53,7 +53,9 @@ class OutcomeMonitor:
         self.cell_commands = dict.fromkeys(self.cell_grasps, 0)
         self.heightmap_frames: dict[str, int] = {}  # per cell, from its heightmap node's own count
         self._frames_base: dict[str, tuple[int, int]] = {}
-        self.cell_outcomes = dict.fromkeys(self.cell_grasps, 0)
+        # per cell: a command came after the last outcome (counts cannot tell: the first command of a learner
+        # that starts after this monitor can be published before the monitor matched its publisher)
+        self._commanded: dict[str, bool] = dict.fromkeys(self.cell_grasps, False)
 
     def _on_heightmap_status(self, msg: DiagnosticArray, cell: str) -> None:
         for status in msg.status:
@@ -69,14 +71,15 @@ class OutcomeMonitor:
 
     def _on_command(self, cell: str) -> None:
         self.cell_commands[cell] += 1
+        self._commanded[cell] = True
 
     def forget_in_flight(self, cell: str) -> None:
         """The cell was killed: its command in flight will never see an outcome."""
-        self.cell_outcomes[cell] = self.cell_commands.get(cell, 0)
+        self._commanded[cell] = False
 
     def in_flight(self, cell: str) -> bool:
-        """A fleet cell executes a command now (more commands heard than outcomes)."""
-        return self.cell_commands.get(cell, 0) > self.cell_outcomes.get(cell, 0)
+        """A fleet cell executes a command now (a command heard since its last outcome)."""
+        return self._commanded.get(cell, False)
 
     def _on_metrics(self, msg: DiagnosticArray) -> None:
         for status in msg.status:
@@ -95,7 +98,7 @@ class OutcomeMonitor:
                 continue
             self.outcomes.append(outcome)
             self.cells.append(cell)
-            self.cell_outcomes[cell] = self.cell_outcomes.get(cell, 0) + 1
+            self._commanded[cell] = False
             if not outcome.executed:
                 self.rejected += 1
                 continue
