@@ -25,6 +25,7 @@ from geometry_msgs.msg import PoseStamped
 from nav_msgs.msg import MapMetaData
 from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
 from rclpy.node import Node
+from rclpy.publisher import Publisher
 from sensor_msgs.msg import Image
 from std_msgs.msg import String
 from std_srvs.srv import Trigger
@@ -81,6 +82,10 @@ class CellPort:
         node.create_subscription(DiagnosticArray, topic(names.OUTCOME), lambda m: node._on_outcome(self, m), event)
         node.create_subscription(String, topic(names.TARGET_SHAPE), node.conditioning.on_target_topic, latched_qos())
         self.reset_client = node.create_client(Trigger, topic(names.RESET_SCENE_SERVICE))
+
+    def command_publisher(self) -> Publisher:
+        """The publisher of the pending command's primitive (grasp or push)."""
+        return self.grasp_pub if self.cell.pending.decision.primitive == "grasp" else self.push_pub
 
     def topic(self, name: str) -> str:
         return names.absolute(name, self.namespace) if self.namespace else name
@@ -331,7 +336,7 @@ class PolicyNode(Node):
     def _send(self, port: CellPort) -> None:
         """Publish the pending command once the sim listens (a command nobody hears is lost)."""
         pending = port.cell.pending
-        publisher = port.grasp_pub if pending.decision.primitive == "grasp" else port.push_pub
+        publisher = port.command_publisher()
         if publisher.get_subscription_count() < self._p("command_listeners"):
             return  # the watchdog retries
         # stamped with the state decided on
@@ -396,7 +401,7 @@ class PolicyNode(Node):
 
     def _sim_gone(self, port: CellPort) -> bool:
         """No one listens to the cell's commands any more (its sim was killed) for SIM_GONE_AFTER_S."""
-        publisher = port.grasp_pub if port.cell.pending.decision.primitive == "grasp" else port.push_pub
+        publisher = port.command_publisher()
         if publisher.get_subscription_count() > 0:
             port.sim_missing_since = None
             return False
@@ -419,7 +424,7 @@ class PolicyNode(Node):
         if not port.sim_endpoints or now - port.last_sim_check < 1.0:
             return False
         port.last_sim_check = now
-        publisher = port.grasp_pub if port.cell.pending.decision.primitive == "grasp" else port.push_pub
+        publisher = port.command_publisher()
         return bool(self._sim_endpoints(publisher) - port.sim_endpoints)
 
     def _request_frame(self, port: CellPort, waited: float) -> None:
