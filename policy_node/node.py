@@ -33,6 +33,7 @@ from std_srvs.srv import Trigger
 from cell_contract import names
 from cell_contract.grid import HeightmapGrid
 from cell_contract.images import ImageFormatError, color_to_rgb, image_to_numpy, numpy_to_image
+from cell_contract.listeners import ListenerGate
 from cell_contract.messages import grid_from_metadata, pose_stamped
 from cell_contract.node_main import run_node
 from cell_contract.outcome import from_status
@@ -52,6 +53,7 @@ from .state import Observation
 from .visual import q_map_picture
 
 MAX_PENDING_IMAGES = 8  # unpaired heightmap images kept per topic
+COMMAND_WAIT_WARN_S = 5.0  # a command held back this long (no sim listens yet) is logged with who does listen
 SIM_GONE_AFTER_S = 1.0  # fleet: a command topic without its sim this long = the cell went away mid-primitive
 
 
@@ -146,6 +148,7 @@ class PolicyNode(Node):
                                  resumed=bool(extra), log=self._log)
         self.add_on_set_parameters_callback(self._on_set_parameters)
         self.add_post_set_parameters_callback(self._after_set_parameters)
+        self.listeners = ListenerGate(self)
         self.create_timer(0.25, self._watchdog)
         attempts = self.record.attempts_total if self.fleet else self.cell.counts["attempts"]
         serving = f"{len(self.ports)} cells ({', '.join(p.namespace for p in self.ports)}), " if self.fleet else ""
@@ -337,13 +340,21 @@ class PolicyNode(Node):
         """Publish the pending command once the sim listens (a command nobody hears is lost)."""
         pending = port.cell.pending
         publisher = port.command_publisher()
-        if publisher.get_subscription_count() < self._p("command_listeners"):
-            return  # the watchdog retries
+        # a fleet's cells may have more listeners than their sim (a runner's monitor): wait for the sim itself
+        sim = names.SIM_NODE if self.fleet else None
+        if not self.listeners.ready(publisher, self._p("command_listeners"), sim):
+            if port.cell.waited() > COMMAND_WAIT_WARN_S:  # the watchdog retries; say why a cell stands still
+                heard_by = sorted(self.listeners.nodes(publisher).values())
+                self.get_logger().warn(
+                    f"{publisher.topic_name}: the {pending.decision.primitive} waits {port.cell.waited():.0f} s for "
+                    f"{sim or str(self._p('command_listeners')) + ' listener(s)'}; listening: {heard_by or 'nobody'}",
+                    throttle_duration_sec=10.0)
+            return
         # stamped with the state decided on
         publisher.publish(pose_stamped(*pending.pose, stamp=to_time_msg(pending.state.stamp_ns * 1e-9)))
         self.loop.sent(port.cell)
         if self.fleet:
-            port.sim_endpoints = self._sim_endpoints(publisher)
+            port.sim_endpoints = self.listeners.endpoints(publisher, names.SIM_NODE)
 
     def _record(self, port: CellPort, step: Step) -> None:
         self.run.record(step, f"{time.time():.3f}")
@@ -413,10 +424,6 @@ class PolicyNode(Node):
         port.sim_missing_since = None
         return True
 
-    def _sim_endpoints(self, publisher) -> frozenset:
-        return frozenset(tuple(info.endpoint_gid) for info in self.get_subscriptions_info_by_topic(publisher.topic_name)
-                         if info.node_name == names.SIM_NODE)
-
     def _sim_replaced(self, port: CellPort) -> bool:
         """A sim subscribes to the cell's commands that did not when the command in flight went out (checked
         once a second: a graph query)."""
@@ -424,8 +431,11 @@ class PolicyNode(Node):
         if not port.sim_endpoints or now - port.last_sim_check < 1.0:
             return False
         port.last_sim_check = now
-        publisher = port.command_publisher()
-        return bool(self._sim_endpoints(publisher) - port.sim_endpoints)
+        # read the graph itself: a killed sim's lease can run out as its successor joins, the count unchanged
+        now_listening = frozenset(bytes(info.endpoint_gid) for info in
+                                  self.get_subscriptions_info_by_topic(port.command_publisher().topic_name)
+                                  if info.node_name == names.SIM_NODE)
+        return bool(now_listening - port.sim_endpoints)
 
     def _request_frame(self, port: CellPort, waited: float) -> None:
         after = self._p("request_frame_after")

@@ -19,6 +19,7 @@ from visualization_msgs.msg import Marker, MarkerArray
 from cell_contract import names
 from cell_contract.grid import HeightmapGrid
 from cell_contract.images import ImageFormatError, image_to_numpy
+from cell_contract.listeners import ListenerGate
 from cell_contract.messages import grid_from_metadata, pose_stamped
 from cell_contract.node_main import run_node
 from cell_contract.params import declare
@@ -52,6 +53,7 @@ class ScriptedPolicy(Node):
         self.failed_on: set[int] = set()  # oracle: ids it failed on since its last success
         self.last_scene: MarkerArray | None = None
         self.command_pub = self.create_publisher(PoseStamped, names.GRASP_COMMAND, stream_qos(EVENT_QUEUE_DEPTH))
+        self.listeners = ListenerGate(self)
         self.create_subscription(MapMetaData, names.HEIGHTMAP_METADATA, self._on_metadata, latched_qos())
         if self.mode == "oracle":
             self.create_subscription(MarkerArray, names.SCENE, self._on_scene, latched_qos())
@@ -83,8 +85,8 @@ class ScriptedPolicy(Node):
         after the last outcome."""
         if self.waiting_since is not None:
             return False
-        if self.command_pub.get_subscription_count() < self.command_listeners:
-            return False  # a command nobody hears is lost: act on a later state
+        if not self.listeners.ready(self.command_pub, self.command_listeners):
+            return False  # a command nobody hears (or not yet) is lost: act on a later state
         return stamp_ns >= self.awaiting_after_ns
 
     def _on_scene(self, msg: MarkerArray) -> None:
