@@ -54,6 +54,16 @@ def test_the_batched_decision_equals_the_single_decisions(explore):
         torch.testing.assert_close(a.q_maps, b.q_maps, rtol=1e-4, atol=1e-6)
 
 
+def test_the_batch_in_passes_of_one_state_gives_the_one_pass_q_maps():
+    agent = DQNAgent(config())
+    x = agent._input([scene(seed) for seed in range(3)])
+    with torch.inference_mode():
+        whole = agent.net.q_maps_many(x)
+        per_state = agent.net.q_maps_many(x, images_per_pass=agent.config.num_rotations)
+    assert whole.shape == (3, 2, 4, *x.shape[-2:])
+    torch.testing.assert_close(per_state, whole, rtol=1e-5, atol=1e-6)
+
+
 def test_the_acting_copy_follows_the_trained_net_only_when_synced():
     agent = DQNAgent(config(epsilon_start=0.0, epsilon_end=0.0, batch_size=0))
     agent.start_acting_copy()
