@@ -16,7 +16,7 @@ from dataclasses import dataclass
 
 LISTENER_GRACE_S = 1.0
 UNKNOWN_NODE = "_NODE_NAME_UNKNOWN_"  # rmw's name for a reader whose node it has not heard of yet
-UNKNOWN_REREAD_S = 0.5
+UNSETTLED_REREAD_S = 0.5
 
 
 @dataclass
@@ -33,9 +33,9 @@ class ListenerGate:
     node of that name (or of a node the graph cannot name yet), the newest known for `grace_s`;
     `endpoints(publisher, node)`: those subscriptions' GIDs.
 
-    The graph is read only when the publisher's matched count changes or the graph does not show every
-    matched reader with its node's name yet (commands go out several times a second; the count is a cheap
-    read, the graph query is not).
+    The graph is read when the publisher's matched count changes or it lists fewer readers, and at most
+    every UNSETTLED_REREAD_S while it lists more, or one without its node's name (commands go out several
+    times a second; the count is a cheap read, the graph query is not).
     """
 
     def __init__(self, node, grace_s: float = LISTENER_GRACE_S, clock=time.monotonic) -> None:
@@ -48,11 +48,13 @@ class ListenerGate:
         count, topic = publisher.get_subscription_count(), publisher.topic_name
         known = self._topics.get(topic)
         now = self._clock()
-        # the graph can lag the matching: read it again until it shows every reader, and now and then while
-        # one is listed without its node's name (rmw learns the names apart, and can take many seconds)
-        if (known is not None and known.count == count and len(known.nodes) >= count
-                and (UNKNOWN_NODE not in known.nodes.values() or now - known.read_at < UNKNOWN_REREAD_S)):
-            return known
+        # the graph and the matching are learnt apart: a matched reader not listed yet is read again at
+        # once; one listed after it left, or listed without its node's name (which rmw can take many seconds
+        # to learn), now and then
+        if known is not None and known.count == count and len(known.nodes) >= count:
+            settled = len(known.nodes) == count and UNKNOWN_NODE not in known.nodes.values()
+            if settled or now - known.read_at < UNSETTLED_REREAD_S:
+                return known
         nodes = {bytes(info.endpoint_gid): info.node_name for info in self._node.get_subscriptions_info_by_topic(topic)}
         before = known.first_seen if known is not None else {}
         first_seen = {gid: before.get(gid, now) for gid in nodes}

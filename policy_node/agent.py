@@ -427,9 +427,8 @@ class DQNAgent:
         """(N, 2, R, H, W) Q maps of N states in one forward pass (on a CPU one state's rotations per pass:
         a batch of several states' activations outgrows the caches, and the measured batch of 4 states
         cost 1.4-1.6x four single passes, where one state per pass costs what they do, bit for bit)."""
-        per_pass = self.config.num_rotations if self.device.type == "cpu" else None
         with self._acting() as net, autocast(self.device, self.compute_dtype):
-            return net.q_maps_many(self._input(list(observations)), per_pass).float()
+            return net.q_maps_many(self._input(list(observations)), state_per_pass=self.device.type == "cpu").float()
 
     def _masked(self, q: torch.Tensor, masks: np.ndarray, avoid=()) -> torch.Tensor:
         """q with invalid actions (and the `avoid` squares) set to -inf."""

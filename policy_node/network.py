@@ -355,15 +355,16 @@ class PixelQNetwork(nn.Module):
             q = full
         return q.transpose(0, 1)
 
-    def q_maps_many(self, x: torch.Tensor, images_per_pass: int | None = None) -> torch.Tensor:
-        """All rotations of N images x (N, C, H, W) -> (N, num_primitives, R, H, W), in one pass, or in passes
-        of `images_per_pass` rotated images (the same values when it is a multiple of R)."""
+    def q_maps_many(self, x: torch.Tensor, state_per_pass: bool = False) -> torch.Tensor:
+        """All rotations of N images x (N, C, H, W) -> (N, num_primitives, R, H, W), in one pass, or with
+        `state_per_pass` one image's R rotations per pass (as q_maps: the same values)."""
         n, r = x.shape[0], self.cfg.num_rotations
         padded, crop = self.prepare(x)
-        rotated, rotations = padded.repeat_interleave(r, dim=0), torch.arange(r, device=x.device).repeat(n)
-        step = images_per_pass or n * r
-        q = torch.cat([self.rotated_q(rotated[k: k + step], crop, rotations[k: k + step])
-                       for k in range(0, n * r, step)])
+        rotations = torch.arange(r, device=x.device)
+        if state_per_pass:
+            q = torch.cat([self.rotated_q(padded[k: k + 1].expand(r, -1, -1, -1), crop, rotations) for k in range(n)])
+        else:
+            q = self.rotated_q(padded.repeat_interleave(r, dim=0), crop, rotations.repeat(n))
         return q.view(n, r, *q.shape[1:]).transpose(1, 2)
 
 

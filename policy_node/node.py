@@ -411,9 +411,9 @@ class PolicyNode(Node):
                 self._request_frame(port, waited)
 
     def _sim_gone(self, port: CellPort) -> bool:
-        """No one listens to the cell's commands any more (its sim was killed) for SIM_GONE_AFTER_S."""
-        publisher = port.command_publisher()
-        if publisher.get_subscription_count() > 0:
+        """The cell's sim no longer listens to its commands (it was killed) for SIM_GONE_AFTER_S (other
+        listeners, such as a runner's monitor, do not count)."""
+        if self.listeners.endpoints(port.command_publisher(), names.SIM_NODE):
             port.sim_missing_since = None
             return False
         now = time.monotonic()

@@ -59,7 +59,7 @@ def test_the_batch_in_passes_of_one_state_gives_the_one_pass_q_maps():
     x = agent._input([scene(seed) for seed in range(3)])
     with torch.inference_mode():
         whole = agent.net.q_maps_many(x)
-        per_state = agent.net.q_maps_many(x, images_per_pass=agent.config.num_rotations)
+        per_state = agent.net.q_maps_many(x, state_per_pass=True)
     assert whole.shape == (3, 2, 4, *x.shape[-2:])
     torch.testing.assert_close(per_state, whole, rtol=1e-5, atol=1e-6)
 
