@@ -86,8 +86,24 @@ def cell_processes(spec: FleetSpec, index: int, domain: int, env: dict) -> CellP
                          namespace=namespace, env=env)
 
 
+def _yaml_sets(params_file: str | None, node: str, name: str) -> bool:
+    """Whether a ROS parameter YAML gives `node` the parameter `name` (under any pattern that names it)."""
+    if not params_file:
+        return False
+    import yaml
+
+    document = yaml.safe_load(Path(params_file).read_text()) or {}
+    return any(name in ((block or {}).get("ros__parameters") or {})
+               for pattern, block in document.items() if pattern.rstrip("/").split("/")[-1] in (node, "**", "*"))
+
+
 def learner_processes(spec: FleetSpec, domain: int, env: dict) -> CellProcesses:
     params = dict(spec.node_params.get("policy_node", {}))
+    if spec.role == "all" and spec.cells > 1 and "threads" not in params and not _yaml_sets(spec.params_file, "policy_node", "threads"):
+        # N cells share this host's cores with the learner: a decision on every core makes the sims of the
+        # other cells wait (2 cells on 2 cores, quiet: 2.93 actions/s with decisions on 2 threads, 4.04 on 1;
+        # one cell alone is faster on 2); the Q values do not depend on it
+        params["threads"] = max(1, (os.cpu_count() or 1) // spec.cells)
     params.update(cells=spec.cells, max_attempts=spec.attempts, run_dir=str(spec.run_dir.resolve()),
                   resume=str(bool(spec.resume)).lower())
     return CellProcesses(domain, spec.run_dir / "logs", {"policy_node": params}, spec.params_file, env=env)
