@@ -47,3 +47,35 @@ def plot_learning_curve(successes, png: Path, window: int = 50, title: str = "gr
     atomic_savefig(figure, png)
     plt.close(figure)
     return Path(png)
+
+
+def plot_soak_resources(samples: list[dict], png: Path, full_at_attempts: int | None = None,
+                        kills_at_attempts=(), title: str = "learner resources over a soak") -> Path:
+    """The learner's RSS (MB) and open descriptors against attempts, the replay memory's fill and the cell
+    kills marked."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    attempts = [s["attempts"] for s in samples]
+    figure, (rss, fds) = plt.subplots(2, 1, figsize=(7, 5), dpi=110, sharex=True, height_ratios=(3, 1))
+    rss.plot(attempts, [s["rss_mb"] for s in samples], lw=1, label="learner RSS")
+    fds.plot(attempts, [s["fds"] for s in samples], lw=1, color="tab:green", label="open descriptors")
+    for axes in (rss, fds):
+        if full_at_attempts is not None:
+            axes.axvline(full_at_attempts, color="grey", ls="--", lw=0.8)
+        for k, at in enumerate(kills_at_attempts):
+            axes.axvline(at, color="tab:red", lw=0.6, alpha=0.6, label="cell killed" if k == 0 and axes is rss else None)
+        axes.grid(alpha=0.3)
+    if full_at_attempts is not None:
+        rss.text(full_at_attempts, rss.get_ylim()[0], " replay memory full", color="grey", va="bottom", fontsize=8)
+    rss.set_ylabel("MB")
+    fds.set_ylabel("descriptors")
+    fds.set_xlabel("fleet grasp attempts")
+    rss.set_title(title)
+    rss.legend(loc="lower right", fontsize=8)
+    figure.tight_layout()
+    atomic_savefig(figure, png)
+    plt.close(figure)
+    return Path(png)

@@ -134,6 +134,11 @@ def fleet_run_figures(cells: int, attempts: int, ratio: float, out: Path, seed: 
         "cells": cells, "attempts_per_cell": attempts, "wall_s": summary["wall_s"],
         "attempts_per_s_total": summary["attempts_per_s"],
         "attempts_per_s_per_cell": {k: v["attempts_per_s"] for k, v in summary["per_cell"].items()},
+        # pushes are actions too: with an untrained policy their share varies from run to run, so the
+        # actions' rate is the steadier measure of what the fleet does per second
+        "pushes": summary["pushes"],
+        "actions_per_s_total": round((summary["attempts"] + summary["pushes"]) / summary["wall_s"], 3)
+        if summary["wall_s"] else None,
         "updates_per_attempt": ratio,
         "achieved_updates_per_attempt": _number(learner.get("achieved_updates_per_attempt")),
         "learner_max_backlog": _number(learner.get("max_backlog_seen")),
@@ -163,6 +168,9 @@ def bench_figures(cells=(1, 2), attempts: int = 20, ratio: float = RECOMMENDED_R
             speedup = fleet["attempts_per_s_total"] / one
             fleet["speedup_over_1_cell"] = {"value": round(speedup, 2), "reference": SPEEDUP_TARGET, "comparison": ">=",
                                             "ok": speedup >= SPEEDUP_TARGET} if n == "2" else round(speedup, 2)
+            one_actions = figures["fleets"]["1"].get("actions_per_s_total")
+            if one_actions and fleet.get("actions_per_s_total"):
+                fleet["actions_speedup_over_1_cell"] = round(fleet["actions_per_s_total"] / one_actions, 2)
     figures["reference"] = ("targets: a batched decision for 4 cells <= 2x one decision; 2 cells + 1 learner >= 1.2x "
                             "the attempts/s of 1 cell + 1 learner at updates_per_attempt 1.0")
     return figures
@@ -202,8 +210,27 @@ def soak_figures(attempts_total: int = 10_000, kill_every: int = 1000, replay_ca
         "learner_rss_mb_end": samples[-1]["rss_mb"] if samples else None,
         "learner_fds_first": samples[0]["fds"] if samples else None,
         "learner_fds_end": samples[-1]["fds"] if samples else None,
+        "learner_rss_mb_range_when_full": [min(s["rss_mb"] for s in after), max(s["rss_mb"] for s in after)] if after else None,
+        "learner_rss_mb_per_1000_attempts_when_full": _slope_per_1000(after),
+        "learner_fds_max": max((s["fds"] for s in samples), default=None),
         "learner": summary["learner"], "run_dir": summary["run_dir"],
         "reference": "no crash; learner RSS flat once the replay memory is full; no leaked process or descriptor",
     }
-    atomic_write_json(Path(summary["run_dir"]) / "fleet_soak.json", dict(figures, learner_resources=samples))
+    run_dir = Path(summary["run_dir"])
+    atomic_write_json(run_dir / "fleet_soak.json", dict(figures, learner_resources=samples))
+    if samples:
+        from grasp_cell.plots import plot_soak_resources
+
+        figures["plot"] = str(plot_soak_resources(
+            samples, run_dir / "fleet_soak.png", full_at["attempts"] if full_at else None,
+            [kill["at_attempts"] for kill in summary["cell_kills"]],
+            f"fleet soak: 2 cells, {summary['attempts']} attempts, a cell killed every {kill_every}"))
     return figures
+
+
+def _slope_per_1000(samples: list[dict]) -> float | None:
+    """Least-squares slope of RSS (MB) per 1000 attempts: flat memory reads as noise around 0."""
+    if len(samples) < 3:
+        return None
+    slope = np.polyfit([s["attempts"] for s in samples], [s["rss_mb"] for s in samples], 1)[0]
+    return round(float(slope) * 1000, 2)
