@@ -29,7 +29,7 @@ demo-train: $(STAMP)
 
 # every test (CI runs this)
 test: $(STAMP)
-	$(BIN)/python -m pytest -q test
+	$(BIN)/python -m pytest -q --durations=15 test
 
 # the pure cores only: no processes, no DDS (markers: pytest.ini, rule: test/conftest.py)
 test-fast: $(STAMP)
