@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import signal
 import sys
 
 # (subcommand, module, one-line help), in the order `grasp_cell --help` shows them
@@ -52,7 +53,15 @@ def build_parser(only: str | None = None) -> argparse.ArgumentParser:
     return parser
 
 
+def _interrupt(signum, frame) -> None:
+    raise KeyboardInterrupt(f"signal {signum}")
+
+
 def main(argv=None) -> int:
+    # SIGTERM (timeout, a service manager, a container stop) stops a command as Ctrl-C does: its finally
+    # blocks stop the nodes it started, which run in their own process groups and would otherwise be left
+    # behind. A subcommand with its own handling (record, study) installs it over this one.
+    signal.signal(signal.SIGTERM, _interrupt)
     argv = sys.argv[1:] if argv is None else list(argv)
     # the top level has no options of its own, so the first word that is not one names the subcommand
     chosen = next((word for word in argv if not word.startswith("-")), "")

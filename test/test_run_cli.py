@@ -3,9 +3,12 @@ command; 10 attempts leave every file, and --resume continues from the checkpoin
 
 import csv
 import json
+import os
 import re
+import signal
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import yaml
@@ -64,3 +67,43 @@ def test_a_subcommand_imports_its_own_module_only():
     from grasp_cell.cli import build_parser  # without `only`: every subcommand with its arguments
 
     assert build_parser().parse_args(["baselines", "--algo", "dqn"]).algo == "dqn"
+
+
+def test_sigterm_stops_the_run_and_every_node_it_started(tmp_path):
+    params = tmp_path / "small.yaml"
+    params.write_text(yaml.safe_dump(SMALL))
+    run_dir = tmp_path / "term"
+    runner = subprocess.Popen([sys.executable, "-m", "grasp_cell.cli", "run", "--out", str(tmp_path), "--name", "term",
+                               "--params", str(params), "--attempts", "1000"], cwd=REPO,
+                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.monotonic() + 120
+        attempts = run_dir / "attempts.csv"
+        while time.monotonic() < deadline and not (attempts.is_file() and len(attempts.read_text().splitlines()) > 2):
+            time.sleep(0.5)
+        assert attempts.is_file(), "the cell never acted"
+        nodes = nodes_of(run_dir)
+        assert len(nodes) >= 3, nodes  # the sim, the heightmap node and the policy
+        runner.send_signal(signal.SIGTERM)
+        out, err = runner.communicate(timeout=120)
+        assert "interrupted" in out + err
+        time.sleep(1.0)
+        assert nodes_of(run_dir) == [], "nodes were left behind"
+        assert (run_dir / "summary.json").is_file()  # the run was closed, not cut off
+    finally:
+        if runner.poll() is None:
+            runner.kill()
+
+
+def nodes_of(run_dir: Path) -> list[int]:
+    """PIDs of live processes that write their output into the run's logs/ (every node the run started)."""
+    found = []
+    for pid in filter(str.isdigit, os.listdir("/proc")):
+        try:
+            output = os.readlink(f"/proc/{pid}/fd/1")
+            state = open(f"/proc/{pid}/stat").read().rsplit(")", 1)[1].split()[0]
+        except (OSError, IndexError):
+            continue
+        if output.startswith(str(run_dir / "logs")) and state != "Z":
+            found.append(int(pid))
+    return found
