@@ -76,6 +76,28 @@ def shipped_model(name: str | os.PathLike) -> Path:
     return SHIPPED_MODELS_DIR / str(name) if str(name) in SHIPPED_MODELS else Path(name).expanduser()
 
 
+def start_agent(config: AgentConfig, checkpoint_dir: Path, resume: bool, init_checkpoint: str,
+                logger) -> tuple[DQNAgent, dict]:
+    """The agent a run starts with, and the run state its checkpoint carried: the run's own checkpoint
+    when resuming, else `init_checkpoint` (a shipped model's name or a path: network only, no run state),
+    else a fresh agent. A checkpoint that does not load raises CheckpointError, naming it."""
+    source = None
+    if resume and (checkpoint_dir / "agent.pt").is_file():
+        source = checkpoint_dir
+    elif init_checkpoint:
+        source = shipped_model(init_checkpoint)
+    elif resume:
+        logger.warn(f"resume requested but {checkpoint_dir} holds no checkpoint: starting fresh")
+    if source is None:
+        return DQNAgent(config), {}
+    try:
+        agent, extra = DQNAgent.load(source, config)
+    except CheckpointError as error:
+        raise CheckpointError(f"cannot start from {source}: {error}") from None
+    logger.info(f"loaded checkpoint {source} (step {agent.steps}, {len(agent.memory)} experiences)")
+    return agent, (extra if source == checkpoint_dir else {})
+
+
 # Fields that define the network's shape: a checkpoint only loads into an agent that agrees on them.
 ARCHITECTURE_FIELDS = ("network", "num_rotations", "use_target_mask")
 
