@@ -5,16 +5,14 @@ heightmap pair stamped at or after the outcome (s') -> decide on s' and send tha
 sim executes it while we train) -> learn from (s, a, r, s') -> repeat. This module only translates
 messages, keeps the run directory and watches the clock.
 
-A fleet (`cells` set: a count or a list of namespaces): one `CellPort` per cell (its namespace's topics, its
-own `CellLoop`), one shared agent and replay memory. Decisions of the cells waiting at the same time are made
-in one batched forward pass (a guard condition runs it once the callbacks already due have noted their
-states); training runs on the learner thread (policy_node.learner) at `updates_per_attempt`, so no cell
-waits on it. Without `cells` the node serves the one cell of its own namespace, as it always has.
+Every cell is a `CellPort` (policy_node.cell_port: its topics and its own `CellLoop`). A fleet (`cells`
+set: a count or a list of namespaces) shares one agent and replay memory; its batched decisions, learner
+thread and run record are policy_node.fleet's `FleetSide`. Without `cells` the node serves the one cell of
+its own namespace, as it always has.
 """
 
 from __future__ import annotations
 
-import math
 import sys
 import time
 from pathlib import Path
@@ -36,10 +34,10 @@ from cell_contract.sim_time import to_nanoseconds
 
 from . import parameters as table
 from .agent import CheckpointError, EpsilonSchedule, start_agent
-from .attempt_log import FleetRecord, RunRecord, metrics_values
+from .attempt_log import RunRecord, metrics_values
+from .fleet import FleetSide
 from .cell_port import CellPort
 from .conditioning import Conditioning
-from .learner import Learner
 from .loop import (COUNTERS, DONE, WAIT_DECISION, WAIT_NEXT_STATE, WAIT_OUTCOME, WAIT_SIM, WAIT_STATE, OnlineLoop, Pending, Step)
 from .state import Observation
 
@@ -80,19 +78,12 @@ class PolicyNode(Node):
         grid = HeightmapGrid(workspace, self._p("resolution"))
         self.listeners = ListenerGate(self)
         self.ports = [CellPort(self, ns, grid, self._p("max_attempts"), self.listeners) for ns in (namespaces or [""])]
-        self.learner = None
         if self.fleet:
-            self.agent.start_acting_copy()
-            self.record = FleetRecord(self.run_dir, self.agent, self._p("metrics_block"), self._p("algo_name"),
-                                      resumed_extra=extra or None, log=self._log)
-            for port in self.ports:
-                resumed = self.record.cell_counts(port.label)
-                port.cell.counts.update({k: int(resumed.get(k, 0)) for k in COUNTERS})
-                port.cell.actions = int(resumed.get("actions", 0))
-            self._by_label = {port.label: port for port in self.ports}
-            self.learner = Learner(self.loop, self._p("updates_per_attempt"), self._on_learnt,
-                                   max_backlog=self._p("learner_backlog"), log=self._log)
-            self._decide_guard = self.create_guard_condition(self._decide_waiting)
+            self.fleet_side = FleetSide(
+                self, self.ports, self.loop, extra, run_dir=self.run_dir, metrics_block=self._p("metrics_block"),
+                algo_name=self._p("algo_name"), updates_per_attempt=self._p("updates_per_attempt"),
+                learner_backlog=self._p("learner_backlog"), dispatch=self._dispatch, log=self._log,
+                publish_metrics=self._publish_learnt, checkpoint_every=lambda: self._p("checkpoint_every"))
         else:
             self.cell = self.ports[0].cell
             self.cell.counts.update({k: int(extra.get(k, 0)) for k in COUNTERS})
@@ -102,7 +93,7 @@ class PolicyNode(Node):
         self.add_on_set_parameters_callback(self._on_set_parameters)
         self.add_post_set_parameters_callback(self._after_set_parameters)
         self.create_timer(0.25, self._watchdog)
-        attempts = self.record.attempts_total if self.fleet else self.cell.counts["attempts"]
+        attempts = self.fleet_side.record.attempts_total if self.fleet else self.cell.counts["attempts"]
         serving = f"{len(self.ports)} cells ({', '.join(p.namespace for p in self.ports)}), " if self.fleet else ""
         self.get_logger().info(
             f"policy ready: {serving}replay {self.agent.config.replay}, {'eval' if self.agent.eval_mode else 'train'}, "
@@ -134,8 +125,8 @@ class PolicyNode(Node):
         if "max_attempts" in values:
             for port in self.ports:
                 port.cell.max_attempts = int(values["max_attempts"])
-        if "updates_per_attempt" in values and self.learner is not None:
-            self.learner.ratio = float(values["updates_per_attempt"])
+        if "updates_per_attempt" in values and self.fleet:
+            self.fleet_side.learner.ratio = float(values["updates_per_attempt"])
         if "target_shape" in values or "identifier" in values:
             self.conditioning.describe()
 
@@ -197,7 +188,7 @@ class PolicyNode(Node):
                 self._dispatch(port, result.next_pending)  # the sim starts on it while we train below
             if self.fleet:
                 if port.cell.awaiting is not result:  # else it goes to the learner with its s' decision
-                    self.learner.submit(port.label, result)
+                    self.fleet_side.submit(port, result)
             else:
                 stats = self.loop.learn(result)
                 if stats is not None:
@@ -206,37 +197,8 @@ class PolicyNode(Node):
         self._after_loop(port)
 
     def _after_loop(self, port: CellPort) -> None:
-        """Fleet: learn the steps whose deferred decision was dropped; batch the decisions now due."""
-        if not self.fleet:
-            return
-        while port.cell.stranded:
-            self.learner.submit(port.label, port.cell.stranded.pop(0))
-        if port.cell.phase == WAIT_DECISION:
-            self._decide_guard.trigger()
-
-    def _decide_waiting(self) -> None:
-        """Fleet: one forward pass for every cell waiting on a decision, then each cell's command."""
-        ports = [port for port in self.ports if self.loop.waiting([port.cell])]
-        if not ports:
-            return
-        decisions = self.agent.decide_many([p.cell.wanted for p in ports], [p.cell.avoid for p in ports])
-        for port, decision in zip(ports, decisions):
-            pending, step = self.loop.decided(port.cell, decision)
-            if pending is not None:
-                self._dispatch(port, pending)
-            if step is not None:
-                self.learner.submit(port.label, step)
-
-    def _on_learnt(self, label: str, step: Step) -> None:
-        """Fleet, on the learner thread: the step's row, the cell's metrics, checkpoints."""
-        port = self._by_label[label]
-        if step.stats is not None and not math.isnan(step.stats.loss):
-            port.last_stats, port.last_loss = step.stats, step.stats.loss
-        self.record.record(label, step, port.cell.counts, f"{time.time():.3f}")
-        mask = step.pending.state.mask
-        if rclpy.ok():  # the steps learnt during shutdown have no one to tell
-            self._publish_metrics(port, step, int(mask.sum()) if mask is not None else -1)
-        self.record.after_attempt(step, self._p("checkpoint_every"))
+        if self.fleet:
+            self.fleet_side.after_loop(port)
 
     def _dispatch(self, port: CellPort, pending: Pending) -> None:
         self._send(port)
@@ -286,7 +248,7 @@ class PolicyNode(Node):
         elif cell.phase == DONE and not cell.finished():  # max_attempts was raised at runtime
             cell.set_phase(WAIT_STATE)
         elif cell.phase == WAIT_DECISION:
-            self._decide_guard.trigger()
+            self.fleet_side.decide_soon()
         elif cell.phase == WAIT_STATE:
             if cell.latest is not None and cell.pending is None and waited > 1.0:
                 self._handle(port, self.loop.act(cell, cell.latest))  # e.g. after a busy rejection
@@ -294,26 +256,22 @@ class PolicyNode(Node):
                 port.request_frame(self._p("request_frame_after"), waited)
 
     # --- outputs ---------------------------------------------------------------------------
+    def _publish_learnt(self, port: CellPort, step: Step) -> None:
+        if rclpy.ok():  # the steps learnt during shutdown have no one to tell
+            mask = step.pending.state.mask
+            self._publish_metrics(port, step, int(mask.sum()) if mask is not None else -1)
+
     def _publish_metrics(self, port: CellPort, step: Step, mask_cells: int) -> None:
-        values = metrics_values(port.cell, self.agent, (self.record if self.fleet else self.run).successes,
+        values = metrics_values(port.cell, self.agent, (self.fleet_side.record if self.fleet else self.run).successes,
                                 step.pending.decision, port.last_stats, port.last_loss, step.target, mask_cells)
         if self.fleet:
-            values.update(cell=port.label, fleet_attempts=self.record.attempts_total,
-                          **{f"learner_{k}": v for k, v in self.learner.stats().items()})
+            values.update(self.fleet_side.metrics(port))
         port.publish_metrics(values)
 
     def on_shutdown(self) -> None:
         """Called by run_node on the way out: final checkpoint and tables."""
         if self.fleet:
-            for port in self.ports:
-                if port.cell.phase == WAIT_NEXT_STATE:  # executed, s' not in yet (its cell stopped first)
-                    self.learner.submit(port.label, self.loop.state_lost(port.cell, self.conditioning.target()))
-                port.cell.forget_command()  # steps still waiting on their s' decision: learnt without it
-                while port.cell.stranded:
-                    self.learner.submit(port.label, port.cell.stranded.pop(0))
-            self.learner.close()  # learns what is queued first
-            self.record.close()
-            self._log(f"learner: {self.learner.stats()}")
+            self._log(f"learner: {self.fleet_side.close(self.conditioning.target())}")
         else:
             self.run.close()
 
