@@ -35,10 +35,11 @@ from cell_contract.sim_time import to_nanoseconds
 from . import parameters as table
 from .agent import CheckpointError, EpsilonSchedule, start_agent
 from .attempt_log import RunRecord, metrics_values
-from .fleet import FleetSide
 from .cell_port import CellPort
 from .conditioning import Conditioning
-from .loop import (COUNTERS, DONE, WAIT_DECISION, WAIT_NEXT_STATE, WAIT_OUTCOME, WAIT_SIM, WAIT_STATE, OnlineLoop, Pending, Step)
+from .fleet import FleetSide
+from .loop import (COUNTERS, DONE, WAIT_DECISION, WAIT_NEXT_STATE, WAIT_OUTCOME, WAIT_SIM, WAIT_STATE, OnlineLoop,
+                   Pending, Step)
 from .state import Observation
 
 
