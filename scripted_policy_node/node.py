@@ -61,6 +61,10 @@ class ScriptedPolicy(Node):
             self.create_subscription(Image, names.HEIGHTMAP_DEPTH, self._on_depth, stream_qos())
         self.create_subscription(DiagnosticArray, names.OUTCOME, self._on_outcome, stream_qos(EVENT_QUEUE_DEPTH))
         self.create_timer(1.0, self._check_timeout)
+        # a state refused only because the sim's subscription is still young is offered again: the oracle's
+        # latched scene, or the last heightmap where camera_rate is 0, may be the only one for a while
+        self.last_state = None  # (handler, message)
+        self.create_timer(0.25, self._offer_again)
 
     def _on_metadata(self, msg: MapMetaData) -> None:
         try:
@@ -86,11 +90,17 @@ class ScriptedPolicy(Node):
         if self.waiting_since is not None:
             return False
         if not self.listeners.ready(self.command_pub, self.command_listeners):
-            return False  # a command nobody hears (or not yet) is lost: act on a later state
+            return False  # a command nobody hears (or not yet) is lost: the state is offered again
         return stamp_ns >= self.awaiting_after_ns
+
+    def _offer_again(self) -> None:
+        if self.last_state is not None and self.waiting_since is None:
+            handler, msg = self.last_state
+            handler(msg)
 
     def _on_scene(self, msg: MarkerArray) -> None:
         self.last_scene = msg
+        self.last_state = (self._on_scene, msg)
         objects = [m for m in msg.markers if m.action == Marker.ADD]
         if not objects:
             return
@@ -105,6 +115,7 @@ class ScriptedPolicy(Node):
         self._send(objects[0].header.stamp, x, y, z, yaw)
 
     def _on_depth(self, msg: Image) -> None:
+        self.last_state = (self._on_depth, msg)
         if self.grid is None or not self._ready(to_nanoseconds(msg.header.stamp)):
             return
         try:
