@@ -9,6 +9,7 @@ import rclpy
 from rclpy.context import Context
 from rclpy.executors import SingleThreadedExecutor
 
+from cell_contract.listeners import ListenerGate
 from cell_contract.qos import latched_qos, stream_qos
 
 
@@ -46,7 +47,10 @@ class RosProbe:
         return self.messages[topic]
 
     def wait_for_subscribers(self, publisher, timeout: float = 20.0) -> bool:
-        return self.wait_for(lambda: publisher.get_subscription_count() > 0, timeout)
+        """Until the publisher may speak: a subscriber, matched long enough to have matched back (what is
+        published to a reader that has not is lost: cell_contract.listeners)."""
+        gate = ListenerGate(self.node)
+        return self.wait_for(lambda: gate.ready(publisher), timeout)
 
     def close(self) -> None:
         self.executor.shutdown()
