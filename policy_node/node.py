@@ -176,7 +176,7 @@ class PolicyNode(Node):
             self.conditioning.on_outcome_target(outcome.target_shape)
             step, warning = self.loop.on_outcome(port.cell, outcome, self.conditioning.target())
             if warning:
-                self.get_logger().warn(f"{port.label + ': ' if port.label else ''}{warning}", throttle_duration_sec=5.0)
+                self.get_logger().warn(f"{port.prefix}{warning}", throttle_duration_sec=5.0)
             self._handle(port, step)
 
     # --- the loop's results ----------------------------------------------------------------
@@ -228,7 +228,7 @@ class PolicyNode(Node):
 
     def _watch(self, port: CellPort) -> None:
         cell, waited = port.cell, port.cell.waited()
-        prefix = f"{port.label}: " if port.label else ""
+        prefix = port.prefix
         if cell.phase == WAIT_SIM and cell.pending is not None:
             self._send(port)
         elif cell.phase == WAIT_OUTCOME and waited > self._p("outcome_timeout"):
