@@ -358,13 +358,11 @@ class PixelQNetwork(nn.Module):
     def q_maps_many(self, x: torch.Tensor, state_per_pass: bool = False) -> torch.Tensor:
         """All rotations of N images x (N, C, H, W) -> (N, num_primitives, R, H, W), in one pass, or with
         `state_per_pass` one image's R rotations per pass (as q_maps: the same values)."""
+        if state_per_pass:
+            return torch.stack([self.q_maps(x[k: k + 1]) for k in range(x.shape[0])])
         n, r = x.shape[0], self.cfg.num_rotations
         padded, crop = self.prepare(x)
-        rotations = torch.arange(r, device=x.device)
-        if state_per_pass:
-            q = torch.cat([self.rotated_q(padded[k: k + 1].expand(r, -1, -1, -1), crop, rotations) for k in range(n)])
-        else:
-            q = self.rotated_q(padded.repeat_interleave(r, dim=0), crop, rotations.repeat(n))
+        q = self.rotated_q(padded.repeat_interleave(r, dim=0), crop, torch.arange(r, device=x.device).repeat(n))
         return q.view(n, r, *q.shape[1:]).transpose(1, 2)
 
 
