@@ -69,15 +69,18 @@ class ListenerGate:
 
     def endpoints(self, publisher, node: str | None = None) -> frozenset:
         """The GIDs of the topic's subscriptions (those of nodes named `node`, or of nodes not named yet)."""
-        known = self._listeners(publisher)
-        return frozenset(gid for gid, name in known.nodes.items() if node is None or name in (node, UNKNOWN_NODE))
+        return _of_node(self._listeners(publisher), node)
 
     def ready(self, publisher, minimum: int = 1, node: str | None = None) -> bool:
         known = self._listeners(publisher)
         if known.count < max(1, minimum):
             return False
-        gids = self.endpoints(publisher, node)
+        gids = _of_node(known, node)
         if node is not None and not gids:
             return False
         newest = max([known.first_seen[gid] for gid in gids] + [known.rose_at])
         return self._clock() - newest >= self.grace_s
+
+
+def _of_node(known: _TopicListeners, node: str | None) -> frozenset:
+    return frozenset(gid for gid, name in known.nodes.items() if node is None or name in (node, UNKNOWN_NODE))
