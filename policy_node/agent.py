@@ -147,6 +147,9 @@ class AgentConfig:
     precision: str = "auto"  # 'auto' = bf16 convolutions on CPUs with native bf16 (AMX), else fp32; 'fp32'; 'bf16'
     threads: int = 0  # torch intra-op threads for decisions; 0 = the faster of every core and one (ThreadChooser)
     learn_threads: int = 0  # ... for updates; 0 = every core but one (in the cell the sim runs meanwhile)
+    # the update runs the trunk on each executed cell's window (PixelQNetwork.executed_q); False = on the whole
+    # maps: the same values and gradients at about 2.5x the time, kept to show that learning did not change
+    windowed_update: bool = True
 
     def __post_init__(self) -> None:
         if self.replay not in REPLAY_STRATEGIES:
@@ -571,7 +574,8 @@ class DQNAgent:
         with autocast(self.device, self.compute_dtype):  # the trunk sees only each executed cell's window
             prepared = self._prepared_inputs(distinct, keep)
             q = self.net.executed_q(None, torch.tensor(rot, device=self.device), pick(rows), pick(cols),
-                                    images=pick([unique[id(obs)] for obs in states]), prepared=prepared).float()
+                                    images=pick([unique[id(obs)] for obs in states]), prepared=prepared,
+                                    windowed=cfg.windowed_update).float()
         loss, predicted = executed_pixel_loss(q, pick(primitives), pick([float(v) for v in labels], torch.float32),
                                               cfg.huber_delta)
         self.optimizer.zero_grad(set_to_none=True)

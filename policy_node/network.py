@@ -270,10 +270,12 @@ class PixelQNetwork(nn.Module):
 
     def executed_q(self, x: torch.Tensor | None, rotations: torch.Tensor, rows: torch.Tensor, cols: torch.Tensor,
                    images: torch.Tensor | None = None,
-                   prepared: tuple[torch.Tensor, tuple[int, int, int, int]] | None = None) -> torch.Tensor:
+                   prepared: tuple[torch.Tensor, tuple[int, int, int, int]] | None = None,
+                   windowed: bool = True) -> torch.Tensor:
         """(N, num_primitives): Q of image x[images[n]] (default x[n]) at rotation rotations[n] and heightmap
         cell (rows[n], cols[n]); `images` lets samples of one state share its preparation. `prepared`: what
-        `prepare(x)` returns, when the caller kept it (x is then unused and may be None).
+        `prepare(x)` returns, when the caller kept it (x is then unused and may be None). `windowed=False`
+        runs the whole maps and picks the cells (the reference the window is checked against).
 
         The same values as forward(x, rotations)[n, :, rows[n], cols[n]], and the same gradients: that cell
         reads the trunk's output at a few cells around where it rotates to (bilinear rotation back, bilinear
@@ -289,7 +291,7 @@ class PixelQNetwork(nn.Module):
             padded = padded[images.to(padded.device).long()]
         side = padded.shape[-1]
         window = self._window_side()
-        if window is None or window >= side:
+        if not windowed or window is None or window >= side:
             q = self.rotated_q(padded, crop, rotations)
             return q[torch.arange(n, device=q.device), :, rows.to(q.device).long(), cols.to(q.device).long()]
         index = self._rotation_indices(rotations)

@@ -78,6 +78,9 @@ AGENT_PARAMETERS = (
     ("threads", _d.threads, "torch threads for decisions (0 = the faster of every core and one, re-timed as it runs)", 0, 256, RUN, None),
     ("learn_threads", _d.learn_threads, "torch threads for updates, which overlap the sim's next "
      "primitive (0 = every core but one)", 0, 256, RUN, None),
+    ("windowed_update", _d.windowed_update, "updates run the trunk on each executed cell's window (false: on "
+     "the whole maps, the same values and gradients, slower; for checking that learning is unchanged)",
+     None, None, RUN, None),
     ("seed", _d.seed, "seed of the network init, exploration and replay sampling", 0, 2**31 - 1, RUN, None),
 )
 AVOID_REPEATS = ("avoid_repeats", True, "do not repeat an action that failed on a scene that has not changed since",

@@ -1,5 +1,6 @@
 """DQN agent: decisions, masks, epsilon, the executed-pixel loss, checkpoints and exact resume."""
 
+import dataclasses
 import math
 import pickle
 
@@ -308,14 +309,9 @@ def test_updates_on_executed_windows_match_updates_on_full_q_maps():
     from policy_node.bench import synthetic_tabletop
 
     config = AgentConfig(seed=4, precision="fp32", batch_size=4, threads=1, learn_threads=1)
-    windowed, full_maps = DQNAgent(config), DQNAgent(config)
-
-    def from_full_maps(x, rotations, rows, cols, images=None, prepared=None):
-        padded, crop = prepared if prepared is not None else full_maps.net.prepare(x)
-        q = full_maps.net.rotated_q(padded if images is None else padded[images], crop, rotations)
-        return q[torch.arange(q.shape[0]), :, rows, cols]
-
-    full_maps.net.executed_q = from_full_maps
+    windowed, full_maps = DQNAgent(config), DQNAgent(dataclasses.replace(config, windowed_update=False))
+    trunk_inputs = []  # what the full-map agent's trunk sees: whole rotated squares, never a window
+    full_maps.net.trunk.register_forward_hook(lambda module, args, out: trunk_inputs.append(args[0].shape[-1]))
     scenes = [synthetic_tabletop(seed) for seed in range(4)]
     for k in range(6):
         s, s_next = scenes[k % 4], scenes[(k + 1) % 4]
@@ -324,6 +320,7 @@ def test_updates_on_executed_windows_match_updates_on_full_q_maps():
         stats_a = windowed.learn(Transition(s, a, float(k % 2), True, s_next, a.max_q))
         stats_b = full_maps.learn(Transition(s, b, float(k % 2), True, s_next, b.max_q))
         assert stats_a.loss == pytest.approx(stats_b.loss, rel=1e-4, abs=1e-7)
+    assert trunk_inputs and set(trunk_inputs) == {full_maps.net.prepare(full_maps._input([scenes[0]]))[0].shape[-1]}
     for p_a, p_b in zip(windowed.net.parameters(), full_maps.net.parameters()):
         assert torch.allclose(p_a, p_b, rtol=1e-4, atol=1e-6)
 
