@@ -13,3 +13,16 @@ SHAPES = TRAINING_SHAPES + tuple(s for s in BLOCK_SHAPES if s not in TRAINING_SH
 # The object sets a scene draws from (grasp_sim_node `object_set`, the env's and the tools' --object-set;
 # grasp_sim_node/objects.py has what each holds).
 OBJECT_SETS = ("blocks", "irregular", "blocks_irregular", "train", "novel", "mixed")
+# Each named shape's own colour (RGBA), the same in every set. With `random_colours` off, colour gives the
+# shape away: the colour-only policy (scripted_policy_node, mode colour) grasps by it.
+SHAPE_COLOURS = {
+    "cube": (0.85, 0.15, 0.15, 1.0),
+    "cuboid": (0.15, 0.55, 0.90, 1.0),
+    "cylinder": (0.20, 0.75, 0.25, 1.0),
+    "triangular_prism": (0.95, 0.75, 0.10, 1.0),
+    "half_cylinder": (0.65, 0.30, 0.85, 1.0),
+    "bar": (0.95, 0.50, 0.10, 1.0),
+    "flat_bar": (0.10, 0.75, 0.75, 1.0),
+    "plate": (0.95, 0.50, 0.70, 1.0),
+    "arch": (0.55, 0.35, 0.15, 1.0),
+}

@@ -24,7 +24,8 @@ from pathlib import Path
 import numpy as np
 import pybullet as p
 
-from cell_contract.shapes import BLOCK_SHAPES, NOVEL_SHAPE, OBJECT_SETS, SHAPES, TRAINING_SHAPES  # noqa: F401  (re-exported)
+from cell_contract.shapes import (  # noqa: F401  (re-exported)
+    BLOCK_SHAPES, NOVEL_SHAPE, OBJECT_SETS, SHAPE_COLOURS, SHAPES, TRAINING_SHAPES)
 
 # The targets a retargeting scene draws from: the set's named shapes (the held-out pieces share
 # one label, which only the all-held-out sets offer as a target).
@@ -49,17 +50,6 @@ IRREGULAR_PIECE_PROBABILITY = 0.4  # an irregular object is an L/T/U piece, else
 BLOCK_SIZE_JITTER = 0.05  # blocks: every size x U(0.95, 1.05); the earlier set used 0.10
 OBJECT_MASS = 0.08  # kg
 
-SHAPE_COLOURS = {  # RGBA, one distinct colour per named shape (the same name has the same colour in every set)
-    "cube": (0.85, 0.15, 0.15, 1.0),
-    "cuboid": (0.15, 0.55, 0.90, 1.0),
-    "cylinder": (0.20, 0.75, 0.25, 1.0),
-    "triangular_prism": (0.95, 0.75, 0.10, 1.0),
-    "half_cylinder": (0.65, 0.30, 0.85, 1.0),
-    "bar": (0.95, 0.50, 0.10, 1.0),
-    "flat_bar": (0.10, 0.75, 0.75, 1.0),
-    "plate": (0.95, 0.50, 0.70, 1.0),
-    "arch": (0.55, 0.35, 0.15, 1.0),
-}
 PIECE_COLOURS = {"L": (0.55, 0.60, 0.65, 1.0), "T": (0.35, 0.45, 0.30, 1.0), "U": (0.50, 0.40, 0.55, 1.0)}
 
 

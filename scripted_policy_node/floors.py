@@ -1,6 +1,7 @@
 """The floors and the ceiling, as pure functions: random object grasps and a scripted heuristic
 (grasp the highest point, across its blob's principal axis) on a depth heightmap, and the oracle on
-the ground-truth object boxes (the top object at its centre, across its narrowest side)."""
+the ground-truth object boxes (the top object at its centre, across its narrowest side), and a colour-only
+targeted policy (the object nearest the target shape's own colour, grasped as the oracle grasps)."""
 
 from __future__ import annotations
 
@@ -91,9 +92,31 @@ def oracle_grasp(boxes: list[ObjectBox], ids: list[int] | None = None,
     ids = list(range(len(boxes))) if ids is None else list(ids)
     tops = [float(b.corners()[:, 2].max()) for b in boxes]
     best = max(range(len(boxes)), key=lambda i: (ids[i] not in failed_on, tops[i]))
-    yaw, _ = narrowest_closing_yaw(boxes[best])
-    x, y, z = boxes[best].centre
+    return (*box_grasp(boxes[best]), ids[best])
+
+
+def colour_grasp(boxes: list[ObjectBox], colours: list[tuple[float, float, float]],
+                 target_colour: tuple[float, float, float], ids: list[int] | None = None,
+                 failed_on: set[int] = frozenset()) -> tuple[float, float, float, float, int] | None:
+    """A colour-only policy: the object whose colour (RGB) is nearest the target's, grasped as the oracle
+    grasps (box centre, across its narrowest side); (x, y, z, yaw, object id), None when there is no object.
+
+    What a policy that learned "the cube is red" does: with the shapes' own colours it finds the target,
+    with random colours it picks by a cue that says nothing about shape. Objects in `failed_on` go last."""
+    if not boxes:
+        return None
+    ids = list(range(len(boxes))) if ids is None else list(ids)
+    distance = np.linalg.norm(np.asarray(colours, float)[:, :3] - np.asarray(target_colour, float)[:3], axis=1)
+    best = min(range(len(boxes)), key=lambda i: (ids[i] in failed_on, float(distance[i])))
+    return (*box_grasp(boxes[best]), ids[best])
+
+
+def box_grasp(box: ObjectBox) -> tuple[float, float, float, float]:
+    """(x, y, z, yaw) in `world` that grasps `box` at its centre, closing across its narrowest side."""
+    yaw, _ = narrowest_closing_yaw(box)
+    x, y, z = box.centre
+    top = float(box.corners()[:, 2].max())
     # The sim grasps GRASP_DEPTH below the commanded z: aim the fingertips at the box centre's
     # height (never above its top), so the pads close around the middle of a tilted object rather
     # than on the slope of its upper edge.
-    return float(x), float(y), min(tops[best], float(z) + GRASP_DEPTH), yaw, ids[best]
+    return float(x), float(y), min(top, float(z) + GRASP_DEPTH), yaw

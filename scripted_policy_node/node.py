@@ -1,8 +1,11 @@
-"""scripted_policy: a stand-in for policy_node that grasps by a fixed rule (the floors and the oracle).
+"""scripted_policy: a stand-in for policy_node that grasps by a fixed rule (the floors, the oracle and a
+colour-only targeted policy).
 
 Same DDS contract as policy_node: heightmaps in, grasp commands out, outcomes back. The `oracle` reads
 the ground truth instead of the heightmaps: the latched /grasp_cell/scene markers (a policy proper may
-not; the oracle is the ceiling the floors and the learner are measured against).
+not; the oracle is the ceiling the floors and the learner are measured against). `colour` reads the
+same markers' poses and colours and the latched /grasp_cell/target_shape, never the markers' shape
+names: it grasps the object whose colour is nearest the target shape's own colour.
 `scripted_policy_node --ros-args -p mode:=heuristic` (or `python -m scripted_policy_node.node ...`)
 """
 
@@ -14,6 +17,7 @@ from geometry_msgs.msg import PoseStamped
 from nav_msgs.msg import MapMetaData
 from rclpy.node import Node
 from sensor_msgs.msg import Image
+from std_msgs.msg import String
 from visualization_msgs.msg import Marker, MarkerArray
 
 from cell_contract import names
@@ -24,17 +28,20 @@ from cell_contract.messages import grid_from_metadata, pose_stamped
 from cell_contract.node_main import run_node
 from cell_contract.params import declare
 from cell_contract.qos import EVENT_QUEUE_DEPTH, latched_qos, stream_qos
+from cell_contract.shapes import SHAPE_COLOURS
 from cell_contract.sim_time import to_nanoseconds
 
-from .floors import ObjectBox, heuristic_grasp, oracle_grasp, random_grasp
+from .floors import ObjectBox, colour_grasp, heuristic_grasp, oracle_grasp, random_grasp
 
-MODES = ("random", "heuristic", "oracle")
+MODES = ("random", "heuristic", "oracle", "colour")
+SCENE_MODES = ("oracle", "colour")  # act on the scene markers, not on heightmaps
 RESEND_AFTER_S = 30.0
 
 
 class ScriptedPolicy(Node):
-    """Grasps by rule: `random` object cell and rotation, the `heuristic` highest point, or the `oracle`
-    (the top object of the scene markers at its centre, across its narrowest side)."""
+    """Grasps by rule: `random` object cell and rotation, the `heuristic` highest point, the `oracle`
+    (the top object of the scene markers at its centre, across its narrowest side), or `colour` (the
+    object nearest the target's own colour, grasped as the oracle grasps)."""
 
     def __init__(self):
         super().__init__("scripted_policy")
@@ -49,13 +56,17 @@ class ScriptedPolicy(Node):
         self.grid: HeightmapGrid | None = None
         self.awaiting_after_ns = 0  # act on the first heightmap stamped at or after this
         self.waiting_since = None
-        self.last_pick = -1  # oracle: the object id of the last grasp
-        self.failed_on: set[int] = set()  # oracle: ids it failed on since its last success
+        self.last_pick = -1  # oracle, colour: the object id of the last grasp
+        self.failed_on: set[int] = set()  # oracle, colour: ids it failed on since its last success
+        self.target_shape: str | None = None  # colour: the target in force (/grasp_cell/target_shape), once heard
         self.last_scene: MarkerArray | None = None
         self.command_pub = self.create_publisher(PoseStamped, names.GRASP_COMMAND, stream_qos(EVENT_QUEUE_DEPTH))
         self.listeners = ListenerGate(self)
         self.create_subscription(MapMetaData, names.HEIGHTMAP_METADATA, self._on_metadata, latched_qos())
-        if self.mode == "oracle":
+        if self.mode == "colour":  # subscribed first: a new target and a new scene that arrive together are
+            # taken in this order (the sim publishes them so, the executor serves subscriptions in creation order)
+            self.create_subscription(String, names.TARGET_SHAPE, self._on_target, latched_qos())
+        if self.mode in SCENE_MODES:
             self.create_subscription(MarkerArray, names.SCENE, self._on_scene, latched_qos())
         else:
             self.create_subscription(Image, names.HEIGHTMAP_DEPTH, self._on_depth, stream_qos())
@@ -71,6 +82,14 @@ class ScriptedPolicy(Node):
             self.grid = grid_from_metadata(msg)
         except (ValueError, TypeError) as error:
             self.get_logger().warn(f"ignoring unusable /heightmap/metadata: {error}", throttle_duration_sec=5.0)
+
+    def _on_target(self, msg: String) -> None:
+        if msg.data and msg.data not in SHAPE_COLOURS:
+            self.get_logger().warn(f"target {msg.data!r} has no colour of its own: acting as untargeted "
+                                   "(the oracle's rule)", throttle_duration_sec=5.0)
+        self.target_shape = msg.data
+        if self.last_scene is not None:
+            self._on_scene(self.last_scene)
 
     def _on_outcome(self, msg: DiagnosticArray) -> None:
         if msg.status and msg.status[0].name == "grasp":
@@ -105,13 +124,21 @@ class ScriptedPolicy(Node):
         if not objects:
             return
         stamp_ns = min(to_nanoseconds(m.header.stamp) for m in objects)
+        if self.mode == "colour" and self.target_shape is None:
+            return  # no target heard yet: acted on, the scene would get the oracle's grasp
         if not self._ready(stamp_ns):
             return
         boxes = []
         for m in objects:
             p, o, s = m.pose.position, m.pose.orientation, m.scale
             boxes.append(ObjectBox((p.x, p.y, p.z), (o.x, o.y, o.z, o.w), (s.x, s.y, s.z)))
-        x, y, z, yaw, self.last_pick = oracle_grasp(boxes, [m.id for m in objects], self.failed_on)
+        ids = [m.id for m in objects]
+        if self.mode == "colour" and self.target_shape in SHAPE_COLOURS:
+            colours = [(m.color.r, m.color.g, m.color.b) for m in objects]
+            x, y, z, yaw, self.last_pick = colour_grasp(boxes, colours, SHAPE_COLOURS[self.target_shape], ids,
+                                                        self.failed_on)
+        else:
+            x, y, z, yaw, self.last_pick = oracle_grasp(boxes, ids, self.failed_on)
         self._send(objects[0].header.stamp, x, y, z, yaw)
 
     def _on_depth(self, msg: Image) -> None:

@@ -11,7 +11,7 @@ import pytest
 from cell_contract.shapes import BLOCK_SHAPES, NOVEL_SHAPE
 from grasp_sim_node.cell import CellConfig, GraspCell
 from grasp_sim_node.scene_file import SceneFileError
-from scripted_policy_node.floors import ObjectBox, oracle_grasp
+from scripted_policy_node.floors import ObjectBox, colour_grasp, oracle_grasp
 
 SCENES = Path(__file__).resolve().parents[1] / "scenes"
 
@@ -52,6 +52,17 @@ def test_the_oracle_takes_the_highest_object_first_and_skips_the_ones_it_failed_
     assert oracle_grasp([flat, tall], [7, 8], failed_on={8})[4] == 7
     assert oracle_grasp([flat, tall], [7, 8], failed_on={7, 8})[4] == 8
     assert oracle_grasp([], []) is None
+
+
+def test_the_colour_only_policy_takes_the_object_nearest_the_target_colour_wherever_it_lies():
+    low = ObjectBox((0.4, 0.0, 0.01), (0, 0, 0, 1), (0.1, 0.05, 0.02))
+    high = ObjectBox((0.6, 0.1, 0.025), (0, 0, 0, 1), (0.1, 0.05, 0.05))
+    red, greenish = (0.85, 0.15, 0.15), (0.2, 0.7, 0.3)
+    picked = colour_grasp([low, high], [red, greenish], (0.2, 0.75, 0.25), [7, 8])
+    assert picked[4] == 8 and picked[:4] == oracle_grasp([high], [8])[:4]  # the oracle's grasp of that object
+    assert colour_grasp([low, high], [red, greenish], (0.9, 0.1, 0.1), [7, 8])[4] == 7  # not the top object
+    assert colour_grasp([low, high], [red, greenish], (0.9, 0.1, 0.1), [7, 8], failed_on={7})[4] == 8
+    assert colour_grasp([], [], (1, 0, 0)) is None
 
 
 def test_a_scene_file_is_placed_at_its_poses_and_every_reset_places_it_again(tmp_path):

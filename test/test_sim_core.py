@@ -292,7 +292,7 @@ def test_labelled_render_marks_each_object_pixel_with_its_id(clutter):
 
 
 def test_random_colours_replace_the_shapes_own():
-    from grasp_sim_node.objects import SHAPE_COLOURS
+    from cell_contract.shapes import SHAPE_COLOURS
 
     plain = GraspCell(CellConfig(seed=6, num_objects=6, object_set="train"))
     assert all(o.colour == SHAPE_COLOURS[o.shape] for o in plain.objects)

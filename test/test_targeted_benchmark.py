@@ -43,12 +43,39 @@ def test_the_command_refuses_a_training_seed_before_starting_a_cell(tmp_path):
     run.mkdir()
     (run / "summary.json").write_text(json.dumps(TRAIN_SUMMARY))
     identifier = save_identifier(tmp_path / "identifier.pt", ShapeSegmenter(), IDENTIFIER_META)
-    args = argparse.Namespace(model=str(tmp_path / "no-model"), train_run=str(run), identifier=str(identifier),
+    args = argparse.Namespace(policy="learned", model=str(tmp_path / "no-model"), train_run=str(run), identifier=str(identifier),
                               seeds=[5101, 1001], episodes=50, attempts=90, object_set="blocks", num_objects=8,
                               fixed_colours=False, target_blind=False, label="x", out=str(tmp_path / "out"))
     with pytest.raises(SystemExit, match=r"test seeds \[1001\] are training seeds"):
         benchmark.main(args)
     assert not (tmp_path / "out").exists()
+
+
+def test_a_rule_takes_no_model_and_a_learned_policy_needs_one(tmp_path):
+    base = dict(identifier=None, seeds=[5101], episodes=1, attempts=1, object_set="blocks", num_objects=8,
+                fixed_colours=False, target_blind=False, label="x", out=str(tmp_path / "out"))
+    with pytest.raises(SystemExit, match="takes no model"):
+        benchmark.main(argparse.Namespace(policy="colour", model="targeted", train_run=None, **base))
+    with pytest.raises(SystemExit, match="needs --model and --train-run"):
+        benchmark.main(argparse.Namespace(policy="learned", model="targeted", train_run=None, **base))
+    assert not (tmp_path / "out").exists()
+
+
+@pytest.mark.slow  # one cell over DDS
+def test_the_colour_only_policy_finds_the_target_by_its_own_colour(tmp_path, monkeypatch):
+    """Through the real nodes: with the shapes' own colours, colour gives the target away, so the rule lifts
+    targets (with random colours it is left to chance: the benchmark's row)."""
+    monkeypatch.chdir(tmp_path)  # the cells' run directories go under runs/targeted-benchmark/ here
+    args = argparse.Namespace(policy="colour", model=None, train_run=None, identifier=None, seeds=[5101], episodes=6,
+                              attempts=6, object_set="blocks", num_objects=6, fixed_colours=True, target_blind=False,
+                              label="colour", out=str(tmp_path / "out"))
+    assert benchmark.main(args) == 0
+    document = json.loads((tmp_path / "out" / "colour" / "benchmark.json").read_text())
+    assert document["policy"] == "colour" and document["model"] is None
+    rows = [r for r in benchmark.read_rows(tmp_path / "runs" / "targeted-benchmark" / "colour-seed5101" / "outcomes.csv")
+            if r["primitive"] == "grasp" and r["executed"] == "1" and r["success"] == "true"]
+    hits = sum(r["object_shape"] == r["target_shape"] for r in rows)
+    assert hits >= 3 and len(rows) - hits <= 1, rows  # by chance about 1 lift in 3 would be a target
 
 
 def episode(index, end, target="cube", lifted="", grasps=1, sim_s=2.0):

@@ -13,6 +13,9 @@ seeds are the independent units: every scene of one seed comes from one sim stre
   rule (the first object dropped has the target shape, the others are drawn uniformly from the set; the
   scene is redrawn once no target is left or it is empty), estimated by Monte Carlo.
 
+`--policy colour` runs scripted_policy_node's colour-only rule instead (the object nearest the target shape's
+own colour, grasped as the oracle grasps): with random colours, what a policy that learned colour can do.
+
 Seeds. The training run's summary.json names the seeds it trained on (sim and policy); the identifier file
 names its training and held-out (selection) scene seeds. The test seeds must be none of them: the command
 refuses to run otherwise, and benchmark.json records all three sets.
@@ -160,9 +163,12 @@ def plot(per_seed: dict[int, dict], summary: dict, chance: float, png: Path, tit
 
 
 def add_arguments(parser) -> None:
-    parser.add_argument("--model", required=True, help="checkpoint or model directory, or a shipped name ('targeted')")
-    parser.add_argument("--train-run", required=True, help="the training run directory (its summary.json names the "
-                        "training seeds)")
+    parser.add_argument("--policy", choices=("learned", "colour"), default="learned",
+                        help="learned (policy_node, frozen; needs --model and --train-run) or colour (scripted_policy_node: "
+                        "the object nearest the target shape's own colour, grasped as the oracle grasps; trained on "
+                        "nothing)")
+    parser.add_argument("--model", help="checkpoint or model directory, or a shipped name ('targeted')")
+    parser.add_argument("--train-run", help="the training run directory (its summary.json names the training seeds)")
     parser.add_argument("--identifier", help="identifier file (default: the one shipped beside the model)")
     parser.add_argument("--seeds", type=int, nargs="+", default=list(DEFAULT_TEST_SEEDS),
                         help=f"test seeds (default {' '.join(map(str, DEFAULT_TEST_SEEDS))})")
@@ -186,13 +192,21 @@ def main(args) -> int:
     from policy_node.agent import shipped_model
     from policy_node.shape_identifier import bundled_identifier, load_identifier
 
-    model = shipped_model(args.model).resolve()
-    identifier = Path(args.identifier).resolve() if args.identifier else bundled_identifier(model)
-    if identifier is None:
-        raise SystemExit("grasp_cell targeted-benchmark: no identifier (--identifier, or one shipped beside the model)")
-    train_summary_path = Path(args.train_run) / "summary.json"
-    train_summary = json.loads(train_summary_path.read_text())
-    recorded = recorded_seeds(train_summary, load_identifier(identifier).metadata)
+    learned = args.policy == "learned"
+    if learned and not (args.model and args.train_run):
+        raise SystemExit("grasp_cell targeted-benchmark: a learned policy needs --model and --train-run")
+    if not learned and (args.model or args.train_run or args.identifier or args.target_blind):
+        raise SystemExit("grasp_cell targeted-benchmark: --policy colour takes no model, training run, identifier "
+                         "or --target-blind")
+    model = identifier = None
+    recorded = {"training": [], "selection": []}  # a rule is trained on nothing and chose nothing
+    if learned:
+        model = shipped_model(args.model).resolve()
+        identifier = Path(args.identifier).resolve() if args.identifier else bundled_identifier(model)
+        if identifier is None:
+            raise SystemExit("grasp_cell targeted-benchmark: no identifier (--identifier, or one shipped beside the model)")
+        train_summary = json.loads((Path(args.train_run) / "summary.json").read_text())
+        recorded = recorded_seeds(train_summary, load_identifier(identifier).metadata)
     try:
         check_disjoint(args.seeds, recorded)
     except SeedOverlap as error:
@@ -201,16 +215,19 @@ def main(args) -> int:
     per_seed, cells = {}, {}
     start = time.monotonic()
     for seed in args.seeds:
+        run_dir = Path(f"runs/targeted-benchmark/{args.label}-seed{seed}").resolve()
+        if learned:
+            policy = {"policy_node": {"seed": seed, "run_dir": str(run_dir), "eval": "true", "init_checkpoint": str(model),
+                                      "identifier": BLIND_IDENTIFIER if args.target_blind else str(identifier),
+                                      "grasp_only": "true", "checkpoint_every": 0}}
+        else:
+            policy = {"scripted_policy": {"mode": "colour", "seed": seed}}
         spec = RunSpec(name=f"{args.label}-seed{seed}", attempts=args.attempts, out=Path("runs/targeted-benchmark"),
                        node_params={
                            "grasp_sim_node": {"seed": seed, "object_set": args.object_set, "num_objects": args.num_objects,
                                               "camera_rate": 0.5, "target_shape": "cube", "retarget_each_scene": "true",
                                               "random_colours": "false" if args.fixed_colours else "true"},
-                           "heightmap_node": {},
-                           "policy_node": {"seed": seed, "run_dir": str(Path(f"runs/targeted-benchmark/{args.label}-seed{seed}").resolve()),
-                                           "eval": "true", "init_checkpoint": str(model),
-                                           "identifier": BLIND_IDENTIFIER if args.target_blind else str(identifier),
-                                           "grasp_only": "true", "checkpoint_every": 0}})
+                           "heightmap_node": {}, **policy})
         summary = run_cell(spec)
         if summary.get("error"):
             raise SystemExit(f"grasp_cell targeted-benchmark: seed {seed}: {summary['error']}")
@@ -224,10 +241,11 @@ def main(args) -> int:
     document = {
         "what": "targeted test: frozen policy through the real nodes, a target drawn per scene, "
                 + ("the shapes' own colours" if args.fixed_colours else "every object a random colour"),
-        "label": args.label, "model": str(model), "identifier": str(identifier), "target_blind": bool(args.target_blind),
+        "label": args.label, "policy": args.policy, "model": str(model) if model else None,
+        "identifier": str(identifier) if identifier else None, "target_blind": bool(args.target_blind),
         "object_set": args.object_set, "num_objects": args.num_objects, "random_colours": not args.fixed_colours,
         "episodes_per_seed": args.episodes, "attempts_per_seed": args.attempts,
-        "seeds": {"test": list(args.seeds), **recorded, "training_run": str(Path(args.train_run))},
+        "seeds": {"test": list(args.seeds), **recorded, "training_run": str(Path(args.train_run)) if args.train_run else None},
         "per_seed": {str(k): v for k, v in per_seed.items()},
         "summary": summary,
         "chance_random_object": chance,
