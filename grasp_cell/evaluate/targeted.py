@@ -24,7 +24,6 @@ refuses to run otherwise, and benchmark.json records all three sets.
 from __future__ import annotations
 
 import json
-import math
 import time
 from pathlib import Path
 
@@ -33,10 +32,10 @@ import numpy as np
 from cell_contract.files import atomic_savefig, atomic_write_json
 from cell_contract.shapes import OBJECT_SETS
 
+from grasp_cell.study.stats import mean_ci
 from grasp_cell.targeted.metrics import Episode, episodes_from_outcomes, first_state_stamp_ns, read_rows
 
 DEFAULT_TEST_SEEDS = (5101, 5102, 5103, 5104, 5105)
-T_975 = {1: 12.706, 2: 4.303, 3: 3.182, 4: 2.776, 5: 2.571, 6: 2.447, 7: 2.365, 8: 2.306, 9: 2.262, 10: 2.228}
 
 
 # --target-blind: no such file, so policy_node keeps its 5-channel network and an all-zero mask
@@ -74,12 +73,10 @@ def check_disjoint(test_seeds, recorded: dict[str, list[int]]) -> None:
 
 
 def t_interval(values) -> dict:
-    values = [float(v) for v in values]
-    mean = float(np.mean(values)) if values else None
-    if len(values) < 2:
-        return {"mean": mean, "ci95": None, "n": len(values)}
-    half = T_975.get(len(values) - 1, 1.96) * float(np.std(values, ddof=1)) / math.sqrt(len(values))
-    return {"mean": round(mean, 4), "ci95": [round(mean - half, 4), round(mean + half, 4)], "n": len(values)}
+    """Mean over seeds with its seed-level Student-t 95 % interval (grasp_cell.study.stats.mean_ci), rounded."""
+    result = mean_ci(values)
+    return {"mean": None if result["mean"] is None else round(result["mean"], 4),
+            "ci95": None if result["ci95"] is None else [round(v, 4) for v in result["ci95"]], "n": result["n"]}
 
 
 def seed_scores(episodes: list[Episode], count: int) -> dict:
