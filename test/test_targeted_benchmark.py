@@ -62,20 +62,27 @@ def test_a_rule_takes_no_model_and_a_learned_policy_needs_one(tmp_path):
 
 
 @pytest.mark.slow  # one cell over DDS
-def test_the_colour_only_policy_finds_the_target_by_its_own_colour(tmp_path, monkeypatch):
-    """Through the real nodes: with the shapes' own colours, colour gives the target away, so the rule lifts
-    targets (with random colours it is left to chance: the benchmark's row)."""
-    monkeypatch.chdir(tmp_path)  # the cells' run directories go under runs/targeted-benchmark/ here
-    args = argparse.Namespace(policy="colour", model=None, train_run=None, identifier=None, seeds=[5101], episodes=6,
-                              attempts=6, object_set="blocks", num_objects=6, fixed_colours=True, target_blind=False,
-                              label="colour", out=str(tmp_path / "out"))
-    assert benchmark.main(args) == 0
-    document = json.loads((tmp_path / "out" / "colour" / "benchmark.json").read_text())
-    assert document["policy"] == "colour" and document["model"] is None
-    rows = [r for r in benchmark.read_rows(tmp_path / "runs" / "targeted-benchmark" / "colour-seed5101" / "outcomes.csv")
-            if r["primitive"] == "grasp" and r["executed"] == "1" and r["success"] == "true"]
-    hits = sum(r["object_shape"] == r["target_shape"] for r in rows)
-    assert hits >= 3 and len(rows) - hits <= 1, rows  # by chance about 1 lift in 3 would be a target
+def test_the_colour_only_policy_grasps_the_object_of_the_target_colour_over_dds(tmp_path):
+    """Through the real nodes: four blocks apart in their shapes' own colours, the target the lowest of them
+    (a flat bar), so the oracle's top-first rule would never take it first; the colour rule takes it every
+    time (a lifted target clears the targets, and the scene file comes back)."""
+    from cell_contract.shapes import SHAPE_COLOURS
+    from grasp_cell.cell.run import RunSpec, run_cell
+
+    scene = tmp_path / "apart.txt"
+    lines = [("cube", 0.40, -0.12, 0.0255, 0.0), ("cylinder", 0.40, 0.12, 0.0255, 0.0),
+             ("triangular_prism", 0.60, 0.12, 0.0255, 0.0), ("flat_bar", 0.60, -0.12, 0.0130, 0.9)]
+    scene.write_text("".join(f"{shape} {' '.join(f'{c:.2f}' for c in SHAPE_COLOURS[shape][:3])} {x} {y} {z} 0 0 {yaw}\n"
+                             for shape, x, y, z, yaw in lines))
+    spec = RunSpec(name="colour", attempts=3, out=tmp_path / "runs", node_params={
+        "grasp_sim_node": {"scene_file": str(scene), "target_shape": "flat_bar", "camera_rate": 0.5},
+        "heightmap_node": {}, "scripted_policy": {"mode": "colour", "seed": 0}})
+    summary = run_cell(spec, show_progress=False)
+    assert not summary.get("error"), summary.get("error")
+    rows = [r for r in benchmark.read_rows(spec.run_dir / "outcomes.csv") if r["primitive"] == "grasp" and r["executed"] == "1"]
+    lifted = [r["object_shape"] for r in rows if r["success"] == "true"]
+    assert len(rows) == 3 and len(lifted) >= 2 and set(lifted) == {"flat_bar"}, rows
+    assert all(r["target_hit"] == "true" for r in rows if r["success"] == "true")
 
 
 def episode(index, end, target="cube", lifted="", grasps=1, sim_s=2.0):
