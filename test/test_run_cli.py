@@ -1,5 +1,5 @@
 """`grasp_cell run`: the whole cell (real sim, heightmap and policy nodes over DDS) in one
-command; 10 attempts leave every file, and --resume continues from the checkpoint."""
+command; 10 attempts leave every file, and --resume continues from the checkpoint to the run's total."""
 
 import csv
 import json
@@ -47,10 +47,11 @@ def test_run_then_resume(tmp_path):
     refused = run(tmp_path, "--attempts", "5")
     assert refused.returncode != 0 and "exists" in (refused.stderr + refused.stdout)
 
-    second = run(tmp_path, "--attempts", str(MORE), "--seed", "3", "--resume")
+    second = run(tmp_path, "--attempts", str(ATTEMPTS + MORE), "--seed", "3", "--resume")  # the run's total
     assert second.returncode == 0, second.stdout[-2000:] + second.stderr[-3000:]
     summary = json.loads((run_dir / "summary.json").read_text())
-    assert summary["attempts"] >= ATTEMPTS + MORE  # outcomes.csv holds both legs
+    # outcomes.csv holds both legs; the second ran the rest (and a grasp or two on the wire at the stop)
+    assert ATTEMPTS + MORE <= summary["attempts"] <= ATTEMPTS + MORE + 2, summary["attempts"]
     log = (run_dir / "logs" / "policy_node.log").read_text()
     assert "loaded checkpoint" in log
     resumed_at = [int(n) for n in re.findall(r"(\d+) attempts so far", log)][-1]

@@ -151,11 +151,13 @@ def run_cell(spec: RunSpec, show_progress: bool = True, stop: threading.Event | 
     cell.start()
     by_scenes = spec.scene_resets > 0
     total, unit = (spec.scene_resets, "run") if by_scenes else (spec.attempts, "grasp")
-    done = lambda: monitor.scene_resets if by_scenes else monitor.grasps  # noqa: E731
+    # resumed, `attempts` is the run's total (as for a fleet): the grasps of the legs before count
+    before = 0 if by_scenes else len(grasp_successes(previous))
+    done = lambda: monitor.scene_resets if by_scenes else before + monitor.grasps  # noqa: E731
     heard = 0
     try:
-        with tqdm(total=total, unit=unit, desc=spec.name, dynamic_ncols=True, position=spec.progress_position,
-                  disable=not show_progress, leave=True) as bar:
+        with tqdm(total=total, initial=min(before, total), unit=unit, desc=spec.name, dynamic_ncols=True,
+                  position=spec.progress_position, disable=not show_progress, leave=True) as bar:
             while done() < total:
                 if stop is not None and stop.is_set():
                     error = "interrupted"
@@ -294,7 +296,8 @@ def report(summary: dict) -> str:
 
 
 def add_arguments(parser) -> None:
-    parser.add_argument("--attempts", type=int, default=200, help="grasp attempts to run (default 200)")
+    parser.add_argument("--attempts", type=int, default=200, help="grasp attempts to run (default 200); with --resume the run's "
+                        "total, the attempts before included")
     parser.add_argument("--replay", help="replay strategy: none|uniform|prioritized|tail|tail_prioritized (default: the "
                      "policy's parameter, tail)")
     parser.add_argument("--seed", type=int, help="seed of the sim and the policy (default: their parameters, 0)")
