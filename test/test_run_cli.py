@@ -37,7 +37,9 @@ def test_run_then_resume(tmp_path):
         assert (run_dir / name).is_file(), name
     assert any((run_dir / "checkpoints").iterdir())
     # every node stopped cleanly: no second signal cut the policy's shutdown checkpoint short
-    assert set(json.loads((run_dir / "summary.json").read_text())["exit_codes"].values()) == {0}
+    first_summary = json.loads((run_dir / "summary.json").read_text())
+    assert set(first_summary["exit_codes"].values()) == {0}
+    assert yaml.safe_load(first_summary["params_file"]["text"]) == SMALL  # the run says how it was configured
     with open(run_dir / "attempts.csv") as handle:
         rows = list(csv.DictReader(handle))
     for column in ("attempt", "primitive", "x", "y", "yaw", "success", "reward", "epsilon", "loss"):

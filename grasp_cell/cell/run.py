@@ -95,6 +95,16 @@ def grasp_successes(outcome_rows: list[dict]) -> list[float]:
             if r["primitive"] == "grasp" and r["executed"] == "1"]
 
 
+def _params_file_record(path: str | None) -> dict | None:
+    """The --params file as the run read it (its path and text), so the run's summary alone reproduces it."""
+    if not path:
+        return None
+    try:
+        return {"path": str(path), "text": Path(path).read_text()}
+    except OSError as error:
+        return {"path": str(path), "text": None, "error": str(error)}
+
+
 def git_commit() -> str:
     """The repository's short HEAD, for the record ('unknown' outside a git checkout)."""
     try:
@@ -196,7 +206,8 @@ def run_cell(spec: RunSpec, show_progress: bool = True, stop: threading.Event | 
         "pushes": sum(1 for r in rows if r["primitive"] == "push" and r["executed"] == "1"),
         "rejected": sum(1 for r in rows if r["executed"] != "1"),
         "wall_s": round(wall, 1), "attempts_per_s": round(monitor.grasps / wall, 3) if wall > 0 else None,
-        "node_params": node_params, "domain_id": domain, "commit": git_commit(), "exit_codes": exit_codes, "error": error,
+        "node_params": node_params, "params_file": _params_file_record(spec.params_file), "domain_id": domain,
+        "commit": git_commit(), "exit_codes": exit_codes, "error": error,
         "bag": {"path": str(run_dir / "bag"), "messages": bag_counts} if recording else None,
         "targeted": None,
     }
