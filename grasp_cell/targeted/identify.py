@@ -46,9 +46,8 @@ from tqdm import tqdm
 
 from cell_contract.files import atomic_write, atomic_write_json
 from cell_contract.grid import HeightmapGrid
-from cell_contract.shapes import OBJECT_SETS, SHAPES, TRAINING_SHAPES
+from cell_contract.shapes import OBJECT_SETS, SHAPE_COLOURS, SHAPES, TRAINING_SHAPES
 from grasp_sim_node.cell import CellConfig, GraspCell
-from cell_contract.shapes import SHAPE_COLOURS
 from heightmap_node.projection import Projector
 from policy_node.shape_identifier import (BACKGROUND, CLASSES, IDENTIFIER_INPUTS, IdentifierConfig, ShapeIdentifier, ShapeSegmenter,
                                           blob_labels, class_index, identifier_input, keep_blobs, load_identifier,

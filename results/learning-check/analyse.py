@@ -28,7 +28,7 @@ VARIANTS = ("before", "after")
 WINDOWS = {"all": (0, 1000), "last500": (500, 1000)}
 
 
-def run_figures(run_dir: Path) -> dict:
+def run_figures(run_dir: Path) -> tuple[dict, list[float]]:
     summary = json.loads((run_dir / "summary.json").read_text())
     successes = read_grasp_successes(run_dir / "attempts.csv")
     with open(run_dir / "attempts.csv", newline="") as handle:
