@@ -41,9 +41,8 @@ import math  # noqa: E402
 
 import numpy as np  # noqa: E402
 
-from grasp_cell.study.stats import (  # noqa: E402
-    curve_recovery_attempts, forgetting, mean_ci, paired_difference, recovery_attempts, student_t_cdf,
-    student_t_quantile, window_mean)
+from grasp_cell.intervals import mean_ci, paired_difference, student_t_cdf, student_t_quantile  # noqa: E402
+from grasp_cell.study.stats import curve_recovery_attempts, forgetting, recovery_attempts, window_mean  # noqa: E402
 
 
 @pytest.mark.parametrize("df, quantile", [(1, 12.706205), (2, 4.302653), (4, 2.776445), (9, 2.262157),

@@ -32,7 +32,7 @@ import numpy as np
 from cell_contract.files import atomic_savefig, atomic_write_json
 from cell_contract.shapes import OBJECT_SETS
 
-from grasp_cell.study.stats import mean_ci
+from grasp_cell.intervals import mean_ci
 from grasp_cell.targeted.metrics import Episode, episodes_from_outcomes, first_state_stamp_ns, read_rows
 
 DEFAULT_TEST_SEEDS = (5101, 5102, 5103, 5104, 5105)
@@ -73,7 +73,7 @@ def check_disjoint(test_seeds, recorded: dict[str, list[int]]) -> None:
 
 
 def t_interval(values) -> dict:
-    """Mean over seeds with its seed-level Student-t 95 % interval (grasp_cell.study.stats.mean_ci), rounded."""
+    """Mean over seeds with its seed-level Student-t 95 % interval (grasp_cell.intervals.mean_ci), rounded."""
     result = mean_ci(values)
     return {"mean": None if result["mean"] is None else round(result["mean"], 4),
             "ci95": None if result["ci95"] is None else [round(v, 4) for v in result["ci95"]], "n": result["n"]}

@@ -22,7 +22,9 @@ from cell_contract.files import atomic_savefig, atomic_write_json, atomic_write_
 from grasp_cell.cell.run import git_commit, read_outcomes_csv
 from grasp_cell.plots import sliding_mean
 from .protocol import FLOORS, ORACLE, STRATEGIES, TASKS, StudyProtocol
-from .stats import mean_ci, paired_difference, percent
+from grasp_cell.intervals import mean_ci, paired_difference
+
+from .stats import percent
 
 LEARNER_STATS = ("overall", "after_shift", "first200_after_shift", "forgetting", "recovery_attempts",
                  "curve_recovery_attempts", "probe_pre_final", "probe_post_final")
@@ -201,7 +203,7 @@ def _band(stacked: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     mean = stacked.mean(axis=0)
     if len(stacked) < 2:
         return mean, mean, mean
-    from .stats import student_t_quantile
+    from grasp_cell.intervals import student_t_quantile
 
     half = student_t_quantile(0.975, len(stacked) - 1) * stacked.std(axis=0, ddof=1) / np.sqrt(len(stacked))
     return mean, mean - half, mean + half

@@ -20,7 +20,7 @@ import numpy as np
 
 from cell_contract.files import atomic_savefig, atomic_write_json
 from grasp_cell.plots import read_grasp_successes, sliding_mean
-from grasp_cell.study.stats import mean_ci, paired_difference
+from grasp_cell.intervals import mean_ci, paired_difference
 
 HERE = Path(__file__).resolve().parent
 SEEDS = (0, 1, 2)
