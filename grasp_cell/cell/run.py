@@ -152,9 +152,14 @@ def run_cell(spec: RunSpec, show_progress: bool = True, stop: threading.Event | 
     start = time.monotonic()
     last_progress = start
     error = None
-    # The policy starts last, once the monitor and recorder hear the sim: DDS drops what a
-    # volatile topic published before a subscriber matched, so early attempts would go unseen.
-    cell.start(only=tuple(n for n in cell.nodes if n not in POLICY_NODES))
+    # A recorded run starts the policy last, once the recorder hears the sim: DDS drops what a volatile topic
+    # (the images) published before a subscriber matched, and a bag must hold every step. Else every node starts
+    # at once (the policy's start-up overlaps the sim's): the monitor reads the outcome topic transient local,
+    # so outcomes published before it matched still reach it.
+    if recording:
+        cell.start(only=tuple(n for n in cell.nodes if n not in POLICY_NODES))
+    else:
+        cell.start()
     warning = _wait_for_listeners(cell, monitor, recording)
     if warning:
         print(f"grasp_cell run: {warning}", file=sys.stderr)
