@@ -81,7 +81,8 @@ def test_the_colour_only_policy_grasps_the_object_of_the_target_colour_over_dds(
     assert not summary.get("error"), summary.get("error")
     rows = [r for r in benchmark.read_rows(spec.run_dir / "outcomes.csv") if r["primitive"] == "grasp" and r["executed"] == "1"]
     lifted = [r["object_shape"] for r in rows if r["success"] == "true"]
-    assert len(rows) == 3 and len(lifted) >= 2 and set(lifted) == {"flat_bar"}, rows
+    # a rule grasps ten times a second here: a few more than 3 may land before the cell stops
+    assert len(rows) >= 3 and len(lifted) >= 2 and set(lifted) == {"flat_bar"}, rows
     assert all(r["target_hit"] == "true" for r in rows if r["success"] == "true")
 
 

@@ -128,7 +128,7 @@ def _wait_for_listeners(cell: CellProcesses, monitor: OutcomeMonitor, recording:
             return None
         if cell.dead():
             return None  # the run loop reports it with the node's log
-        time.sleep(0.1)
+        monitor.spin_for(0.1)  # the policy may be acting already: its outcomes count from the first
     return f"no publisher of {missing} seen after {GRAPH_TIMEOUT_S:.0f} s; early outcomes may be missed"
 
 
