@@ -31,7 +31,7 @@ from cell_contract import names
 from cell_contract.dds import cell_environment, private_domain_id
 from cell_contract.files import atomic_write_csv, atomic_write_json
 
-from .launcher import CellProcesses
+from .launcher import CellProcesses, params_file_record
 from .monitor import OutcomeMonitor
 
 ROLES = ("all", "learner", "cell")
@@ -251,7 +251,8 @@ def run_fleet(spec: FleetSpec, stop: threading.Event | None = None) -> dict:
         "successes": monitor.successes, "pushes": monitor.pushes, "wall_s": round(wall, 1),
         "attempts_per_s": round(monitor.grasps / wall, 3) if wall else None, "per_cell": per_cell,
         "learner": monitor.learner_stats(), "learner_resources": samples, "cell_kills": kills,
-        "node_params": spec.node_params, "node_pids": sorted(node_pids), "domain_id": domain, "exit_codes": exit_codes, "error": error,
+        "node_params": spec.node_params, "params_file": params_file_record(spec.params_file), "node_pids": sorted(node_pids),
+        "domain_id": domain, "exit_codes": exit_codes, "error": error,
     }
     atomic_write_json(run_dir / ("summary.json" if spec.role != "cell" else f"summary-{labels[0]}.json"), summary,
                       default=str)

@@ -105,3 +105,13 @@ class CellProcesses:
 
     def __exit__(self, *exc) -> None:
         self.stop()
+
+
+def params_file_record(path: str | None) -> dict | None:
+    """The --params file as the run read it (its path and text), so the run's summary alone reproduces it."""
+    if not path:
+        return None
+    try:
+        return {"path": str(path), "text": Path(path).read_text()}
+    except OSError as error:
+        return {"path": str(path), "text": None, "error": str(error)}

@@ -27,7 +27,7 @@ from cell_contract.dds import cell_environment, private_domain_id
 from cell_contract.files import atomic_write_csv, atomic_write_json
 from cell_contract.outcome import ALL_OUTCOME_KEYS
 
-from .launcher import POLICY_NODES, CellProcesses
+from .launcher import POLICY_NODES, CellProcesses, params_file_record
 from .monitor import OutcomeMonitor
 from grasp_cell.plots import plot_learning_curve
 from grasp_cell.targeted.metrics import evaluate_run, headline, read_rows
@@ -95,16 +95,6 @@ def grasp_successes(outcome_rows: list[dict]) -> list[float]:
             if r["primitive"] == "grasp" and r["executed"] == "1"]
 
 
-def _params_file_record(path: str | None) -> dict | None:
-    """The --params file as the run read it (its path and text), so the run's summary alone reproduces it."""
-    if not path:
-        return None
-    try:
-        return {"path": str(path), "text": Path(path).read_text()}
-    except OSError as error:
-        return {"path": str(path), "text": None, "error": str(error)}
-
-
 def git_commit() -> str:
     """The repository's short HEAD, for the record ('unknown' outside a git checkout)."""
     try:
@@ -156,14 +146,11 @@ def run_cell(spec: RunSpec, show_progress: bool = True, stop: threading.Event | 
     # (the images) published before a subscriber matched, and a bag must hold every step. Else every node starts
     # at once (the policy's start-up overlaps the sim's): the monitor reads the outcome topic transient local,
     # so outcomes published before it matched still reach it.
-    if recording:
-        cell.start(only=tuple(n for n in cell.nodes if n not in POLICY_NODES))
-    else:
-        cell.start()
+    cell.start(only=tuple(n for n in cell.nodes if n not in POLICY_NODES) if recording else None)
     warning = _wait_for_listeners(cell, monitor, recording)
     if warning:
         print(f"grasp_cell run: {warning}", file=sys.stderr)
-    cell.start()
+    cell.start()  # the policy, where it waited for the recorder
     by_scenes = spec.scene_resets > 0
     total, unit = (spec.scene_resets, "run") if by_scenes else (spec.attempts, "grasp")
     # resumed, `attempts` is the run's total (as for a fleet): the grasps of the legs before count
@@ -211,7 +198,7 @@ def run_cell(spec: RunSpec, show_progress: bool = True, stop: threading.Event | 
         "pushes": sum(1 for r in rows if r["primitive"] == "push" and r["executed"] == "1"),
         "rejected": sum(1 for r in rows if r["executed"] != "1"),
         "wall_s": round(wall, 1), "attempts_per_s": round(monitor.grasps / wall, 3) if wall > 0 else None,
-        "node_params": node_params, "params_file": _params_file_record(spec.params_file), "domain_id": domain,
+        "node_params": node_params, "params_file": params_file_record(spec.params_file), "domain_id": domain,
         "commit": git_commit(), "exit_codes": exit_codes, "error": error,
         "bag": {"path": str(run_dir / "bag"), "messages": bag_counts} if recording else None,
         "targeted": None,
