@@ -87,12 +87,8 @@ def oracle_grasp(boxes: list[ObjectBox], ids: list[int] | None = None,
     Objects in `failed_on` (ids it failed on since its last success) go after every other one: the
     rule is deterministic, and without this one object it cannot take (an upturned arch, whose box
     centre is hollow) would take every grasp of the scene."""
-    if not boxes:
-        return None
-    ids = list(range(len(boxes))) if ids is None else list(ids)
     tops = [float(b.corners()[:, 2].max()) for b in boxes]
-    best = max(range(len(boxes)), key=lambda i: (ids[i] not in failed_on, tops[i]))
-    return (*box_grasp(boxes[best]), ids[best])
+    return _best_grasp(boxes, ids, failed_on, tops)
 
 
 def colour_grasp(boxes: list[ObjectBox], colours: list[tuple[float, float, float]],
@@ -105,9 +101,18 @@ def colour_grasp(boxes: list[ObjectBox], colours: list[tuple[float, float, float
     with random colours it picks by a cue that says nothing about shape. Objects in `failed_on` go last."""
     if not boxes:
         return None
-    ids = list(range(len(boxes))) if ids is None else list(ids)
     distance = np.linalg.norm(np.asarray(colours, float)[:, :3] - np.asarray(target_colour, float)[:3], axis=1)
-    best = min(range(len(boxes)), key=lambda i: (ids[i] in failed_on, float(distance[i])))
+    return _best_grasp(boxes, ids, failed_on, [-float(d) for d in distance])
+
+
+def _best_grasp(boxes: list[ObjectBox], ids: list[int] | None, failed_on: set[int],
+                scores: list[float]) -> tuple[float, float, float, float, int] | None:
+    """box_grasp of the highest-scoring object (the first on a tie) and its id; those in `failed_on` after
+    every other one."""
+    if not boxes:
+        return None
+    ids = list(range(len(boxes))) if ids is None else list(ids)
+    best = max(range(len(boxes)), key=lambda i: (ids[i] not in failed_on, scores[i]))
     return (*box_grasp(boxes[best]), ids[best])
 
 
