@@ -40,6 +40,9 @@ GRAPH_TIMEOUT_S = 60.0
 STALL_TIMEOUT_S = 180.0
 SAMPLE_EVERY_S = 10.0  # the learner's memory and descriptors
 KILL_WAIT_S = 20.0  # a due kill waits this long for its cell to be mid-primitive
+# the monitor may hear a cell's last outcome before the learner has taken it in; a learner stopped then never
+# records that attempt, so the runner waits (at most this long) for the learner's metrics to count it
+LEARNER_CATCH_UP_S = 15.0
 
 
 @dataclass
@@ -128,6 +131,15 @@ def _wait_for_outcome_publishers(monitor: OutcomeMonitor, namespaces, groups) ->
             return
         monitor.spin_for(0.2)
     print(f"grasp_cell run: not every cell's outcome publisher seen after {GRAPH_TIMEOUT_S:.0f} s", file=sys.stderr)
+
+
+def _wait_for_learner(monitor: OutcomeMonitor, attempts: dict[str, int]) -> None:
+    """Spin until the learner reports each cell's `attempts` in its metrics, or LEARNER_CATCH_UP_S passed (a cell
+    stopped before its last s' came leaves that step to the learner's shutdown, which still records it)."""
+    deadline = time.monotonic() + LEARNER_CATCH_UP_S
+    while time.monotonic() < deadline and any(monitor.learner_attempts.get(label, 0) < count
+                                              for label, count in attempts.items()):
+        monitor.spin_for(0.2)
 
 
 def run_fleet(spec: FleetSpec, stop: threading.Event | None = None) -> dict:
@@ -220,6 +232,8 @@ def run_fleet(spec: FleetSpec, stop: threading.Event | None = None) -> dict:
                     if learner is not None:
                         error += f"\nlearner log:\n{learner.log_tail('policy_node')}"
                     break
+        if error is None and learner is not None:
+            _wait_for_learner(monitor, {label: already[label] + monitor.cell_grasps.get(label, 0) for label in labels})
     except KeyboardInterrupt:
         error = "interrupted"
     finally:

@@ -50,6 +50,7 @@ class OutcomeMonitor:
                     self.node.create_subscription(PoseStamped, names.absolute(command, ns),
                                                   lambda m, c=label: self._on_command(c), stream_qos(EVENT_QUEUE_DEPTH))
         self._learner: dict[str, str] = {}
+        self.learner_attempts: dict[str, int] = {}  # per cell, the grasp attempts the fleet learner has recorded
         self.cell_commands = dict.fromkeys(self.cell_grasps, 0)
         self.heightmap_frames: dict[str, int] = {}  # per cell, from its heightmap node's own count
         self._frames_base: dict[str, tuple[int, int]] = {}
@@ -83,8 +84,12 @@ class OutcomeMonitor:
 
     def _on_metrics(self, msg: DiagnosticArray) -> None:
         for status in msg.status:
-            self._learner.update({kv.key[len("learner_"):]: kv.value for kv in status.values
-                                  if kv.key.startswith("learner_")})
+            values = {kv.key: kv.value for kv in status.values}
+            self._learner.update({key[len("learner_"):]: value for key, value in values.items()
+                                  if key.startswith("learner_")})
+            if values.get("cell") and values.get("attempt", "").isdigit():
+                cell = values["cell"]
+                self.learner_attempts[cell] = max(self.learner_attempts.get(cell, 0), int(values["attempt"]))
 
     def learner_stats(self) -> dict[str, str]:
         """The fleet learner's last reported counters (replay ratio, backlog, updates), as strings."""
