@@ -6,8 +6,12 @@ import json
 import pytest
 
 from grasp_cell import cli
-from grasp_cell.baselines.train import (PLOT_NAME, SUCCESS_HEADER, TIME_HEADER, BaselineConfig, CellDQNHyperparameters,
-                                  SB3DQNHyperparameters, plot_success_ratio, read_success_csvs, run_baseline)
+from grasp_cell.baselines.train import (EVAL_SEED_BASE, PLOT_NAME, SUCCESS_HEADER, TIME_HEADER, BaselineConfig,
+                                        CellDQNHyperparameters, EpisodeResult, SB3DQNHyperparameters, plot_success_ratio,
+                                        read_success_csvs, run_baseline)
+from grasp_cell.targeted.scoring import SeedOverlap, fresh_scene_chance
+
+IDENTIFIER_MASK = "identifier:models/targeted/identifier.pt"
 
 TINY_SCENE = {"object_set": "mixed", "num_objects": 3, "max_actions": 2, "target_shape": "cube"}
 
@@ -105,3 +109,57 @@ def test_cell_dqn_goes_through_the_nodes_loop_and_judges_rewards_as_the_env_does
         assert agent.updates == 4
     finally:
         env.close()
+
+
+def test_test_seeds_must_differ_from_the_training_and_checkpoint_seeds():
+    with pytest.raises(SeedOverlap, match=r"\[5101\] are training"):
+        BaselineConfig(seed=5101, test_seeds=(5101, 5102))
+    with pytest.raises(SeedOverlap, match="selection"):
+        BaselineConfig(eval_runs=2, test_seeds=(5101, EVAL_SEED_BASE + 1))
+    with pytest.raises(SeedOverlap, match="repeated"):
+        BaselineConfig(test_seeds=(5101, 5101))
+    with pytest.raises(ValueError, match="cell_dqn"):
+        BaselineConfig(algo="dqn", test_model="targeted", test_seeds=(5101,))
+    args = cli.build_parser().parse_args(["baselines", "--algo", "dqn", "--seed", "5103", "--test-seeds", "5103"])
+    with pytest.raises(SystemExit, match="training"):
+        __import__(args.handler, fromlist=["main"]).main(args)
+    assert BaselineConfig(seed=0, test_seeds=(5101,)).recorded_seeds() == {"training": [0], "selection": [EVAL_SEED_BASE,
+                                                                           EVAL_SEED_BASE + 1, EVAL_SEED_BASE + 2]}
+
+
+def test_an_env_episode_is_scored_as_the_cells_are():
+    hit = EpisodeResult(True, False, 1.5, 2, "cube", "cube").scored(index=3, attempts_before=7)
+    assert (hit.end, hit.target_shape, hit.lifted_shape, hit.grasps, hit.actions, hit.end_attempt, hit.sim_s) == \
+        ("target", "cube", "cube", 2, 2, 9, 1.5) and hit.hit
+    assert EpisodeResult(False, True, 1.0, 1, "cube", "bar").scored(0, 0).end == "other"
+    assert EpisodeResult(False, False, 9.0, 10, "cube").scored(0, 0).end == "reset"
+    assert fresh_scene_chance(8, 8) == round((1 + 7 / 8) / 8, 4)  # the first object is the target, 1/8 of the others
+
+
+@pytest.mark.slow  # real physics: two tiny trainings' worth of episodes and the shipped network's
+def test_the_targeted_test_scores_a_trained_and_a_shipped_network_per_test_seed(tmp_path):
+    common = ["--object-set", "blocks", "--num-objects", "3", "--retarget", "--random-colours", "--target-mask",
+              IDENTIFIER_MASK, "--test-seeds", "5101", "5102", "--test-episodes", "2", "--no-progress"]
+    for name, extra in (("trained", ["--timesteps", "2", "--eval-runs", "1", "--eval-episodes", "1", "--max-actions", "2",
+                                     "--model-dir", str(tmp_path / "models")]),
+                        ("shipped", ["--test-model", "targeted", "--model-dir", ""])):
+        args = cli.build_parser().parse_args(["baselines", "--algo", "cell_dqn", "--out", str(tmp_path / name),
+                                              *common, *extra])
+        assert __import__(args.handler, fromlist=["main"]).main(args) == 0
+    for name, attempts in (("trained", 2), ("shipped", 0)):
+        summary = json.loads((tmp_path / name / "summary.json").read_text())["cell_dqn"]
+        assert summary["attempts"] == attempts
+        test = summary["test"]
+        assert test["seeds"]["test"] == [5101, 5102] and test["max_actions"] == 10  # the sim's max_failures
+        assert set(test["per_seed"]) == {"5101", "5102"}
+        for score in test["per_seed"].values():
+            assert score["episodes"] == 2 and score["target_lifts"] + score["wrong_lifts"] + score["resets_without_lift"] == 2
+            assert score["grasps"] >= 2 and sum(n for _, n in score["by_target"].values()) == 2
+        assert test["summary"]["success_ratio"]["n"] == 2 and test["chance_random_object"] == fresh_scene_chance(3, 8)
+        assert summary["env"]["random_colours"] and summary["env"]["retarget_each_scene"]
+    trained = json.loads((tmp_path / "trained" / "summary.json").read_text())["cell_dqn"]
+    # the identifier's seeds count too: it trained on one and was chosen on another
+    assert trained["hyperparameters"]["hindsight"] and trained["test"]["seeds"] == {
+        "test": [5101, 5102], "training": [0, 1001], "selection": [2002, EVAL_SEED_BASE]}
+    shipped = json.loads((tmp_path / "shipped" / "summary.json").read_text())["cell_dqn"]
+    assert shipped["test"]["model"] == "targeted" and shipped["test"]["seeds"]["training"] == [0, 1001]

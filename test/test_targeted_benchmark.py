@@ -8,8 +8,8 @@ import json
 import pytest
 
 from grasp_cell.evaluate import targeted as benchmark
-from grasp_cell.evaluate.targeted import (SeedOverlap, check_disjoint, random_pick_chance, recorded_seeds, seed_scores,
-                                           t_interval)
+from grasp_cell.evaluate.targeted import recorded_seeds
+from grasp_cell.targeted.scoring import SeedOverlap, check_disjoint, random_pick_chance, seed_scores, t_interval
 from grasp_cell.targeted.metrics import Episode
 from policy_node.shape_identifier import ShapeSegmenter, save_identifier
 

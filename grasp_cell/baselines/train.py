@@ -22,6 +22,15 @@ checkpoint so a stopped run keeps what it measured):
 - `success_ratio.png`: success ratio vs training attempts of every algorithm with a CSV in `out`.
 
 Models go to `model_dir` (default runs/baselines, git-ignored), never to `out`.
+
+The targeted test (`test_seeds`): after training, the frozen policy plays `test_episodes` episodes from
+`reset(seed=s)` for each test seed s, scored as `grasp_cell targeted-benchmark` scores the nodes' test
+(grasp_cell.targeted.scoring: per seed, then the mean over seeds with a Student-t interval). A test episode ends
+as it does in the cell: a lift, or the sim's `max_failures` failed grasps in a row, after which the sim would
+reset the scene. Unlike the cell, every episode starts on a fresh scene (the env's reset), so the chance rate
+is that of a random object of a fresh scene. The test seeds must differ from the training seed and from the
+checkpoint evaluation's seeds (refused otherwise). `test_model` (cell_dqn only) skips training and tests a
+trained network, e.g. the shipped targeted one, the same way.
 """
 
 from __future__ import annotations
@@ -39,7 +48,9 @@ import numpy as np
 import torch
 
 from cell_contract.files import atomic_savefig, atomic_write_csv, atomic_write_json, temporary_sibling
-from cell_contract.shapes import OBJECT_SETS
+from cell_contract.shapes import BLOCK_SHAPES, OBJECT_SETS
+from grasp_cell.targeted.metrics import Episode
+from grasp_cell.targeted.scoring import DEFAULT_TEST_SEEDS, aggregate, check_disjoint, fresh_scene_chance, seed_scores
 
 ALGOS = ("dqn", "ddpg", "cell_dqn")
 ALGO_LABELS = {"dqn": "DQN", "ddpg": "DDPG", "cell_dqn": "CellDQN"}
@@ -73,6 +84,11 @@ class BaselineConfig:
     model_dir: str = "runs/baselines"  # "" = do not save the trained model
     threads: int = 1  # torch threads; 1 avoids OpenMP stalls beside the sim on a small machine
     progress: bool = True
+    retarget: bool = False  # targeted: every scene draws its own target (the any-target benchmark)
+    random_colours: bool = False  # every object a random colour, so colour says nothing about shape
+    test_seeds: tuple[int, ...] = ()  # the frozen policy's targeted test after training (module docstring)
+    test_episodes: int = 50  # scored episodes per test seed
+    test_model: str = ""  # cell_dqn: no training, test this network (a shipped name such as 'targeted', or a path)
 
     def __post_init__(self) -> None:
         if self.algo not in ALGOS:
@@ -81,6 +97,35 @@ class BaselineConfig:
             raise ValueError("need timesteps >= 1, eval_episodes >= 1, eval_runs >= 1, eval_every >= 0")
         if self.threads < 1:
             raise ValueError("threads must be >= 1")
+        self.test_seeds = tuple(int(s) for s in self.test_seeds)
+        if self.test_seeds and (not self.target_shape or self.test_episodes < 1):
+            raise ValueError("a targeted test needs a target_shape and test_episodes >= 1")
+        if self.test_model and (self.algo != "cell_dqn" or not self.test_seeds):
+            raise ValueError("test_model needs algo cell_dqn and test_seeds")
+        if self.test_seeds:
+            check_disjoint(self.test_seeds, self.recorded_seeds())  # SeedOverlap, a ValueError
+
+    def recorded_seeds(self) -> dict[str, list[int]]:
+        """The seeds that trained the policy (or the identifier whose mask it sees) or chose anything (the
+        checkpoint evaluations, the identifier's held-out scenes): never test seeds."""
+        training, selection = set(), set()
+        if self.test_model:  # trained elsewhere: the model names its training seed
+            from policy_node.agent import DQNAgent, shipped_model
+
+            seed = DQNAgent.read_model_description(shipped_model(self.test_model)).get("training_seed")
+            training.update([int(seed)] if seed is not None else [])
+        else:
+            training.add(self.seed)
+            selection.update(EVAL_SEED_BASE + r for r in range(self.eval_runs))
+        from grasp_cell.envs.grasp_cell_env import IDENTIFIER_PREFIX
+
+        if self.target_mask.startswith(IDENTIFIER_PREFIX):
+            from policy_node.shape_identifier import load_identifier
+
+            protocol = load_identifier(self.target_mask[len(IDENTIFIER_PREFIX):]).metadata.get("protocol", {})
+            training.update([int(protocol["train_seed"])] if "train_seed" in protocol else [])
+            selection.update([int(protocol["heldout_seed"])] if "heldout_seed" in protocol else [])
+        return {"training": sorted(training), "selection": sorted(selection)}
 
     @property
     def checkpoint_every(self) -> int:
@@ -127,19 +172,22 @@ class SB3DDPGHyperparameters:
 
 @dataclass
 class CellDQNHyperparameters:
-    """Overrides of policy_node AgentConfig; everything else keeps the node's defaults."""
+    """policy_node AgentConfig values, spelt out so the summary records them: the node's defaults, which
+    trained the shipped networks, so the env and the nodes run the same learner. Hindsight relabelling is on
+    whenever the env has an identifier mask, as in the node (its `hindsight` parameter)."""
 
     network: str = "small"
     num_rotations: int = 16
-    lr: float = 1e-4
+    lr: float = 3e-4
     gamma: float = 0.5
     epsilon_start: float = 0.5
     epsilon_end: float = 0.05
     epsilon_decay_steps: float = 400.0
     replay: str = "tail"
-    batch_size: int = 4
+    batch_size: int = 8
     tail_length: int = 64
-    replay_capacity: int = 5000
+    replay_capacity: int = 10_000
+    hindsight: bool = True
 
 
 # -- episodes and evaluation ------------------------------------------------------------------------
@@ -151,6 +199,15 @@ class EpisodeResult:
     lifted_other: bool  # a wrong object was lifted (targeted mode)
     sim_seconds: float
     actions: int
+    target: str = ""  # the episode's target shape ('' untargeted)
+    lifted_shape: str = ""  # '' when nothing was lifted
+
+    def scored(self, index: int, attempts_before: int) -> Episode:
+        """The episode as the targeted scoring reads the cell's (grasp_cell.targeted.metrics.Episode)."""
+        end = "target" if self.success else "other" if self.lifted_other else "reset"
+        return Episode(index=index, target_shape=self.target, end=end, lifted_shape=self.lifted_shape,
+                       end_attempt=attempts_before + self.actions, actions=self.actions, grasps=self.actions,
+                       rejected=0, sim_s=self.sim_seconds)
 
 
 class Actor:
@@ -194,18 +251,61 @@ class CellDQNActor(Actor):
 
 def play_episode(env, actor: Actor, seed: int | None = None) -> EpisodeResult:
     obs, info = env.reset(seed=seed)
+    target = env.unwrapped.target_shape
     actor.begin_episode()
     while True:
         obs, _, terminated, truncated, info = actor.step(env, obs, info)
         if terminated or truncated:
             return EpisodeResult(bool(info["success"]), bool(info["lifted"] and not info["success"]),
-                                 float(info["sim_seconds"]), int(info["actions"]))
+                                 float(info["sim_seconds"]), int(info["actions"]), target,
+                                 str(info["object_shape"]) if info["lifted"] else "")
 
 
 def evaluate(env, actor: Actor, episodes: int, runs: int) -> list[list[EpisodeResult]]:
     """`runs` test runs of `episodes` episodes; run r starts from reset(seed=EVAL_SEED_BASE + r)."""
     return [[play_episode(env, actor, EVAL_SEED_BASE + run if episode == 0 else None) for episode in range(episodes)]
             for run in range(runs)]
+
+
+def targeted_test(env, actor: Actor, seeds, episodes: int, progress: bool = False) -> dict[int, dict]:
+    """Per test seed: `episodes` episodes from reset(seed), scored (grasp_cell.targeted.scoring.seed_scores)."""
+    from tqdm import tqdm
+
+    per_seed = {}
+    with tqdm(total=len(seeds) * episodes, desc="test", unit="episode", disable=not progress, dynamic_ncols=True) as bar:
+        for seed in seeds:
+            scored, attempts = [], 0
+            for index in range(episodes):
+                result = play_episode(env, actor, seed if index == 0 else None)
+                scored.append(result.scored(index, attempts))
+                attempts += result.actions
+                bar.update(1)
+            per_seed[int(seed)] = seed_scores(scored, episodes)
+    return per_seed
+
+
+def test_env_options(config: BaselineConfig) -> dict:
+    """The training env's options with the cell's episode end: max_failures failed grasps in a row."""
+    from grasp_sim_node.cell import CellConfig
+
+    return {**env_options(config), "max_actions": CellConfig().max_failures}
+
+
+def test_document(config: BaselineConfig, per_seed: dict[int, dict], wall_s: float) -> dict:
+    from grasp_sim_node.objects import TARGET_SHAPES_OF_SET
+
+    shapes = TARGET_SHAPES_OF_SET.get(config.object_set, BLOCK_SHAPES)
+    return {
+        "what": "targeted test in GraspCell-v0: the frozen policy, a fresh scene per episode"
+                + (", every object a random colour" if config.random_colours else ""),
+        "episodes_per_seed": config.test_episodes, "max_actions": test_env_options(config)["max_actions"],
+        "seeds": {"test": list(config.test_seeds), **config.recorded_seeds()},
+        "model": config.test_model or None,
+        "per_seed": {str(k): v for k, v in per_seed.items()},
+        "summary": aggregate(per_seed),
+        "chance_random_object": fresh_scene_chance(config.num_objects, len(shapes)),
+        "wall_s": round(wall_s, 1),
+    }
 
 
 # -- the pixel-wise DQN on the env ------------------------------------------------------------------
@@ -280,6 +380,7 @@ class ResultWriter:
         self.eval_seconds = 0.0
         self.train_episodes = 0
         self.gradient_updates = 0  # set by the trainer: optimizer steps taken (0 = it never learnt)
+        self.test: dict | None = None  # the targeted test's document, once it ran
 
     def record_attempt(self, step: int, reward: float, info: dict, episode_over: bool) -> None:
         self.train_rows.append((step, self.train_episodes, reward, int(info["success"]), int(info["lifted"]),
@@ -327,6 +428,7 @@ class ResultWriter:
             "machine": {"cores": os.cpu_count(), "torch_threads": self.config.threads, "python": platform.python_version(),
                         "torch": torch.__version__},
             "checkpoints": self.checkpoints,
+            "test": self.test,
         }
         atomic_write_json(summary_path, summary, sort_keys=True)
         plot_success_ratio(self.out)
@@ -391,6 +493,8 @@ def env_options(config: BaselineConfig) -> dict:
         "observation_size": config.observation_size,
         "grid_size": config.grid_size,
         "num_rotations": config.num_rotations,
+        "retarget_each_scene": config.retarget,
+        "random_colours": config.random_colours,
     }
     if config.algo == "cell_dqn":
         options["observation_size"] = 224  # it reads the full heightmaps from info; no resize work
@@ -493,6 +597,11 @@ def train_cell_dqn(config: BaselineConfig, writer: ResultWriter, train_env, eval
     checkpoints = set(config.checkpoints())
     progress = _Progress(config.timesteps, writer.label, config.progress)
     loop, cell = cell_loop(agent, train_env), CellLoop(train_env.unwrapped.grid)
+    identifier = train_env.unwrapped.identifier
+    if hp.hindsight and identifier is not None:  # as policy_node does with an identifier (loop.hindsight_transition)
+        from policy_node.shape_identifier import TargetConditioner
+
+        loop.relabel = TargetConditioner(True, identifier).relabel
     _, info = train_env.reset(seed=config.seed)
     loop.act(cell, cell_observation(info))
     try:
@@ -548,14 +657,47 @@ def run_baseline(config: BaselineConfig, hyperparameters=None) -> dict:
     writer = ResultWriter(config, {}, options)
     train_env, eval_env = make_env(options), make_env(options)
     try:
-        trainer = train_cell_dqn if config.algo == "cell_dqn" else train_sb3
-        model = trainer(config, writer, train_env, eval_env, hyperparameters)
-        writer.flush()
-        save_model(config, model)
+        if config.test_model:
+            model = load_network(config.test_model, config.threads)
+            writer.hyperparameters = {"test_model": config.test_model, "config": asdict(model.config)}
+        else:
+            trainer = train_cell_dqn if config.algo == "cell_dqn" else train_sb3
+            model = trainer(config, writer, train_env, eval_env, hyperparameters)
+            writer.flush()
+            save_model(config, model)
     finally:
         train_env.close()
         eval_env.close()
+    if config.test_seeds:
+        test_env = make_env(test_env_options(config))
+        start = time.perf_counter()
+        try:
+            per_seed = targeted_test(test_env, frozen_actor(config, model), config.test_seeds, config.test_episodes,
+                                     config.progress)
+        finally:
+            test_env.close()
+        writer.test = test_document(config, per_seed, time.perf_counter() - start)
+        writer.flush()
     return json.loads((Path(config.out) / "summary.json").read_text())[config.algo]
+
+
+def load_network(name: str, threads: int):
+    """A trained pixel-wise DQN (a shipped model's name or a checkpoint / model path), frozen."""
+    from dataclasses import replace as with_values
+
+    from policy_node.agent import AgentConfig, DQNAgent, shipped_model
+
+    stored = DQNAgent.read_checkpoint(shipped_model(name))["config"]
+    config = with_values(AgentConfig.from_dict(stored), threads=threads, learn_threads=threads)
+    agent, _ = DQNAgent.load(shipped_model(name), config, eval_mode=True)
+    return agent
+
+
+def frozen_actor(config: BaselineConfig, model) -> Actor:
+    if config.algo != "cell_dqn":
+        return SB3Actor(model)
+    model.eval_mode = True  # greedy, no learning
+    return CellDQNActor(model)
 
 
 def add_arguments(parser) -> None:
@@ -577,15 +719,33 @@ def add_arguments(parser) -> None:
     parser.add_argument("--model-dir", default="runs/baselines", help="where trained models go ('' = not saved)")
     parser.add_argument("--threads", type=int, default=1, help="torch threads (default 1)")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+    parser.add_argument("--retarget", action="store_true", help="targeted: every scene draws its own target")
+    parser.add_argument("--random-colours", action="store_true", help="every object a random colour")
+    parser.add_argument("--test-seeds", type=int, nargs="*", default=[],
+                        help="after training, the targeted test on these seeds (the benchmark's: "
+                        f"{' '.join(map(str, DEFAULT_TEST_SEEDS))}); none = no test")
+    parser.add_argument("--test-episodes", type=int, default=50, help="scored episodes per test seed (default 50)")
+    parser.add_argument("--test-model", default="", help="cell_dqn: no training, test this network ('targeted' or a path)")
 
 
 def main(args) -> int:
-    config = BaselineConfig(
-        algo=args.algo, timesteps=args.timesteps, target_shape=args.target_shape, object_set=args.object_set,
-        num_objects=args.num_objects, max_actions=args.max_actions, target_mask=args.target_mask,
-        eval_every=args.eval_every, eval_episodes=args.eval_episodes, eval_runs=args.eval_runs, seed=args.seed,
-        out=args.out, model_dir=args.model_dir, threads=args.threads, progress=not args.no_progress)
+    try:
+        config = BaselineConfig(
+            algo=args.algo, timesteps=args.timesteps, target_shape=args.target_shape, object_set=args.object_set,
+            num_objects=args.num_objects, max_actions=args.max_actions, target_mask=args.target_mask,
+            eval_every=args.eval_every, eval_episodes=args.eval_episodes, eval_runs=args.eval_runs, seed=args.seed,
+            out=args.out, model_dir=args.model_dir, threads=args.threads, progress=not args.no_progress,
+            retarget=args.retarget, random_colours=args.random_colours, test_seeds=tuple(args.test_seeds),
+            test_episodes=args.test_episodes, test_model=args.test_model)
+    except ValueError as error:  # SeedOverlap among them
+        raise SystemExit(f"grasp_cell baselines: {error}") from None
     summary = run_baseline(config)
+    if summary["test"]:
+        ratio = summary["test"]["summary"]["success_ratio"]
+        print(f"{summary['label']} test: success ratio {ratio['mean']} (95 % CI over {ratio['n']} test seeds "
+              f"{ratio['ci95']}), chance {summary['test']['chance_random_object']}")
+    if config.test_model:
+        return 0
     last = summary["checkpoints"][-1]
     ttg = last["time_to_grasp_sim_s_mean"]
     print(f"{summary['label']}: {summary['attempts']} attempts, success {last['success_mean']:.3f} +- "

@@ -127,6 +127,7 @@ class GraspCellEnv(gymnasium.Env):
         retarget_each_scene: bool = False,  # targeted: each new scene (episode reset) draws its own target
         object_set: str = "blocks",  # one of cell_contract.shapes.OBJECT_SETS
         num_objects: int = 8,
+        random_colours: bool = False,  # every object a random colour, so colour says nothing about shape
         max_actions: int = 5,  # attempts per episode before truncation
         grid_size: int = 16,  # discrete: coarse cells per side
         num_rotations: int = 8,  # discrete: gripper angles
@@ -176,6 +177,7 @@ class GraspCellEnv(gymnasium.Env):
 
         base = cell_config or CellConfig()
         self.cell_config = replace(base, object_set=object_set, num_objects=num_objects,
+                                   random_colours=bool(random_colours or base.random_colours),
                                    target_shape=self._fixed_target, max_failures=NEVER_STUCK,
                                    retarget_each_scene=bool(retarget_each_scene))
         self.grid = HeightmapGrid(self.cell_config.workspace, HEIGHTMAP_RESOLUTION_M)
