@@ -655,19 +655,19 @@ def run_baseline(config: BaselineConfig, hyperparameters=None) -> dict:
     torch.set_num_threads(config.threads)
     options = env_options(config)
     writer = ResultWriter(config, {}, options)
-    train_env, eval_env = make_env(options), make_env(options)
-    try:
-        if config.test_model:
-            model = load_network(config.test_model, config.threads)
-            writer.hyperparameters = {"test_model": config.test_model, "config": asdict(model.config)}
-        else:
+    if config.test_model:
+        model = load_network(config.test_model, config.threads)
+        writer.hyperparameters = {"test_model": config.test_model, "config": asdict(model.config)}
+    else:
+        train_env, eval_env = make_env(options), make_env(options)
+        try:
             trainer = train_cell_dqn if config.algo == "cell_dqn" else train_sb3
             model = trainer(config, writer, train_env, eval_env, hyperparameters)
             writer.flush()
             save_model(config, model)
-    finally:
-        train_env.close()
-        eval_env.close()
+        finally:
+            train_env.close()
+            eval_env.close()
     if config.test_seeds:
         test_env = make_env(test_env_options(config))
         start = time.perf_counter()
