@@ -50,7 +50,8 @@ import torch
 from cell_contract.files import atomic_savefig, atomic_write_csv, atomic_write_json, temporary_sibling
 from cell_contract.shapes import BLOCK_SHAPES, OBJECT_SETS
 from grasp_cell.targeted.metrics import Episode
-from grasp_cell.targeted.scoring import DEFAULT_TEST_SEEDS, aggregate, check_disjoint, fresh_scene_chance, seed_scores
+from grasp_cell.targeted.scoring import (DEFAULT_TEST_SEEDS, aggregate, check_disjoint, fresh_scene_chance,
+                                         identifier_seeds, seed_scores)
 
 ALGOS = ("dqn", "ddpg", "cell_dqn")
 ALGO_LABELS = {"dqn": "DQN", "ddpg": "DDPG", "cell_dqn": "CellDQN"}
@@ -122,9 +123,9 @@ class BaselineConfig:
         if self.target_mask.startswith(IDENTIFIER_PREFIX):
             from policy_node.shape_identifier import load_identifier
 
-            protocol = load_identifier(self.target_mask[len(IDENTIFIER_PREFIX):]).metadata.get("protocol", {})
-            training.update([int(protocol["train_seed"])] if "train_seed" in protocol else [])
-            selection.update([int(protocol["heldout_seed"])] if "heldout_seed" in protocol else [])
+            from_identifier = identifier_seeds(load_identifier(self.target_mask[len(IDENTIFIER_PREFIX):]).metadata)
+            training.update(from_identifier["training"])
+            selection.update(from_identifier["selection"])
         return {"training": sorted(training), "selection": sorted(selection)}
 
     @property

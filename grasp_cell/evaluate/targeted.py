@@ -31,7 +31,7 @@ from cell_contract.files import atomic_savefig, atomic_write_json
 from cell_contract.shapes import OBJECT_SETS
 
 from grasp_cell.targeted.metrics import episodes_from_outcomes, first_state_stamp_ns, read_rows
-from grasp_cell.targeted.scoring import (DEFAULT_TEST_SEEDS, SeedOverlap, aggregate, check_disjoint,
+from grasp_cell.targeted.scoring import (DEFAULT_TEST_SEEDS, SeedOverlap, aggregate, check_disjoint, identifier_seeds,
                                          random_pick_chance, seed_scores)
 
 # --target-blind: no such file, so policy_node keeps its 5-channel network and an all-zero mask
@@ -44,11 +44,9 @@ def recorded_seeds(train_summary: dict, identifier_metadata: dict | None = None)
     for node in ("grasp_sim_node", "policy_node"):
         seed = train_summary.get("node_params", {}).get(node, {}).get("seed")
         training.add(int(seed) if seed is not None else 0)  # an unset seed is the nodes' default, 0
-    protocol = (identifier_metadata or {}).get("protocol", {})
-    if "train_seed" in protocol:
-        training.add(int(protocol["train_seed"]))
-    if "heldout_seed" in protocol:
-        selection.add(int(protocol["heldout_seed"]))
+    from_identifier = identifier_seeds(identifier_metadata)
+    training.update(from_identifier["training"])
+    selection.update(from_identifier["selection"])
     return {"training": sorted(training), "selection": sorted(selection)}
 
 

@@ -18,6 +18,13 @@ class SeedOverlap(ValueError):
     """A test seed was used for training or for choosing something."""
 
 
+def identifier_seeds(metadata: dict | None) -> dict[str, list[int]]:
+    """The seeds an identifier file records: the scenes it trained on and the held-out ones that chose it."""
+    protocol = (metadata or {}).get("protocol", {})
+    return {"training": [int(protocol["train_seed"])] if "train_seed" in protocol else [],
+            "selection": [int(protocol["heldout_seed"])] if "heldout_seed" in protocol else []}
+
+
 def check_disjoint(test_seeds, recorded: dict[str, list[int]]) -> None:
     """SeedOverlap naming every test seed that is also a training or selection seed (or a repeated one)."""
     test = [int(s) for s in test_seeds]
