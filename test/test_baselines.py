@@ -123,7 +123,7 @@ def test_test_seeds_must_differ_from_the_training_and_checkpoint_seeds():
     args = cli.build_parser().parse_args(["baselines", "--algo", "dqn", "--seed", "5103", "--test-seeds", "5103"])
     with pytest.raises(SystemExit, match="training"):
         __import__(args.handler, fromlist=["main"]).main(args)
-    assert BaselineConfig(seed=0, test_seeds=(5101,)).recorded_seeds() == {"training": [0], "selection": [EVAL_SEED_BASE,
+    assert BaselineConfig(seed=0, test_seeds=(5101,)).recorded_seeds == {"training": [0], "selection": [EVAL_SEED_BASE,
                                                                            EVAL_SEED_BASE + 1, EVAL_SEED_BASE + 2]}
 
 

@@ -42,6 +42,7 @@ import os
 import platform
 import time
 from dataclasses import asdict, dataclass, field
+from functools import cached_property
 from pathlib import Path
 
 import numpy as np
@@ -104,8 +105,9 @@ class BaselineConfig:
         if self.test_model and (self.algo != "cell_dqn" or not self.test_seeds):
             raise ValueError("test_model needs algo cell_dqn and test_seeds")
         if self.test_seeds:
-            check_disjoint(self.test_seeds, self.recorded_seeds())  # SeedOverlap, a ValueError
+            check_disjoint(self.test_seeds, self.recorded_seeds)  # SeedOverlap, a ValueError
 
+    @cached_property  # it reads the model's and the identifier's files: once per config
     def recorded_seeds(self) -> dict[str, list[int]]:
         """The seeds that trained the policy (or the identifier whose mask it sees) or chose anything (the
         checkpoint evaluations, the identifier's held-out scenes): never test seeds."""
@@ -300,7 +302,7 @@ def test_document(config: BaselineConfig, per_seed: dict[int, dict], wall_s: flo
         "what": "targeted test in GraspCell-v0: the frozen policy, a fresh scene per episode"
                 + (", every object a random colour" if config.random_colours else ""),
         "episodes_per_seed": config.test_episodes, "max_actions": test_env_options(config)["max_actions"],
-        "seeds": {"test": list(config.test_seeds), **config.recorded_seeds()},
+        "seeds": {"test": list(config.test_seeds), **config.recorded_seeds},
         "model": config.test_model or None,
         "per_seed": {str(k): v for k, v in per_seed.items()},
         "summary": aggregate(per_seed),
