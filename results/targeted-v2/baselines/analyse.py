@@ -15,17 +15,12 @@ import re
 from pathlib import Path
 
 from cell_contract.files import atomic_write_json, atomic_write_text
-from grasp_cell.intervals import mean_ci
+from grasp_cell.targeted.scoring import t_interval
 
 HERE = Path(__file__).resolve().parent
 ALGOS = {"dqn": "SB3 DQN", "ddpg": "SB3 DDPG", "cell_dqn": "cell DQN on the env"}
 METRICS = ("success_ratio", "target_hit_per_grasp", "wrong_lifts_per_grasp")
 RUN = re.compile(r"^(dqn|ddpg|cell_dqn)-seed(\d+)$")
-
-
-def rounded(result: dict) -> dict:
-    return {"mean": None if result["mean"] is None else round(result["mean"], 4),
-            "ci95": None if result["ci95"] is None else [round(v, 4) for v in result["ci95"]], "n": result["n"]}
 
 
 def finished_runs() -> dict[str, dict[int, dict]]:
@@ -57,7 +52,7 @@ def main() -> int:
         table[algo] = {
             "label": ALGOS[algo], "training_seeds": sorted(by_seed),
             "per_training_seed": {str(k): v for k, v in per_seed.items()},
-            **{m: rounded(mean_ci([v[m]["mean"] for v in per_seed.values()])) for m in METRICS},
+            **{m: t_interval([v[m]["mean"] for v in per_seed.values()]) for m in METRICS},
             "wall_s": [s["wall_seconds"] for _, s in sorted(by_seed.items())],
         }
     shipped_path = HERE / "shipped-in-env" / "summary.json"
