@@ -78,9 +78,11 @@ def rotation_matrices(angles: torch.Tensor, height: int, width: int) -> torch.Te
 
 
 def rotation_grid(angles: torch.Tensor, height: int, width: int) -> torch.Tensor:
-    """(N, H, W, 2) grid_sample grid of rotate() for each angle (fp32)."""
-    theta = rotation_matrices(angles.float(), height, width)
-    return F.affine_grid(theta, [angles.shape[0], 1, height, width], align_corners=False)
+    """(N, H, W, 2) grid_sample grid of rotate() for each angle (fp32, also under bf16 autocast)."""
+    # affine_grid is a matmul: under CPU autocast it would come out bf16, and a grid cached then stays bf16
+    with torch.autocast(device_type=angles.device.type, enabled=False):
+        theta = rotation_matrices(angles.float(), height, width)
+        return F.affine_grid(theta, [angles.shape[0], 1, height, width], align_corners=False)
 
 
 def sample(images: torch.Tensor, grid: torch.Tensor) -> torch.Tensor:

@@ -229,6 +229,22 @@ def test_precision_choices():
     assert float((fast - exact).abs().max()) <= 0.02 * float(exact.abs().max()) + 1e-4
 
 
+def test_a_network_first_run_under_bf16_autocast_keeps_fp32_rotation_grids():
+    # the grids are cached on first use: made inside autocast they must still be the exact fp32 ones
+    from policy_node.network import autocast
+    cpu = torch.device("cpu")
+    x = torch.randn(1, 4, 64, 64)
+    fresh = PixelQNetwork(NetworkConfig()).eval()
+    with torch.inference_mode(), autocast(cpu, torch.bfloat16):
+        fast = fresh.q_maps(x).float()
+    assert torch.isfinite(fast).all()
+    reference = PixelQNetwork(NetworkConfig()).eval()
+    for key, grids in fresh._grids.items():
+        assert grids.dtype == torch.float32
+        back, side, _ = key
+        torch.testing.assert_close(grids, reference.rotation_grids(side, back=back), rtol=0, atol=0)
+
+
 def test_large_preset_runs():
     net = PixelQNetwork(NetworkConfig.preset("large", in_channels=5)).eval()
     with torch.inference_mode():

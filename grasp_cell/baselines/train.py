@@ -191,6 +191,9 @@ class CellDQNHyperparameters:
     tail_length: int = 64
     replay_capacity: int = 10_000
     hindsight: bool = True
+    # fp32, not the node's 'auto': 'auto' picks bf16 on CPUs with native bf16, and training seeds run on
+    # different machines must run the same arithmetic to be compared
+    precision: str = "fp32"
 
 
 # -- episodes and evaluation ------------------------------------------------------------------------
@@ -403,6 +406,8 @@ class ResultWriter:
         return summary
 
     def flush(self) -> None:
+        from policy_node.network import cpu_has_native_bf16
+
         algo = self.config.algo
         atomic_write_csv(self.out / f"success_{algo}.csv", SUCCESS_HEADER, self.success_rows)
         atomic_write_csv(self.out / f"time_to_grasp_{algo}.csv", TIME_HEADER, self.time_rows)
@@ -429,7 +434,7 @@ class ResultWriter:
             "wall_seconds": round(wall, 1),
             "eval_wall_seconds": round(self.eval_seconds, 1),
             "machine": {"cores": os.cpu_count(), "torch_threads": self.config.threads, "python": platform.python_version(),
-                        "torch": torch.__version__},
+                        "torch": torch.__version__, "cpu_native_bf16": cpu_has_native_bf16()},
             "checkpoints": self.checkpoints,
             "test": self.test,
         }
@@ -596,7 +601,7 @@ def train_cell_dqn(config: BaselineConfig, writer: ResultWriter, train_env, eval
         epsilon_start=hp.epsilon_start, epsilon_end=hp.epsilon_end, epsilon_decay_steps=hp.epsilon_decay_steps,
         replay=hp.replay, batch_size=hp.batch_size, tail_length=hp.tail_length, replay_capacity=hp.replay_capacity,
         use_target_mask=config.target_mask != "none", grasp_only="push" not in train_env.unwrapped.primitives,
-        seed=config.seed, threads=config.threads, learn_threads=config.threads))
+        precision=hp.precision, seed=config.seed, threads=config.threads, learn_threads=config.threads))
     checkpoints = set(config.checkpoints())
     progress = _Progress(config.timesteps, writer.label, config.progress)
     loop, cell = cell_loop(agent, train_env), CellLoop(train_env.unwrapped.grid)
