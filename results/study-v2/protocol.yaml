@@ -35,6 +35,9 @@ learner:
   epsilon_end: 0.05
   epsilon_decay_steps: 400.0
   network: small
+  # fp32 arithmetic on every machine: the runs so far ran on CPUs without native bf16, where the node's
+  # precision 'auto' is fp32; on a CPU with native bf16 'auto' would switch the trunk to bf16 mid-study
+  precision: fp32
 sim:
   num_objects: 8
   camera_rate: 0.5
