@@ -189,6 +189,7 @@ def test_evaluate_end_to_end_over_dds(tmp_path):
     cell = out / "cells" / "clutter-2-blocks-seed1000"
     summary = json.loads((cell / "summary.json").read_text())
     assert summary["node_params"]["policy_node"]["eval"] == "true"
+    assert summary["node_params"]["policy_node"]["precision"] == "fp32"  # the same scores on every CPU
     assert set(summary["exit_codes"].values()) == {0}
     assert "loaded checkpoint" in (cell / "logs" / "policy_node.log").read_text()
     assert "| clutter-2-blocks | 2 |" in done.stdout and "run/s" in done.stderr  # table and progress bar

@@ -261,13 +261,14 @@ def targeted_policy_params(args) -> dict:
     if getattr(args, "identifier", None):
         params["identifier"] = str(Path(args.identifier).expanduser().resolve())
     if getattr(args, "eval_from", None):
+        from grasp_cell.evaluate import FROZEN_POLICY_PARAMS
         from policy_node.agent import shipped_model  # torch: only when a frozen policy is tested
 
         from policy_node.shape_identifier import bundled_identifier
 
         model = shipped_model(args.eval_from).resolve()
         params["init_checkpoint"] = str(model)
-        params["eval"] = "true"
+        params.update(FROZEN_POLICY_PARAMS)
         bundled = bundled_identifier(model)
         if bundled is not None and "identifier" not in params:  # a targeted model brings its own identifier
             params["identifier"] = str(bundled)

@@ -31,6 +31,7 @@ from cell_contract.files import atomic_write_json
 from grasp_cell.cell.parallel import run_in_parallel
 from grasp_cell.cell.run import RunSpec, git_commit, read_outcomes_csv, run_cell
 
+from . import FROZEN_POLICY_PARAMS
 from .metrics import evaluation, runs_of, segment_runs, table
 
 POLICIES = ("learned", "random", "heuristic", "oracle")
@@ -130,9 +131,8 @@ def node_params(args, case: Case, seed: int, cell_dir: Path, model: Path | None)
     if args.policy == "learned":
         from policy_node.shape_identifier import bundled_identifier
 
-        params["policy_node"] = {"seed": seed, "run_dir": str(cell_dir.resolve()), "eval": "true",
-                                 "init_checkpoint": str(model), "grasp_only": "true" if args.no_push else "false",
-                                 "checkpoint_every": 0}
+        params["policy_node"] = {"seed": seed, "run_dir": str(cell_dir.resolve()), **FROZEN_POLICY_PARAMS,
+                                 "init_checkpoint": str(model), "grasp_only": "true" if args.no_push else "false"}
         bundled = bundled_identifier(model)
         if bundled is not None:  # a targeted model's mask channel needs its identifier
             params["policy_node"]["identifier"] = str(bundled)

@@ -30,6 +30,7 @@ from pathlib import Path
 from cell_contract.files import atomic_savefig, atomic_write_json
 from cell_contract.shapes import OBJECT_SETS
 
+from grasp_cell.evaluate import FROZEN_POLICY_PARAMS
 from grasp_cell.targeted.metrics import episodes_from_outcomes, first_state_stamp_ns, read_rows
 from grasp_cell.targeted.scoring import (DEFAULT_TEST_SEEDS, SeedOverlap, aggregate, check_disjoint, identifier_seeds,
                                          random_pick_chance, seed_scores)
@@ -131,9 +132,10 @@ def main(args) -> int:
     for seed in args.seeds:
         run_dir = Path(f"runs/targeted-benchmark/{args.label}-seed{seed}").resolve()
         if learned:
-            policy = {"policy_node": {"seed": seed, "run_dir": str(run_dir), "eval": "true", "init_checkpoint": str(model),
+            policy = {"policy_node": {"seed": seed, "run_dir": str(run_dir), **FROZEN_POLICY_PARAMS,
+                                      "init_checkpoint": str(model),
                                       "identifier": BLIND_IDENTIFIER if args.target_blind else str(identifier),
-                                      "grasp_only": "true", "checkpoint_every": 0}}
+                                      "grasp_only": "true"}}
         else:
             policy = {"scripted_policy": {"mode": "colour", "seed": seed}}
         spec = RunSpec(name=f"{args.label}-seed{seed}", attempts=args.attempts, out=Path("runs/targeted-benchmark"),
