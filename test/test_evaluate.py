@@ -1,6 +1,7 @@
 """`grasp_cell evaluate`: VPG's metrics on a synthetic stream of outcomes (pure), the network-only model's export
 and load, and the command end to end through the real nodes over DDS."""
 
+import hashlib
 import json
 import subprocess
 import sys
@@ -13,6 +14,7 @@ import torch
 from grasp_cell.evaluate.metrics import (
     METRICS, RunResult, bootstrap_ci, evaluation, per_run_values, runs_of, segment_runs, table,
 )
+from grasp_cell.evaluate.evaluate import model_sha256
 from policy_node.agent import CHECKPOINT_FILE, MODEL_FILE, MODEL_FORMAT, CheckpointError, DQNAgent
 
 from test_policy_agent import parameters, run_steps, scene, small_config
@@ -161,6 +163,14 @@ def test_export_model_command(tmp_path):
     assert refused.returncode != 0 and "no checkpoint" in refused.stderr
 
 
+def test_model_sha256_hashes_the_network_file_a_model_directory_names(tmp_path):
+    (tmp_path / "net.pt").write_bytes(b"weights")
+    (tmp_path / "model.json").write_text(json.dumps({"file": "net.pt"}))
+    expected = hashlib.sha256(b"weights").hexdigest()
+    assert model_sha256(tmp_path) == model_sha256(tmp_path / "net.pt") == expected
+    assert model_sha256(None) is None and model_sha256(tmp_path / "missing.pt") is None
+
+
 def evaluate(out: Path, *flags: str) -> subprocess.CompletedProcess:
     return subprocess.run([sys.executable, "-m", "grasp_cell.cli", "evaluate", "--out", str(out), *flags],
                           cwd=REPO, capture_output=True, text=True, timeout=400)
@@ -186,6 +196,7 @@ def test_evaluate_end_to_end_over_dds(tmp_path):
             assert 0.0 <= doc[name]["ci95"][0] <= doc[name]["mean"] <= doc[name]["ci95"][1] <= 1.0
     protocol = json.loads((out / "protocol.json").read_text())
     assert protocol["action_cap"] == {"clutter-2-blocks": 6} and protocol["errors"] == []
+    assert protocol["model_sha256"] == hashlib.sha256(model.read_bytes()).hexdigest()  # which network, not its folder
     cell = out / "cells" / "clutter-2-blocks-seed1000"
     summary = json.loads((cell / "summary.json").read_text())
     assert summary["node_params"]["policy_node"]["eval"] == "true"

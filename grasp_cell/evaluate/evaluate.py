@@ -15,6 +15,7 @@ node logs). Prints a table.
 
 from __future__ import annotations
 
+import hashlib
 import json
 import math
 import os
@@ -71,6 +72,21 @@ def resolve_model(name: str | None) -> Path | None:
         hint = " (train and export one: see docs/results.md)" if name == "default" else ""
         raise SystemExit(f"grasp_cell evaluate: no model at {path}{hint}")
     return path
+
+
+def model_sha256(path: Path | None) -> str | None:
+    """The network's file hash: a model directory's name says nothing once it is retrained in place."""
+    if path is None:
+        return None
+    network = path
+    if path.is_dir():
+        try:
+            network = path / json.loads((path / "model.json").read_text()).get("file", "policy.pt")
+        except (OSError, ValueError):
+            network = path / "policy.pt"
+    if not network.is_file():
+        return None
+    return hashlib.sha256(network.read_bytes()).hexdigest()
 
 
 def model_label(path: Path | None) -> str | None:
@@ -271,7 +287,7 @@ def main(args) -> int:
     rows = write_results(args, cases, out, model)
     atomic_write_json(out / "protocol.json", {
         "command": "grasp_cell evaluate " + shlex.join(sys.argv[2:] if sys.argv[1:2] == ["evaluate"] else sys.argv[1:]),
-        "policy": policy, "model": model_label(model), "seed": args.seed,
+        "policy": policy, "model": model_label(model), "model_sha256": model_sha256(model), "seed": args.seed,
         "max_failed_actions": MAX_FAILED_ACTIONS,
         "action_cap": {c.name: args.action_cap or default_action_cap(c.objects) for c in cases},
         "cells": {s.spec.name: {"seed": s.seed, "runs": s.spec.scene_resets} for s in shares},
