@@ -109,7 +109,8 @@ def test_run_flags_start_a_targeted_cell(tmp_path):
     pushes = spec_from_args(build_parser().parse_args(["run", "--target-shape", "novel", "--pushes",
                                                        "--eval-from", str(tmp_path / "ckpt")]))
     policy = pushes.node_params["policy_node"]
-    assert "grasp_only" not in policy and policy["eval"] == "true" and policy["precision"] == "fp32" and policy["init_checkpoint"] == str((tmp_path / "ckpt").resolve())
+    assert "grasp_only" not in policy and policy["eval"] == "true" and policy["precision"] == "fp32"
+    assert policy["init_checkpoint"] == str((tmp_path / "ckpt").resolve())
     plain = spec_from_args(build_parser().parse_args(["run"]))
     assert "target_shape" not in plain.node_params["grasp_sim_node"] and "identifier" not in plain.node_params["policy_node"]
     with pytest.raises(SystemExit):

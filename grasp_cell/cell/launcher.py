@@ -23,6 +23,9 @@ NODE_MODULES = {
     "scripted_policy": "scripted_policy_node.node",  # the floors, in place of policy_node
 }
 POLICY_NODES = ("policy_node", "scripted_policy")  # the nodes that send commands
+# policy_node parameters of every frozen test: greedy, nothing learned or saved, and fp32 arithmetic, so that a
+# network scores the same on every CPU (the node's precision 'auto' is bf16 where the CPU has native bf16)
+FROZEN_POLICY_PARAMS = {"eval": "true", "checkpoint_every": 0, "precision": "fp32"}
 REPO = Path(__file__).resolve().parents[2]
 
 

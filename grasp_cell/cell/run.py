@@ -27,7 +27,7 @@ from cell_contract.dds import cell_environment, private_domain_id
 from cell_contract.files import atomic_write_csv, atomic_write_json
 from cell_contract.outcome import ALL_OUTCOME_KEYS
 
-from .launcher import POLICY_NODES, CellProcesses, params_file_record
+from .launcher import FROZEN_POLICY_PARAMS, POLICY_NODES, CellProcesses, params_file_record
 from .monitor import OutcomeMonitor
 from grasp_cell.plots import plot_learning_curve
 from grasp_cell.targeted.metrics import evaluate_run, headline, read_rows
@@ -261,7 +261,6 @@ def targeted_policy_params(args) -> dict:
     if getattr(args, "identifier", None):
         params["identifier"] = str(Path(args.identifier).expanduser().resolve())
     if getattr(args, "eval_from", None):
-        from grasp_cell.evaluate import FROZEN_POLICY_PARAMS
         from policy_node.agent import shipped_model  # torch: only when a frozen policy is tested
 
         from policy_node.shape_identifier import bundled_identifier

@@ -29,10 +29,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from cell_contract.files import atomic_write_json
+from grasp_cell.cell.launcher import FROZEN_POLICY_PARAMS
 from grasp_cell.cell.parallel import run_in_parallel
 from grasp_cell.cell.run import RunSpec, git_commit, read_outcomes_csv, run_cell
 
-from . import FROZEN_POLICY_PARAMS
 from .metrics import evaluation, runs_of, segment_runs, table
 
 POLICIES = ("learned", "random", "heuristic", "oracle")

@@ -30,7 +30,7 @@ from pathlib import Path
 from cell_contract.files import atomic_savefig, atomic_write_json
 from cell_contract.shapes import OBJECT_SETS
 
-from grasp_cell.evaluate import FROZEN_POLICY_PARAMS
+from grasp_cell.cell.launcher import FROZEN_POLICY_PARAMS
 from grasp_cell.targeted.metrics import episodes_from_outcomes, first_state_stamp_ns, read_rows
 from grasp_cell.targeted.scoring import (DEFAULT_TEST_SEEDS, SeedOverlap, aggregate, check_disjoint, identifier_seeds,
                                          random_pick_chance, seed_scores)
