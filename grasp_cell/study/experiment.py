@@ -146,7 +146,7 @@ def summary_markdown(summary: dict) -> str:
             f"{percent(s['after_novelty_mean'])} ± {percent(s['after_novelty_std'])} | "
             f"{percent(s['first_200_after_novelty_mean'])} | {percent(s['last_500_mean'])} | "
             f"{s['attempts_to_80'] if s['attempts_to_80'] is not None else '–'} | {pushes:.0f} | {rate:.2f} |")
-    lines += ["", "Report (seed 000): 89 % average grasp success with replay tail vs 86 % without, 2000 attempts.", ""]
+    lines += ["", "The replay-tail paper (seed 000): 89 % average grasp success with replay tail vs 86 % without, 2000 attempts.", ""]
     return "\n".join(lines)
 
 
