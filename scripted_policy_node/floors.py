@@ -11,10 +11,12 @@ from dataclasses import dataclass
 import numpy as np
 
 from cell_contract.geometry import quaternion_to_matrix
+from cell_contract.grid import Workspace
 
 GRASP_DEPTH = 0.02  # the sim's grasp point goes this far below a grasp command's z (msgs_doc/grasp_sim_node.md)
 OBJECT_HEIGHT = 0.01  # cells higher than this above the table belong to an object
 ROTATIONS = 16
+EDGE_MARGIN = 0.004  # a grasp point clamped into the workspace stays this far inside its edges (m)
 
 
 def object_cells(depth: np.ndarray) -> np.ndarray:
@@ -79,21 +81,23 @@ def narrowest_closing_yaw(box: ObjectBox, steps: int = 180) -> tuple[float, floa
     return float(yaws[best]), float(widths[best])
 
 
-def oracle_grasp(boxes: list[ObjectBox], ids: list[int] | None = None,
-                 failed_on: set[int] = frozenset()) -> tuple[float, float, float, float, int] | None:
+def oracle_grasp(boxes: list[ObjectBox], ids: list[int] | None = None, failed_on: set[int] = frozenset(),
+                 workspace: Workspace | None = None) -> tuple[float, float, float, float, int] | None:
     """Ground truth: the top (highest) object, at its box centre, closing across its narrowest
     horizontal side; (x, y, z, yaw, object id) in `world`, None when there is no object.
 
     Objects in `failed_on` (ids it failed on since its last success) go after every other one: the
     rule is deterministic, and without this one object it cannot take (an upturned arch, whose box
-    centre is hollow) would take every grasp of the scene."""
+    centre is hollow) would take every grasp of the scene. The grasp point is clamped into `workspace`
+    (see box_grasp)."""
     tops = [float(b.corners()[:, 2].max()) for b in boxes]
-    return _best_grasp(boxes, ids, failed_on, tops)
+    return _best_grasp(boxes, ids, failed_on, tops, workspace)
 
 
 def colour_grasp(boxes: list[ObjectBox], colours: list[tuple[float, float, float]],
                  target_colour: tuple[float, float, float], ids: list[int] | None = None,
-                 failed_on: set[int] = frozenset()) -> tuple[float, float, float, float, int] | None:
+                 failed_on: set[int] = frozenset(),
+                 workspace: Workspace | None = None) -> tuple[float, float, float, float, int] | None:
     """A colour-only policy: the object whose colour (RGB) is nearest the target's, grasped as the oracle
     grasps (box centre, across its narrowest side); (x, y, z, yaw, object id), None when there is no object.
 
@@ -102,24 +106,32 @@ def colour_grasp(boxes: list[ObjectBox], colours: list[tuple[float, float, float
     if not boxes:
         return None
     distance = np.linalg.norm(np.asarray(colours, float)[:, :3] - np.asarray(target_colour, float)[:3], axis=1)
-    return _best_grasp(boxes, ids, failed_on, [-float(d) for d in distance])
+    return _best_grasp(boxes, ids, failed_on, [-float(d) for d in distance], workspace)
 
 
-def _best_grasp(boxes: list[ObjectBox], ids: list[int] | None, failed_on: set[int],
-                scores: list[float]) -> tuple[float, float, float, float, int] | None:
+def _best_grasp(boxes: list[ObjectBox], ids: list[int] | None, failed_on: set[int], scores: list[float],
+                workspace: Workspace | None) -> tuple[float, float, float, float, int] | None:
     """box_grasp of the highest-scoring object (the first on a tie) and its id; those in `failed_on` after
     every other one."""
     if not boxes:
         return None
     ids = list(range(len(boxes))) if ids is None else list(ids)
     best = max(range(len(boxes)), key=lambda i: (ids[i] not in failed_on, scores[i]))
-    return (*box_grasp(boxes[best]), ids[best])
+    return (*box_grasp(boxes[best], workspace), ids[best])
 
 
-def box_grasp(box: ObjectBox) -> tuple[float, float, float, float]:
-    """(x, y, z, yaw) in `world` that grasps `box` at its centre, closing across its narrowest side."""
+def box_grasp(box: ObjectBox, workspace: Workspace | None = None) -> tuple[float, float, float, float]:
+    """(x, y, z, yaw) in `world` that grasps `box` at its centre, closing across its narrowest side.
+
+    With a `workspace`, x and y are clamped to EDGE_MARGIN inside it: the sim keeps an object while its
+    origin is in the workspace, so a box centre can lie just outside, where the sim rejects the grasp.
+    A rejected command is no action (no failed action either), so the scene would never reset and the
+    same grasp would be asked for without end; a clamped grasp is an action, made or failed."""
     yaw, _ = narrowest_closing_yaw(box)
     x, y, z = box.centre
+    if workspace is not None:
+        x = min(max(x, workspace.x_min + EDGE_MARGIN), workspace.x_max - EDGE_MARGIN)
+        y = min(max(y, workspace.y_min + EDGE_MARGIN), workspace.y_max - EDGE_MARGIN)
     top = float(box.corners()[:, 2].max())
     # The sim grasps GRASP_DEPTH below the commanded z: aim the fingertips at the box centre's
     # height (never above its top), so the pads close around the middle of a tilted object rather

@@ -21,7 +21,7 @@ from std_msgs.msg import String
 from visualization_msgs.msg import Marker, MarkerArray
 
 from cell_contract import names
-from cell_contract.grid import HeightmapGrid
+from cell_contract.grid import HeightmapGrid, Workspace
 from cell_contract.images import ImageFormatError, image_to_numpy
 from cell_contract.listeners import ListenerGate
 from cell_contract.messages import grid_from_metadata, pose_stamped
@@ -136,10 +136,14 @@ class ScriptedPolicy(Node):
         if self.mode == "colour" and self.target_shape in SHAPE_COLOURS:
             colours = [(m.color.r, m.color.g, m.color.b) for m in objects]
             x, y, z, yaw, self.last_pick = colour_grasp(boxes, colours, SHAPE_COLOURS[self.target_shape], ids,
-                                                        self.failed_on)
+                                                        self.failed_on, self._workspace())
         else:
-            x, y, z, yaw, self.last_pick = oracle_grasp(boxes, ids, self.failed_on)
+            x, y, z, yaw, self.last_pick = oracle_grasp(boxes, ids, self.failed_on, self._workspace())
         self._send(objects[0].header.stamp, x, y, z, yaw)
+
+    def _workspace(self) -> Workspace:
+        """The heightmap's workspace once its metadata came, else the cell's default one."""
+        return self.grid.workspace if self.grid is not None else Workspace()
 
     def _on_depth(self, msg: Image) -> None:
         self.last_state = (self._on_depth, msg)

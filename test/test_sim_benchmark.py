@@ -8,10 +8,11 @@ import numpy as np
 import pybullet as p
 import pytest
 
+from cell_contract.grid import Workspace
 from cell_contract.shapes import BLOCK_SHAPES, NOVEL_SHAPE
 from grasp_sim_node.cell import CellConfig, GraspCell
 from grasp_sim_node.scene_file import SceneFileError
-from scripted_policy_node.floors import ObjectBox, colour_grasp, oracle_grasp
+from scripted_policy_node.floors import EDGE_MARGIN, ObjectBox, colour_grasp, oracle_grasp
 
 SCENES = Path(__file__).resolve().parents[1] / "scenes"
 
@@ -52,6 +53,22 @@ def test_the_oracle_takes_the_highest_object_first_and_skips_the_ones_it_failed_
     assert oracle_grasp([flat, tall], [7, 8], failed_on={8})[4] == 7
     assert oracle_grasp([flat, tall], [7, 8], failed_on={7, 8})[4] == 8
     assert oracle_grasp([], []) is None
+
+
+def test_the_oracle_clamps_a_box_centre_outside_the_workspace_to_a_grasp_the_sim_executes():
+    # an object whose origin is still inside (so the sim keeps it) but whose box centre lies past the far edge:
+    # unclamped, every grasp of it would be rejected, and a rejection is no action that could end the scene
+    workspace = Workspace()
+    edge = ObjectBox((workspace.x_max + 0.01, workspace.y_min - 0.005, 0.02), (0, 0, 0, 1), (0.1, 0.05, 0.04))
+    unclamped = oracle_grasp([edge], [3])
+    assert not workspace.contains(*unclamped[:3])
+    x, y, z, yaw, picked = oracle_grasp([edge], [3], workspace=workspace)
+    assert picked == 3 and workspace.contains(x, y, z) and (x, y) == (workspace.x_max - EDGE_MARGIN,
+                                                                     workspace.y_min + EDGE_MARGIN)
+    assert (z, yaw) == tuple(unclamped[2:4])
+    inside = ObjectBox((0.5, 0.0, 0.02), (0, 0, 0, 1), (0.1, 0.05, 0.04))
+    assert oracle_grasp([inside], [1], workspace=workspace) == oracle_grasp([inside], [1])  # inside: untouched
+    assert colour_grasp([edge], [(1, 0, 0)], (1, 0, 0), [3], workspace=workspace)[:2] == (x, y)
 
 
 def test_the_colour_only_policy_takes_the_object_nearest_the_target_colour_wherever_it_lies():

@@ -191,7 +191,12 @@ def run_fleet(spec: FleetSpec, stop: threading.Event | None = None) -> dict:
                 if stop is not None and stop.is_set():
                     error = "interrupted"
                     break
-                monitor.spin_for(0.2)
+                kill_due = bool(spec.kill_cell_every and cells and monitor.grasps >= next_kill)
+                if kill_due:  # look after every callback, so a cell's command is seen before its outcome clears it
+                    monitor.spin_until(0.2, lambda: any(monitor.in_flight(names.cell_label(namespaces[k]))
+                                                        for k in cells))
+                else:
+                    monitor.spin_for(0.2)
                 now = time.monotonic()
                 if len(monitor.outcomes) > heard:
                     heard, last_progress = len(monitor.outcomes), now

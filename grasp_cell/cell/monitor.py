@@ -125,6 +125,16 @@ class OutcomeMonitor:
         while time.monotonic() < deadline:
             self.executor.spin_once(timeout_sec=min(0.1, max(0.0, deadline - time.monotonic())))
 
+    def spin_until(self, seconds: float, done) -> bool:
+        """Spin one callback at a time for up to `seconds`, stopping as soon as `done()` holds: a command and its
+        outcome handled in the same spin would hide that the cell was busy in between."""
+        deadline = time.monotonic() + seconds
+        while time.monotonic() < deadline:
+            if done():
+                return True
+            self.executor.spin_once(timeout_sec=min(0.1, max(0.0, deadline - time.monotonic())))
+        return done()
+
     def close(self) -> None:
         self.executor.shutdown()
         self.node.destroy_node()

@@ -33,7 +33,7 @@ from grasp_cell.plots import plot_learning_curve
 from grasp_cell.targeted.metrics import evaluate_run, headline, read_rows
 
 GRAPH_TIMEOUT_S = 30.0  # for the monitor (and recorder) to discover the sim's and heightmap's publishers
-STALL_TIMEOUT_S = 180.0  # no outcome for this long = the cell is stuck; stop and say so
+STALL_TIMEOUT_S = 180.0  # no executed action for this long = the cell is stuck; stop and say so
 _ENV_PREFIXES = ("ROS_", "RMW_", "FASTRTPS")
 
 
@@ -156,7 +156,7 @@ def run_cell(spec: RunSpec, show_progress: bool = True, stop: threading.Event | 
     # resumed, `attempts` is the run's total (as for a fleet): the grasps of the legs before count
     before = 0 if by_scenes else len(grasp_successes(previous))
     done = lambda: monitor.scene_resets if by_scenes else before + monitor.grasps  # noqa: E731
-    heard = 0
+    heard = executed = 0
     try:
         with tqdm(total=total, initial=min(before, total), unit=unit, desc=spec.name, dynamic_ncols=True,
                   position=spec.progress_position, disable=not show_progress, leave=True) as bar:
@@ -165,9 +165,13 @@ def run_cell(spec: RunSpec, show_progress: bool = True, stop: threading.Event | 
                     error = "interrupted"
                     break
                 monitor.spin_for(0.2)
-                if len(monitor.outcomes) > heard:  # any outcome is progress: a frozen policy may push for a while
+                if len(monitor.outcomes) > heard:
                     heard = len(monitor.outcomes)
-                    last_progress = time.monotonic()
+                    # an executed action is progress (a frozen policy may push for a while); a rejected command
+                    # is not: a policy that asks only for what the sim rejects would otherwise run without end
+                    if monitor.grasps + monitor.pushes > executed:
+                        executed = monitor.grasps + monitor.pushes
+                        last_progress = time.monotonic()
                     bar.update(done() - bar.n)
                     bar.set_postfix(success50=f"{monitor.recent_success:.2f}", grasps=monitor.grasps, pushes=monitor.pushes,
                                     att_s=f"{monitor.grasps / (time.monotonic() - start):.2f}")
@@ -176,7 +180,8 @@ def run_cell(spec: RunSpec, show_progress: bool = True, stop: threading.Event | 
                     error = f"{dead[0]} exited:\n{cell.log_tail(dead[0])}"
                     break
                 if time.monotonic() - last_progress > STALL_TIMEOUT_S:
-                    error = f"no outcome for {STALL_TIMEOUT_S:.0f} s; see {run_dir / 'logs'}"
+                    error = (f"no executed action for {STALL_TIMEOUT_S:.0f} s ({monitor.rejected} commands rejected "
+                             f"in all); see {run_dir / 'logs'}")
                     break
     except KeyboardInterrupt:
         error = "interrupted"

@@ -52,7 +52,8 @@ def grasps_of(policy: str, seed: int, grasps: int, objects: int, object_set: str
         for _ in range(grasps):
             if policy == "oracle":
                 boxes = [ObjectBox(*cell.object_box(o)) for o in cell.objects]
-                x, y, z, yaw, picked = oracle_grasp(boxes, [o.object_id for o in cell.objects], failed_on)
+                x, y, z, yaw, picked = oracle_grasp(boxes, [o.object_id for o in cell.objects], failed_on,
+                                                      cell.config.workspace)
             else:
                 rgb, depth = cell.render()
                 position, quaternion = cell.camera.pose
