@@ -100,10 +100,10 @@ def test_the_schedule_pairs_seeds_and_never_trains_on_probe_scenes(tiny):
     assert not training_seeds & set(protocol.probe_seeds.values())
 
 
-def test_a_run_killed_mid_segment_resumes_cleanly(tiny):
+def test_a_conflict_run_killed_mid_segment_resumes_cleanly_and_switches_the_target(tiny):
     out, protocol = tiny
-    process = study(out, protocol, "--protocols", "novelty", "--agents", "tail")
-    segment = out / "runs" / "novelty" / "tail-seed0" / "seg-01-0000-0002"
+    process = study(out, protocol, "--protocols", "conflict", "--agents", "tail")
+    segment = out / "runs" / "conflict" / "tail-seed0" / "seg-01-0000-0002"
     deadline = time.monotonic() + 300
     while not (segment / "logs" / "policy_node.log").exists() and time.monotonic() < deadline:
         time.sleep(0.2)
@@ -112,14 +112,15 @@ def test_a_run_killed_mid_segment_resumes_cleanly(tiny):
     process.send_signal(signal.SIGTERM)
     code, output = finish(process)
     assert code == 1 and "interrupted" in output, output[-3000:]
-    run = out / "runs" / "novelty" / "tail-seed0"
+    run = out / "runs" / "conflict" / "tail-seed0"
     assert not (run / "summary.json").exists()
     probe_stamp = (run / "probe-0000-pre" / "summary.json").stat().st_mtime_ns
 
-    code, output = finish(study(out, protocol, "--protocols", "novelty", "--agents", "tail"))
+    # resumed, with the floor beside it: only the learner's unfinished steps run again
+    code, output = finish(study(out, protocol, "--protocols", "conflict"))
     assert code == 0, output[-4000:]
     assert (run / "probe-0000-pre" / "summary.json").stat().st_mtime_ns == probe_stamp  # done steps are kept
-    assert "probe-0000-pre (" not in output and "seg-01-0000-0002 (" in output  # ... and only the rest ran
+    assert "tail-seed0: probe-0000-pre (" not in output and "tail-seed0: seg-01-0000-0002 (" in output
     rows = grasps(run / "outcomes.csv")
     assert len(rows) == 4 and [r["segment"] for r in rows] == ["1", "1", "2", "2"]
     with open(run / "probes.csv") as handle:
@@ -131,32 +132,33 @@ def test_a_run_killed_mid_segment_resumes_cleanly(tiny):
         assert all(r["update_ms"] == "" for r in csv.DictReader(handle))
     assert not (run / "seg-01-0000-0002" / "checkpoints").exists()  # superseded
     assert (run / "seg-02-0002-0004" / "checkpoints" / "agent.pt").is_file()  # the trained policy stays
-    # the post-shift task's scenes: the novel set's objects
-    assert {r["object_shape"] for r in grasps(run / "probe-0002-post" / "outcomes.csv") if r["success"] == "true"} \
-        <= {"novel", ""}
-    summary = json.loads((run / "summary.json").read_text())
-    assert summary["statistics"]["attempts"] == 4 and summary["statistics"]["forgetting"] is not None
-    assert (out / "results" / "runs" / "novelty" / "tail-seed0" / "outcomes.csv").is_file()
+    assert (out / "results" / "runs" / "conflict" / "tail-seed0" / "outcomes.csv").is_file()
 
-    code, output = finish(study(out, protocol, "--protocols", "novelty", "--agents", "tail"))
-    assert code == 0 and "1 finished; 0 to go" in output, output[-2000:]
-
-
-def test_conflict_switches_the_target_and_scores_target_hits(tiny):
-    out, protocol = tiny
-    code, output = finish(study(out, protocol, "--protocols", "conflict"))
-    assert code == 0, output[-4000:]
-    run = out / "runs" / "conflict" / "tail-seed0"
-    rows = grasps(run / "outcomes.csv")
+    # the conflict shift: the target switches, and the metric is the target hit
     assert [r["target_shape"] for r in rows] == ["cube", "cube", "cylinder", "cylinder"]
     summary = json.loads((run / "summary.json").read_text())
     hits = [1.0 if r["target_hit"] == "true" else 0.0 for r in rows]
     assert summary["metric"] == "target_hit" and summary["statistics"]["overall"] == pytest.approx(sum(hits) / 4)
+    assert summary["statistics"]["attempts"] == 4 and summary["statistics"]["forgetting"] is not None
     for task, target in (("pre", "cube"), ("post", "cylinder")):
         assert {r["target_shape"] for r in grasps(run / f"probe-0004-{task}" / "outcomes.csv")} == {target}
     floor = out / "runs" / "conflict" / "random-seed0"
     assert len(grasps(floor / "outcomes.csv")) == 2  # the post-shift segment only
     assert [r["target_shape"] for r in grasps(floor / "outcomes.csv")] == ["cylinder", "cylinder"]
+
+    code, output = finish(study(out, protocol, "--protocols", "conflict"))
+    assert code == 0 and "2 finished; 0 to go" in output, output[-2000:]
+
+
+def test_the_novelty_shift_gives_the_post_shift_scenes_the_novel_set(tiny):
+    out, protocol = tiny
+    code, output = finish(study(out, protocol, "--protocols", "novelty", "--agents", "random"))
+    assert code == 0, output[-4000:]
+    floor = out / "runs" / "novelty" / "random-seed0"
+    rows = grasps(floor / "outcomes.csv") + grasps(floor / "probe-fixed-post" / "outcomes.csv")
+    assert len(rows) == 3
+    assert {r["object_shape"] for r in rows if r["success"] == "true"} <= {"novel", ""}  # the irregular set's label
+    assert json.loads((floor / "summary.json").read_text())["statistics"]["attempts"] == 2
 
 
 def test_the_summary_has_schema_2(tiny):
