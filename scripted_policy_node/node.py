@@ -98,7 +98,8 @@ class ScriptedPolicy(Node):
             values = {kv.key: kv.value for kv in msg.status[0].values}
             if values.get("success") == "true" or values.get("scene_reset") == "true":
                 self.failed_on = set()
-            elif self.last_pick >= 0:
+            elif self.last_pick >= 0 and not msg.status[0].message.startswith("busy"):
+                # "busy" says nothing of the object: the command came while a primitive ran, and is asked again
                 self.failed_on.add(self.last_pick)
             if self.last_scene is not None:  # the state after it may have come first (topics are not ordered)
                 self._on_scene(self.last_scene)

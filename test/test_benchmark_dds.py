@@ -87,3 +87,48 @@ def test_scene_file_set_at_runtime_a_bad_one_refused_and_reset_scene_reloads_it(
             probe.close()
         assert sim.poll() is None, log.read_text()[-2000:]  # bad input never kills the node
     assert "refused" in log.read_text() and "not reloaded" in log.read_text()
+
+
+def test_a_busy_answer_is_no_failure_of_the_oracles_object():
+    """The sim answers "busy" to a command that came while a primitive ran: the oracle asks for the same grasp
+    again rather than counting the top object as one it failed on (an executed failed grasp does move it on)."""
+    from builtin_interfaces.msg import Time
+    from geometry_msgs.msg import PoseStamped
+    from visualization_msgs.msg import Marker, MarkerArray
+
+    from cell_contract.outcome import Outcome, to_status
+
+    stamp = Time(sec=10)
+    scene = MarkerArray()
+    for marker_id, (x, y, z, height) in enumerate([(0.45, -0.05, 0.01, 0.02), (0.60, 0.10, 0.025, 0.05)]):
+        marker = Marker(id=marker_id, action=Marker.ADD, type=Marker.CUBE)
+        marker.header.stamp, marker.header.frame_id = stamp, names.WORLD_FRAME
+        marker.pose.position.x, marker.pose.position.y, marker.pose.position.z = x, y, z
+        marker.pose.orientation.w = 1.0
+        marker.scale.x, marker.scale.y, marker.scale.z = 0.1, 0.05, height
+        scene.markers.append(marker)
+
+    def outcome(**values) -> DiagnosticArray:
+        msg = DiagnosticArray(status=[to_status(Outcome("grasp", **values))])
+        msg.header.stamp = stamp
+        return msg
+
+    probe = RosProbe("sim_stand_in")
+    try:
+        probe.subscribe(names.GRASP_COMMAND, PoseStamped)
+        scene_pub = probe.publisher(names.SCENE, MarkerArray, latched=True)
+        outcome_pub = probe.publisher(names.OUTCOME, DiagnosticArray)
+        with node_process("scripted_policy_node.node", params={"mode": "oracle"}) as oracle:
+            scene_pub.publish(scene)
+            commands = probe.wait_for_messages(names.GRASP_COMMAND, 1, 60)
+            assert commands and oracle.poll() is None
+            assert probe.wait_for_subscribers(outcome_pub)
+            outcome_pub.publish(outcome(executed=False, message="busy: a primitive is still executing"))
+            probe.wait_for_messages(names.GRASP_COMMAND, 2, 30)
+            outcome_pub.publish(outcome(executed=True, attempt=1, objects_remaining=2))  # a failed grasp
+            probe.wait_for_messages(names.GRASP_COMMAND, 3, 30)
+            assert oracle.poll() is None
+    finally:
+        probe.close()
+    points = [(round(c.pose.position.x, 3), round(c.pose.position.y, 3)) for c in probe.messages[names.GRASP_COMMAND]]
+    assert points[:3] == [(0.6, 0.1), (0.6, 0.1), (0.45, -0.05)], points
