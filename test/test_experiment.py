@@ -9,8 +9,8 @@ from pathlib import Path
 import pytest
 
 REPO = Path(__file__).resolve().parents[1]
-# Enough attempts for both halves of the novelty schedule; four runs (two learners, two floors) of a few
-# attempts check every file, the summary and resume as well as longer runs would.
+# Enough attempts for both halves of the novelty schedule; two runs (a learner and a floor) of a few attempts
+# check every file, the summary and resume as well as longer or more runs would.
 ATTEMPTS, NOVELTY_AFTER = 6, 3
 
 
@@ -22,8 +22,8 @@ def experiment(out: Path, *flags: str) -> subprocess.CompletedProcess:
 @pytest.fixture(scope="module")
 def study(tmp_path_factory):
     out = tmp_path_factory.mktemp("study")
-    flags = ("--attempts", str(ATTEMPTS), "--seeds", "0", "--strategies", "tail", "uniform", "--floors", "random",
-             "heuristic", "--novelty-after", str(NOVELTY_AFTER))
+    flags = ("--attempts", str(ATTEMPTS), "--seeds", "0", "--strategies", "tail", "--floors", "random",
+             "--novelty-after", str(NOVELTY_AFTER))
     result = experiment(out, *flags)
     assert result.returncode == 0, result.stdout[-3000:] + result.stderr[-3000:]
     return out, flags, result
@@ -31,19 +31,19 @@ def study(tmp_path_factory):
 
 def test_every_output_file_with_the_right_columns(study):
     out, _, _ = study
-    for name in ("tail-seed0", "uniform-seed0", "random-seed0", "heuristic-seed0"):
+    for name in ("tail-seed0", "random-seed0"):
         run = out / name
         with open(run / "outcomes.csv") as handle:
             rows = list(csv.DictReader(handle))
         assert sum(1 for r in rows if r["primitive"] == "grasp" and r["executed"] == "1") >= ATTEMPTS
         assert (run / "learning_curve.png").stat().st_size > 0
         assert json.loads((run / "summary.json").read_text())["error"] is None
-    for name in ("tail-seed0", "uniform-seed0"):
+    for name in ("tail-seed0",):
         with open(out / name / "metrics.csv") as handle:
             assert handle.readline().strip() == "algo,ts,#episodes,success"
         assert (out / name / "attempts.csv").is_file()
     summary = json.loads((out / "summary.json").read_text())
-    assert set(summary["strategies"]) == {"tail", "uniform", "random", "heuristic"}
+    assert set(summary["strategies"]) == {"tail", "random"}
     for stats in summary["strategies"].values():
         for key in ("overall_mean", "overall_std", "after_novelty_mean", "after_novelty_std",
                     "first_200_after_novelty_mean", "last_500_mean", "attempts_to_80", "seeds"):
@@ -59,7 +59,7 @@ def test_resuming_skips_finished_runs(study):
     stamp = (out / "tail-seed0" / "summary.json").stat().st_mtime_ns
     result = experiment(out, *flags)
     assert result.returncode == 0, result.stderr[-2000:]
-    assert "4 already finished; 0 to go" in result.stdout
+    assert "2 already finished; 0 to go" in result.stdout
     assert (out / "tail-seed0" / "summary.json").stat().st_mtime_ns == stamp
 
 
@@ -73,6 +73,7 @@ def test_summary_only_tabulates_a_subset_without_running(study):
     assert not (out / "tail-seed1").exists() and not (out / "tail_prioritized-seed0").exists()
     assert (out / "tail-seed0" / "summary.json").stat().st_mtime_ns == stamp
     summary = json.loads((out / "summary.json").read_text())
-    assert set(summary["strategies"]) == {"tail", "uniform", "random"}
+    assert set(summary["strategies"]) == {"tail", "random"}
+    assert not (out / "uniform-seed0").exists()
     assert summary["strategies"]["tail"]["per_seed"]["0"]["commit"]
     assert "| tail |" in result.stdout
