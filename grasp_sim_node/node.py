@@ -32,7 +32,7 @@ from cell_contract.compressed import compressed_color, compressed_depth
 from cell_contract.geometry import quaternion_problem, quaternion_to_yaw
 from cell_contract.images import camera_info_from_intrinsics, numpy_to_image
 from cell_contract.node_main import run_node
-from cell_contract.outcome import to_status
+from cell_contract.outcome import BUSY_MESSAGE, to_status
 from cell_contract.messages import pose_stamped
 from cell_contract.params import WORKSPACE_PARAMETERS, check_choice, declare, declare_workspace, workspace_from
 from cell_contract.qos import EVENT_QUEUE_DEPTH, event_qos, latched_qos, stream_qos
@@ -195,7 +195,7 @@ class GraspSimNode(Node):
         if reason is None:
             reason = self.cell.check_command(*xyz, yaw)
         if reason is None and self._busy.is_set():  # a bad command is told what is wrong with it, busy or not
-            reason = "busy: a primitive is still executing"
+            reason = BUSY_MESSAGE
         if reason is not None:
             self.get_logger().warn(f"rejected {primitive}: {reason}", throttle_duration_sec=1.0)
             with self._lock:
@@ -238,7 +238,7 @@ class GraspSimNode(Node):
 
     def _on_reset(self, request, response):
         if self._busy.is_set():
-            response.success, response.message = False, "busy: a primitive is still executing"
+            response.success, response.message = False, BUSY_MESSAGE
             return response
         with self._lock:
             try:

@@ -39,7 +39,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 
 from cell_contract.grid import HeightmapGrid
-from cell_contract.outcome import Outcome
+from cell_contract.outcome import Outcome, is_busy
 from cell_contract.shapes import NOVEL_SHAPE, SHAPES
 
 from .agent import Decision, DQNAgent, LearnStats, Transition
@@ -233,7 +233,7 @@ class OnlineLoop:
         if not outcome.executed:
             cell.counts["rejected"] += 1
             warning = f"{outcome.primitive} rejected: {outcome.message}"
-            if outcome.message.startswith("busy"):  # not the action's fault: do not learn, act again shortly
+            if is_busy(outcome.message):  # not the action's fault: do not learn, act again shortly
                 cell.forget_command()
                 return None, warning
             cell.outcome = outcome

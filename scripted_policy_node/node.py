@@ -26,6 +26,7 @@ from cell_contract.images import ImageFormatError, image_to_numpy
 from cell_contract.listeners import ListenerGate
 from cell_contract.messages import grid_from_metadata, pose_stamped
 from cell_contract.node_main import run_node
+from cell_contract.outcome import is_busy
 from cell_contract.params import declare
 from cell_contract.qos import EVENT_QUEUE_DEPTH, latched_qos, stream_qos
 from cell_contract.shapes import SHAPE_COLOURS
@@ -98,8 +99,7 @@ class ScriptedPolicy(Node):
             values = {kv.key: kv.value for kv in msg.status[0].values}
             if values.get("success") == "true" or values.get("scene_reset") == "true":
                 self.failed_on = set()
-            elif self.last_pick >= 0 and not msg.status[0].message.startswith("busy"):
-                # "busy" says nothing of the object: the command came while a primitive ran, and is asked again
+            elif self.last_pick >= 0 and not is_busy(msg.status[0].message):  # a busy answer is asked again
                 self.failed_on.add(self.last_pick)
             if self.last_scene is not None:  # the state after it may have come first (topics are not ordered)
                 self._on_scene(self.last_scene)

@@ -121,9 +121,7 @@ class OutcomeMonitor:
         return sum(self.recent) / len(self.recent) if self.recent else 0.0
 
     def spin_for(self, seconds: float) -> None:
-        deadline = time.monotonic() + seconds
-        while time.monotonic() < deadline:
-            self.executor.spin_once(timeout_sec=min(0.1, max(0.0, deadline - time.monotonic())))
+        self.spin_until(seconds, lambda: False)
 
     def spin_until(self, seconds: float, done) -> bool:
         """Spin one callback at a time for up to `seconds`, stopping as soon as `done()` holds: a command and its
