@@ -155,8 +155,10 @@ def test_the_novelty_shift_gives_the_post_shift_scenes_the_novel_set(tiny):
     code, output = finish(study(out, protocol, "--protocols", "novelty", "--agents", "random"))
     assert code == 0, output[-4000:]
     floor = out / "runs" / "novelty" / "random-seed0"
-    rows = grasps(floor / "outcomes.csv") + grasps(floor / "probe-fixed-post" / "outcomes.csv")
-    assert len(rows) == 3
+    training, probe = grasps(floor / "outcomes.csv"), grasps(floor / "probe-fixed-post" / "outcomes.csv")
+    # the run's table holds its attempts exactly; a probe's cell may make a grasp more before it is stopped
+    assert len(training) == 2 and len(probe) >= TINY["probe_attempts"]
+    rows = training + probe
     assert {r["object_shape"] for r in rows if r["success"] == "true"} <= {"novel", ""}  # the irregular set's label
     assert json.loads((floor / "summary.json").read_text())["statistics"]["attempts"] == 2
 
