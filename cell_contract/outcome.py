@@ -18,8 +18,6 @@ OUTCOME_KEYS = (
 # (bags and CSVs recorded before them stay readable).
 OPTIONAL_OUTCOME_KEYS = ("lifted_shapes", "double_lift", "objects_removed", "scene_objects", "reset_reason")
 ALL_OUTCOME_KEYS = OUTCOME_KEYS + OPTIONAL_OUTCOME_KEYS
-# Why a scene was reset after an action (`reset_reason`; "" = it was not): nothing left, too many failed
-# actions in a row, the action cap, no target left (targeted mode), the novelty switch.
 # A command that came while a primitive ran is rejected with a message starting so: not the command's fault,
 # and nothing about the object it aimed at; ask again once the primitive's outcome is out.
 BUSY = "busy"
@@ -30,6 +28,8 @@ def is_busy(message: str) -> bool:
     return message.startswith(BUSY)
 
 
+# Why a scene was reset after an action (`reset_reason`; "" = it was not): nothing left, too many failed
+# actions in a row, the action cap, no target left (targeted mode), the novelty switch.
 RESET_REASONS = ("cleared", "failures", "action_cap", "targets_gone", "novelty")
 
 

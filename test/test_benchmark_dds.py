@@ -96,7 +96,7 @@ def test_a_busy_answer_is_no_failure_of_the_oracles_object():
     from geometry_msgs.msg import PoseStamped
     from visualization_msgs.msg import Marker, MarkerArray
 
-    from cell_contract.outcome import Outcome, to_status
+    from cell_contract.outcome import BUSY_MESSAGE, Outcome, to_status
 
     stamp = Time(sec=10)
     scene = MarkerArray()
@@ -123,7 +123,7 @@ def test_a_busy_answer_is_no_failure_of_the_oracles_object():
             commands = probe.wait_for_messages(names.GRASP_COMMAND, 1, 60)
             assert commands and oracle.poll() is None
             assert probe.wait_for_subscribers(outcome_pub)
-            outcome_pub.publish(outcome(executed=False, message="busy: a primitive is still executing"))
+            outcome_pub.publish(outcome(executed=False, message=BUSY_MESSAGE))
             probe.wait_for_messages(names.GRASP_COMMAND, 2, 30)
             outcome_pub.publish(outcome(executed=True, attempt=1, objects_remaining=2))  # a failed grasp
             probe.wait_for_messages(names.GRASP_COMMAND, 3, 30)

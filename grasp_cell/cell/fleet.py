@@ -185,14 +185,17 @@ def run_fleet(spec: FleetSpec, stop: threading.Event | None = None) -> dict:
     start = last_progress = last_sample = time.monotonic()
     samples, kills, error, heard, next_kill = [], [], None, 0, spec.kill_cell_every
     kill_due_since = None
+
+    def kill_is_due() -> bool:
+        return bool(spec.kill_cell_every and cells and monitor.grasps >= next_kill)
+
     try:
         with tqdm(total=total, unit="grasp", desc=spec.name, dynamic_ncols=True, disable=not spec.show_progress) as bar:
             while any(monitor.cell_grasps.get(label, 0) < remaining[label] for label in labels):
                 if stop is not None and stop.is_set():
                     error = "interrupted"
                     break
-                kill_due = bool(spec.kill_cell_every and cells and monitor.grasps >= next_kill)
-                if kill_due:  # look after every callback, so a cell's command is seen before its outcome clears it
+                if kill_is_due():  # look after every callback, so a cell's command is seen before its outcome clears it
                     monitor.spin_until(0.2, lambda: any(monitor.in_flight(names.cell_label(namespaces[k]))
                                                         for k in cells))
                 else:
@@ -205,7 +208,7 @@ def run_fleet(spec: FleetSpec, stop: threading.Event | None = None) -> dict:
                     elapsed = max(now - start, 1e-9)
                     rates = {label: f"{monitor.cell_grasps.get(label, 0) / elapsed:.2f}" for label in labels}
                     bar.set_postfix(att_s=f"{monitor.grasps / elapsed:.2f}", **rates)
-                due = bool(spec.kill_cell_every and cells and monitor.grasps >= next_kill)
+                due = kill_is_due()
                 if due and kill_due_since is None:
                     kill_due_since = now
                 if due:
