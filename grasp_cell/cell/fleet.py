@@ -191,7 +191,8 @@ def run_fleet(spec: FleetSpec, stop: threading.Event | None = None) -> dict:
 
     try:
         with tqdm(total=total, unit="grasp", desc=spec.name, dynamic_ncols=True, disable=not spec.show_progress) as bar:
-            while any(monitor.cell_grasps.get(label, 0) < remaining[label] for label in labels):
+            # a kill that fell due still happens before the end (a busy cell, or any after KILL_WAIT_S)
+            while any(monitor.cell_grasps.get(label, 0) < remaining[label] for label in labels) or kill_is_due():
                 if stop is not None and stop.is_set():
                     error = "interrupted"
                     break
