@@ -8,6 +8,7 @@ from collections import defaultdict
 import rclpy
 from rclpy.context import Context
 from rclpy.executors import SingleThreadedExecutor
+from rcl_interfaces.srv import GetParameters
 
 from cell_contract.listeners import ListenerGate
 from cell_contract.qos import latched_qos, stream_qos
@@ -31,8 +32,9 @@ class RosProbe:
 
     def spin(self, seconds: float) -> None:
         deadline = time.monotonic() + seconds
-        while time.monotonic() < deadline:
-            self.executor.spin_once(timeout_sec=0.05)
+        while (left := deadline - time.monotonic()) > 0:
+            # never wait past the deadline: an idle spin_once blocks for its whole timeout
+            self.executor.spin_once(timeout_sec=min(0.05, left))
 
     def wait_for(self, predicate, timeout: float) -> bool:
         deadline = time.monotonic() + timeout
@@ -51,6 +53,21 @@ class RosProbe:
         published to a reader that has not is lost: cell_contract.listeners)."""
         gate = ListenerGate(self.node)
         return self.wait_for(lambda: gate.ready(publisher), timeout)
+
+    def barrier(self, node_name: str, timeout: float = 30.0):
+        """A callable that returns once `node_name` has answered a parameter call made after everything
+        published so far. A node spinning one single-threaded executor takes its ready subscription messages
+        before it serves a ready service in the same cycle, so after the call returns the node is at most
+        one round behind: a publisher paced by it never overruns the node's readers. (wait_for_all_acked
+        cannot pace: Fast DDS acknowledges on its 3 s heartbeat.)"""
+        client = self.node.create_client(GetParameters, f"/{node_name}/get_parameters")
+        assert client.wait_for_service(timeout_sec=timeout), f"{node_name} offers no parameter service"
+
+        def wait() -> None:
+            future = client.call_async(GetParameters.Request(names=["use_sim_time"]))
+            assert self.wait_for(future.done, timeout), f"{node_name} stopped answering"
+
+        return wait
 
     def close(self) -> None:
         self.executor.shutdown()

@@ -17,13 +17,14 @@ def test_thousand_fuzzed_messages_per_topic(tmp_path):
         probe = RosProbe("heightmap_fuzzer")
         try:
             camera = Camera(probe)
+            barrier = probe.barrier("heightmap_node")
             rng = np.random.default_rng(11)
             for i in range(MESSAGES_PER_TOPIC):
                 camera.color.publish(fuzz_image(rng))
                 camera.depth.publish(fuzz_image(rng))
                 camera.info.publish(fuzz_camera_info(rng))
                 camera.pose.publish(fuzz_pose(rng))
-                probe.spin(0.002)  # pace within the queue depth
+                barrier()  # paced by the node: its readers are never overrun, every message is handled
                 if i % 100 == 0:
                     assert process.poll() is None, log.read_text()[-2000:]
             probe.spin(1.0)

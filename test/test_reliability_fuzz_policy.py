@@ -11,11 +11,8 @@ decide -> learn -> decide path runs on hostile states (NaN/inf/negative/huge hei
 validation in front of it.
 
 Pacing: every round publishes one message per topic (the images are 112 x 112, 40-50 KB), then waits
-until the node answered a parameter-service call made after them. The service is served by the same
-single-threaded executor as the subscriptions, and in one executor cycle rclpy takes ready subscription
-messages before it serves ready services, so the node is never more than about one round behind: the
-readers (depth 5 for images, 20 for outcomes, 1 for the latched metadata) are not overrun.
-(wait_for_all_acked cannot pace: Fast DDS acknowledges on its 3 s heartbeat.)
+until the node answered a parameter-service call made after them (`RosProbe.barrier`), so its readers
+(depth 5 for images, 20 for outcomes, 1 for the latched metadata) are not overrun.
 """
 
 from __future__ import annotations
@@ -27,7 +24,6 @@ from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import PoseStamped
 from nav_msgs.msg import MapMetaData
-from rcl_interfaces.srv import GetParameters
 from sensor_msgs.msg import Image
 from std_msgs.msg import String
 
@@ -210,14 +206,7 @@ def test_thousand_fuzzed_messages_per_subscription_then_a_normal_step(tmp_path):
             publishers = (color_pub, depth_pub, meta_pub, outcome_pub, target_pub)
             for pub in publishers:
                 assert probe.wait_for_subscribers(pub, 60), f"policy_node never subscribed: {log.read_text()[-2000:]}"
-            parameters = probe.node.create_client(GetParameters, "/policy_node/get_parameters")
-            assert parameters.wait_for_service(timeout_sec=30)
-
-            def barrier() -> None:
-                """The node's executor served a call made after this round's messages: it is not stuck in a
-                callback and at most this round waits in its readers."""
-                future = parameters.call_async(GetParameters.Request(names=["outcome_timeout"]))
-                assert probe.wait_for(future.done, 30), f"the node stopped answering: {log.read_text()[-2000:]}"
+            barrier = probe.barrier("policy_node")  # the node's executor is never stuck in a callback
 
             rng = np.random.default_rng(2024)
             sent = dict.fromkeys(("color", "depth", "metadata", "outcome", "target_shape"), 0)
