@@ -31,17 +31,15 @@ class RosProbe:
         return self.node.create_publisher(msg_type, topic, latched_qos() if latched else stream_qos(20))
 
     def spin(self, seconds: float) -> None:
-        deadline = time.monotonic() + seconds
-        while (left := deadline - time.monotonic()) > 0:
-            # never wait past the deadline: an idle spin_once blocks for its whole timeout
-            self.executor.spin_once(timeout_sec=min(0.05, left))
+        self.wait_for(lambda: False, seconds)
 
     def wait_for(self, predicate, timeout: float) -> bool:
         deadline = time.monotonic() + timeout
-        while time.monotonic() < deadline:
+        while (left := deadline - time.monotonic()) > 0:
             if predicate():
                 return True
-            self.executor.spin_once(timeout_sec=0.05)
+            # never past the deadline: an idle spin_once blocks for its whole timeout
+            self.executor.spin_once(timeout_sec=min(0.05, left))
         return bool(predicate())
 
     def wait_for_messages(self, topic: str, count: int = 1, timeout: float = 30.0) -> list:
