@@ -187,7 +187,8 @@ def run_fleet(spec: FleetSpec, stop: threading.Event | None = None) -> dict:
     kill_due_since = None
 
     def kill_is_due() -> bool:
-        return bool(spec.kill_cell_every and cells and monitor.grasps >= next_kill)
+        # kills fall inside the run: one due at its last attempt would only restart a cell that is about to stop
+        return bool(spec.kill_cell_every and cells and next_kill < total and monitor.grasps >= next_kill)
 
     try:
         with tqdm(total=total, unit="grasp", desc=spec.name, dynamic_ncols=True, disable=not spec.show_progress) as bar:
