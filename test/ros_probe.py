@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import time
 from collections import defaultdict
+from pathlib import Path
 
 import rclpy
 from rclpy.context import Context
@@ -52,18 +53,19 @@ class RosProbe:
         gate = ListenerGate(self.node)
         return self.wait_for(lambda: gate.ready(publisher), timeout)
 
-    def barrier(self, node_name: str, timeout: float = 30.0):
+    def barrier(self, node_name: str, timeout: float = 30.0, log: Path | None = None):
         """A callable that returns once `node_name` has answered a parameter call made after everything
         published so far. A node spinning one single-threaded executor takes its ready subscription messages
         before it serves a ready service in the same cycle, so after the call returns the node is at most
         one round behind: a publisher paced by it never overruns the node's readers. (wait_for_all_acked
-        cannot pace: Fast DDS acknowledges on its 3 s heartbeat.)"""
+        cannot pace: Fast DDS acknowledges on its 3 s heartbeat.) `log`: the node's log, whose tail a failure shows."""
         client = self.node.create_client(GetParameters, f"/{node_name}/get_parameters")
         assert client.wait_for_service(timeout_sec=timeout), f"{node_name} offers no parameter service"
 
         def wait() -> None:
             future = client.call_async(GetParameters.Request(names=["use_sim_time"]))
-            assert self.wait_for(future.done, timeout), f"{node_name} stopped answering"
+            if not self.wait_for(future.done, timeout):
+                raise AssertionError(f"{node_name} stopped answering: {log.read_text()[-2000:] if log else ''}")
 
         return wait
 

@@ -17,7 +17,7 @@ def test_thousand_fuzzed_messages_per_topic(tmp_path):
         probe = RosProbe("heightmap_fuzzer")
         try:
             camera = Camera(probe)
-            barrier = probe.barrier("heightmap_node")
+            barrier = probe.barrier("heightmap_node", log=log)
             rng = np.random.default_rng(11)
             for i in range(MESSAGES_PER_TOPIC):
                 camera.color.publish(fuzz_image(rng))

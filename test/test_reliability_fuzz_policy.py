@@ -206,7 +206,7 @@ def test_thousand_fuzzed_messages_per_subscription_then_a_normal_step(tmp_path):
             publishers = (color_pub, depth_pub, meta_pub, outcome_pub, target_pub)
             for pub in publishers:
                 assert probe.wait_for_subscribers(pub, 60), f"policy_node never subscribed: {log.read_text()[-2000:]}"
-            barrier = probe.barrier("policy_node")  # the node's executor is never stuck in a callback
+            barrier = probe.barrier("policy_node", log=log)  # the node's executor is never stuck in a callback
 
             rng = np.random.default_rng(2024)
             sent = dict.fromkeys(("color", "depth", "metadata", "outcome", "target_shape"), 0)
