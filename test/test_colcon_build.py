@@ -73,20 +73,11 @@ def test_executables_are_where_ros2_run_looks(readme_workspace):
 
 
 def test_installed_executables_run(readme_workspace):
-    # side by side: each one's time is its imports (torch for the policy), nothing they share
-    helps = {name: subprocess.Popen(bash(readme_workspace["setup"] + [f'"$GRASP_CELL_LIB/{name}" --help']),
-                                    cwd=readme_workspace["checkout"], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                                    text=True) for name in EXECUTABLES}
-    try:
-        for name, process in helps.items():
-            stdout, stderr = process.communicate(timeout=120)
-            assert process.returncode == 0, f"{name}: {stderr[-2000:]}"
-            assert stdout.strip(), name
-    finally:
-        for process in helps.values():
-            if process.poll() is None:
-                process.kill()
-                process.communicate()
+    for name in EXECUTABLES:
+        result = subprocess.run(bash(readme_workspace["setup"] + [f'"$GRASP_CELL_LIB/{name}" --help']),
+                                cwd=readme_workspace["checkout"], capture_output=True, text=True, timeout=120)
+        assert result.returncode == 0, f"{name}: {result.stderr[-2000:]}"
+        assert result.stdout.strip(), name
 
 
 def test_the_readmes_node_line_starts_the_node(readme_workspace, tmp_path):
