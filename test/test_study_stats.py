@@ -184,3 +184,19 @@ def test_study_summary_on_synthetic_runs(tmp_path):
     text = (tmp_path / "results" / "summary.md").read_text()
     assert "| tail | 5 |" in text and "Level (best learner within 5 points of the oracle" in text
     assert (tmp_path / "results" / "probes_novelty.png").stat().st_size > 0
+
+
+def test_a_subset_of_agents_keeps_the_full_protocols_order(tmp_path):
+    """`--agents prioritized uniform` runs prioritized's seeds first, then uniform's (the full protocol's tiers),
+    not the two seed by seed together as a protocol tiered on its own would."""
+    from grasp_cell.study.driver import selected_runs
+    from grasp_cell.study.protocol import parse_protocol, subset
+
+    full = parse_protocol({
+        "schema": 2, "attempts": 2000, "shift_after": 1000, "seeds": [0, 1, 2],
+        "strategies": ["tail", "prioritized", "tail_prioritized", "uniform"], "floors": ["random"], "oracle": False,
+        "probe_points": [0, 1000, 2000], "probe_attempts": 20, "probe_seeds": {"pre": 990001, "post": 990002},
+        "protocols": {"novelty": {"metric": "success", "pre": {"object_set": "train"}, "post": {"object_set": "novel"}}}})
+    part = subset(full, agents=["prioritized", "uniform"], seeds=[0, 2])
+    order = [(run.agent, run.seed) for run in selected_runs(full, part, tmp_path)]
+    assert order == [("prioritized", 0), ("prioritized", 2), ("uniform", 0), ("uniform", 2)]

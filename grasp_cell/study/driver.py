@@ -291,6 +291,14 @@ def study_runs(protocol: StudyProtocol, out: Path, published: Path | None = None
             for shift in protocol.protocols.values() for agent in tier if agent not in shift.skip]
 
 
+def selected_runs(full: StudyProtocol, part: StudyProtocol, out: Path, published: Path | None = None) -> list[StudyRun]:
+    """The full protocol's runs, in its order, restricted to a subset of it (`subset`): a run of
+    `--agents prioritized uniform` keeps the full protocol's tiers, where tiering the subset on its own
+    would put its first two strategies in one tier and run them seed by seed together."""
+    return [run for run in study_runs(full, out, published)
+            if run.shift.name in part.protocols and run.seed in part.seeds and run.agent in part.agents]
+
+
 def publish_run(run: StudyRun, results: Path) -> None:
     """Copy a finished run's files into the results tree (results/<study>/runs/<protocol>/<agent>-seed<k>/)."""
     target = results / "runs" / run.shift.name / run.name
@@ -325,7 +333,7 @@ def main(args) -> int:
     out = Path(args.out)
     results = Path(args.results) if args.results else out
     published = Path(args.results) if args.results else None
-    runs = study_runs(protocol, out, published)
+    runs = selected_runs(full, protocol, out, published)
     if args.plan or args.summary_only:
         if args.plan:
             for run in runs:
