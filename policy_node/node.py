@@ -185,17 +185,25 @@ class PolicyNode(Node):
         if isinstance(result, Pending):
             self._dispatch(port, result)
         elif isinstance(result, Step):
-            if result.next_pending is not None:
-                self._dispatch(port, result.next_pending)  # the sim starts on it while we train below
-            if self.fleet:
-                if port.cell.awaiting is not result:  # else it goes to the learner with its s' decision
-                    self.fleet_side.submit(port, result)
-            else:
-                stats = self.loop.learn(result)
-                if stats is not None:
-                    port.last_stats, port.last_loss = stats, stats.loss
-                self._record(port, result)
+            try:
+                if result.next_pending is not None:
+                    self._dispatch(port, result.next_pending)  # the sim starts on it while we train below
+            finally:
+                # a stop shuts the context down under a running callback, and the dispatch then raises: the
+                # step just completed is counted already, so it is still learnt and recorded (the final
+                # checkpoint would otherwise count an attempt its replay memory does not hold)
+                self._learn_and_record(port, result)
         self._after_loop(port)
+
+    def _learn_and_record(self, port: CellPort, step: Step) -> None:
+        if self.fleet:
+            if port.cell.awaiting is not step:  # else it goes to the learner with its s' decision
+                self.fleet_side.submit(port, step)
+            return
+        stats = self.loop.learn(step)
+        if stats is not None:
+            port.last_stats, port.last_loss = stats, stats.loss
+        self._record(port, step)
 
     def _after_loop(self, port: CellPort) -> None:
         if self.fleet:
@@ -211,8 +219,7 @@ class PolicyNode(Node):
 
     def _record(self, port: CellPort, step: Step) -> None:
         self.run.record(step, f"{time.time():.3f}")
-        mask = step.pending.state.mask
-        self._publish_metrics(port, step, int(mask.sum()) if mask is not None else -1)
+        self._publish_learnt(port, step)
         self.run.after_attempt(step, self._p("checkpoint_every"))
 
     def _log(self, text: str) -> None:
