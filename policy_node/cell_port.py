@@ -175,9 +175,9 @@ class CellPort:
         if not self.reset_client.service_is_ready():
             return
         self.last_reset_request = now
-        self.cell.counts["resets_requested"] += 1
         self.node.get_logger().info(f"{self.prefix}no usable heightmap for {waited:.1f} s: asking for a new scene")
         self.reset_future = self.reset_client.call_async(Trigger.Request())
+        self.cell.counts["resets_requested"] += 1  # counted once sent (a stop can make the call raise)
 
     # --- out -------------------------------------------------------------------------------
     def publish_q_map(self, pending: Pending) -> None:

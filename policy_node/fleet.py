@@ -23,7 +23,7 @@ class FleetSide:
                  dispatch, publish_metrics, checkpoint_every, log) -> None:
         """`dispatch(port, pending)` sends a command; `publish_metrics(port, step)` tells a learnt step;
         `checkpoint_every()` reads the live parameter."""
-        self.ports, self.loop = ports, loop
+        self.ports, self.loop, self.log = ports, loop, log
         self._dispatch, self._publish_metrics, self._checkpoint_every = dispatch, publish_metrics, checkpoint_every
         loop.agent.start_acting_copy()  # cells act with a copy the learner refreshes after each update
         self.record = FleetRecord(run_dir, loop.agent, metrics_block, algo_name, resumed_extra=resumed_extra or None,
@@ -57,10 +57,12 @@ class FleetSide:
         decisions = self.loop.agent.decide_many([p.cell.wanted for p in ports], [p.cell.avoid for p in ports])
         for port, decision in zip(ports, decisions):
             pending, step = self.loop.decided(port.cell, decision)
-            if pending is not None:
-                self._dispatch(port, pending)
-            if step is not None:
-                self.submit(port, step)
+            try:
+                if pending is not None:
+                    self._dispatch(port, pending)
+            finally:  # a stop makes the dispatch raise; the step it followed is counted and must still be learnt
+                if step is not None:
+                    self.submit(port, step)
 
     def on_learnt(self, label: str, step: Step) -> None:
         """On the learner thread: the step's row, the cell's metrics, checkpoints."""
@@ -85,6 +87,8 @@ class FleetSide:
             port.cell.forget_command()  # steps still waiting on their s' decision: learnt without it
             while port.cell.stranded:
                 self.submit(port, port.cell.stranded.pop(0))
-        self.learner.close()  # learns what is queued first
-        self.record.close()
+        if self.learner.close():  # learns what is queued first
+            self.record.close()
+        else:  # a checkpoint taken under a running update could hold half of it: the last periodic one stands
+            self.log("learner: still learning after its drain timeout: no final checkpoint")
         return self.learner.stats()

@@ -131,9 +131,10 @@ class Learner:
             self.errors += 1
             self.log(f"learner: {type(error).__name__}: {error}")
 
-    def close(self, timeout: float = 120.0) -> None:
-        """Learn what is queued, then stop the thread."""
+    def close(self, timeout: float = 120.0) -> bool:
+        """Learn what is queued, then stop the thread; False if it was still learning after `timeout` s."""
         with self._wake:
             self._stop = True
             self._wake.notify()
         self._thread.join(timeout)
+        return not self._thread.is_alive()

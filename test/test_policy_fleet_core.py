@@ -160,10 +160,19 @@ def test_a_learner_behind_the_cells_stores_without_training_until_it_catches_up(
     learner.call_soon(lambda: time.sleep(0.5))  # busy while every step queues up
     for step in steps:
         learner.submit("cell_0", step)
-    learner.close()
+    assert learner.close()
     assert len(done.steps) == 12 and len(loop.agent.memory) == 12
     assert learner.counters.skipped_for_backlog >= 8
     assert learner.counters.updates + learner.counters.skipped_for_backlog == 12
+
+
+def test_close_says_whether_the_learner_was_still_busy():
+    """The fleet's final checkpoint is only taken once the learner thread is done (not under an update)."""
+    loop = OnlineLoop(DQNAgent(config(epsilon_start=0.0, epsilon_end=0.0)))
+    learner = Learner(loop, 1.0, Recorder(), max_backlog=3)
+    learner.call_soon(lambda: time.sleep(1.0))
+    assert learner.close(timeout=0.05) is False
+    assert learner.close() is True
 
 
 def test_a_state_older_than_the_command_in_flight_means_the_cell_restarted():
