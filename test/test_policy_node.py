@@ -7,6 +7,7 @@ a first frame when it starts after the sim.
 """
 
 import csv
+import json
 import math
 
 import numpy as np
@@ -32,8 +33,9 @@ GRID = HeightmapGrid(Workspace(), RES)
 
 
 class FakeCell:
-    def __init__(self, probe: RosProbe, drop_outcomes=(), seed: int = 0):
-        self.probe = probe
+    def __init__(self, probe: RosProbe, drop_outcomes=(), seed: int = 0, grid: HeightmapGrid = GRID, after_outcome=None):
+        self.probe, self.grid = probe, grid
+        self.after_outcome = after_outcome  # called with the command number once its outcome and s' are out
         self.rng = np.random.default_rng(seed)
         self.sim_ns = 1_000_000_000
         self.drop_outcomes = set(drop_outcomes)  # command numbers whose outcome is "lost"
@@ -49,20 +51,20 @@ class FakeCell:
         node.create_subscription(PoseStamped, names.PUSH_COMMAND, lambda m: self.on_command("push", m), stream_qos(20))
         node.create_service(Trigger, names.RESET_SCENE_SERVICE, self.on_reset)
         self.resets = 0
-        meta = MapMetaData(resolution=RES, width=GRID.width, height=GRID.height)
-        ws = GRID.workspace
+        meta = MapMetaData(resolution=grid.resolution, width=grid.width, height=grid.height)
+        ws = grid.workspace
         meta.origin.position.x, meta.origin.position.y, meta.origin.position.z = ws.x_min, ws.y_min, ws.z_min
         meta.origin.orientation.w = 1.0
         self.meta_pub.publish(meta)
         self.new_scene()
 
     def new_scene(self):
-        r, c = self.rng.integers(12, GRID.height - 12, 2)
-        rr, cc = np.mgrid[0:GRID.height, 0:GRID.width]
+        r, c = self.rng.integers(12, self.grid.height - 12, 2)
+        rr, cc = np.mgrid[0:self.grid.height, 0:self.grid.width]
         self.blob = (rr - r) ** 2 + (cc - c) ** 2 <= 36
-        self.color = np.full(GRID.shape + (3,), (120, 110, 100), np.uint8)
+        self.color = np.full(self.grid.shape + (3,), (120, 110, 100), np.uint8)
         self.color[self.blob] = (200, 50, 50)
-        self.depth = np.full(GRID.shape, 1e-4, np.float32)
+        self.depth = np.full(self.grid.shape, 1e-4, np.float32)
         self.depth[self.blob] = 0.04
 
     def publish_state(self):
@@ -82,8 +84,8 @@ class FakeCell:
         self.commands += 1
         p, o = msg.pose.position, msg.pose.orientation
         yaw = quaternion_to_yaw(o.x, o.y, o.z, o.w)
-        row, col = GRID.cell_of(p.x, p.y)
-        success = primitive == "grasp" and bool(GRID.in_grid(row, col)) and bool(self.blob[row, col])
+        row, col = self.grid.cell_of(p.x, p.y)
+        success = primitive == "grasp" and bool(self.grid.in_grid(row, col)) and bool(self.blob[row, col])
         if primitive == "grasp":
             self.attempts += 1
             self.grasp_yaws.append(yaw)
@@ -98,6 +100,8 @@ class FakeCell:
         if success:
             self.new_scene()  # the object was lifted: a new one appears
         self.publish_state()
+        if self.after_outcome is not None:
+            self.after_outcome(self.commands)
 
 
 def read_csv(path):
@@ -157,6 +161,36 @@ def test_policy_runs_the_loop_writes_its_tables_and_resumes(tmp_path):
         assert [int(r["attempt"]) for r in rows] == list(range(1, 13))
         assert [m["ts"] for m in read_csv(run_dir / "metrics.csv")] == ["4", "8", "12"]
         assert "loaded checkpoint" in (tmp_path / "policy2.log").read_text()
+    finally:
+        probe.close()
+
+
+def test_a_stop_while_the_next_command_is_decided_keeps_the_step_just_completed(tmp_path):
+    """SIGINT lands while the policy decides on s' (16 rotations of a 224 x 224 map: a wide window); rclpy then
+    shuts the context down under that callback, and the dispatch that follows raises. The step the outcome
+    completed is counted already: the final checkpoint must hold its experience and attempts.csv its row."""
+    import signal
+    import threading
+
+    from policy_node.agent import DQNAgent
+    from policy_node.replay import ReplayMemory
+
+    run_dir = tmp_path / "run"
+    probe = RosProbe("fake_cell_stop")
+    try:
+        cell = FakeCell(probe, grid=HeightmapGrid(Workspace(), 0.002))
+        params = dict(POLICY_PARAMS, run_dir=str(run_dir), checkpoint_every=0, epsilon_start=0.0, epsilon_end=0.0)
+        with node_process("policy_node.node", params=params, log_path=tmp_path / "policy.log") as process:
+            cell.after_outcome = lambda n: n == 3 and threading.Timer(0.05, process.send_signal, [signal.SIGINT]).start()
+            drive(probe, cell, 3)
+            assert probe.wait_for(lambda: process.poll() is not None, 60), "the policy did not stop"
+        log = (tmp_path / "policy.log").read_text()
+        checkpoint = DQNAgent.read_checkpoint(run_dir / "checkpoints")
+        actions = json.loads(checkpoint["extra"])["actions"]
+        memory = ReplayMemory.load(run_dir / "checkpoints" / checkpoint["replay"]["file"])
+        rows = read_csv(run_dir / "attempts.csv")
+        assert memory.total_added == actions == len(rows) >= 2, log[-2000:]
+        assert "Traceback" not in log
     finally:
         probe.close()
 
