@@ -4,9 +4,11 @@ from __future__ import annotations
 
 import signal
 import sys
+import traceback
 
 import rclpy
 from rclpy.executors import ExternalShutdownException
+from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 
 
 def run_node(node_factory, args=None, description: str = "") -> int:
@@ -39,9 +41,12 @@ def run_node(node_factory, args=None, description: str = "") -> int:
         if rclpy.ok():
             raise
         # The signal shut the context down while a callback was still running: its next publish
-        # raises ("publisher's context is invalid"). That is the stop, not a failure.
-        if node is not None:
+        # raises ("publisher's context is invalid"). That is the stop, not a failure. Anything else
+        # (e.g. raised by the work a callback finishes after such a publish) is a failure at the stop.
+        if node is not None and isinstance(error, _rclpy.RCLError):
             node.get_logger().info(f"stopped while a callback ran ({type(error).__name__}: {error})")
+        elif node is not None:
+            node.get_logger().error(f"stopped while a callback ran, which failed:\n{traceback.format_exc()}")
     finally:
         # rclpy's handler resets SIGINT/SIGTERM to the default once it has fired, so a second
         # signal (a supervisor stopping the group, then each process) would kill the process in

@@ -90,5 +90,5 @@ class FleetSide:
         if self.learner.close():  # learns what is queued first
             self.record.close()
         else:  # a checkpoint taken under a running update could hold half of it: the last periodic one stands
-            self.log("learner: still learning after its drain timeout: no final checkpoint")
+            self.log("learner: still learning after its drain timeout: no final checkpoint or metrics.csv block")
         return self.learner.stats()

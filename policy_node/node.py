@@ -181,7 +181,8 @@ class PolicyNode(Node):
 
     # --- the loop's results ----------------------------------------------------------------
     def _handle(self, port: CellPort, result: Pending | Step | None) -> None:
-        """Send a new command; for a completed step first send the next one, then learn and record."""
+        """Send a new command; for a completed step first send the next one, then learn and record (even when
+        the send raises)."""
         if isinstance(result, Pending):
             self._dispatch(port, result)
         elif isinstance(result, Step):
@@ -196,6 +197,7 @@ class PolicyNode(Node):
         self._after_loop(port)
 
     def _learn_and_record(self, port: CellPort, step: Step) -> None:
+        """One cell: learn the step now and write its row; a fleet: hand it to the learner thread."""
         if self.fleet:
             if port.cell.awaiting is not step:  # else it goes to the learner with its s' decision
                 self.fleet_side.submit(port, step)

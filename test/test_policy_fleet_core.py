@@ -2,8 +2,10 @@
 learner thread's replay ratio and backlog rule."""
 
 import copy
+import csv
 import math
 import time
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -12,6 +14,7 @@ import torch
 from cell_contract.grid import HeightmapGrid, Workspace
 from cell_contract.outcome import Outcome
 from policy_node.agent import AgentConfig, DQNAgent
+from policy_node.fleet import FleetSide
 from policy_node.learner import Learner
 from policy_node.loop import WAIT_DECISION, WAIT_NEXT_STATE, WAIT_SIM, CellLoop, OnlineLoop
 from policy_node.state import Observation
@@ -186,3 +189,40 @@ def test_a_state_older_than_the_command_in_flight_means_the_cell_restarted():
     cell.latest = fresh
     again = loop.outcome_timeout(cell)
     assert again is not None and again.state is fresh and pending is not again
+
+
+class Stopped(Exception):
+    """What a publish raises once a stop has shut the ROS context down."""
+
+
+def test_a_dispatch_that_raises_in_a_batched_decision_still_hands_the_held_step_to_the_learner(tmp_path):
+    """The step held for its s' decision is counted already: if sending the decided command raises (a stop),
+    the step still reaches the learner, its replay memory and attempts.csv (the node's ports and guard condition
+    are stood in for; FleetSide, the loop, the learner and the run record are the real ones)."""
+    agent = DQNAgent(config(epsilon_start=0.0, epsilon_end=0.0, batch_size=0))
+    loop = OnlineLoop(agent, defer_decisions=True)
+    port = SimpleNamespace(cell=CellLoop(GRID), label="cell_0", last_stats=None, last_loss=None)
+    stopping = []
+
+    def dispatch(port, pending):
+        if stopping:
+            raise Stopped
+
+    side = FleetSide(SimpleNamespace(create_guard_condition=lambda callback: None), [port], loop, {},
+                     run_dir=tmp_path, metrics_block=50, algo_name="", updates_per_attempt=1.0, learner_backlog=10,
+                     dispatch=dispatch, publish_metrics=lambda port, step: None, checkpoint_every=lambda: 0,
+                     log=lambda text: None)
+    cell = port.cell
+    loop.on_state(cell, scene(0, 100))
+    side.decide_waiting()  # the first command goes out
+    loop.sent(cell)
+    loop.on_outcome(cell, outcome_for(cell.pending, 200))
+    held = loop.on_state(cell, scene(1, 250))
+    assert cell.awaiting is held and cell.actions == 1
+    stopping.append(True)
+    with pytest.raises(Stopped):
+        side.decide_waiting()
+    side.close(target="")
+    assert held.learnt and len(agent.memory) == 1
+    with open(tmp_path / "attempts.csv", newline="") as handle:
+        assert len(list(csv.DictReader(handle))) == 1

@@ -9,6 +9,8 @@ a first frame when it starts after the sim.
 import csv
 import json
 import math
+import signal
+import threading
 
 import numpy as np
 import pytest
@@ -26,6 +28,8 @@ from cell_contract.outcome import Outcome, to_status
 from cell_contract.qos import stream_qos
 from cell_contract.sim_time import to_time_msg
 from node_process import node_process
+from policy_node.agent import DQNAgent
+from policy_node.replay import ReplayMemory
 from ros_probe import RosProbe
 
 RES = 0.007  # 64 x 64 cells over the default workspace: quick for the policy
@@ -165,34 +169,46 @@ def test_policy_runs_the_loop_writes_its_tables_and_resumes(tmp_path):
         probe.close()
 
 
-def test_a_stop_while_the_next_command_is_decided_keeps_the_step_just_completed(tmp_path):
-    """SIGINT lands while the policy decides on s' (16 rotations of a 224 x 224 map: a wide window); rclpy then
-    shuts the context down under that callback, and the dispatch that follows raises. The step the outcome
-    completed is counted already: the final checkpoint must hold its experience and attempts.csv its row."""
-    import signal
-    import threading
+STOPPED_IN_A_CALLBACK = "stopped while a callback ran"
 
-    from policy_node.agent import DQNAgent
-    from policy_node.replay import ReplayMemory
 
-    run_dir = tmp_path / "run"
+def stop_after_the_third_outcome(run_dir, log_path):
+    """Run a policy against a fake cell with a 224 x 224 map and SIGINT it 50 ms after the third outcome, while it
+    decides on s' (16 rotations of the full map: hundreds of ms). Returns the policy's log."""
     probe = RosProbe("fake_cell_stop")
     try:
         cell = FakeCell(probe, grid=HeightmapGrid(Workspace(), 0.002))
         params = dict(POLICY_PARAMS, run_dir=str(run_dir), checkpoint_every=0, epsilon_start=0.0, epsilon_end=0.0)
-        with node_process("policy_node.node", params=params, log_path=tmp_path / "policy.log") as process:
-            cell.after_outcome = lambda n: n == 3 and threading.Timer(0.05, process.send_signal, [signal.SIGINT]).start()
+        with node_process("policy_node.node", params=params, log_path=log_path) as process:
+            def stop_soon(command: int) -> None:
+                if command == 3:
+                    threading.Timer(0.05, process.send_signal, [signal.SIGINT]).start()
+
+            cell.after_outcome = stop_soon
             drive(probe, cell, 3)
             assert probe.wait_for(lambda: process.poll() is not None, 60), "the policy did not stop"
-        log = (tmp_path / "policy.log").read_text()
+    finally:
+        probe.close()
+    return log_path.read_text()
+
+
+def test_a_stop_while_the_next_command_is_decided_keeps_the_step_just_completed(tmp_path):
+    """rclpy's signal handler shuts the context down under the running callback, and the dispatch of the decision
+    on s' then raises. The step the outcome completed is counted already: the final checkpoint must hold its
+    experience and attempts.csv its row. A stop that misses the decision proves nothing, so it is tried again
+    (up to 3 times) until one lands in it."""
+    for attempt in range(3):
+        run_dir = tmp_path / f"run{attempt}"
+        log = stop_after_the_third_outcome(run_dir, tmp_path / f"policy{attempt}.log")
         checkpoint = DQNAgent.read_checkpoint(run_dir / "checkpoints")
         actions = json.loads(checkpoint["extra"])["actions"]
         memory = ReplayMemory.load(run_dir / "checkpoints" / checkpoint["replay"]["file"])
         rows = read_csv(run_dir / "attempts.csv")
         assert memory.total_added == actions == len(rows) >= 2, log[-2000:]
         assert "Traceback" not in log
-    finally:
-        probe.close()
+        if STOPPED_IN_A_CALLBACK in log:
+            return
+    pytest.fail(f"none of 3 stops landed in a callback: the test proved nothing\n{log[-2000:]}")
 
 
 def test_a_lost_outcome_is_detected_and_the_policy_resynchronises(tmp_path):
