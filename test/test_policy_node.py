@@ -37,9 +37,9 @@ GRID = HeightmapGrid(Workspace(), RES)
 
 
 class FakeCell:
-    def __init__(self, probe: RosProbe, drop_outcomes=(), seed: int = 0, grid: HeightmapGrid = GRID, after_outcome=None):
+    def __init__(self, probe: RosProbe, drop_outcomes=(), seed: int = 0, grid: HeightmapGrid = GRID):
         self.probe, self.grid = probe, grid
-        self.after_outcome = after_outcome  # called with the command number once its outcome and s' are out
+        self.after_outcome = None  # a test's hook: called with the command number once its outcome and s' are out
         self.rng = np.random.default_rng(seed)
         self.sim_ns = 1_000_000_000
         self.drop_outcomes = set(drop_outcomes)  # command numbers whose outcome is "lost"
