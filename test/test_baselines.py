@@ -2,6 +2,7 @@
 
 import csv
 import json
+import tempfile
 
 import pytest
 
@@ -30,7 +31,10 @@ def test_checkpoints_cover_the_budget_and_end_on_it():
 
 
 @pytest.mark.slow  # trains
-def test_sb3_dqn_trains_and_writes_the_success_csv(tmp_path):
+def test_sb3_dqn_trains_and_writes_the_success_csv(tmp_path, monkeypatch):
+    scratch = tmp_path / "tempdir"
+    scratch.mkdir()
+    monkeypatch.setattr(tempfile, "tempdir", str(scratch))  # where SB3's default logger would make its folder
     config = BaselineConfig(algo="dqn", timesteps=8, eval_every=4, eval_episodes=1, eval_runs=2, seed=3,
                             out=str(tmp_path / "out"), model_dir=str(tmp_path / "models"), progress=False, **TINY_SCENE)
     hyperparameters = SB3DQNHyperparameters(learning_starts=2, batch_size=2, buffer_size=64, target_update_interval=4)
@@ -47,6 +51,7 @@ def test_sb3_dqn_trains_and_writes_the_success_csv(tmp_path):
     assert json.loads((tmp_path / "out" / "summary.json").read_text())["dqn"]["hyperparameters"]["learning_starts"] == 2
     assert (tmp_path / "out" / PLOT_NAME).stat().st_size > 1000
     assert (tmp_path / "models" / "dqn-seed3" / "model.zip").is_file()
+    assert not list(scratch.glob("SB3-*"))  # no empty log folder left behind
 
 
 @pytest.mark.slow  # trains

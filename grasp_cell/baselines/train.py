@@ -541,6 +541,7 @@ class _Progress:
 def train_sb3(config: BaselineConfig, writer: ResultWriter, train_env, eval_env, hp=None):
     from stable_baselines3 import DDPG, DQN
     from stable_baselines3.common.callbacks import BaseCallback
+    from stable_baselines3.common.logger import Logger
     from stable_baselines3.common.noise import NormalActionNoise
 
     if config.algo == "dqn":
@@ -561,6 +562,9 @@ def train_sb3(config: BaselineConfig, writer: ResultWriter, train_env, eval_env,
                      train_freq=hp.train_freq, gradient_steps=hp.gradient_steps, action_noise=noise,
                      policy_kwargs={"net_arch": list(hp.net_arch)},
                      optimize_memory_usage=hp.optimize_memory_usage, seed=config.seed, device="auto", verbose=0)
+    # the run's own tables (writer) are its record; SB3's default logger would only leave an empty
+    # tempdir/SB3-<time> folder behind on every run (with verbose=0 and no log_interval it writes nothing)
+    model.set_logger(Logger(folder=None, output_formats=[]))
     writer.hyperparameters = asdict(hp)
     checkpoints = set(config.checkpoints())
     progress = _Progress(config.timesteps, writer.label, config.progress)
