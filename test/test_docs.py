@@ -1,6 +1,7 @@
 """The documentation holds together: every relative link and anchor resolves, the README stays a front door,
 and the product speaks of the product (no references outside the repository, no development vocabulary)."""
 
+import argparse
 import re
 import subprocess
 from pathlib import Path
@@ -50,6 +51,18 @@ def test_the_readme_is_a_front_door():
     assert len(readme.splitlines()) <= 200
     for must in ("make demo", "make test", "## The commands", "## The ROS way", "## Results", "docs/architecture.md"):
         assert must in readme, must
+
+
+def test_every_option_with_a_default_names_it_in_its_help():
+    """The README's promise: `grasp_cell <command> --help` lists every option with its default."""
+    from grasp_cell import cli
+
+    commands = next(a for a in cli.build_parser()._actions if isinstance(a, argparse._SubParsersAction))
+    silent = [f"{name} {'/'.join(action.option_strings)} (default {action.default!r})"
+              for name, parser in commands.choices.items() for action in parser._actions
+              if action.option_strings and not isinstance(action.default, bool)
+              and action.default not in (None, argparse.SUPPRESS) and "default" not in (action.help or "")]
+    assert silent == []
 
 
 def test_the_product_speaks_of_the_product():

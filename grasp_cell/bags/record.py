@@ -155,7 +155,8 @@ class BagRecorder:
 
 def add_arguments(parser) -> None:
     parser.add_argument("-o", "--output", default=None, help="bag directory (default: bag-<timestamp>)")
-    parser.add_argument("--storage", default="mcap", choices=("mcap", "sqlite3"))
+    parser.add_argument("--storage", default="mcap", choices=("mcap", "sqlite3"),
+                        help="rosbag2 storage (default mcap)")
     parser.add_argument("--topics", nargs="*", help="topics to record (default: camera, heightmaps, commands, "
                         "outcomes, joint states, scene, metrics, clock, tf, robot description)")
     parser.add_argument("--compressed", action="store_true", help="record the camera's compressed images "

@@ -726,18 +726,19 @@ def add_arguments(parser) -> None:
     parser.add_argument("--eval-every", type=int, default=0, help="evaluate every K attempts (default timesteps/4)")
     parser.add_argument("--eval-episodes", type=int, default=20, help="test episodes per run (default 20)")
     parser.add_argument("--eval-runs", type=int, default=3, help="test runs per checkpoint (default 3)")
-    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--seed", type=int, default=0, help="training seed (default 0)")
     parser.add_argument("--out", default="results/baselines", help="CSV / JSON / PNG directory (default results/baselines)")
-    parser.add_argument("--model-dir", default="runs/baselines", help="where trained models go ('' = not saved)")
+    parser.add_argument("--model-dir", default="runs/baselines", help="where trained models go (default runs/baselines; '' = not saved)")
     parser.add_argument("--threads", type=int, default=1, help="torch threads (default 1)")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     parser.add_argument("--retarget", action="store_true", help="targeted: every scene draws its own target")
     parser.add_argument("--random-colours", action="store_true", help="every object a random colour")
     parser.add_argument("--test-seeds", type=int, nargs="*", default=[],
                         help="after training, the targeted test on these seeds (the benchmark's: "
-                        f"{' '.join(map(str, DEFAULT_TEST_SEEDS))}); none = no test")
+                        f"{' '.join(map(str, DEFAULT_TEST_SEEDS))}); default none: no test")
     parser.add_argument("--test-episodes", type=int, default=50, help="scored episodes per test seed (default 50)")
-    parser.add_argument("--test-model", default="", help="cell_dqn: no training, test this network ('targeted' or a path)")
+    parser.add_argument("--test-model", default="",
+                        help="cell_dqn: no training, test this network ('targeted' or a path; default '': train)")
 
 
 def main(args) -> int:

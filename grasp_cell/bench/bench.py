@@ -138,7 +138,7 @@ def run_fleet_soak(attempts: int, kill_every: int, replay_capacity: int, params_
 
 
 def add_arguments(parser) -> None:
-    parser.add_argument("--only", nargs="*", choices=SECTION_NAMES, help="sections to run")
+    parser.add_argument("--only", nargs="*", choices=SECTION_NAMES, help="sections to run (default: every section)")
     parser.add_argument("--cell-attempts", type=int, default=100,
                         help="grasp attempts of the whole-cell section (default 100; the first 10 actions are not timed)")
     parser.add_argument("--soak", action="store_true", help="only the soak: the whole cell for --soak-attempts grasp "

@@ -335,11 +335,11 @@ def add_arguments(parser) -> None:
     fleet.add_argument("--role", choices=("all", "learner", "cell"), default="all",
                        help="all: the N cells and the learner here (default); learner / cell: one part, for a "
                        "fleet across hosts on the same ROS_DOMAIN_ID")
-    fleet.add_argument("--cell-index", type=int, default=0, help="--role cell: which cell this host runs (0..N-1)")
+    fleet.add_argument("--cell-index", type=int, default=0, help="--role cell: which cell this host runs (0..N-1, default 0)")
     fleet.add_argument("--updates-per-attempt", type=float, help="the learner's replay ratio (default: the "
                        "policy's parameter, 1.0)")
     fleet.add_argument("--kill-cell-every", type=int, default=0, help="fault drill: SIGKILL one cell (in turn) "
-                       "every this many fleet attempts, mid-primitive, and restart it at once")
+                       "every this many fleet attempts, mid-primitive, and restart it at once (default 0: never)")
     parser.add_argument("--eval-from", metavar="CHECKPOINT_OR_MODEL", help="test a frozen policy: start from this "
                      "checkpoint or model ('default', 'targeted': the shipped networks under models/), greedy, no learning; a "
                      "model directory holding identifier.pt brings its identifier along")

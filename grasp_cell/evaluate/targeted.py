@@ -81,21 +81,21 @@ def add_arguments(parser) -> None:
     parser.add_argument("--policy", choices=("learned", "colour"), default="learned",
                         help="learned (policy_node, frozen; needs --model and --train-run) or colour (scripted_policy_node: "
                         "the object nearest the target shape's own colour, grasped as the oracle grasps; trained on "
-                        "nothing)")
+                        "nothing); default learned")
     parser.add_argument("--model", help="checkpoint or model directory, or a shipped name ('targeted')")
     parser.add_argument("--train-run", help="the training run directory (its summary.json names the training seeds)")
     parser.add_argument("--identifier", help="identifier file (default: the one shipped beside the model)")
     parser.add_argument("--seeds", type=int, nargs="+", default=list(DEFAULT_TEST_SEEDS),
                         help=f"test seeds (default {' '.join(map(str, DEFAULT_TEST_SEEDS))})")
     parser.add_argument("--episodes", type=int, default=50, help="episodes scored per seed (default 50)")
-    parser.add_argument("--attempts", type=int, default=90, help="grasp attempts per seed, enough for --episodes")
-    parser.add_argument("--object-set", choices=OBJECT_SETS, default="blocks")
-    parser.add_argument("--num-objects", type=int, default=8)
+    parser.add_argument("--attempts", type=int, default=90, help="grasp attempts per seed, enough for --episodes (default 90)")
+    parser.add_argument("--object-set", choices=OBJECT_SETS, default="blocks", help="object set (default blocks)")
+    parser.add_argument("--num-objects", type=int, default=8, help="objects per scene (default 8)")
     parser.add_argument("--fixed-colours", action="store_true", help="the shapes' own colours (not the benchmark)")
     parser.add_argument("--target-blind", action="store_true", help="the policy's target mask all zeros (its identifier "
                         "parameter names no file, so the node's fallback applies): what the network does with no "
                         "information about the target, as a policy that sees only colour has under random colours")
-    parser.add_argument("--label", default="policy", help="name of this row")
+    parser.add_argument("--label", default="policy", help="name of this row (default policy)")
     parser.add_argument("--out", default="results/targeted-v2/test", help="results directory (default "
                         "results/targeted-v2/test); cells run under runs/targeted-benchmark/")
 

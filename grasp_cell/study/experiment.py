@@ -190,7 +190,7 @@ def add_arguments(parser) -> None:
     parser.add_argument("--novelty-set", dest="novelty_set", choices=OBJECT_SETS)
     parser.add_argument("--num-objects", dest="num_objects", type=int)
     parser.add_argument("--out", default="runs/study", help="study directory (default runs/study)")
-    parser.add_argument("--parallel", type=int, default=1, help="cells at once, each on its own DDS domain")
+    parser.add_argument("--parallel", type=int, default=1, help="cells at once, each on its own DDS domain (default 1)")
     parser.add_argument("--record", action="store_true", help="bag every run")
     parser.add_argument("--summary-only", action="store_true", help="run nothing: tabulate and plot the runs of "
                             "the protocol that have outcomes (e.g. a subset of seeds or strategies)")

@@ -169,9 +169,9 @@ def add_arguments(parser) -> None:
     parser.add_argument("--setting", action="append", metavar="NAME=VALUE,...",
                         help="agent parameters to change, e.g. lr=3e-4,batch_size=8; repeat to compare several; "
                         "an empty string = the recorded run's own config (default: only that)")
-    parser.add_argument("--experiences", type=int, default=0, help="replay only the first N experiences (0 = all)")
+    parser.add_argument("--experiences", type=int, default=0, help="replay only the first N experiences (default 0: all)")
     parser.add_argument("--window", type=int, default=500, help="experiences per scored window (default 500)")
-    parser.add_argument("--parallel", type=int, default=1, help="settings screened at once, one process (1 thread) each")
+    parser.add_argument("--parallel", type=int, default=1, help="settings screened at once, one process (1 thread) each (default 1)")
     parser.add_argument("--out", help="also write the full report as JSON")
 
 

@@ -262,7 +262,7 @@ def add_arguments(parser) -> None:
     parser.add_argument("run_dir", help="run directory of `grasp_cell run --target-shape ...`")
     parser.add_argument("--episodes", type=int, default=50, help="episodes per test run / block (default 50)")
     parser.add_argument("--tests", type=int, default=0,
-                          help="score only the first TESTS blocks as test runs (a frozen-policy run; 0 = every block)")
+                          help="score only the first TESTS blocks as test runs (a frozen-policy run; default 0: every block)")
     parser.add_argument("--ts", type=int, help="the `ts` column: training attempts of the tested policy "
                           "(default: grasp attempts so far at each block's end, a training curve)")
     parser.add_argument("--algo", default="DQN-targeted", help="the `algo` column (default DQN-targeted)")
