@@ -1,10 +1,13 @@
-"""DDS environment of the cell: the shared-memory profile and a private domain per cell."""
+"""DDS environment of the cell: the shared-memory profile, a private domain per cell, and the removal of the
+shared-memory files that participants killed outright leave behind."""
 
 from __future__ import annotations
 
 import fcntl
 import os
+import re
 import tempfile
+import time
 from pathlib import Path
 
 PROFILE_NAME = "fastdds_shm.xml"
@@ -67,3 +70,50 @@ def private_domain_id() -> int:
         _held_domain_locks[domain] = handle
         return domain
     raise RuntimeError(f"all DDS domains 1..200 are held by grasp_cell processes ({DOMAIN_LOCK_DIR})")
+
+
+SHM_DIR = Path("/dev/shm")  # where Fast DDS keeps its segments on Linux
+_SEGMENT_LOCK = re.compile(r"^fastrtps_[0-9a-z]{16}_el$")
+
+
+def remove_dead_shm_segments(min_age_s: float = 10.0, directory: Path = SHM_DIR) -> int:
+    """Remove the Fast DDS shared-memory segments whose participant is gone; returns how many.
+
+    Each participant holds an exclusive flock on the `_el` file beside each of its segments for as long as it
+    lives, and removes both when it closes. A process killed outright (SIGKILL, the OOM killer) leaves them
+    behind, a few MB of RAM each, until someone removes them: Fast DDS's own `fastdds shm clean` does this
+    check, and the pip wheels do not ship it. A lock file that nobody holds marks such a segment. Only this
+    user's files, and only lock files older than `min_age_s`, are touched: a participant starting at this
+    moment may not hold the lock on its new file yet. Best effort: an error leaves the file where it is."""
+    try:
+        names = os.listdir(directory)
+    except OSError:
+        return 0
+    removed = 0
+    now = time.time()
+    for name in names:
+        if not _SEGMENT_LOCK.match(name):
+            continue
+        lock_path = directory / name
+        try:
+            info = lock_path.stat()
+            if info.st_uid != os.getuid() or now - info.st_mtime < min_age_s:
+                continue
+            handle = open(lock_path, "ab")
+        except OSError:
+            continue
+        with handle:
+            try:
+                fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except OSError:
+                continue  # held: its participant is alive
+            for path in (directory / name[:-len("_el")], lock_path):  # the segment, then its lock
+                try:
+                    path.unlink()
+                except FileNotFoundError:
+                    pass
+                except OSError:
+                    break
+            else:
+                removed += 1
+    return removed

@@ -19,7 +19,7 @@ import pytest
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from cell_contract.dds import cell_environment, private_domain_id  # noqa: E402
+from cell_contract.dds import cell_environment, private_domain_id, remove_dead_shm_segments  # noqa: E402
 
 os.environ.update(cell_environment(domain_id=private_domain_id()))
 
@@ -53,3 +53,9 @@ def pytest_collection_modifyitems(config, items):
     for item in items:
         if starts_processes_or_dds(Path(item.fspath)):
             item.add_marker(pytest.mark.slow)
+
+
+def pytest_sessionfinish(session, exitstatus):
+    # the kill tests' nodes leave their shared-memory segments; the next cell start would remove them, this
+    # removes them now (2 s: past any creation still in flight, see remove_dead_shm_segments)
+    remove_dead_shm_segments(min_age_s=2.0)

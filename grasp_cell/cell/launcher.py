@@ -13,7 +13,7 @@ import time
 from pathlib import Path
 
 from cell_contract import names
-from cell_contract.dds import cell_environment
+from cell_contract.dds import cell_environment, remove_dead_shm_segments
 from cell_contract.processes import stop_process_group
 
 NODE_MODULES = {
@@ -65,6 +65,7 @@ class CellProcesses:
     def start(self, only: tuple[str, ...] | None = None) -> CellProcesses:
         """Start the nodes (or those of them in `only`) that are not running yet."""
         self.log_dir.mkdir(parents=True, exist_ok=True)
+        remove_dead_shm_segments()  # what nodes killed outright left in shared memory, here or in earlier cells
         for name in self.nodes:
             if name in self.processes or (only is not None and name not in only):
                 continue
