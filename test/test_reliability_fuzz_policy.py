@@ -284,7 +284,7 @@ def test_thousand_fuzzed_messages_per_subscription_then_a_normal_step(tmp_path):
             text = log.read_text()
             rejections = sum(text.count(w) for w in REJECTION_WARNINGS)
             assert rejections > 0, "rejections are logged"
-            # throttled: a flood of ~4000 bad messages must not become thousands of log lines
+            # throttled: a flood of ~5000 bad messages must not become thousands of log lines
             assert rejections < 400, f"{rejections} rejection lines for {5 * MESSAGES_PER_TOPIC} messages: not throttled"
             print(f"fuzzed {sent} + {answered} hostile matching outcomes; {len(commands)} commands; "
                   f"{rejections} rejection lines; metrics: loss {values['loss']}")

@@ -11,7 +11,7 @@ Roles:
 The split roles default to ROS_AUTOMATIC_DISCOVERY_RANGE=SUBNET (an exported value, or ROS_STATIC_PEERS,
 wins); see docs/fleet.md.
 
-Leaves in runs/<name>/: attempts.csv and metrics.csv (the learner's, with a `cell` column), outcomes.csv
+Leaves in runs/<name>/: attempts.csv (the learner's, with a `cell` column), metrics.csv (the whole fleet's), outcomes.csv
 (every outcome of every cell, with a `cell` column), summary.json (attempts/s per cell and in total, the
 learner's replay ratio and backlog, its memory and file descriptors over time), checkpoints/ and logs/.
 """
