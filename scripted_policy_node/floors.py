@@ -40,7 +40,8 @@ def heuristic_grasp(depth: np.ndarray, resolution: float, radius: float = 0.03) 
     heights = np.nan_to_num(depth, nan=0.0)
     row, col = np.unravel_index(int(np.argmax(heights)), heights.shape)
     top = heights[row, col]
-    r = int(math.ceil(radius / resolution))
+    # no wider than the map: a grid of absurdly small cells would otherwise ask for a window of ~1e28 cells
+    r = min(int(math.ceil(radius / resolution)), max(heights.shape))
     r0, c0 = max(0, row - r), max(0, col - r)
     window = heights[r0: row + r + 1, c0: col + r + 1]
     cells = np.argwhere(window >= max(OBJECT_HEIGHT, 0.5 * top)).astype(float)

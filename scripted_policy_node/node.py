@@ -122,6 +122,12 @@ class ScriptedPolicy(Node):
         self.last_scene = msg
         self.last_state = (self._on_scene, msg)
         objects = [m for m in msg.markers if m.action == Marker.ADD]
+        usable = [m for m in objects if _finite_box(m)]
+        if len(usable) < len(objects):
+            self.get_logger().warn(f"ignoring {len(objects) - len(usable)} scene markers with a non-finite pose, "
+                                   "a zero-length quaternion or a size that is not positive and finite",
+                                   throttle_duration_sec=5.0)
+        objects = usable
         if not objects:
             return
         stamp_ns = min(to_nanoseconds(m.header.stamp) for m in objects)
@@ -155,6 +161,10 @@ class ScriptedPolicy(Node):
         except ImageFormatError as error:
             self.get_logger().warn(f"dropped heightmap: {error}", throttle_duration_sec=5.0)
             return
+        if depth.ndim != 2 or depth.shape != self.grid.shape:
+            self.get_logger().warn(f"dropped heightmap: {depth.shape} does not match the grid {self.grid.shape} "
+                                   f"of {names.HEIGHTMAP_METADATA}", throttle_duration_sec=5.0)
+            return
         if self.mode == "random":
             row, col, yaw = random_grasp(depth, self.rng)
         else:
@@ -174,6 +184,16 @@ class ScriptedPolicy(Node):
             if waited > RESEND_AFTER_S:
                 self.get_logger().warn(f"no outcome for {waited:.0f} s; acting on the next state")
                 self.waiting_since = None
+
+
+def _finite_box(marker: Marker) -> bool:
+    """Whether a marker describes a box a grasp can aim at: finite pose, a quaternion of non-zero length,
+    a positive finite size."""
+    p, o, s = marker.pose.position, marker.pose.orientation, marker.scale
+    pose = np.array([p.x, p.y, p.z, o.x, o.y, o.z, o.w])
+    size = np.array([s.x, s.y, s.z])
+    return bool(np.isfinite(pose).all() and np.linalg.norm(pose[3:]) > 1e-9 and np.isfinite(size).all()
+                and (size > 0).all())
 
 
 def main(args=None) -> int:

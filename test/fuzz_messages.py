@@ -2,18 +2,23 @@
 
 from __future__ import annotations
 
+import copy
 import math
 
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import PoseStamped
+from nav_msgs.msg import MapMetaData
 from sensor_msgs.msg import CameraInfo, Image
+from visualization_msgs.msg import Marker, MarkerArray
 
 from cell_contract.outcome import OUTCOME_KEYS
+from cell_contract.shapes import SHAPES
 
 NASTY_FLOATS = (math.nan, math.inf, -math.inf, 0.0, -0.0, 1e308, -1e308, 1e-320, 0.5, 0.3, -0.1, 5.0, 1e6)
 ENCODINGS = ("rgb8", "bgr8", "rgba8", "bgra8", "mono8", "32FC1", "16UC1", "yuv422", "", "RGB8", "32FC3", "8UC3", "\x00")
 FRAMES = ("world", "", "camera_color_optical_frame", "map", "x" * 300)
+HOSTILE_HEIGHTS = (np.nan, np.inf, -np.inf, -1.0, -1e30, 1e30, 3.4e38, 1e-45, 0.0, 0.05, 7.0)
 
 
 def _float(rng) -> float:
@@ -75,4 +80,82 @@ def fuzz_outcome(rng: np.random.Generator) -> DiagnosticArray:
         status.values = [KeyValue(key=k, value=str(rng.choice(garbage))) for k in keys]
         msg.status.append(status)
     msg.header.stamp.sec = int(rng.integers(0, 2**31 - 1))
+    return msg
+
+
+def fuzz_metadata(rng: np.random.Generator, good: MapMetaData) -> MapMetaData:
+    """Half of them the real grid `good` (so right-sized heightmaps get acted on), half hostile grids."""
+    msg = copy.deepcopy(good)
+    if rng.random() < 0.5:
+        return msg
+    nasty = (math.nan, math.inf, -math.inf, 0.0, -0.0, -0.004, 1e-45, 1e-30, 1e38, 3.4e38, 0.002, 0.001)
+    if rng.random() < 0.7:
+        msg.resolution = float(rng.choice(nasty))
+    if rng.random() < 0.5:
+        msg.width = int(rng.choice([0, 1, 2**32 - 1, 2**31, good.width // 2, 4 * good.width, int(rng.integers(0, 2**32))]))
+    if rng.random() < 0.5:
+        msg.height = int(rng.choice([0, 1, 2**32 - 1, 2**31, good.height // 2, 4 * good.height,
+                                     int(rng.integers(0, 2**32))]))
+    p = msg.origin.position
+    for axis in "xyz":
+        if rng.random() < 0.4:
+            setattr(p, axis, float(rng.choice([math.nan, math.inf, -math.inf, 1e308, -1e308, 5.0, -3.0, 0.0])))
+    if rng.random() < 0.3:
+        q = msg.origin.orientation
+        q.x, q.y, q.z, q.w = (float(v) for v in rng.choice([math.nan, 0.0, 7.0, -1.0], 4))
+    return msg
+
+
+def fuzz_target(rng: np.random.Generator) -> str:
+    """Mostly names no shape (garbage, case, whitespace, huge, non-ASCII); now and then a real one."""
+    kind = rng.integers(6)
+    if kind == 0:
+        return str(rng.choice(("",) + SHAPES))
+    if kind == 1:
+        return str(rng.choice(SHAPES)).upper() + " " * int(rng.integers(0, 3))
+    if kind == 2:
+        return "x" * int(rng.integers(10_000, 100_000))
+    if kind == 3:
+        return "".join(chr(int(c)) for c in rng.integers(0x80, 0x2FFF, int(rng.integers(1, 40))))
+    if kind == 4:
+        return "cube,cylinder"
+    return "".join(chr(int(c)) for c in rng.integers(33, 127, int(rng.integers(1, 30))))
+
+
+def hostile_depth(rng: np.random.Generator, shape: tuple[int, int]) -> np.ndarray:
+    """A heightmap of `shape` with one box and patches (or all of it) of NaN / inf / negative / huge heights."""
+    height, width = shape
+    depth = np.full(shape, 1e-4, np.float32)
+    depth[30:50, 30:50] = 0.04
+    for _ in range(int(rng.integers(1, 4))):
+        r, c = int(rng.integers(0, height)), int(rng.integers(0, width))
+        depth[r:r + int(rng.integers(1, 60)), c:c + int(rng.integers(1, 60))] = rng.choice(HOSTILE_HEIGHTS)
+    if rng.random() < 0.2:
+        depth[:] = rng.choice(HOSTILE_HEIGHTS)  # all NaN, all inf, all negative, ...
+    return depth
+
+
+def fuzz_scene(rng: np.random.Generator) -> MarkerArray:
+    """Scene markers as the sim latches them, mangled: odd actions, ids and stamps, NaN / inf / huge poses,
+    zero-length or NaN quaternions, sizes that are zero, negative or NaN, colours out of range; some whole."""
+    msg = MarkerArray()
+    for _ in range(int(rng.integers(0, 12))):
+        marker = Marker()
+        marker.header.frame_id = str(rng.choice(FRAMES))
+        marker.header.stamp.sec = int(rng.choice([0, 1, 500, 2**31 - 1, -1, -(2**31)]))
+        marker.header.stamp.nanosec = int(rng.choice([0, 999_999_999, 2**32 - 1]))
+        marker.ns = str(rng.choice(("",) + SHAPES + ("x" * 1000,)))
+        marker.id = int(rng.choice([0, 1, -1, 2**31 - 1, -(2**31), int(rng.integers(0, 100))]))
+        marker.action = int(rng.choice([Marker.ADD, Marker.ADD, Marker.ADD, Marker.DELETE, Marker.DELETEALL, 7]))
+        p, q, size = marker.pose.position, marker.pose.orientation, marker.scale
+        if rng.random() < 0.4:  # a box the cell could hold
+            p.x, p.y, p.z = float(rng.uniform(0.3, 0.7)), float(rng.uniform(-0.2, 0.2)), float(rng.uniform(0, 0.05))
+            q.w = 1.0
+            size.x = size.y = size.z = float(rng.uniform(0.02, 0.06))
+        else:
+            p.x, p.y, p.z = _float(rng), _float(rng), _float(rng)
+            q.x, q.y, q.z, q.w = (float(rng.choice([0.0, math.nan, math.inf, 1.0, 1e308, -0.5])) for _ in range(4))
+            size.x, size.y, size.z = (float(rng.choice([0.0, -0.03, math.nan, math.inf, 1e308, 0.04])) for _ in range(3))
+        marker.color.r, marker.color.g, marker.color.b, marker.color.a = (_float(rng) for _ in range(4))
+        msg.markers.append(marker)
     return msg

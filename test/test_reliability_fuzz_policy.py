@@ -32,9 +32,8 @@ from cell_contract.grid import HeightmapGrid, Workspace
 from cell_contract.images import numpy_to_image
 from cell_contract.outcome import OUTCOME_KEYS, Outcome, to_status
 from cell_contract.qos import stream_qos
-from cell_contract.shapes import SHAPES
 from cell_contract.sim_time import to_nanoseconds, to_time_msg
-from fuzz_messages import fuzz_image, fuzz_outcome
+from fuzz_messages import fuzz_image, fuzz_metadata, fuzz_outcome, fuzz_target, hostile_depth
 from node_process import node_process
 from ros_probe import RosProbe
 
@@ -43,7 +42,6 @@ MESSAGES_PER_TOPIC = 1000
 # states, and a decision on this grid costs about a quarter of one on the default 224 x 224 grid.
 GRID = HeightmapGrid(Workspace(), 0.004)
 H, W = GRID.shape
-HOSTILE_HEIGHTS = (np.nan, np.inf, -np.inf, -1.0, -1e30, 1e30, 3.4e38, 1e-45, 0.0, 0.05, 7.0)
 POLICY_PARAMS = {"outcome_timeout": 0.5, "state_timeout": 0.5, "request_frame_after": 0.0, "checkpoint_every": 0,
                  "threads": 1, "learn_threads": 1, "seed": 5, "resolution": GRID.resolution}
 REJECTION_WARNINGS = ("ignoring unusable /heightmap/metadata", "ignoring malformed outcome", "dropping heightmap pair",
@@ -61,44 +59,6 @@ def default_metadata() -> MapMetaData:
     return msg
 
 
-def fuzz_metadata(rng: np.random.Generator) -> MapMetaData:
-    """Half of them the real grid (so right-sized heightmaps get acted on), half hostile grids."""
-    msg = default_metadata()
-    if rng.random() < 0.5:
-        return msg
-    nasty = (math.nan, math.inf, -math.inf, 0.0, -0.0, -0.004, 1e-45, 1e-30, 1e38, 3.4e38, 0.002, 0.001)
-    if rng.random() < 0.7:
-        msg.resolution = float(rng.choice(nasty))
-    if rng.random() < 0.5:
-        msg.width = int(rng.choice([0, 1, 2**32 - 1, 2**31, W // 2, 4 * W, int(rng.integers(0, 2**32))]))
-    if rng.random() < 0.5:
-        msg.height = int(rng.choice([0, 1, 2**32 - 1, 2**31, H // 2, 4 * H, int(rng.integers(0, 2**32))]))
-    p = msg.origin.position
-    for axis in "xyz":
-        if rng.random() < 0.4:
-            setattr(p, axis, float(rng.choice([math.nan, math.inf, -math.inf, 1e308, -1e308, 5.0, -3.0])))
-    if rng.random() < 0.3:
-        q = msg.origin.orientation
-        q.x, q.y, q.z, q.w = (float(v) for v in rng.choice([math.nan, 0.0, 7.0, -1.0], 4))
-    return msg
-
-
-def fuzz_target(rng: np.random.Generator) -> str:
-    """Mostly names no shape (garbage, case, whitespace, huge, non-ASCII); now and then a real one."""
-    kind = rng.integers(6)
-    if kind == 0:
-        return str(rng.choice(("",) + SHAPES))
-    if kind == 1:
-        return str(rng.choice(SHAPES)).upper() + " " * int(rng.integers(0, 3))
-    if kind == 2:
-        return "x" * int(rng.integers(10_000, 100_000))
-    if kind == 3:
-        return "".join(chr(int(c)) for c in rng.integers(0x80, 0x2FFF, int(rng.integers(1, 40))))
-    if kind == 4:
-        return "cube,cylinder"
-    return "".join(chr(int(c)) for c in rng.integers(33, 127, int(rng.integers(1, 30))))
-
-
 def fuzz_stamp(rng: np.random.Generator, counter: int) -> Time:
     kind = rng.integers(10)
     if kind == 0:
@@ -110,21 +70,10 @@ def fuzz_stamp(rng: np.random.Generator, counter: int) -> Time:
     return Time(sec=1000 + counter, nanosec=int(rng.integers(0, 10**9)))
 
 
-def _hostile_depth(rng) -> np.ndarray:
-    depth = np.full((H, W), 1e-4, np.float32)
-    depth[30:50, 30:50] = 0.04
-    for _ in range(int(rng.integers(1, 4))):
-        r, c = rng.integers(0, H, 2)
-        depth[r:r + int(rng.integers(1, 60)), c:c + int(rng.integers(1, 60))] = rng.choice(HOSTILE_HEIGHTS)
-    if rng.random() < 0.2:
-        depth[:] = rng.choice(HOSTILE_HEIGHTS)  # all NaN, all inf, all negative, ...
-    return depth
-
-
 def fuzz_heightmap_pair(rng: np.random.Generator, stamp: Time) -> tuple[Image, Image]:
     color = rng.integers(0, 256, (H, W, 3), dtype=np.uint8)
     color_msg = numpy_to_image(color, str(rng.choice(["rgb8", "bgr8"])), stamp, names.WORLD_FRAME)
-    depth_msg = numpy_to_image(_hostile_depth(rng), "32FC1", stamp, names.WORLD_FRAME)
+    depth_msg = numpy_to_image(hostile_depth(rng, (H, W)), "32FC1", stamp, names.WORLD_FRAME)
     kind = int(rng.integers(9))
     if kind == 1:  # the wrong size, for one or both
         h, w = (int(v) for v in rng.choice([(H - 1, W), (H, W - 1), (1, 1), (2 * H, 2 * W), (H // 2, W // 2), (H, 1)]))
@@ -150,7 +99,7 @@ def fuzz_heightmap_pair(rng: np.random.Generator, stamp: Time) -> tuple[Image, I
         depth_msg.header.stamp = Time(sec=stamp.sec, nanosec=(stamp.nanosec + 1) % 10**9)
     elif kind == 7:  # padded rows (a valid step > width * 4) with hostile content
         padded = np.zeros((H, W + 3), np.float32)
-        padded[:, :W] = _hostile_depth(rng)
+        padded[:, :W] = hostile_depth(rng, (H, W))
         depth_msg.data, depth_msg.step = padded.tobytes(), (W + 3) * 4
     return color_msg, depth_msg
 
@@ -212,7 +161,7 @@ def test_thousand_fuzzed_messages_per_subscription_then_a_normal_step(tmp_path):
             sent = dict.fromkeys(("color", "depth", "metadata", "outcome", "target_shape"), 0)
             answered = 0
             for i in range(MESSAGES_PER_TOPIC):
-                meta_pub.publish(fuzz_metadata(rng))
+                meta_pub.publish(fuzz_metadata(rng, default_metadata()))
                 sent["metadata"] += 1
                 color_msg, depth_msg = fuzz_heightmap_pair(rng, fuzz_stamp(rng, i))
                 first, second = (color_pub, depth_pub) if rng.random() < 0.5 else (depth_pub, color_pub)

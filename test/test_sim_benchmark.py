@@ -12,7 +12,7 @@ from cell_contract.grid import Workspace
 from cell_contract.shapes import BLOCK_SHAPES, NOVEL_SHAPE
 from grasp_sim_node.cell import CellConfig, GraspCell
 from grasp_sim_node.scene_file import SceneFileError
-from scripted_policy_node.floors import EDGE_MARGIN, ObjectBox, colour_grasp, oracle_grasp
+from scripted_policy_node.floors import EDGE_MARGIN, ObjectBox, colour_grasp, heuristic_grasp, oracle_grasp
 
 SCENES = Path(__file__).resolve().parents[1] / "scenes"
 
@@ -80,6 +80,15 @@ def test_the_colour_only_policy_takes_the_object_nearest_the_target_colour_where
     assert colour_grasp([low, high], [red, greenish], (0.9, 0.1, 0.1), [7, 8])[4] == 7  # not the top object
     assert colour_grasp([low, high], [red, greenish], (0.9, 0.1, 0.1), [7, 8], failed_on={7})[4] == 8
     assert colour_grasp([], [], (1, 0, 0)) is None
+
+
+def test_the_heuristic_takes_the_highest_point_on_any_grid_even_one_of_absurdly_small_cells():
+    depth = np.full((60, 80), np.nan, np.float32)
+    depth[20:30, 40:44] = 0.05  # a bar 4 cells wide along x, 10 long along y: closing across it is along x
+    for resolution in (0.002, 1e-30):  # a MapMetaData may claim 1e-30 m cells: the 3 cm window stays the map
+        row, col, yaw = heuristic_grasp(depth, resolution)
+        assert 20 <= row < 30 and 40 <= col < 44
+    assert abs(math.cos(heuristic_grasp(depth, 0.002)[2])) == pytest.approx(1.0, abs=1e-6)
 
 
 def test_a_scene_file_is_placed_at_its_poses_and_every_reset_places_it_again(tmp_path):
