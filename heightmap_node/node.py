@@ -115,21 +115,26 @@ class HeightmapNode(Node):
 
     # --- inputs --------------------------------------------------------------------------------
     def _on_camera_info(self, msg: CameraInfo) -> None:
+        before = self._intrinsics_error
         try:
             self._intrinsics, self._intrinsics_error = decode_intrinsics(msg), ""
         except FrameError as error:
             self._intrinsics, self._intrinsics_error = None, str(error)
             self._counts["bad_camera_info"] += 1
             self._warn(str(error))
+        # a count went up or the level changed: the latched status says so without waiting for a frame
+        self._status_dirty |= bool(self._intrinsics_error) or self._intrinsics_error != before
         self._retry_waiting()
 
     def _on_pose(self, msg: PoseStamped) -> None:
+        before = self._pose_error
         try:
             self._pose, self._pose_error = decode_pose(msg), ""
         except FrameError as error:
             self._pose, self._pose_error = None, str(error)
             self._counts["bad_pose"] += 1
             self._warn(str(error))
+        self._status_dirty |= bool(self._pose_error) or self._pose_error != before
         self._retry_waiting()
 
     def _retry_waiting(self) -> None:

@@ -62,7 +62,8 @@ class CellPort:
         node.create_subscription(MapMetaData, topic(names.HEIGHTMAP_METADATA), lambda m: node._on_metadata(self, m),
                                  latched_qos())
         node.create_subscription(DiagnosticArray, topic(names.OUTCOME), lambda m: node._on_outcome(self, m), event)
-        node.create_subscription(String, topic(names.TARGET_SHAPE), node.conditioning.on_target_topic, latched_qos())
+        node.create_subscription(String, topic(names.TARGET_SHAPE),
+                                 lambda m: node.conditioning.on_target_topic(m, self.label), latched_qos())
         self.reset_client = node.create_client(Trigger, topic(names.RESET_SCENE_SERVICE))
 
     def command_publisher(self) -> Publisher:

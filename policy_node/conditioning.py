@@ -27,6 +27,7 @@ class Conditioning:
         self.conditioner = TargetConditioner(use_mask, self._load(node.get_parameter("identifier").value))
         self.sim_target = ""  # the sim's target in force ('' = untargeted or none known yet)
         self.sim_target_topic = False  # the sim publishes it on /grasp_cell/target_shape (else: from outcomes)
+        self._targets_by_cell: dict[str, str] = {}  # a fleet's cells: the last target each one named
         self._described = None  # (target, identifier path, identifier loaded) last logged
 
     def _own(self, name: str) -> str:
@@ -85,8 +86,13 @@ class Conditioning:
         """The observation conditioned on `shape` (the loop's hindsight relabelling)."""
         return self.conditioner.relabel(observation, shape)
 
-    def on_target_topic(self, msg) -> None:
+    def on_target_topic(self, msg, cell: str = "") -> None:
         self.sim_target_topic = True
+        self._targets_by_cell[cell] = msg.data
+        named = sorted({target for target in self._targets_by_cell.values() if target})
+        if len(named) > 1:  # one target slot serves the whole fleet (the reward's and the mask's)
+            self.logger.warn(f"the cells name different targets {named}: one target serves the fleet, the last one "
+                             f"heard ({msg.data!r}); give every cell the same target_shape", throttle_duration_sec=30.0)
         self._note_sim_target(msg.data)
 
     def on_outcome_target(self, target: str) -> None:

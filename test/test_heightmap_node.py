@@ -4,7 +4,7 @@ import itertools
 
 import numpy as np
 import pytest
-from diagnostic_msgs.msg import DiagnosticArray
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import PoseStamped
 from nav_msgs.msg import MapMetaData
 from rcl_interfaces.srv import SetParameters
@@ -183,6 +183,22 @@ def test_malformed_frames_are_dropped_and_the_node_keeps_serving(cell):
     assert depth_msg.width == 224 and process.poll() is None, log.read_text()[-2000:]
     status = camera.status()
     assert int(status["bad_camera_info"]) >= 1 and int(status["bad_pose"]) >= 1
+
+
+def test_a_bad_camera_info_or_pose_shows_on_the_status_without_a_frame(cell):
+    camera, process, log = cell
+    camera.request()
+    before = camera.status()
+    camera.info.publish(CameraInfo())  # all zeros; no frame follows
+    assert camera.probe.wait_for(lambda: int(camera.status()["bad_camera_info"]) > int(before["bad_camera_info"]), 5)
+    assert camera.probe.messages[STATUS][-1].status[0].level == DiagnosticStatus.WARN
+    camera.pose.publish(pose_msg(CameraPose((0.5, float("nan"), 0.5), POSE.quaternion)))
+    assert camera.probe.wait_for(lambda: int(camera.status()["bad_pose"]) > int(before["bad_pose"]), 5)
+    camera.pose.publish(pose_msg())
+    camera.info.publish(camera_info_from_intrinsics(INTRINSICS, camera.next_stamp(), names.CAMERA_OPTICAL_FRAME))
+    assert camera.probe.wait_for(lambda: camera.probe.messages[STATUS][-1].status[0].level == DiagnosticStatus.OK, 5)
+    camera.request()
+    assert process.poll() is None
 
 
 def test_fuzzed_inputs_never_kill_the_node(cell):
