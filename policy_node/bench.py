@@ -2,7 +2,7 @@
 
 `bench_figures()` returns a JSON-able dict (wired into `grasp_cell bench`); `python -m policy_node.bench`
 prints it. Figures are medians over `repeats` runs after warm-up, on a synthetic 224 x 224 tabletop with
-8 objects, the default agent (small network, 16 rotations, `tail` replay with batch 4), on
+8 objects, the default agent (small network, 16 rotations, `tail` replay with batch 8), on
 `threads` torch threads. Run: `.venv/bin/python -m policy_node.bench` (or `grasp_cell bench`).
 """
 
