@@ -131,5 +131,6 @@ def test_thousand_fuzzed_messages_per_subscription_then_a_good_grasp(tmp_path, m
             assert process.poll() is None
             warnings = sum(line.count("[WARN]") for line in log.read_text().splitlines())
             assert 0 < warnings < 400, f"{warnings} warning lines: rejections are logged, throttled"
+            print(f"{mode}: acted on {acted} hostile states, {warnings} warning lines")
         finally:
             probe.close()
