@@ -99,7 +99,7 @@ def remove_dead_shm_segments(min_age_s: float = 10.0, directory: Path = SHM_DIR)
             info = lock_path.stat()
             if info.st_uid != os.getuid() or now - info.st_mtime < min_age_s:
                 continue
-            handle = open(lock_path, "ab")
+            handle = open(lock_path, "rb")  # never creates one: a lock file gone meanwhile is simply skipped
         except OSError:
             continue
         with handle:

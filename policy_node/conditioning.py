@@ -88,11 +88,13 @@ class Conditioning:
 
     def on_target_topic(self, msg, cell: str = "") -> None:
         self.sim_target_topic = True
-        self._targets_by_cell[cell] = msg.data
-        named = sorted({target for target in self._targets_by_cell.values() if target})
-        if len(named) > 1:  # one target slot serves the whole fleet (the reward's and the mask's)
-            self.logger.warn(f"the cells name different targets {named}: one target serves the fleet, the last one "
-                             f"heard ({msg.data!r}); give every cell the same target_shape", throttle_duration_sec=30.0)
+        if msg.data in ("",) + SHAPES:  # an unknown name is refused below and changes nothing
+            self._targets_by_cell[cell] = msg.data
+            named = sorted({target for target in self._targets_by_cell.values() if target})
+            if len(named) > 1:  # one target slot serves the whole fleet (the reward's and the mask's)
+                self.logger.warn(f"the cells name different targets {named}: one target serves the fleet, the last "
+                                 f"one heard ({msg.data!r}); give every cell the same target_shape",
+                                 throttle_duration_sec=30.0)
         self._note_sim_target(msg.data)
 
     def on_outcome_target(self, target: str) -> None:

@@ -57,6 +57,7 @@ def test_cells_with_different_targets_are_warned_that_one_target_serves_the_flee
     conditioning.on_target_topic(String(data="cube"), "cell_0")
     conditioning.on_target_topic(String(data="cube"), "cell_1")
     conditioning.on_target_topic(String(data=""), "cell_2")
+    conditioning.on_target_topic(String(data="x" * 10_000), "cell_2")  # refused: no shape, no second target
     assert not warnings(node, "different targets")
     conditioning.on_target_topic(String(data="cylinder"), "cell_1")
     assert warnings(node, "different targets ['cube', 'cylinder']") and conditioning.target() == "cylinder"
