@@ -21,6 +21,7 @@ from std_msgs.msg import String
 from visualization_msgs.msg import Marker, MarkerArray
 
 from cell_contract import names
+from cell_contract.geometry import quaternion_problem
 from cell_contract.grid import HeightmapGrid, Workspace
 from cell_contract.images import ImageFormatError, image_to_numpy
 from cell_contract.listeners import ListenerGate
@@ -122,10 +123,10 @@ class ScriptedPolicy(Node):
         self.last_scene = msg
         self.last_state = (self._on_scene, msg)
         objects = [m for m in msg.markers if m.action == Marker.ADD]
-        usable = [m for m in objects if _finite_box(m)]
+        usable = [m for m in objects if _usable_box(m)]
         if len(usable) < len(objects):
-            self.get_logger().warn(f"ignoring {len(objects) - len(usable)} scene markers with a non-finite pose, "
-                                   "a zero-length quaternion or a size that is not positive and finite",
+            self.get_logger().warn(f"ignoring {len(objects) - len(usable)} scene markers with a non-finite position, "
+                                   "a quaternion that is not unit length or a size that is not positive and finite",
                                    throttle_duration_sec=5.0)
         objects = usable
         if not objects:
@@ -186,14 +187,13 @@ class ScriptedPolicy(Node):
                 self.waiting_since = None
 
 
-def _finite_box(marker: Marker) -> bool:
-    """Whether a marker describes a box a grasp can aim at: finite pose, a quaternion of non-zero length,
-    a positive finite size."""
+def _usable_box(marker: Marker) -> bool:
+    """Whether a marker describes a box a grasp can aim at: a finite position, a unit quaternion (the
+    cell's rule), a positive finite size."""
     p, o, s = marker.pose.position, marker.pose.orientation, marker.scale
-    pose = np.array([p.x, p.y, p.z, o.x, o.y, o.z, o.w])
     size = np.array([s.x, s.y, s.z])
-    return bool(np.isfinite(pose).all() and np.linalg.norm(pose[3:]) > 1e-9 and np.isfinite(size).all()
-                and (size > 0).all())
+    return bool(np.isfinite([p.x, p.y, p.z]).all() and quaternion_problem(o.x, o.y, o.z, o.w) is None
+                and np.isfinite(size).all() and (size > 0).all())
 
 
 def main(args=None) -> int:

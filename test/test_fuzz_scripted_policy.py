@@ -12,7 +12,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 from builtin_interfaces.msg import Time
-from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseStamped
 from nav_msgs.msg import MapMetaData
 from sensor_msgs.msg import Image
@@ -23,6 +23,7 @@ from cell_contract import names
 from cell_contract.grid import HeightmapGrid, Workspace
 from cell_contract.images import numpy_to_image
 from cell_contract.messages import grid_to_metadata
+from cell_contract.outcome import Outcome, to_status
 from cell_contract.qos import stream_qos
 from cell_contract.shapes import SHAPE_COLOURS
 from cell_contract.sim_time import to_nanoseconds
@@ -37,9 +38,7 @@ GOOD_SEC = 10**6  # the stamp of the good states after the fuzz
 
 def release() -> DiagnosticArray:
     """A grasp outcome stamped 0 that ends its scene: the node stops waiting and acts on the next state."""
-    status = DiagnosticStatus(name="grasp", message="executed", hardware_id="fuzzer")
-    status.values = [KeyValue(key="success", value="false"), KeyValue(key="scene_reset", value="true")]
-    return DiagnosticArray(status=[status])
+    return DiagnosticArray(status=[to_status(Outcome("grasp", True, "executed", scene_reset=True))])
 
 
 def fuzz_depth(rng: np.random.Generator) -> Image:
