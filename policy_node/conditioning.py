@@ -88,24 +88,24 @@ class Conditioning:
 
     def on_target_topic(self, msg, cell: str = "") -> None:
         self.sim_target_topic = True
-        if msg.data in ("",) + SHAPES:  # an unknown name is refused below and changes nothing
-            self._targets_by_cell[cell] = msg.data
-            named = sorted({target for target in self._targets_by_cell.values() if target})
-            if len(named) > 1:  # one target slot serves the whole fleet (the reward's and the mask's)
-                self.logger.warn(f"the cells name different targets {named}: one target serves the fleet, the last "
-                                 f"one heard ({msg.data!r}); give every cell the same target_shape",
-                                 throttle_duration_sec=30.0)
-        self._note_sim_target(msg.data)
+        if not self._note_sim_target(msg.data):
+            return
+        self._targets_by_cell[cell] = msg.data
+        named = sorted({target for target in self._targets_by_cell.values() if target})
+        if len(named) > 1:  # one target slot serves the whole fleet (the reward's and the mask's)
+            self.logger.warn(f"the cells name different targets {named}: one target serves the fleet, the last one "
+                             f"heard ({msg.data!r}); give every cell the same target_shape", throttle_duration_sec=30.0)
 
     def on_outcome_target(self, target: str) -> None:
         if not self.sim_target_topic:  # an outcome names its attempt's target, not the next scene's
             self._note_sim_target(target)
 
-    def _note_sim_target(self, target: str) -> None:
+    def _note_sim_target(self, target: str) -> bool:
+        """Take the sim's target; False (and a warning) when it names no shape, which changes nothing."""
         if target not in ("",) + SHAPES:
             shown = target if len(target) <= 40 else f"{target[:40]}... ({len(target)} characters)"
             self.logger.warn(f"the sim names an unknown target_shape {shown!r}; ignored", throttle_duration_sec=5.0)
-            return
+            return False
         own = self._own("target_shape")
         if target and own and target != own:
             self.logger.warn(f"target_shape {own!r} differs from the sim's {target!r}: the sim's wins (reward and "
@@ -113,3 +113,4 @@ class Conditioning:
         if target != self.sim_target:
             self.sim_target = target
             self.describe()
+        return True

@@ -162,7 +162,7 @@ class ScriptedPolicy(Node):
         except ImageFormatError as error:
             self.get_logger().warn(f"dropped heightmap: {error}", throttle_duration_sec=5.0)
             return
-        if depth.ndim != 2 or depth.shape != self.grid.shape:
+        if depth.shape != self.grid.shape:  # a three-channel image has a 3-tuple shape: never equal
             self.get_logger().warn(f"dropped heightmap: {depth.shape} does not match the grid {self.grid.shape} "
                                    f"of {names.HEIGHTMAP_METADATA}", throttle_duration_sec=5.0)
             return
