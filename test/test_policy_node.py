@@ -11,6 +11,7 @@ import json
 import math
 import signal
 import threading
+import time
 
 import numpy as np
 import pytest
@@ -44,6 +45,7 @@ class FakeCell:
         self.sim_ns = 1_000_000_000
         self.drop_outcomes = set(drop_outcomes)  # command numbers whose outcome is "lost"
         self.commands = 0
+        self.command_times, self.outcome_times = {}, {}  # command number -> time.monotonic() of its arrival / outcome
         self.attempts = 0
         self.grasp_yaws = []
         self.color_pub = probe.publisher(names.HEIGHTMAP_COLOR, Image)
@@ -86,6 +88,7 @@ class FakeCell:
 
     def on_command(self, primitive, msg):
         self.commands += 1
+        self.command_times[self.commands] = time.monotonic()
         p, o = msg.pose.position, msg.pose.orientation
         yaw = quaternion_to_yaw(o.x, o.y, o.z, o.w)
         row, col = self.grid.cell_of(p.x, p.y)
@@ -101,6 +104,7 @@ class FakeCell:
         array = DiagnosticArray(status=[to_status(outcome)])
         array.header.stamp = to_time_msg(self.sim_ns * 1e-9)
         self.outcome_pub.publish(array)
+        self.outcome_times[self.commands] = time.monotonic()
         if success:
             self.new_scene()  # the object was lifted: a new one appears
         self.publish_state()
@@ -173,8 +177,10 @@ STOPPED_IN_A_CALLBACK = "stopped while a callback ran"
 
 
 def stop_after_the_third_outcome(run_dir, log_path):
-    """Run a policy against a fake cell with a 224 x 224 map and SIGINT it 50 ms after the third outcome, while it
-    decides on s' (16 rotations of the full map: hundreds of ms). Returns the policy's log."""
+    """Run a policy against a fake cell with a 224 x 224 map and SIGINT it after the third outcome, while it decides
+    on s' (16 rotations of the full map: hundreds of ms) or learns. The delay is half the time the second outcome
+    took to bring the third command: a fixed delay lands before the outcome is even read on a loaded host.
+    Returns the policy's log."""
     probe = RosProbe("fake_cell_stop")
     try:
         cell = FakeCell(probe, grid=HeightmapGrid(Workspace(), 0.002))
@@ -182,7 +188,8 @@ def stop_after_the_third_outcome(run_dir, log_path):
         with node_process("policy_node.node", params=params, log_path=log_path) as process:
             def stop_soon(command: int) -> None:
                 if command == 3:
-                    threading.Timer(0.05, process.send_signal, [signal.SIGINT]).start()
+                    reply_time = cell.command_times[3] - cell.outcome_times[2]
+                    threading.Timer(0.5 * reply_time, process.send_signal, [signal.SIGINT]).start()
 
             cell.after_outcome = stop_soon
             drive(probe, cell, 3)
