@@ -72,6 +72,11 @@ class FleetSide:
         self.record.record(label, step, port.cell.counts, f"{time.time():.3f}")
         self._publish_metrics(port, step)
         self.record.after_attempt(step, self._checkpoint_every())
+        if step.counts_as_attempt and self.learner.backlog() == 0 and all(p.cell.finished() for p in self.ports):
+            # the last grasp of the last cell still acting is learnt: the run is over, as a single cell's is at
+            # max_attempts (a cell whose limit is raised at runtime acts again and checkpoints as before)
+            self.log("every cell reached max_attempts: checkpoint")
+            self.record.save_checkpoint()
 
     def metrics(self, port: CellPort) -> dict:
         """The fleet's own values in a cell's metrics."""

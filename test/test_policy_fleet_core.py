@@ -2,6 +2,7 @@
 learner thread's replay ratio and backlog rule."""
 
 import copy
+import json
 import csv
 import math
 import time
@@ -226,3 +227,45 @@ def test_a_dispatch_that_raises_in_a_batched_decision_still_hands_the_held_step_
     assert held.learnt and len(agent.memory) == 1
     with open(tmp_path / "attempts.csv", newline="") as handle:
         assert len(list(csv.DictReader(handle))) == 1
+
+
+def test_a_fleet_checkpoints_once_every_cell_has_reached_max_attempts(tmp_path):
+    """A single cell checkpoints at max_attempts; a fleet does once the last cell's last grasp is learnt, not
+    before (one cell done while another still acts is not the end of the run)."""
+    agent = DQNAgent(config(epsilon_start=0.0, epsilon_end=0.0, batch_size=0, grasp_only=True))
+    loop = OnlineLoop(agent, defer_decisions=True)
+    ports = [SimpleNamespace(cell=CellLoop(GRID, max_attempts=1), label=f"cell_{k}", last_stats=None,
+                             last_loss=None) for k in range(2)]
+    logs = []
+    side = FleetSide(SimpleNamespace(create_guard_condition=lambda callback: None), ports, loop, {},
+                     run_dir=tmp_path, metrics_block=50, algo_name="", updates_per_attempt=1.0, learner_backlog=10,
+                     dispatch=lambda port, pending: None, publish_metrics=lambda port, step: None,
+                     checkpoint_every=lambda: 0, log=logs.append)
+    checkpoint = tmp_path / "checkpoints" / "agent.pt"
+
+    def one_grasp(port, seed):
+        loop.on_state(port.cell, scene(seed, 10 * seed + 1))
+        side.decide_waiting()
+        loop.sent(port.cell)
+        loop.on_outcome(port.cell, outcome_for(port.cell.pending, 10 * seed + 5))
+        step = loop.on_state(port.cell, scene(seed + 1, 10 * seed + 6))
+        assert port.cell.finished() and port.cell.awaiting is not step
+        side.submit(port, step)
+        deadline = time.monotonic() + 60
+        while not step.learnt and time.monotonic() < deadline:
+            time.sleep(0.01)
+        assert step.learnt
+
+    try:
+        one_grasp(ports[0], 0)
+        time.sleep(0.2)
+        assert not checkpoint.exists(), "one cell of two is done: the fleet still runs"
+        one_grasp(ports[1], 5)
+        deadline = time.monotonic() + 30
+        while not checkpoint.exists() and time.monotonic() < deadline:
+            time.sleep(0.01)
+        assert checkpoint.is_file(), logs
+        extra = json.loads(DQNAgent.read_checkpoint(tmp_path / "checkpoints")["extra"])
+        assert extra["attempts"] == 2 and set(extra["cells"]) == {"cell_0", "cell_1"}
+    finally:
+        side.close(target="")
