@@ -285,7 +285,9 @@ class OnlineLoop:
                 return (f"a {grid.height}x{grid.width} grid does not fit the {stored[0]}x{stored[1]} states "
                         "in the replay memory")
             cell.latest = None
-            if cell.pending is not None and cell.phase != DONE:
+            # a command in flight or a deferred decision (a fleet's) was made on a state of the old grid: its
+            # cells do not map onto the new one
+            if (cell.pending is not None or cell.wanted is not None) and cell.phase != DONE:
                 cell.forget_command()
         cell.grid = grid
         return None

@@ -269,3 +269,27 @@ def test_a_fleet_checkpoints_once_every_cell_has_reached_max_attempts(tmp_path):
         assert extra["attempts"] == 2 and set(extra["cells"]) == {"cell_0", "cell_1"}
     finally:
         side.close(target="")
+
+
+def test_a_new_grid_shape_drops_a_deferred_decision_on_a_state_of_the_old_one():
+    """A fleet notes a cell's state and decides on it a moment later, in one batch: metadata naming another grid
+    in between makes that state's cells meaningless (a decision on it named a cell outside the new grid). The
+    decision is dropped and the held step is learnt without it."""
+    agent = DQNAgent(config(epsilon_start=0.0, epsilon_end=0.0, batch_size=0, grasp_only=True))
+    loop = OnlineLoop(agent, defer_decisions=True)
+    cell = CellLoop(GRID)
+    loop.on_state(cell, scene(0, 1))
+    [decision] = agent.decide_many([cell.wanted], [cell.avoid])
+    pending, _ = loop.decided(cell, decision)
+    loop.sent(cell)
+    loop.on_outcome(cell, outcome_for(pending, 5))
+    held = loop.on_state(cell, scene(1, 6))
+    assert cell.phase == WAIT_DECISION and cell.awaiting is held
+    smaller = HeightmapGrid(Workspace(0.0, SIZE * 0.002, 0.0, SIZE * 0.001, 0.0, 0.4), 0.002)  # half the rows
+    assert smaller.shape != GRID.shape and loop.new_grid(cell, smaller) is None
+    assert loop.waiting([cell]) == [] and cell.stranded == [held]
+    loop.on_state(cell, Observation(np.zeros(smaller.shape + (3,), np.uint8), np.zeros(smaller.shape, np.float32),
+                                    stamp_ns=10))
+    [decision] = agent.decide_many([cell.wanted], [cell.avoid])
+    pending, step = loop.decided(cell, decision)
+    assert step is None and smaller.in_grid(pending.decision.row, pending.decision.col)

@@ -1,7 +1,7 @@
 """Malformed input never kills policy_node: >= 1000 fuzzed messages on each of its five subscriptions
-(/heightmap/color, /heightmap/depth, /heightmap/metadata, /grasp_cell/outcome, /grasp_cell/target_shape),
-then it still runs a
-normal step of its loop: valid metadata + a valid 112 x 112 heightmap pair -> a command for that state;
+(/heightmap/color, /heightmap/depth, /heightmap/metadata, /grasp_cell/outcome, /grasp_cell/target_shape), as
+one cell and as a fleet's learner (through its first cell's namespace), then it still runs a normal step of
+its loop: valid metadata + a valid 112 x 112 heightmap pair -> a command for that state;
 a valid outcome + s' -> it learns (finite loss) and sends the next command.
 
 This process plays an adversarial cell. Besides the random outcomes it answers some of the policy's
@@ -20,6 +20,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+import pytest
 from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import PoseStamped
@@ -136,22 +137,31 @@ def scene(shift: int) -> tuple[np.ndarray, np.ndarray]:
 
 # --- the test ----------------------------------------------------------------------------------------
 
-def test_thousand_fuzzed_messages_per_subscription_then_a_normal_step(tmp_path):
+@pytest.mark.parametrize("cells", ["", "cell_0,cell_1"], ids=["one cell", "fleet"])
+def test_thousand_fuzzed_messages_per_subscription_then_a_normal_step(tmp_path, cells):
+    """A fleet's policy is fuzzed through its first cell's namespaced topics (its batched decisions, learner
+    thread and per-cell ports on hostile states); the second cell stays silent, as a cell not started yet."""
     log = tmp_path / "policy_node.log"
-    params = dict(POLICY_PARAMS, run_dir=str(tmp_path / "run"))
+    params = dict(POLICY_PARAMS, run_dir=str(tmp_path / "run"), cells=cells)
+    namespace = "/" + cells.split(",")[0] if cells else ""
+
+    def topic(name: str) -> str:
+        return names.absolute(name, namespace) if namespace else name
+
     with node_process("policy_node.node", params=params, log_path=log) as process:
-        probe = RosProbe("policy_fuzzer")
+        # a fleet sends a cell's commands only once that cell's sim listens: the fuzzer plays the sim by name
+        probe = RosProbe(names.SIM_NODE if cells else "policy_fuzzer")
         try:
             commands: list[tuple[str, PoseStamped]] = []
-            for topic, primitive in ((names.GRASP_COMMAND, "grasp"), (names.PUSH_COMMAND, "push")):
-                probe.node.create_subscription(PoseStamped, topic, lambda m, p=primitive: commands.append((p, m)),
+            for command_topic, primitive in ((topic(names.GRASP_COMMAND), "grasp"), (topic(names.PUSH_COMMAND), "push")):
+                probe.node.create_subscription(PoseStamped, command_topic, lambda m, p=primitive: commands.append((p, m)),
                                                stream_qos(1000))
-            probe.subscribe(names.POLICY_METRICS, DiagnosticArray, depth=200)
-            color_pub = probe.publisher(names.HEIGHTMAP_COLOR, Image)
-            depth_pub = probe.publisher(names.HEIGHTMAP_DEPTH, Image)
-            meta_pub = probe.publisher(names.HEIGHTMAP_METADATA, MapMetaData, latched=True)
-            outcome_pub = probe.publisher(names.OUTCOME, DiagnosticArray)
-            target_pub = probe.publisher(names.TARGET_SHAPE, String, latched=True)
+            probe.subscribe(topic(names.POLICY_METRICS), DiagnosticArray, depth=200)
+            color_pub = probe.publisher(topic(names.HEIGHTMAP_COLOR), Image)
+            depth_pub = probe.publisher(topic(names.HEIGHTMAP_DEPTH), Image)
+            meta_pub = probe.publisher(topic(names.HEIGHTMAP_METADATA), MapMetaData, latched=True)
+            outcome_pub = probe.publisher(topic(names.OUTCOME), DiagnosticArray)
+            target_pub = probe.publisher(topic(names.TARGET_SHAPE), String, latched=True)
             publishers = (color_pub, depth_pub, meta_pub, outcome_pub, target_pub)
             for pub in publishers:
                 assert probe.wait_for_subscribers(pub, 60), f"policy_node never subscribed: {log.read_text()[-2000:]}"
@@ -191,7 +201,7 @@ def test_thousand_fuzzed_messages_per_subscription_then_a_normal_step(tmp_path):
             target_pub.publish(String(data=""))  # untargeted again
             barrier()
             probe.spin(1.5)  # any command in flight times out (0.5 s) and is forgotten
-            learned_before = len(probe.messages[names.POLICY_METRICS])
+            learned_before = len(probe.messages[topic(names.POLICY_METRICS)])
             good_sec = 10_000_000
             command = None
             for attempt in range(3):
@@ -225,8 +235,8 @@ def test_thousand_fuzzed_messages_per_subscription_then_a_normal_step(tmp_path):
             depth_pub.publish(numpy_to_image(depth, "32FC1", next_stamp, names.WORLD_FRAME))
             assert probe.wait_for(lambda: any(to_nanoseconds(c.header.stamp) == to_nanoseconds(next_stamp)
                                               for _, c in commands[count:]), 15), "no command for s'"
-            assert probe.wait_for(lambda: len(probe.messages[names.POLICY_METRICS]) > learned_before, 15)
-            values = {kv.key: kv.value for kv in probe.messages[names.POLICY_METRICS][-1].status[0].values}
+            assert probe.wait_for(lambda: len(probe.messages[topic(names.POLICY_METRICS)]) > learned_before, 15)
+            values = {kv.key: kv.value for kv in probe.messages[topic(names.POLICY_METRICS)][-1].status[0].values}
             assert math.isfinite(float(values["loss"])), values
             assert process.poll() is None
 
