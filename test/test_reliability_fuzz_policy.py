@@ -142,7 +142,7 @@ def test_thousand_fuzzed_messages_per_subscription_then_a_normal_step(tmp_path, 
     """A fleet's policy is fuzzed through its first cell's namespaced topics (its batched decisions, learner
     thread and per-cell ports on hostile states); the second cell stays silent, as a cell not started yet."""
     log = tmp_path / "policy_node.log"
-    params = dict(POLICY_PARAMS, run_dir=str(tmp_path / "run"), cells=cells)
+    params = dict(POLICY_PARAMS, run_dir=str(tmp_path / "run"), **({"cells": cells} if cells else {}))
     namespace = "/" + cells.split(",")[0] if cells else ""
 
     def topic(name: str) -> str:
