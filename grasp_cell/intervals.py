@@ -53,15 +53,19 @@ def student_t_quantile(probability: float, df: float) -> float:
     return (low + high) / 2
 
 
+def _defined(value) -> bool:
+    return value is not None and not (isinstance(value, float) and math.isnan(value))
+
+
 def mean_ci(values, level: float = 0.95) -> dict:
     """Mean over seeds with a seed-level Student-t interval: mean ± t(n-1) s / sqrt(n).
 
     t rather than a bootstrap: with 5 seeds a percentile bootstrap's interval is too narrow (it cannot
     reach past the sample's range and ignores the uncertainty of s), while t is exact for normal seed
-    means and close for means of 1000 Bernoulli attempts. None values (a metric undefined on a seed)
-    are left out and counted in `n`; fewer than 2 values give no interval.
+    means and close for means of 1000 Bernoulli attempts. None and NaN values (a metric undefined on a
+    seed) are left out, and `n` counts the values kept; fewer than 2 give no interval.
     """
-    kept = [float(v) for v in values if v is not None and not (isinstance(v, float) and math.isnan(v))]
+    kept = [float(v) for v in values if _defined(v)]
     n = len(kept)
     if n == 0:
         return {"mean": None, "ci95": None, "n": 0}
@@ -74,7 +78,7 @@ def mean_ci(values, level: float = 0.95) -> dict:
 
 def paired_difference(first: dict, second: dict, level: float = 0.95) -> dict:
     """first - second over the seeds both have (seed -> value): the paired mean and its t interval."""
-    seeds = sorted(s for s in set(first) & set(second) if first[s] is not None and second[s] is not None)
+    seeds = sorted(s for s in set(first) & set(second) if _defined(first[s]) and _defined(second[s]))
     result = mean_ci([first[s] - second[s] for s in seeds], level)
     result["seeds"] = seeds
     return result

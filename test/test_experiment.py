@@ -66,7 +66,12 @@ def test_resuming_skips_finished_runs(study):
 def test_summary_only_tabulates_a_subset_without_running(study):
     out, flags, _ = study
     stamp = (out / "tail-seed0" / "summary.json").stat().st_mtime_ns
-    # one more seed and one more strategy than were run: nothing starts, the table has what exists
+    # a run killed after 2 attempts: its outcomes are there, but it is no result
+    partial = out / "uniform-seed0"
+    partial.mkdir()
+    (partial / "outcomes.csv").write_text((out / "tail-seed0" / "outcomes.csv").read_text())
+    (partial / "summary.json").write_text(json.dumps({"error": "interrupted", "attempts": 2}))
+    # one more seed and one more strategy than were run: nothing starts, the table has what finished
     result = experiment(out, "--attempts", str(ATTEMPTS), "--seeds", "0", "1", "--strategies", "tail", "uniform",
                         "tail_prioritized", "--floors", "random", "--novelty-after", str(NOVELTY_AFTER), "--summary-only")
     assert result.returncode == 0, result.stderr[-2000:]
@@ -74,6 +79,6 @@ def test_summary_only_tabulates_a_subset_without_running(study):
     assert (out / "tail-seed0" / "summary.json").stat().st_mtime_ns == stamp
     summary = json.loads((out / "summary.json").read_text())
     assert set(summary["strategies"]) == {"tail", "random"}
-    assert not (out / "uniform-seed0").exists()
+    assert sorted(p.name for p in partial.iterdir()) == ["outcomes.csv", "summary.json"]  # left as it was
     assert summary["strategies"]["tail"]["per_seed"]["0"]["commit"]
     assert "| tail |" in result.stdout

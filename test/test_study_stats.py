@@ -94,6 +94,9 @@ def test_paired_difference_removes_the_shared_seed_effect():
 def test_paired_difference_uses_only_the_seeds_both_have():
     paired = paired_difference({0: 0.9, 1: 0.8, 2: 0.7}, {0: 0.8, 1: 0.8, 3: 0.1})
     assert paired["seeds"] == [0, 1] and paired["mean"] == pytest.approx(0.05)
+    # a metric undefined on a seed (None or NaN) takes that seed out of the pair and of its seed list
+    paired = paired_difference({0: 0.9, 1: float("nan"), 2: 0.7}, {0: 0.8, 1: 0.8, 2: None})
+    assert paired["seeds"] == [0] and paired["n"] == 1 and paired["mean"] == pytest.approx(0.1)
 
 
 def test_window_mean():
@@ -138,6 +141,7 @@ def _fake_run(run, successes, probes):
              "target_hit": "false"} for s in successes]
     atomic_write_csv(run.run_dir / "outcomes.csv", ("segment", "primitive", "executed", "success", "target_hit"), rows)
     atomic_write_json(run.run_dir / "summary.json", {
+        "protocol": run.shift.name, "agent": run.agent, "seed": run.seed,
         "statistics": run_statistics(run, successes, probes), "train_wall_s": 10.0, "probe_wall_s": 5.0,
         "probes": {task: {str(k): v for k, v in values.items()} for task, values in probes.items()}})
 
@@ -161,22 +165,31 @@ def test_study_summary_on_synthetic_runs(tmp_path):
         p = level[run.agent] + seed_effect
         n = 2000 if run.learner else 1000
         successes = list((rng.random(n) < p).astype(float))
-        if run.learner:  # exactly p after the shift (first 1000 of the 1000 post-shift attempts: 50 per 50)
-            k = round(p * 50)
-            successes[1000:] = ([1.0] * k + [0.0] * (50 - k)) * 20
+        if run.learner:  # after the shift: exactly p - 0.2 in the first 200 (failures first), then exactly p
+            k, dip = round(p * 50), round((p - 0.2) * 50)
+            successes[1000:] = ([0.0] * (50 - dip) + [1.0] * dip) * 4 + ([1.0] * k + [0.0] * (50 - k)) * 16
+        # the post-shift task's probe before the shift is high: recovery counts only probes after the shift
         probes = {"pre": {0: 0.1, 500: 0.8, 1000: 0.9, 1500: 0.7, 2000: 0.6 + seed_effect},
-                  "post": {0: 0.1, 500: 0.3, 1000: 0.4, 1500: 0.9, 2000: 0.9}} if run.learner else \
+                  "post": {0: 0.1, 500: 0.95, 1000: 0.4, 1500: 0.9, 2000: 0.9}} if run.learner else \
             {"pre": {-1: 0.5}, "post": {-1: 0.6}}
         _fake_run(run, successes, probes)
     summary = write_study_summary(protocol, runs, tmp_path / "results")
     p = summary["protocols"]["novelty"]
     tail = p["strategies"]["tail"]
     assert [s["seed"] for s in tail["per_seed"]] == [0, 1, 2, 3, 4]
-    assert tail["after_shift"]["mean"] == pytest.approx(0.90)
+    after_shift = [0.90 + 0.02 * (seed - 2) - 0.04 for seed in range(5)]  # 200 at p - 0.2, 800 at p
+    assert [s["after_shift"] for s in tail["per_seed"]] == pytest.approx(after_shift)
+    assert tail["after_shift"]["mean"] == pytest.approx(0.86)
+    half = 2.7764451 * np.std(after_shift, ddof=1) / np.sqrt(5)  # t(0.975, 4 df): an interval over the 5 seeds
+    assert tail["after_shift"]["ci95"] == pytest.approx([0.86 - half, 0.86 + half])
+    assert tail["first200_after_shift"]["mean"] == pytest.approx(0.70)
+    assert [s["first200_after_shift"] for s in tail["per_seed"]] == pytest.approx([0.66, 0.68, 0.70, 0.72, 0.74])
     assert tail["forgetting"]["mean"] == pytest.approx(0.3)  # 0.9 best before, 0.6 at the end (seed effects cancel)
     assert tail["recovery_attempts"]["mean"] == 500  # 0.9 * 0.9 = 0.81: first reached at 1500
     assert tail["probes"]["pre"][1]["attempt"] == 500 and tail["probes"]["pre"][1]["mean"] == pytest.approx(0.8)
     pair = p["pairs"]["tail-prioritized"]["after_shift"]
+    assert pair["mean"] == pytest.approx(0.02) and pair["ci95"] == pytest.approx([0.02, 0.02])
+    pair = p["pairs"]["tail-prioritized"]["first200_after_shift"]
     assert pair["mean"] == pytest.approx(0.02) and pair["ci95"] == pytest.approx([0.02, 0.02])
     assert p["floors"]["random"]["after_shift"]["n"] == 5 and p["floors"]["heuristic"]["after_shift"]["n"] == 0
     assert p["oracle"]["after_shift"]["mean"] == pytest.approx(0.95, abs=0.02)
@@ -200,3 +213,44 @@ def test_a_subset_of_agents_keeps_the_full_protocols_order(tmp_path):
     part = subset(full, agents=["prioritized", "uniform"], seeds=[0, 2])
     order = [(run.agent, run.seed) for run in selected_runs(full, part, tmp_path)]
     assert order == [("prioritized", 0), ("prioritized", 2), ("uniform", 0), ("uniform", 2)]
+
+
+def test_only_executed_grasps_are_scored_up_to_the_limit():
+    """Pushes and rejected grasps are actions, not attempts: they are kept as rows but never scored, and the
+    limit counts executed grasps only."""
+    from grasp_cell.study.driver import scored
+
+    def row(primitive, executed, hit):
+        return {"primitive": primitive, "executed": executed, "success": hit, "target_hit": "false"}
+
+    rows = [row("push", "1", "false"), row("grasp", "1", "true"), row("grasp", "0", "true"), row("push", "1", "true"),
+            row("grasp", "1", "false"), row("grasp", "1", "true"), row("grasp", "1", "true")]
+    kept, scores = scored(rows, "success")
+    assert scores == [1.0, 0.0, 1.0, 1.0] and kept == rows
+    kept, scores = scored(rows, "success", limit=2)
+    assert scores == [1.0, 0.0] and kept == rows[:5]
+    assert scored(rows, "target_hit")[1] == [0.0] * 4
+
+
+def test_a_summary_left_by_another_protocol_is_not_a_finished_run(tmp_path):
+    """A run directory reused under a protocol with other attempts (or holding another run's summary) is not
+    counted as finished: it is run again and kept out of the statistics."""
+    from cell_contract.files import atomic_write_json
+    from grasp_cell.study.driver import study_runs
+    from grasp_cell.study.protocol import parse_protocol
+
+    protocol = parse_protocol({
+        "schema": 2, "attempts": 2000, "shift_after": 1000, "seeds": [0], "strategies": ["tail"], "floors": ["random"],
+        "oracle": False, "probe_points": [0, 1000, 2000], "probe_attempts": 20,
+        "probe_seeds": {"pre": 990001, "post": 990002},
+        "protocols": {"novelty": {"metric": "success", "pre": {"object_set": "train"}, "post": {"object_set": "novel"}}}})
+    learner, floor = study_runs(protocol, tmp_path)
+    for run, attempts in ((learner, 2000), (floor, 1000)):
+        run.run_dir.mkdir(parents=True)
+        summary = {"protocol": "novelty", "agent": run.agent, "seed": 0, "statistics": {"attempts": attempts}}
+        atomic_write_json(run.run_dir / "summary.json", summary)
+        assert run.finished()
+        atomic_write_json(run.run_dir / "summary.json", dict(summary, statistics={"attempts": attempts // 2}))
+        assert not run.finished()
+        atomic_write_json(run.run_dir / "summary.json", dict(summary, seed=1))
+        assert not run.finished()

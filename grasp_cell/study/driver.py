@@ -135,8 +135,20 @@ class StudyRun:
         return RunSpec(name=step.name, attempts=step.attempts, out=self.run_dir.resolve(), node_params=params)
 
     # --- state on disk --------------------------------------------------------------------
+    def finished_summary(self) -> dict | None:
+        """The finished run's summary.json, or None: none yet, or one another protocol left there (it names
+        another run or scored another number of attempts)."""
+        try:
+            summary = json.loads((self.files_dir / "summary.json").read_text())
+        except (OSError, ValueError):
+            return None
+        scored = sum(step.attempts for step in self.steps() if step.kind == "train")
+        mine = (summary.get("protocol"), summary.get("agent"), summary.get("seed")) == (self.shift.name, self.agent,
+                                                                                      self.seed)
+        return summary if mine and summary.get("statistics", {}).get("attempts") == scored else None
+
     def finished(self) -> bool:
-        return (self.files_dir / "summary.json").is_file()
+        return self.finished_summary() is not None
 
     def step_done(self, step: Step) -> bool:
         cell_dir = self.run_dir / step.name

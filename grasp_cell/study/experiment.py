@@ -99,7 +99,7 @@ def summarise(protocol: Protocol, specs, out: Path, wall_s: float) -> dict:
     curves: dict[str, list[np.ndarray]] = {}
     for strategy, seed, spec in specs:
         outcomes = spec.run_dir / "outcomes.csv"
-        if not outcomes.exists():
+        if not _finished(spec):  # a killed or failed run's shorter record would skew the means
             continue
         successes = grasp_successes(read_outcomes_csv(outcomes))[: protocol.attempts]
         run_summary = json.loads((spec.run_dir / "summary.json").read_text())
@@ -193,7 +193,7 @@ def add_arguments(parser) -> None:
     parser.add_argument("--parallel", type=int, default=1, help="cells at once, each on its own DDS domain (default 1)")
     parser.add_argument("--record", action="store_true", help="bag every run")
     parser.add_argument("--summary-only", action="store_true", help="run nothing: tabulate and plot the runs of "
-                            "the protocol that have outcomes (e.g. a subset of seeds or strategies)")
+                            "the protocol that finished (e.g. a subset of seeds or strategies)")
 
 
 def main(args) -> int:

@@ -9,7 +9,6 @@ values are ratios in [0, 1]; recovery is in training attempts after the shift; f
 
 from __future__ import annotations
 
-import json
 import os
 import platform
 from itertools import combinations
@@ -44,12 +43,12 @@ def _ci(values) -> dict:
 
 
 def _finished_runs(runs) -> dict:
-    """(protocol, agent) -> {seed: (run, summary)} of the runs whose summary.json exists."""
+    """(protocol, agent) -> {seed: (run, summary)} of the finished runs."""
     found: dict = {}
     for run in runs:
-        path = run.files_dir / "summary.json"
-        if path.is_file():
-            found.setdefault((run.shift.name, run.agent), {})[run.seed] = (run, json.loads(path.read_text()))
+        summary = run.finished_summary()
+        if summary is not None:
+            found.setdefault((run.shift.name, run.agent), {})[run.seed] = (run, summary)
     return found
 
 
