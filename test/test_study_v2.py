@@ -209,7 +209,9 @@ def test_runs_committed_under_results_count_as_finished_on_a_fresh_clone(tmp_pat
     assert plan.returncode == 0, plan.stderr[-2000:]
     states = dict(line.split(": ", 1) for line in plan.stdout.splitlines() if ": " in line)
     assert {run: states[run] for run in finished} == dict.fromkeys(finished, "finished")
-    assert any(state.endswith("steps") for state in states.values())  # the others are still to run
+    runs = {run: state for run, state in states.items() if "/" in run}
+    assert len(runs) == 65 and set(finished) <= set(runs)
+    assert all(state.endswith("steps") for run, state in runs.items() if run not in finished)  # still to run
     # without the results tree the same runs are not finished: the state comes from there
     bare = subprocess.run([sys.executable, "-m", "grasp_cell.cli", "study", "--protocol", str(protocol),
                            "--out", str(tmp_path / "runs"), "--plan"], cwd=REPO, capture_output=True, text=True)
