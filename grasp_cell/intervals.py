@@ -53,7 +53,8 @@ def student_t_quantile(probability: float, df: float) -> float:
     return (low + high) / 2
 
 
-def _defined(value) -> bool:
+def is_defined(value) -> bool:
+    """A metric's value on a seed, not None (undefined there) or NaN."""
     return value is not None and not (isinstance(value, float) and math.isnan(value))
 
 
@@ -65,7 +66,7 @@ def mean_ci(values, level: float = 0.95) -> dict:
     means and close for means of 1000 Bernoulli attempts. None and NaN values (a metric undefined on a
     seed) are left out, and `n` counts the values kept; fewer than 2 give no interval.
     """
-    kept = [float(v) for v in values if _defined(v)]
+    kept = [float(v) for v in values if is_defined(v)]
     n = len(kept)
     if n == 0:
         return {"mean": None, "ci95": None, "n": 0}
@@ -78,7 +79,7 @@ def mean_ci(values, level: float = 0.95) -> dict:
 
 def paired_difference(first: dict, second: dict, level: float = 0.95) -> dict:
     """first - second over the seeds both have (seed -> value): the paired mean and its t interval."""
-    seeds = sorted(s for s in set(first) & set(second) if _defined(first[s]) and _defined(second[s]))
+    seeds = sorted(s for s in set(first) & set(second) if is_defined(first[s]) and is_defined(second[s]))
     result = mean_ci([first[s] - second[s] for s in seeds], level)
     result["seeds"] = seeds
     return result

@@ -2,10 +2,9 @@
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 
+from grasp_cell.intervals import is_defined
 from grasp_cell.plots import sliding_mean
 
 
@@ -63,7 +62,7 @@ def strategy_summary(per_seed: dict[int, dict]) -> dict:
 
 
 def percent(value) -> str:
-    return "–" if value is None or (isinstance(value, float) and math.isnan(value)) else f"{100 * value:.1f}"
+    return f"{100 * value:.1f}" if is_defined(value) else "–"
 
 
 # --- study v2: probe metrics (the intervals are grasp_cell.intervals) ------------------------------------
