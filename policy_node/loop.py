@@ -161,14 +161,21 @@ class OnlineLoop:
     """The online loop's rules over one agent; every method works on the `CellLoop` it is given."""
 
     def __init__(self, agent: DQNAgent, avoid_repeats: bool = True, reward_config: RewardConfig = RewardConfig(),
-                 defer_decisions: bool = False, relabel: Relabel | None = None) -> None:
-        """`relabel`: turns on hindsight relabelling (module docstring); None: off."""
+                 defer_decisions: bool = False, relabel: Relabel | None = None,
+                 log: Callable[[str], None] | None = None) -> None:
+        """`relabel`: turns on hindsight relabelling (module docstring); None: off. `log`: where the loop says
+        what it leaves out (a fleet's learner thread calls it too)."""
         self.agent = agent
         self.avoid_repeats = avoid_repeats
         self.reward_config = reward_config
         self.defer_decisions = defer_decisions
         self.relabel = relabel
+        self.log = log or (lambda text: None)
         self.hindsight_stored = 0  # relabelled experiences added to the replay memory
+        # the state shape the replay memory takes since a grid change (None: whatever it is given first), and the
+        # steps left out for being of another shape
+        self.state_shape: tuple[int, int] | None = None
+        self.old_grid_steps = 0
 
     # --- deciding ------------------------------------------------------------------------------
     def act(self, cell: CellLoop, obs: Observation, decision: Decision | None = None) -> Pending | None:
@@ -289,6 +296,7 @@ class OnlineLoop:
             # cells do not map onto the new one
             if (cell.pending is not None or cell.wanted is not None) and cell.phase != DONE:
                 cell.forget_command()
+            self.state_shape = grid.shape
         cell.grid = grid
         return None
 
@@ -350,6 +358,14 @@ class OnlineLoop:
             return step.stats
         step.learnt = True
         if self.agent.eval_mode:
+            return None
+        if self.state_shape is not None and step.pending.state.shape != self.state_shape:
+            # completed on a grid its cell has since left (a fleet's step held for its s' decision or queued for
+            # the learner): stored, it would share minibatches with the new grid's states, and every update
+            # after it would fail; it is recorded, not learnt
+            self.old_grid_steps += 1
+            self.log(f"a step on the old {step.pending.state.shape[0]}x{step.pending.state.shape[1]} grid is "
+                     f"recorded, not learnt ({self.old_grid_steps} so far)")
             return None
         next_value = 0.0
         if step.result.future and step.next_state is not None:

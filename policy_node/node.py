@@ -72,7 +72,8 @@ class PolicyNode(Node):
         except CheckpointError as error:
             raise SystemExit(f"policy_node: {error}") from None
         self.agent.eval_mode = bool(self._p("eval"))
-        self.loop = OnlineLoop(self.agent, avoid_repeats=bool(self._p("avoid_repeats")), defer_decisions=self.fleet)
+        self.loop = OnlineLoop(self.agent, avoid_repeats=bool(self._p("avoid_repeats")), defer_decisions=self.fleet,
+                               log=self._log)
         self.conditioning = Conditioning(self, self.agent.config.use_target_mask)
         if self._p("hindsight"):
             self.loop.relabel = self.conditioning.relabel

@@ -271,12 +271,14 @@ def test_a_fleet_checkpoints_once_every_cell_has_reached_max_attempts(tmp_path):
         side.close(target="")
 
 
-def test_a_new_grid_shape_drops_a_deferred_decision_on_a_state_of_the_old_one():
+def test_a_new_grid_shape_drops_a_deferred_decision_and_keeps_old_grid_steps_out_of_the_memory():
     """A fleet notes a cell's state and decides on it a moment later, in one batch: metadata naming another grid
     in between makes that state's cells meaningless (a decision on it named a cell outside the new grid). The
-    decision is dropped and the held step is learnt without it."""
-    agent = DQNAgent(config(epsilon_start=0.0, epsilon_end=0.0, batch_size=0, grasp_only=True))
-    loop = OnlineLoop(agent, defer_decisions=True)
+    decision is dropped; the held step, whose states are of the old grid, is recorded but not stored: in the
+    replay memory beside the new grid's states it would make every later update fail."""
+    agent = DQNAgent(config(epsilon_start=0.0, epsilon_end=0.0, batch_size=2, grasp_only=True))
+    said = []
+    loop = OnlineLoop(agent, defer_decisions=True, log=said.append)
     cell = CellLoop(GRID)
     loop.on_state(cell, scene(0, 1))
     [decision] = agent.decide_many([cell.wanted], [cell.avoid])
@@ -288,8 +290,26 @@ def test_a_new_grid_shape_drops_a_deferred_decision_on_a_state_of_the_old_one():
     smaller = HeightmapGrid(Workspace(0.0, SIZE * 0.002, 0.0, SIZE * 0.001, 0.0, 0.4), 0.002)  # half the rows
     assert smaller.shape != GRID.shape and loop.new_grid(cell, smaller) is None
     assert loop.waiting([cell]) == [] and cell.stranded == [held]
-    loop.on_state(cell, Observation(np.zeros(smaller.shape + (3,), np.uint8), np.zeros(smaller.shape, np.float32),
-                                    stamp_ns=10))
-    [decision] = agent.decide_many([cell.wanted], [cell.avoid])
-    pending, step = loop.decided(cell, decision)
-    assert step is None and smaller.in_grid(pending.decision.row, pending.decision.col)
+    assert loop.learn(cell.stranded.pop()) is None and held.learnt and len(agent.memory) == 0
+    assert loop.old_grid_steps == 1 and "recorded, not learnt" in said[-1]
+
+    def new_scene(k):
+        rng = np.random.default_rng(k)
+        depth = np.zeros(smaller.shape, np.float32)
+        depth[4:8, 10:14] = 0.03
+        return Observation(rng.integers(0, 255, smaller.shape + (3,), dtype=np.uint8), depth, stamp_ns=10 + 10 * k)
+
+    loop.on_state(cell, new_scene(0))
+    losses = []
+    for k in range(1, 5):  # the new grid's steps are stored and trained on
+        [decision] = agent.decide_many([cell.wanted], [cell.avoid])
+        pending, step = loop.decided(cell, decision)
+        assert smaller.in_grid(pending.decision.row, pending.decision.col)
+        if step is not None:
+            stats = loop.learn(step)
+            losses.append(stats.loss if stats is not None else None)
+        loop.sent(cell)
+        loop.on_outcome(cell, outcome_for(pending, 10 + 10 * k - 5))
+        loop.on_state(cell, new_scene(k))
+    assert len(agent.memory) == 3 and agent.updates >= 2
+    assert all(loss is None or math.isfinite(loss) for loss in losses)

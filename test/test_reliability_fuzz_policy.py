@@ -18,6 +18,7 @@ until the node answered a parameter-service call made after them (`RosProbe.barr
 from __future__ import annotations
 
 import math
+import re
 
 import numpy as np
 import pytest
@@ -241,6 +242,8 @@ def test_thousand_fuzzed_messages_per_subscription_then_a_normal_step(tmp_path, 
             assert process.poll() is None
 
             text = log.read_text()
+            # a fleet's learner thread survives a failing step by logging it: none may fail
+            assert not re.search(r"learner: \w+(Error|Exception)", text), text[-3000:]
             rejections = sum(text.count(w) for w in REJECTION_WARNINGS)
             assert rejections > 0, "rejections are logged"
             # throttled: a flood of ~5000 bad messages must not become thousands of log lines
