@@ -72,11 +72,16 @@ class FleetSide:
         self.record.record(label, step, port.cell.counts, f"{time.time():.3f}")
         self._publish_metrics(port, step)
         self.record.after_attempt(step, self._checkpoint_every())
-        if step.counts_as_attempt and self.learner.backlog() == 0 and all(p.cell.finished() for p in self.ports):
-            # the last grasp of the last cell still acting is learnt: the run is over, as a single cell's is at
-            # max_attempts (a cell whose limit is raised at runtime acts again and checkpoints as before)
+        if step.counts_as_attempt and self._every_cell_learnt_its_attempts():
+            # the run is over, as a single cell's is at max_attempts (a limit raised at runtime: again at the new one)
             self.log("every cell reached max_attempts: checkpoint")
             self.record.save_checkpoint()
+
+    def _every_cell_learnt_its_attempts(self) -> bool:
+        """Each cell's max_attempts grasps are learnt. Counted from the learner's own records: a cell's counters
+        move on the executor thread before its last step reaches the learner."""
+        return all(0 < p.cell.max_attempts <= self.record.cells.get(p.label, {}).get("attempts_learnt", 0)
+                   for p in self.ports)
 
     def metrics(self, port: CellPort) -> dict:
         """The fleet's own values in a cell's metrics."""
