@@ -40,7 +40,6 @@ GRID = HeightmapGrid(Workspace(), RES)
 class FakeCell:
     def __init__(self, probe: RosProbe, drop_outcomes=(), seed: int = 0, grid: HeightmapGrid = GRID):
         self.probe, self.grid = probe, grid
-        self.after_outcome = None  # a test's hook: called with the command number once its outcome and s' are out
         self.rng = np.random.default_rng(seed)
         self.sim_ns = 1_000_000_000
         self.drop_outcomes = set(drop_outcomes)  # command numbers whose outcome is "lost"
@@ -108,8 +107,6 @@ class FakeCell:
         if success:
             self.new_scene()  # the object was lifted: a new one appears
         self.publish_state()
-        if self.after_outcome is not None:
-            self.after_outcome(self.commands)
 
 
 def read_csv(path):
@@ -177,21 +174,28 @@ STOPPED_IN_A_CALLBACK = "stopped while a callback ran"
 
 
 def stop_after_the_third_outcome(run_dir, log_path):
-    """Run a policy against a fake cell with a 224 x 224 map and SIGINT it after the third outcome, while it decides
-    on s' (16 rotations of the full map: hundreds of ms) or learns. The delay is half the time the second outcome
-    took to bring the third command: a fixed delay lands before the outcome is even read on a loaded host.
-    Returns the policy's log."""
+    """Run a policy against a fake cell with a 224 x 224 map and SIGINT it while it decides on the third outcome's
+    s' (16 rotations of the full map: hundreds of ms). The policy sends a command, then learns the step before it:
+    the third outcome waits while step 2 is learnt, and its decision starts once step 2's metrics are out. The
+    stop goes half a decision after those metrics, a decision timed as the second outcome took to bring the third
+    command. (A stop while it learns lands in no publish, a fixed delay after the outcome lands anywhere on a
+    loaded host: neither proves anything.) Returns the policy's log."""
     probe = RosProbe("fake_cell_stop")
     try:
         cell = FakeCell(probe, grid=HeightmapGrid(Workspace(), 0.002))
         params = dict(POLICY_PARAMS, run_dir=str(run_dir), checkpoint_every=0, epsilon_start=0.0, epsilon_end=0.0)
         with node_process("policy_node.node", params=params, log_path=log_path) as process:
-            def stop_soon(command: int) -> None:
-                if command == 3:
-                    reply_time = cell.command_times[3] - cell.outcome_times[2]
-                    threading.Timer(0.5 * reply_time, process.send_signal, [signal.SIGINT]).start()
+            stops = []
 
-            cell.after_outcome = stop_soon
+            def stop_in_the_third_decision(msg: DiagnosticArray) -> None:
+                learnt = {kv.key: kv.value for kv in msg.status[0].values}.get("attempt")
+                if learnt == "2" and not stops and 3 in cell.command_times:
+                    decision_s = cell.command_times[3] - cell.outcome_times[2]
+                    stops.append(threading.Timer(0.5 * decision_s, process.send_signal, [signal.SIGINT]))
+                    stops[0].start()
+
+            probe.node.create_subscription(DiagnosticArray, names.POLICY_METRICS, stop_in_the_third_decision,
+                                           stream_qos(20))
             drive(probe, cell, 3)
             assert probe.wait_for(lambda: process.poll() is not None, 60), "the policy did not stop"
     finally:
