@@ -254,3 +254,6 @@ def test_a_summary_left_by_another_protocol_is_not_a_finished_run(tmp_path):
         assert not run.finished()
         atomic_write_json(run.run_dir / "summary.json", dict(summary, seed=1))
         assert not run.finished()
+        for broken in ([], dict(summary, statistics=None)):  # not a run's summary at all
+            atomic_write_json(run.run_dir / "summary.json", broken)
+            assert not run.finished()

@@ -211,7 +211,8 @@ def test_runs_committed_under_results_count_as_finished_on_a_fresh_clone(tmp_pat
     assert {run: states[run] for run in finished} == dict.fromkeys(finished, "finished")
     runs = {run: state for run, state in states.items() if "/" in run}
     assert len(runs) == 65 and set(finished) <= set(runs)
-    assert all(state.endswith("steps") for run, state in runs.items() if run not in finished)  # still to run
+    # the runs not committed (none, once the study is finished) are still to run
+    assert all(state.endswith("steps") for run, state in runs.items() if run not in finished)
     # without the results tree the same runs are not finished: the state comes from there
     bare = subprocess.run([sys.executable, "-m", "grasp_cell.cli", "study", "--protocol", str(protocol),
                            "--out", str(tmp_path / "runs"), "--plan"], cwd=REPO, capture_output=True, text=True)

@@ -10,7 +10,8 @@ summary.json.
 Resuming: a step is done when its cell directory has a summary.json without error and with its attempts
 (and, for a training segment, its checkpoint); done steps are skipped, a step that is not done is deleted
 and run again from the previous checkpoint, so a killed run restarts cleanly at the step it was in.
-Finished runs (summary.json in the run directory, or in the copy committed under --results) are skipped.
+Finished runs (a summary.json naming the run with the protocol's attempts scored, in the run directory or
+in the copy committed under --results) are skipped.
 Checkpoints of a segment are deleted once the next segment and its probes are done (the last segment's
 stays: the trained policy).
 """
@@ -142,10 +143,12 @@ class StudyRun:
             summary = json.loads((self.files_dir / "summary.json").read_text())
         except (OSError, ValueError):
             return None
+        if not isinstance(summary, dict) or not isinstance(summary.get("statistics"), dict):
+            return None
         scored = sum(step.attempts for step in self.steps() if step.kind == "train")
         mine = (summary.get("protocol"), summary.get("agent"), summary.get("seed")) == (self.shift.name, self.agent,
                                                                                       self.seed)
-        return summary if mine and summary.get("statistics", {}).get("attempts") == scored else None
+        return summary if mine and summary["statistics"].get("attempts") == scored else None
 
     def finished(self) -> bool:
         return self.finished_summary() is not None
