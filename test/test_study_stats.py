@@ -257,3 +257,12 @@ def test_a_summary_left_by_another_protocol_is_not_a_finished_run(tmp_path):
         for broken in ([], dict(summary, statistics=None)):  # not a run's summary at all
             atomic_write_json(run.run_dir / "summary.json", broken)
             assert not run.finished()
+
+    # a stale run directory does not hide the finished copy committed under the results tree
+    [published] = [r for r in study_runs(protocol, tmp_path, tmp_path / "results") if r.learner]
+    copy = tmp_path / "results" / "runs" / "novelty" / published.name
+    copy.mkdir(parents=True)
+    good = {"protocol": "novelty", "agent": "tail", "seed": 0, "statistics": {"attempts": 2000}}
+    atomic_write_json(copy / "summary.json", good)
+    assert published.run_dir == learner.run_dir and not learner.finished()  # the stale one from above
+    assert published.finished() and published.files_dir == copy and published.finished_summary() == good

@@ -69,12 +69,19 @@ class StudyRun:
     @property
     def files_dir(self) -> Path:
         """Where the finished run's files are: its run directory, or else its copy in the results tree (a
-        fresh clone has the committed runs there and no run directories)."""
-        if self.published is not None and not (self.run_dir / "summary.json").is_file():
-            copy = self.published / "runs" / self.shift.name / self.name
-            if (copy / "summary.json").is_file():
-                return copy
-        return self.run_dir
+        fresh clone has the committed runs there and no run directories); the run directory when neither
+        holds this run's finished summary."""
+        found = self._finished_copy()
+        return found[0] if found is not None else self.run_dir
+
+    def _finished_copy(self) -> tuple[Path, dict] | None:
+        """The first of the run directory and its committed copy that holds this run's finished summary."""
+        copies = [self.published / "runs" / self.shift.name / self.name] if self.published is not None else []
+        for directory in (self.run_dir, *copies):
+            summary = self._finished_summary_in(directory)
+            if summary is not None:
+                return directory, summary
+        return None
 
     @property
     def learner(self) -> bool:
@@ -139,8 +146,12 @@ class StudyRun:
     def finished_summary(self) -> dict | None:
         """The finished run's summary.json, or None: none yet, or one another protocol left there (it names
         another run or scored another number of attempts)."""
+        found = self._finished_copy()
+        return found[1] if found is not None else None
+
+    def _finished_summary_in(self, directory: Path) -> dict | None:
         try:
-            summary = json.loads((self.files_dir / "summary.json").read_text())
+            summary = json.loads((directory / "summary.json").read_text())
         except (OSError, ValueError):
             return None
         if not isinstance(summary, dict) or not isinstance(summary.get("statistics"), dict):
