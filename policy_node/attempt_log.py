@@ -204,7 +204,7 @@ class FleetRecord:
         self._saved_at = (self.actions, agent.steps) if resumed_extra else None
 
     def cell_counts(self, cell: str) -> dict:
-        """The counters a resumed cell starts from (empty for a new one)."""
+        """A cell's counters as the record holds them: what a resumed cell starts from (empty for a new one)."""
         return dict(self.cells.get(cell, {}))
 
     def algo(self) -> str:

@@ -80,7 +80,7 @@ class FleetSide:
     def _every_cell_learnt_its_attempts(self) -> bool:
         """Each cell's max_attempts grasps are learnt. Counted from the learner's own records: a cell's counters
         move on the executor thread before its last step reaches the learner."""
-        return all(0 < p.cell.max_attempts <= self.record.cells.get(p.label, {}).get("attempts_learnt", 0)
+        return all(0 < p.cell.max_attempts <= self.record.cell_counts(p.label).get("attempts_learnt", 0)
                    for p in self.ports)
 
     def metrics(self, port: CellPort) -> dict:
