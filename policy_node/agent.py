@@ -45,7 +45,7 @@ from .checkpoint import (
 )
 from .geometry import NUM_ROTATIONS
 from .learning import LearningMixin, LearnStats, PreparedInputs, Transition, executed_pixel_loss
-from .network import PRECISIONS, NetworkConfig, PixelQNetwork, resolve_device, resolve_precision
+from .network import PRECISIONS, NetworkConfig, make_network, resolve_device, resolve_precision
 from .payloads import config_from_dict
 from .replay import REPLAY_STRATEGIES, ReplayMemory, make_sampler
 from .state import input_channels
@@ -65,7 +65,9 @@ class AgentConfig:
     """Every hyper-parameter of the agent, named and explicit (CleanRL style)."""
 
     # network
-    network: str = "small"  # 'small' (CPU, <= 100 ms per decision on 2 threads) or 'large' (GPU)
+    # 'shared' (CPU: the trunk once per state, its features rotated), 'small' (the trunk once per rotation: the
+    # default before 'shared', 5x the decision's time) or 'large' (GPU); network.NETWORK_PRESETS
+    network: str = "shared"
     num_rotations: int = NUM_ROTATIONS  # 16 -> 22.5 degree steps
     use_target_mask: bool = False  # extra input channel: the target shape's cells (targeted mode)
     # optimisation
@@ -101,7 +103,7 @@ class AgentConfig:
     precision: str = "auto"  # 'auto' = bf16 convolutions on CPUs with native bf16 (AMX), else fp32; 'fp32'; 'bf16'
     threads: int = 0  # torch intra-op threads for decisions; 0 = the faster of every core and one (ThreadChooser)
     learn_threads: int = 0  # ... for updates; 0 = every core but one (in the cell the sim runs meanwhile)
-    # the update runs the trunk on each executed cell's window (PixelQNetwork.executed_q); False = on the whole
+    # the update runs the trunk on each executed cell's window (executed_q of the network); False = on the whole
     # maps: the same values and gradients at about 2.5x the time, kept to show that learning did not change
     windowed_update: bool = True
 
@@ -146,7 +148,7 @@ class DQNAgent(ActingMixin, LearningMixin, CheckpointMixin):
         self.compute_dtype = resolve_precision(config.precision, self.device)  # None = fp32
         with torch.random.fork_rng(devices=[]):
             torch.manual_seed(config.seed)
-            net = PixelQNetwork(config.network_config())
+            net = make_network(config.network_config())
         self.net = net.to(self.device).to(memory_format=torch.channels_last)
         # Decisions read `acting_net`: the trained net itself, or (start_acting_copy) a copy a learner thread
         # refreshes between updates, so a decision never waits on an update nor sees one half applied.

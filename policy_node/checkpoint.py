@@ -15,6 +15,7 @@ when a load runs rather than when it is itself imported.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 from pathlib import Path
@@ -71,6 +72,12 @@ def start_agent(config: AgentConfig, checkpoint_dir: Path, resume: bool, init_ch
     if source is None:
         return DQNAgent(config), {}
     try:
+        # the network is the checkpoint's: the `network` setting chooses a fresh agent's (a model trained with
+        # another preset, e.g. before the default changed, still starts)
+        stored = DQNAgent.read_checkpoint(source)["config"].get("network", config.network)
+        if stored != config.network:
+            logger.info(f"{source} holds a {stored!r} network: using it ({config.network!r} is for fresh agents)")
+            config = dataclasses.replace(config, network=stored)
         agent, extra = DQNAgent.load(source, config)
     except CheckpointError as error:
         raise CheckpointError(f"cannot start from {source}: {error}") from None

@@ -38,6 +38,9 @@ import torch.nn.functional as F
 from .geometry import NUM_ROTATIONS
 
 
+NETWORK_PRESETS = ("shared", "small", "large")
+
+
 @dataclass(frozen=True)
 class NetworkConfig:
     """Architecture hyper-parameters (stored in checkpoints; a checkpoint only loads into the same)."""
@@ -48,15 +51,26 @@ class NetworkConfig:
     width: int = 32  # channels of the first layer; the trunk runs at 2 * width
     res_blocks: int = 1
     input_downsample: int = 2  # 1 = full resolution (a GPU trunk), 2 = 4 mm cells (CPU default)
+    # what is rotated into each rotation's action frame: 'input' (the heightmaps; the trunk runs once per
+    # rotation, this module) or 'features' (the trunk runs once per state, its 1/4-resolution features are
+    # rotated and only the heads run per rotation: policy_node.shared_trunk)
+    rotate: str = "input"
 
     @staticmethod
     def preset(name: str, in_channels: int = 4, num_rotations: int = NUM_ROTATIONS) -> NetworkConfig:
-        """'small' (CPU: <= 100 ms per decision on 2 threads) or 'large' (GPU)."""
+        """'shared' (CPU default: the trunk once per state, 0.6 GMAC a decision), 'small' (the trunk once per
+        rotation, 4.1 GMAC) or 'large' (GPU)."""
+        if name == "shared":
+            return NetworkConfig(in_channels, num_rotations, rotate="features")
         if name == "small":
             return NetworkConfig(in_channels, num_rotations)
         if name == "large":
             return NetworkConfig(in_channels, num_rotations, width=64, res_blocks=3, input_downsample=1)
-        raise ValueError(f"unknown network preset {name!r} (small, large)")
+        raise ValueError(f"unknown network preset {name!r} ({', '.join(NETWORK_PRESETS)})")
+
+    def __post_init__(self) -> None:
+        if self.rotate not in ("input", "features"):
+            raise ValueError(f"rotate must be 'input' or 'features', got {self.rotate!r}")
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -189,13 +203,21 @@ class Trunk(nn.Module):
         return torch.cat(outs, 1)
 
 
-class PixelQNetwork(nn.Module):
-    """Q(s, primitive, rotation, row, col) for every cell; see the module docstring for the geometry."""
+class RotationQNetwork(nn.Module):
+    """What every pixel-wise Q network here shares: the rotation indices and their cached sampling grids,
+    the preparation of an input (downsample, pad to the square that is rotated), the way a world cell is
+    found in a rotated map and read back from it, and Q maps of every rotation built from `_every_rotation`.
 
-    def __init__(self, cfg: NetworkConfig = NetworkConfig(), trunk: nn.Module | None = None) -> None:
+    Subclasses: `PixelQNetwork` (the input rotated, the trunk run once per rotation) and
+    `policy_node.shared_trunk.SharedTrunkQNetwork` (the trunk once per state, its features rotated).
+    """
+
+    # heightmap cells per cell of the map that is rotated back (the trunk's output), per input cell
+    output_stride = 2
+
+    def __init__(self, cfg: NetworkConfig) -> None:
         super().__init__()
         self.cfg = cfg
-        self.trunk = trunk if trunk is not None else Trunk(cfg)
         self.register_buffer(
             "angles",
             torch.arange(cfg.num_rotations, dtype=torch.float32) * (2.0 * math.pi / cfg.num_rotations),
@@ -248,6 +270,91 @@ class PixelQNetwork(nn.Module):
         padded = F.pad(small, (left, side - w - left, top, side - h - top))
         return padded, (top * down, left * down, height, width)
 
+    @property
+    def output_scale(self) -> int:
+        """Heightmap cells per cell of the map that is rotated back and upsampled."""
+        return self.output_stride * self.cfg.input_downsample
+
+    def rotated_location(self, rotations: torch.Tensor, rows: torch.Tensor, cols: torch.Tensor,
+                         crop: tuple[int, int, int, int], side: int) -> torch.Tensor:
+        """(N, 2): (col, row) in the cells of a rotated map of `side` (the square rotated back) where heightmap
+        cell (rows[n], cols[n]) lies in rotation rotations[n]'s action frame: by the very affine map that
+        rotating back samples with."""
+        angles = self.angles[self._rotation_indices(rotations)]
+        scale = self.output_scale
+        top, left = crop[0], crop[1]
+        u = (cols.to(angles).float() + left + 0.5) / scale - 0.5  # the world-aligned map, pixel coordinates
+        v = (rows.to(angles).float() + top + 0.5) / scale - 0.5
+        normalised = torch.stack([(2 * u + 1) / side - 1, (2 * v + 1) / side - 1, torch.ones_like(u)], 1)
+        sampled = torch.bmm(rotation_matrices(-angles.float(), side, side), normalised[:, :, None])[:, :, 0]
+        return ((sampled + 1) * side - 1) / 2
+
+    def read_cells(self, rotated_q: torch.Tensor, index: list[int], rows: torch.Tensor, cols: torch.Tensor,
+                   crop: tuple[int, int, int, int]) -> torch.Tensor:
+        """(N, primitives): Q at heightmap cell (rows[n], cols[n]) of rotated_q[n], a map in rotation index[n]'s
+        action frame: rotated back and upsampled only where that one cell reads (the same value as rotating
+        back and upsampling the whole map)."""
+        side, scale = rotated_q.shape[-1], self.output_scale
+        back = self.rotation_grids(side, back=True)
+        top, left = crop[0], crop[1]
+        cells = []
+        for k, (r, c) in enumerate(zip(rows.tolist(), cols.tolist())):
+            cell = (top + int(r), left + int(c), 1, 1)
+            source = upsample_source((side, side), scale, cell)
+            low = sample(rotated_q[k: k + 1], back[index[k]: index[k] + 1, source[0]: source[1], source[2]: source[3]])
+            cells.append(upsample_crop(low, scale, cell, source)[0, :, 0, 0])
+        return torch.stack(cells)
+
+    def _every_rotation(self, padded: torch.Tensor, crop: tuple[int, int, int, int],
+                        heads: tuple[int, ...] | None = None) -> torch.Tensor:
+        """(N * R, primitives or len(heads), H, W): Q maps of every rotation of each prepared image, image-major."""
+        raise NotImplementedError
+
+    def forward(self, x: torch.Tensor, rotations: torch.Tensor) -> torch.Tensor:
+        """Q maps (N, num_primitives, H, W) of image x[n] at rotation index rotations[n]."""
+        if rotations.shape != (x.shape[0],):
+            raise ValueError(f"need one rotation per image: {tuple(rotations.shape)} for {x.shape[0]} images")
+        padded, crop = self.prepare(x)
+        return self.rotated_q(padded, crop, rotations)
+
+    def q_maps(self, x: torch.Tensor, heads: tuple[int, ...] | None = None) -> torch.Tensor:
+        """All rotations of one image x (1, C, H, W) or (C, H, W) -> (num_primitives, R, H, W).
+
+        `heads`: compute only those primitives (a grasp-only agent never reads the push maps); the others'
+        maps are -inf, the value of an invalid action.
+        """
+        if x.ndim == 3:
+            x = x[None]
+        if x.shape[0] != 1:
+            raise ValueError("q_maps takes one image; use forward() for batches")
+        r = self.cfg.num_rotations
+        padded, crop = self.prepare(x)
+        q = self._every_rotation(padded, crop, heads)
+        if heads is not None:
+            full = q.new_full((r, self.cfg.num_primitives, *q.shape[2:]), -math.inf)
+            full[:, list(heads)] = q
+            q = full
+        return q.transpose(0, 1)
+
+    def q_maps_many(self, x: torch.Tensor, state_per_pass: bool = False) -> torch.Tensor:
+        """All rotations of N images x (N, C, H, W) -> (N, num_primitives, R, H, W), in one pass, or with
+        `state_per_pass` one image's R rotations per pass (as q_maps: the same values)."""
+        if state_per_pass:
+            return torch.stack([self.q_maps(x[k: k + 1]) for k in range(x.shape[0])])
+        n, r = x.shape[0], self.cfg.num_rotations
+        padded, crop = self.prepare(x)
+        q = self._every_rotation(padded, crop)
+        return q.view(n, r, *q.shape[1:]).transpose(1, 2)
+
+
+class PixelQNetwork(RotationQNetwork):
+    """Q(s, primitive, rotation, row, col) for every cell, the input rotated into each rotation's action frame
+    and the trunk run on each; see the module docstring for the geometry."""
+
+    def __init__(self, cfg: NetworkConfig = NetworkConfig(), trunk: nn.Module | None = None) -> None:
+        super().__init__(cfg)
+        self.trunk = trunk if trunk is not None else Trunk(cfg)
+
     def rotated_q(self, padded: torch.Tensor, crop: tuple[int, int, int, int], rotations: torch.Tensor,
                   heads: tuple[int, ...] | None = None) -> torch.Tensor:
         """Q maps (N, num_primitives, H, W) of prepared images at the given rotation indices (with `heads`,
@@ -261,14 +368,13 @@ class PixelQNetwork(nn.Module):
         else:
             q = self.trunk(rotated)[:, list(heads)]
         q = sample(q.contiguous(), self.rotation_grids(q.shape[-1], back=True)[index])  # back to world-aligned cells
-        return upsample_crop(q, 2 * self.cfg.input_downsample, crop)
+        return upsample_crop(q, self.output_scale, crop)
 
-    def forward(self, x: torch.Tensor, rotations: torch.Tensor) -> torch.Tensor:
-        """Q maps (N, num_primitives, H, W) of image x[n] at rotation index rotations[n]."""
-        if rotations.shape != (x.shape[0],):
-            raise ValueError(f"need one rotation per image: {tuple(rotations.shape)} for {x.shape[0]} images")
-        padded, crop = self.prepare(x)
-        return self.rotated_q(padded, crop, rotations)
+    def _every_rotation(self, padded, crop, heads=None):
+        n, r = padded.shape[0], self.cfg.num_rotations
+        rotations = torch.arange(r, device=padded.device).repeat(n)
+        return self.rotated_q(padded.expand(r, -1, -1, -1) if n == 1 else padded.repeat_interleave(r, dim=0),
+                              crop, rotations, heads)
 
     def executed_q(self, x: torch.Tensor | None, rotations: torch.Tensor, rows: torch.Tensor, cols: torch.Tensor,
                    images: torch.Tensor | None = None,
@@ -297,16 +403,8 @@ class PixelQNetwork(nn.Module):
             q = self.rotated_q(padded, crop, rotations)
             return q[torch.arange(n, device=q.device), :, rows.to(q.device).long(), cols.to(q.device).long()]
         index = self._rotation_indices(rotations)
-        angles = self.angles[index]
-        scale = 2 * self.cfg.input_downsample  # heightmap cells per trunk output cell
         out_side = side // 2
-        # where each executed cell sits in the trunk's output, by the very affine map rotate() samples with
-        top, left = crop[0], crop[1]
-        u = (cols.to(angles).float() + left + 0.5) / scale - 0.5  # rotated-back map, pixel coordinates
-        v = (rows.to(angles).float() + top + 0.5) / scale - 0.5
-        normalised = torch.stack([(2 * u + 1) / out_side - 1, (2 * v + 1) / out_side - 1, torch.ones_like(u)], 1)
-        sampled = torch.bmm(rotation_matrices(-angles.float(), out_side, out_side), normalised[:, :, None])[:, :, 0]
-        centre = ((sampled + 1) * out_side - 1) / 2  # (N, 2): (col, row) in trunk output cells
+        centre = self.rotated_location(rotations, rows, cols, crop, out_side)  # (col, row) in trunk output cells
         stride = 4
         centre_input = 2 * centre + 0.5  # the same place in rotated-input pixels
         starts = torch.round((centre_input - window / 2) / stride) * stride
@@ -321,14 +419,7 @@ class PixelQNetwork(nn.Module):
         full = torch.stack([
             F.pad(q_window[k], (c0 // 2, out_side - half - c0 // 2, r0 // 2, out_side - half - r0 // 2))
             for k, (c0, r0) in enumerate(starts)])
-        back = self.rotation_grids(out_side, back=True)
-        cells = []
-        for k, (r, c) in enumerate(zip(rows.tolist(), cols.tolist())):
-            cell = (top + int(r), left + int(c), 1, 1)
-            source = upsample_source((out_side, out_side), scale, cell)  # likewise: only the cells it reads
-            low = sample(full[k: k + 1], back[index[k]: index[k] + 1, source[0]: source[1], source[2]: source[3]])
-            cells.append(upsample_crop(low, scale, cell, source)[0, :, 0, 0])
-        return torch.stack(cells)
+        return self.read_cells(full, index, rows, cols, crop)  # likewise: only the cells the upsampling reads
 
     def _window_side(self) -> int | None:
         """Side of the rotated-input window executed_q runs the trunk on (None: unknown trunk, run it all)."""
@@ -340,34 +431,13 @@ class PixelQNetwork(nn.Module):
         needed = 2 * 3 + radius + 2 + 1
         return 8 * math.ceil(2 * needed / 8)
 
-    def q_maps(self, x: torch.Tensor, heads: tuple[int, ...] | None = None) -> torch.Tensor:
-        """All rotations of one image x (1, C, H, W) or (C, H, W) -> (num_primitives, R, H, W).
 
-        `heads`: compute only those primitives (a grasp-only agent never reads the push maps: its head is
-        a seventh of the decision's work); the others' maps are -inf, the value of an invalid action.
-        """
-        if x.ndim == 3:
-            x = x[None]
-        if x.shape[0] != 1:
-            raise ValueError("q_maps takes one image; use forward() for batches")
-        r = self.cfg.num_rotations
-        padded, crop = self.prepare(x)
-        q = self.rotated_q(padded.expand(r, -1, -1, -1), crop, torch.arange(r, device=x.device), heads)
-        if heads is not None:
-            full = q.new_full((r, self.cfg.num_primitives, *q.shape[2:]), -math.inf)
-            full[:, list(heads)] = q
-            q = full
-        return q.transpose(0, 1)
-
-    def q_maps_many(self, x: torch.Tensor, state_per_pass: bool = False) -> torch.Tensor:
-        """All rotations of N images x (N, C, H, W) -> (N, num_primitives, R, H, W), in one pass, or with
-        `state_per_pass` one image's R rotations per pass (as q_maps: the same values)."""
-        if state_per_pass:
-            return torch.stack([self.q_maps(x[k: k + 1]) for k in range(x.shape[0])])
-        n, r = x.shape[0], self.cfg.num_rotations
-        padded, crop = self.prepare(x)
-        q = self.rotated_q(padded.repeat_interleave(r, dim=0), crop, torch.arange(r, device=x.device).repeat(n))
-        return q.view(n, r, *q.shape[1:]).transpose(1, 2)
+def make_network(cfg: NetworkConfig) -> RotationQNetwork:
+    """The network `cfg` describes: what it rotates decides the class."""
+    if cfg.rotate == "features":
+        from .shared_trunk import SharedTrunkQNetwork  # it builds on this module
+        return SharedTrunkQNetwork(cfg)
+    return PixelQNetwork(cfg)
 
 
 PRECISIONS = ("auto", "fp32", "bf16")

@@ -1,0 +1,181 @@
+"""The shared-trunk Q network (preset 'shared', the CPU default): the trunk once per state, its features rotated.
+
+Today's other network (`network.PixelQNetwork`, preset 'small') rotates the input 16 times and runs the whole
+trunk on each rotation: 4.1 GMAC a decision, beyond what two fp32 CPU cores do in 30 ms. Here the trunk runs
+once on the unrotated (prepared) input, and only what must see the action frame runs per rotation:
+
+1. `prepare` as PixelQNetwork does (downsample to 4 mm cells, zero-pad to the square P that is rotated).
+2. Encoder, once per state: the same two kernel-4 stride-2 convolutions and residual block(s) as the 'small'
+   trunk, giving features at 1/4 of the prepared input (P/4 = 40 cells of 16 mm for the 224 x 224 grid).
+3. Rotate the feature map into each rotation's action frame (the same rotation grids, at P/4).
+4. One head per primitive at 1/4: a depthwise 3x3 and a pointwise convolution, a bias for the rotation it
+   evaluates, ReLU, a 1x1 to Q. Why the rotation bias: the features are computed in the world frame, so a
+   channel that answers to an edge at one world yaw answers to it whichever rotation is evaluated; the
+   rotation's bias lets a head weigh those channels per rotation (it starts at zero).
+5. Rotate back by -theta, upsample bilinearly by 8 to the heightmap's cells, crop the padding.
+
+0.6 GMAC a decision: the encoder's 0.19 once, the heads' 0.43 over 16 rotations and 2 primitives. VPG's
+Q maps are likewise computed coarse and upsampled (Zeng et al. 2018: 1/16 of the input, bilinear).
+
+The update (`executed_q`) is exact for this network too and cheap: the loss reads one heightmap cell per
+sample, which reads a few cells of the rotated-back map, which read a 7 x 7 patch of the rotated features
+(`PATCH_RADIUS`), which read the unrotated features within `FEATURE_RADIUS` cells, which read the input within
+the encoder's receptive field. So the encoder runs on that unrotated window of the input alone (a grasp and its
+half turn, at the same cell, share it), and the heads on the patch alone.
+"""
+
+from __future__ import annotations
+
+import torch
+import torch.nn as nn
+import torch.nn.functional as F
+
+from .network import NetworkConfig, ResidualBlock, RotationQNetwork, sample, upsample_crop
+
+# How far the executed cell's Q reaches, in cells of the 1/4 maps (d = where the cell lies, c = d rounded):
+# - its bilinear upsampling reads the 2 x 2 rotated-back cells around d (within sqrt(2) of d), each of which
+#   the rotation back samples bilinearly from the 2 x 2 rotated-map cells around its point: rotated-map cells
+#   within 1 + sqrt(2) of d, so within 2 of c on each axis;
+# - the heads' 3x3 reads the rotated features within 1 more: PATCH_RADIUS 3 (its own border cells, padded
+#   with zeros, are never read);
+# - those 7 x 7 rotated cells lie within 3 sqrt(2) + 0.5 sqrt(2) of d, and rotating samples each bilinearly
+#   from the unrotated feature cells around it: within 6 of c on each axis, FEATURE_RADIUS.
+# test_shared_trunk checks the values and gradients against the whole maps, and that 2 and 3 are too few.
+PATCH_RADIUS = 3
+FEATURE_RADIUS = 6
+
+
+class Encoder(nn.Module):
+    """(N, C, P, P) -> (N, 2 * width, P/4, P/4): the 'small' trunk's layers below its heads."""
+
+    def __init__(self, cfg: NetworkConfig) -> None:
+        super().__init__()
+        w = cfg.width
+        self.down1 = nn.Conv2d(cfg.in_channels, w, 4, stride=2, padding=1)  # 1/2
+        self.down2 = nn.Conv2d(w, 2 * w, 4, stride=2, padding=1)  # 1/4
+        self.blocks = nn.Sequential(*[ResidualBlock(2 * w) for _ in range(cfg.res_blocks)])
+
+    @property
+    def input_margin(self) -> tuple[int, int]:
+        """(below, above): input pixels beyond feature cell f's 4f..4f+3 that reach it. Two kernel-4 stride-2
+        convolutions: 4f-3..4f+6; each residual block adds two 3x3 convolutions, 2 cells = 8 input pixels."""
+        grow = 8 * len(self.blocks)
+        return 3 + grow, 3 + grow
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        fine = F.relu(self.down1(x), inplace=True)
+        return self.blocks(F.relu(self.down2(fine), inplace=True))
+
+
+class RotationHead(nn.Module):
+    """Rotated features (N, 2w, S, S) and each image's rotation index -> Q (N, 1, S, S) for one primitive."""
+
+    def __init__(self, cfg: NetworkConfig) -> None:
+        super().__init__()
+        channels, w = 2 * cfg.width, cfg.width
+        self.spatial = nn.Conv2d(channels, channels, 3, padding=1, groups=channels)
+        self.mix = nn.Conv2d(channels, w, 1)
+        self.rotation_bias = nn.Parameter(torch.zeros(cfg.num_rotations, w))
+        self.out = nn.Conv2d(w, 1, 1)
+
+    def forward(self, rotated: torch.Tensor, index: torch.Tensor) -> torch.Tensor:
+        hidden = self.mix(self.spatial(rotated)) + self.rotation_bias[index][:, :, None, None]
+        return self.out(F.relu(hidden, inplace=True))
+
+
+class SharedTrunkQNetwork(RotationQNetwork):
+    """Q(s, primitive, rotation, row, col) for every cell; see the module docstring."""
+
+    output_stride = 4  # the heads run at 1/4 of the prepared input
+
+    def __init__(self, cfg: NetworkConfig) -> None:
+        super().__init__(cfg)
+        self.encoder = Encoder(cfg)
+        self.heads = nn.ModuleList([RotationHead(cfg) for _ in range(cfg.num_primitives)])
+        for module in self.modules():
+            if isinstance(module, nn.Conv2d):
+                nn.init.kaiming_normal_(module.weight, nonlinearity="relu")
+                nn.init.zeros_(module.bias)
+        for head in self.heads:  # start near Q = 0 everywhere
+            nn.init.normal_(head.out.weight, std=1e-3)
+
+    def _heads_q(self, rotated: torch.Tensor, index: torch.Tensor, heads: tuple[int, ...] | None) -> torch.Tensor:
+        rotated = rotated.contiguous(memory_format=torch.channels_last)
+        chosen = range(self.cfg.num_primitives) if heads is None else heads
+        return torch.cat([self.heads[k](rotated, index) for k in chosen], 1)
+
+    def _rotated_back(self, features: torch.Tensor, index: torch.Tensor, crop, heads) -> torch.Tensor:
+        """Q maps (N, heads, H, W) from features (N, 2w, P/4, P/4), image n evaluated at rotation index[n]."""
+        side = features.shape[-1]
+        rotated = sample(features, self.rotation_grids(side)[index])
+        q = self._heads_q(rotated, index, heads)
+        q = sample(q.contiguous(), self.rotation_grids(side, back=True)[index])
+        return upsample_crop(q, self.output_scale, crop)
+
+    def rotated_q(self, padded: torch.Tensor, crop: tuple[int, int, int, int], rotations: torch.Tensor,
+                  heads: tuple[int, ...] | None = None) -> torch.Tensor:
+        """Q maps (N, primitives or len(heads), H, W) of prepared images at the given rotation indices."""
+        features = self.encoder(padded.contiguous(memory_format=torch.channels_last))
+        return self._rotated_back(features, self._rotation_indices(rotations), crop, heads)
+
+    def _every_rotation(self, padded, crop, heads=None):
+        n, r = padded.shape[0], self.cfg.num_rotations
+        features = self.encoder(padded.contiguous(memory_format=torch.channels_last))  # once per state
+        features = features.expand(r, -1, -1, -1) if n == 1 else features.repeat_interleave(r, dim=0)
+        index = torch.arange(r, device=padded.device).repeat(n)
+        return self._rotated_back(features, index, crop, heads)
+
+    def window_side(self) -> int:
+        """Side, in prepared-input pixels, of the unrotated window the encoder runs on for one executed cell:
+        feature cells f - FEATURE_RADIUS .. f + FEATURE_RADIUS and the encoder's margins, on the stride of 4."""
+        below, above = self.encoder.input_margin
+        return 4 * (2 * FEATURE_RADIUS + 1 + -(-below // 4) + -(-above // 4))
+
+    def executed_q(self, x: torch.Tensor | None, rotations: torch.Tensor, rows: torch.Tensor, cols: torch.Tensor,
+                   images: torch.Tensor | None = None,
+                   prepared: tuple[torch.Tensor, tuple[int, int, int, int]] | None = None,
+                   windowed: bool = True) -> torch.Tensor:
+        """(N, num_primitives): Q of image x[images[n]] (default x[n]) at rotation rotations[n] and heightmap
+        cell (rows[n], cols[n]); the arguments as PixelQNetwork.executed_q's. The same values and gradients as
+        forward(x, rotations)[n, :, rows[n], cols[n]] (see the module docstring for why the windows suffice)."""
+        padded, crop = prepared if prepared is not None else self.prepare(x)
+        n = padded.shape[0] if images is None else images.shape[0]
+        if rotations.shape != (n,) or rows.shape != (n,) or cols.shape != (n,):
+            raise ValueError(f"need one rotation, row and col per sample for {n} samples")
+        image = (torch.arange(n) if images is None else images.cpu().long()).tolist()
+        index = self._rotation_indices(rotations)
+        side, window = padded.shape[-1], self.window_side()
+        if not windowed or window >= side:
+            q = self.rotated_q(padded[image], crop, rotations)
+            return q[torch.arange(n, device=q.device), :, rows.to(q.device).long(), cols.to(q.device).long()]
+        scale, feature_side = self.output_scale, side // 4
+        top, left = crop[0], crop[1]
+        below = -(-self.encoder.input_margin[0] // 4)
+        # the unrotated window of each (image, cell): a grasp and its half turn share one encoder pass
+        starts: dict[tuple[int, int, int], int] = {}
+        sample_window = []
+        for k, (r, c) in enumerate(zip(rows.tolist(), cols.tolist())):
+            f_row = round((int(r) + top + 0.5) / scale - 0.5)
+            f_col = round((int(c) + left + 0.5) / scale - 0.5)
+            r0 = min(max(0, 4 * (f_row - FEATURE_RADIUS - below)), side - window)
+            c0 = min(max(0, 4 * (f_col - FEATURE_RADIUS - below)), side - window)
+            sample_window.append(starts.setdefault((image[k], r0, c0), len(starts)))
+        keys = list(starts)
+        pieces = torch.stack([padded[i, :, r0: r0 + window, c0: c0 + window] for i, r0, c0 in keys])
+        local = self.encoder(pieces.contiguous(memory_format=torch.channels_last))
+        cells = window // 4
+        features = torch.stack([
+            F.pad(local[w], (c0 // 4, feature_side - cells - c0 // 4, r0 // 4, feature_side - cells - r0 // 4))
+            for w, (_, r0, c0) in enumerate(keys)])[sample_window]
+        # the rotated features only on the patch around where each cell rotates to, its Q only there
+        centre = self.rotated_location(rotations, rows, cols, crop, feature_side)
+        patch = 2 * PATCH_RADIUS + 1
+        corners = (torch.round(centre) - PATCH_RADIUS).clamp(0, feature_side - patch).long().tolist()
+        grids, index_list = self.rotation_grids(feature_side), index.tolist()
+        rotated = sample(features, torch.stack([grids[index_list[k], r0: r0 + patch, c0: c0 + patch]
+                                                for k, (c0, r0) in enumerate(corners)]))
+        q_patch = self._heads_q(rotated, index, None)
+        q_rotated = torch.stack([
+            F.pad(q_patch[k], (c0, feature_side - patch - c0, r0, feature_side - patch - r0))
+            for k, (c0, r0) in enumerate(corners)])
+        return self.read_cells(q_rotated, index_list, rows, cols, crop)
