@@ -2,8 +2,10 @@
 
 `bench_figures()` returns a JSON-able dict (wired into `grasp_cell bench`); `python -m policy_node.bench`
 prints it. Figures are medians over `repeats` runs after warm-up, on a synthetic 224 x 224 tabletop with
-8 objects, the default agent (small network, 16 rotations, `tail` replay with batch 8), on
-`threads` torch threads. Run: `.venv/bin/python -m policy_node.bench` (or `grasp_cell bench`).
+8 objects, the default agent (shared network, 16 rotations, `tail` replay with batch 8), on
+`threads` torch threads; the 'small' network (the trunk once per rotation) is measured in the same run as
+the reference beside the decision and the update, with each network's GMAC.
+Run: `.venv/bin/python -m policy_node.bench` (or `grasp_cell bench`).
 """
 
 from __future__ import annotations
@@ -18,10 +20,12 @@ import numpy as np
 import torch
 
 from .agent import AgentConfig, DQNAgent, Transition, resolve_threads
+from .network import NETWORK_PRESETS, decision_macs
 from .state import Observation, encode_state
 
 DECISION_TARGET_MS = 30.0  # full decision (both primitives, all rotations, arg-max) on 2 threads
-UPDATE_TARGET_MS = 100.0  # online step + replayed minibatch on the cell's one learn thread
+UPDATE_TARGET_MS = 60.0  # online step + replayed minibatch on the cell's one learn thread
+REFERENCE_NETWORK = "small"  # the trunk once per rotation: the default before the shared trunk
 REFERENCE_DECISION_S = 30.0  # VPG's four DenseNet-121 trunks over 16 rotations, measured on 2 CPU cores
 ATTEMPT_BUDGET_MS = 1000.0 / 1.7  # >= 1.7 attempts/s end to end, so all policy work per attempt fits
 EXPERIENCE_BUDGET_BYTES = 100_000  # <= 100 KB per stored experience
@@ -51,6 +55,7 @@ def _median_ms(samples) -> dict:
 
 
 def _fp32_decisions(network: str, device: str, repeats: int, scenes) -> list[float]:
+    """fp32 decisions on the threads torch has now."""
     agent = DQNAgent(AgentConfig(network=network, device=device, precision="fp32", seed=0,
                                  threads=torch.get_num_threads()), eval_mode=True)
     for k in range(3):
@@ -88,7 +93,11 @@ def _updates_on(threads: int, network: str, device: str, precision: str, repeats
     return times
 
 
-def bench_figures(repeats: int = 20, threads: int = 2, device: str = "cpu", network: str = "small",
+def _gmac(network: str, grid=(224, 224)) -> float:
+    return round(decision_macs(DQNAgent(AgentConfig(network=network, device="cpu")).net, grid) / 1e9, 3)
+
+
+def bench_figures(repeats: int = 20, threads: int = 2, device: str = "cpu", network: str = "shared",
                   precision: str = "auto") -> dict:
     """Decision ms, update ms and bytes per experience of the policy core, with their references.
 
@@ -122,6 +131,8 @@ def bench_figures(repeats: int = 20, threads: int = 2, device: str = "cpu", netw
         cell_threads = resolve_threads(0, 0)[1]
         cell_updates = (_updates_on(cell_threads, network, device, precision, max(5, repeats // 2), scenes)
                         if cell_threads != threads else None)
+        reference_decisions = _fp32_decisions(REFERENCE_NETWORK, device, max(5, repeats // 2), scenes)
+        reference_updates = _updates_on(cell_threads, REFERENCE_NETWORK, device, "fp32", max(5, repeats // 2), scenes)
     finally:
         torch.set_num_threads(previous_threads)
 
@@ -143,7 +154,19 @@ def bench_figures(repeats: int = 20, threads: int = 2, device: str = "cpu", netw
     size = {"value": int(np.median(sizes)), "max": int(max(sizes)), "unit": "bytes", "reference": EXPERIENCE_BUDGET_BYTES,
             "comparison": "<=", "ok": max(sizes) <= EXPERIENCE_BUDGET_BYTES,
             "reference_name": "<= 100 KB per experience (compressed heightmaps; s' shared with the next s)"}
-    figures = {"decision_ms": dec}
+    gmac, reference_gmac = _gmac(network), _gmac(REFERENCE_NETWORK)
+    dec.update(gmac=gmac)
+    figures = {"decision_ms": dec,
+               "decision_gmac": {"value": gmac, "unit": "GMAC", "reference": reference_gmac,
+                                 "ratio_to_reference": round(reference_gmac / gmac, 2),
+                                 "reference_name": f"the {REFERENCE_NETWORK!r} network's decision (the trunk once per "
+                                                   "rotation); convolutions only (network.decision_macs)"}}
+    ref_dec = _median_ms(reference_decisions)
+    ref_dec.update(gmac=reference_gmac, reference=dec["value"], comparison=">=",
+                   speedup_of_the_network=round(ref_dec["value"] / dec["value"], 2),
+                   reference_name=f"the {REFERENCE_NETWORK!r} network's fp32 decision on the same {threads} threads, "
+                                  f"in the same run (reference = decision_ms)")
+    figures["decision_ms_reference_network"] = ref_dec
     if fp32 is not None:
         dec32 = _median_ms(fp32)
         dec32.update(reference=DECISION_TARGET_MS, comparison="<=", ok=dec32["value"] <= DECISION_TARGET_MS,
@@ -167,6 +190,10 @@ def bench_figures(repeats: int = 20, threads: int = 2, device: str = "cpu", netw
                                    f"learn_threads ({cell_threads}: every core but one, since updates overlap the "
                                    "sim's next primitive)")
         figures["update_ms_cell_threads"] = cell
+    ref_upd = _median_ms(reference_updates)
+    ref_upd.update(learn_threads=cell_threads, reference_name=f"the {REFERENCE_NETWORK!r} network's fp32 update on "
+                                                              f"{cell_threads} thread(s), in the same run")
+    figures["update_ms_reference_network"] = ref_upd
     return {
         **figures,
         "online_update_ms": onl,
@@ -184,7 +211,7 @@ def main(argv=None) -> int:
     parser.add_argument("--repeats", type=int, default=20)
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--device", default="cpu")
-    parser.add_argument("--network", default="small", choices=("small", "large"))
+    parser.add_argument("--network", default="shared", choices=NETWORK_PRESETS)
     parser.add_argument("--precision", default="auto", choices=("auto", "fp32", "bf16"))
     args = parser.parse_args(argv)
     print(json.dumps(bench_figures(args.repeats, args.threads, args.device, args.network, args.precision), indent=2))

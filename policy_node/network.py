@@ -38,7 +38,7 @@ import torch.nn.functional as F
 from .geometry import NUM_ROTATIONS
 
 
-NETWORK_PRESETS = ("shared", "small", "large")
+NETWORK_PRESETS = ("shared", "separable", "small", "large")
 
 
 @dataclass(frozen=True)
@@ -55,15 +55,19 @@ class NetworkConfig:
     # rotation, this module) or 'features' (the trunk runs once per state, its 1/4-resolution features are
     # rotated and only the heads run per rotation: policy_node.shared_trunk)
     rotate: str = "input"
+    # rotate 'input' only: every convolution but the first and the 1x1s depthwise-separable (preset 'separable')
+    separable: bool = False
 
     @staticmethod
     def preset(name: str, in_channels: int = 4, num_rotations: int = NUM_ROTATIONS) -> NetworkConfig:
-        """'shared' (CPU default: the trunk once per state, 0.6 GMAC a decision), 'small' (the trunk once per
+        """'shared' (CPU default: the trunk once per state, 0.32 GMAC a decision), 'small' (the trunk once per
         rotation, 4.1 GMAC) or 'large' (GPU)."""
         if name == "shared":
             return NetworkConfig(in_channels, num_rotations, rotate="features")
         if name == "small":
             return NetworkConfig(in_channels, num_rotations)
+        if name == "separable":
+            return NetworkConfig(in_channels, num_rotations, separable=True)
         if name == "large":
             return NetworkConfig(in_channels, num_rotations, width=64, res_blocks=3, input_downsample=1)
         raise ValueError(f"unknown network preset {name!r} ({', '.join(NETWORK_PRESETS)})")
@@ -148,11 +152,21 @@ def upsample_crop(q: torch.Tensor, scale: int, crop: tuple[int, int, int, int],
     return up[:, :, dr: dr + height, dc: dc + width]
 
 
+def conv(in_channels: int, out_channels: int, kernel: int, stride: int = 1, padding: int = 0,
+         separable: bool = False) -> nn.Module:
+    """A convolution, or with `separable` its depthwise-separable form: a depthwise convolution of the same
+    kernel, stride and padding (so the same cells and receptive field) and a 1x1 pointwise one."""
+    if not separable or kernel == 1:
+        return nn.Conv2d(in_channels, out_channels, kernel, stride=stride, padding=padding)
+    return nn.Sequential(nn.Conv2d(in_channels, in_channels, kernel, stride=stride, padding=padding, groups=in_channels),
+                         nn.Conv2d(in_channels, out_channels, 1))
+
+
 class ResidualBlock(nn.Module):
-    def __init__(self, channels: int) -> None:
+    def __init__(self, channels: int, separable: bool = False) -> None:
         super().__init__()
-        self.conv1 = nn.Conv2d(channels, channels, 3, padding=1)
-        self.conv2 = nn.Conv2d(channels, channels, 3, padding=1)
+        self.conv1 = conv(channels, channels, 3, padding=1, separable=separable)
+        self.conv2 = conv(channels, channels, 3, padding=1, separable=separable)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         return F.relu(x + self.conv2(F.relu(self.conv1(x), inplace=True)), inplace=True)
@@ -166,9 +180,10 @@ class Trunk(nn.Module):
         w = cfg.width
         self.num_primitives = cfg.num_primitives
         self.down1 = nn.Conv2d(cfg.in_channels, w, 4, stride=2, padding=1)  # 1/2
-        self.down2 = nn.Conv2d(w, 2 * w, 4, stride=2, padding=1)  # 1/4
-        self.blocks = nn.Sequential(*[ResidualBlock(2 * w) for _ in range(cfg.res_blocks)])
-        self.head_coarse = nn.ModuleList([nn.Conv2d(2 * w, w, 3, padding=1) for _ in range(cfg.num_primitives)])
+        sep = cfg.separable
+        self.down2 = conv(w, 2 * w, 4, stride=2, padding=1, separable=sep)  # 1/4
+        self.blocks = nn.Sequential(*[ResidualBlock(2 * w, sep) for _ in range(cfg.res_blocks)])
+        self.head_coarse = nn.ModuleList([conv(2 * w, w, 3, padding=1, separable=sep) for _ in range(cfg.num_primitives)])
         self.skip = nn.Conv2d(w, w * cfg.num_primitives, 1)  # the fine skip of every head, in one conv
         self.head_out = nn.ModuleList([nn.Conv2d(w, 1, 1) for _ in range(cfg.num_primitives)])
         for module in self.modules():
@@ -438,6 +453,18 @@ def make_network(cfg: NetworkConfig) -> RotationQNetwork:
         from .shared_trunk import SharedTrunkQNetwork  # it builds on this module
         return SharedTrunkQNetwork(cfg)
     return PixelQNetwork(cfg)
+
+
+def decision_macs(net: RotationQNetwork, grid_shape: tuple[int, int]) -> int:
+    """Multiply-accumulates of the convolutions in one decision (every primitive and rotation of one state on
+    a grid of `grid_shape`), as torch's FLOP counter counts them (2 FLOP per MAC; rotations, upsampling and
+    the arg-max are not convolutions and are left out)."""
+    from torch.utils.flop_counter import FlopCounterMode
+
+    x = torch.zeros(1, net.cfg.in_channels, *grid_shape, device=net.device)
+    with torch.inference_mode(), FlopCounterMode(display=False) as counter:
+        net.q_maps(x)
+    return counter.get_total_flops() // 2
 
 
 PRECISIONS = ("auto", "fp32", "bf16")

@@ -8,17 +8,18 @@ once on the unrotated (prepared) input, and only what must see the action frame 
 2. Encoder, once per state: the same two kernel-4 stride-2 convolutions and residual block(s) as the 'small'
    trunk, giving features at 1/4 of the prepared input (P/4 = 40 cells of 16 mm for the 224 x 224 grid).
 3. Rotate the feature map into each rotation's action frame (the same rotation grids, at P/4).
-4. One head per primitive at 1/4: a depthwise 3x3 and a pointwise convolution, a bias for the rotation it
-   evaluates, ReLU, a 1x1 to Q. Why the rotation bias: the features are computed in the world frame, so a
-   channel that answers to an edge at one world yaw answers to it whichever rotation is evaluated; the
-   rotation's bias lets a head weigh those channels per rotation (it starts at zero).
-5. Rotate back by -theta, upsample bilinearly by 8 to the heightmap's cells, crop the padding.
+4. One head per primitive at 1/4 (`RotationHead`): a depthwise 3x3 and a pointwise convolution, a bias for
+   the rotation it evaluates, ReLU, and that rotation's own readout of each cell's 2 x 2 sub-cells: Q at 1/2
+   (8 mm), as the 'small' network gives it. Why per rotation: the features are computed in the world frame,
+   so a channel that answers to an edge at one world yaw answers to it whichever rotation is evaluated.
+5. Rotate back by -theta, upsample bilinearly by 4 to the heightmap's cells, crop the padding.
 
-0.6 GMAC a decision: the encoder's 0.19 once, the heads' 0.43 over 16 rotations and 2 primitives. VPG's
+0.32 GMAC a decision (`network.decision_macs`): the encoder's 0.18 once, the heads' 0.14 over 16 rotations and 2
+primitives; the 'small' network does 4.10. VPG's
 Q maps are likewise computed coarse and upsampled (Zeng et al. 2018: 1/16 of the input, bilinear).
 
 The update (`executed_q`) is exact for this network too and cheap: the loss reads one heightmap cell per
-sample, which reads a few cells of the rotated-back map, which read a 7 x 7 patch of the rotated features
+sample, which reads a few sub-cells of the rotated-back map, which read a 7 x 7 patch of the rotated features
 (`PATCH_RADIUS`), which read the unrotated features within `FEATURE_RADIUS` cells, which read the input within
 the encoder's receptive field. So the encoder runs on that unrotated window of the input alone (a grasp and its
 half turn, at the same cell, share it), and the heads on the patch alone.
@@ -32,15 +33,15 @@ import torch.nn.functional as F
 
 from .network import NetworkConfig, ResidualBlock, RotationQNetwork, sample, upsample_crop
 
-# How far the executed cell's Q reaches, in cells of the 1/4 maps (d = where the cell lies, c = d rounded):
-# - its bilinear upsampling reads the 2 x 2 rotated-back cells around d (within sqrt(2) of d), each of which
-#   the rotation back samples bilinearly from the 2 x 2 rotated-map cells around its point: rotated-map cells
-#   within 1 + sqrt(2) of d, so within 2 of c on each axis;
-# - the heads' 3x3 reads the rotated features within 1 more: PATCH_RADIUS 3 (its own border cells, padded
-#   with zeros, are never read);
-# - those 7 x 7 rotated cells lie within 3 sqrt(2) + 0.5 sqrt(2) of d, and rotating samples each bilinearly
-#   from the unrotated feature cells around it: within 6 of c on each axis, FEATURE_RADIUS.
-# test_shared_trunk checks the values and gradients against the whole maps, and that 2 and 3 are too few.
+# How far the executed cell's Q reaches (c = where the cell lies in the rotated 1/4 map, rounded):
+# - its bilinear upsampling reads the 2 x 2 rotated-back sub-cells (1/2) around it, each of which the rotation back
+#   samples bilinearly from the 2 x 2 rotated sub-cells around its point: sub-cells within 1 + sqrt(2) of it,
+#   which belong to the 1/4 cells within 2 of c on each axis;
+# - the heads' 3x3 reads the rotated features within 1 more: PATCH_RADIUS 3 (its own border cells, padded with
+#   zeros, are never read);
+# - those 7 x 7 rotated cells lie within 3.5 sqrt(2) of the cell, and rotating samples each bilinearly from the
+#   unrotated feature cells around it: within 6 of the cell's own on each axis, FEATURE_RADIUS.
+# test_shared_trunk checks the values and gradients against the whole maps, and that too small a radius fails.
 PATCH_RADIUS = 3
 FEATURE_RADIUS = 6
 
@@ -68,25 +69,34 @@ class Encoder(nn.Module):
 
 
 class RotationHead(nn.Module):
-    """Rotated features (N, 2w, S, S) and each image's rotation index -> Q (N, 1, S, S) for one primitive."""
+    """Rotated features (N, 2w, S, S) and each image's rotation index -> Q (N, 1, 2S, 2S) for one primitive.
+
+    A depthwise 3x3 and a pointwise convolution, the rotation's bias, ReLU, then the rotation's own linear
+    readout of four values per cell, which a pixel shuffle (Shi et al. 2016, sub-pixel convolution) lays out as
+    the cell's 2 x 2 sub-cells: Q at 1/2 of the prepared input (8 mm for the 224 x 224 grid), as the 'small'
+    network's. Why per rotation: the features are computed in the world frame, so what a channel says about an
+    edge's direction, or about where in its cell something lies, means something else in each action frame.
+    """
 
     def __init__(self, cfg: NetworkConfig) -> None:
         super().__init__()
-        channels, w = 2 * cfg.width, cfg.width
+        channels, w, r = 2 * cfg.width, cfg.width, cfg.num_rotations
         self.spatial = nn.Conv2d(channels, channels, 3, padding=1, groups=channels)
         self.mix = nn.Conv2d(channels, w, 1)
-        self.rotation_bias = nn.Parameter(torch.zeros(cfg.num_rotations, w))
-        self.out = nn.Conv2d(w, 1, 1)
+        self.rotation_bias = nn.Parameter(torch.zeros(r, w))
+        self.readout = nn.Parameter(torch.randn(r, 4, w) * 1e-3)  # starts near Q = 0 everywhere
+        self.readout_bias = nn.Parameter(torch.zeros(r, 4))
 
     def forward(self, rotated: torch.Tensor, index: torch.Tensor) -> torch.Tensor:
-        hidden = self.mix(self.spatial(rotated)) + self.rotation_bias[index][:, :, None, None]
-        return self.out(F.relu(hidden, inplace=True))
+        hidden = F.relu(self.mix(self.spatial(rotated)) + self.rotation_bias[index][:, :, None, None], inplace=True)
+        q = torch.einsum("nchw,noc->nohw", hidden, self.readout[index]) + self.readout_bias[index][:, :, None, None]
+        return F.pixel_shuffle(q, 2)
 
 
 class SharedTrunkQNetwork(RotationQNetwork):
     """Q(s, primitive, rotation, row, col) for every cell; see the module docstring."""
 
-    output_stride = 4  # the heads run at 1/4 of the prepared input
+    output_stride = 2  # the heads run at 1/4 of the prepared input and give Q at 1/2 (their sub-cells)
 
     def __init__(self, cfg: NetworkConfig) -> None:
         super().__init__(cfg)
@@ -96,8 +106,6 @@ class SharedTrunkQNetwork(RotationQNetwork):
             if isinstance(module, nn.Conv2d):
                 nn.init.kaiming_normal_(module.weight, nonlinearity="relu")
                 nn.init.zeros_(module.bias)
-        for head in self.heads:  # start near Q = 0 everywhere
-            nn.init.normal_(head.out.weight, std=1e-3)
 
     def _heads_q(self, rotated: torch.Tensor, index: torch.Tensor, heads: tuple[int, ...] | None) -> torch.Tensor:
         rotated = rotated.contiguous(memory_format=torch.channels_last)
@@ -108,8 +116,8 @@ class SharedTrunkQNetwork(RotationQNetwork):
         """Q maps (N, heads, H, W) from features (N, 2w, P/4, P/4), image n evaluated at rotation index[n]."""
         side = features.shape[-1]
         rotated = sample(features, self.rotation_grids(side)[index])
-        q = self._heads_q(rotated, index, heads)
-        q = sample(q.contiguous(), self.rotation_grids(side, back=True)[index])
+        q = self._heads_q(rotated, index, heads)  # (N, heads, 2 side, 2 side): the cells' sub-cells
+        q = sample(q.contiguous(), self.rotation_grids(q.shape[-1], back=True)[index])
         return upsample_crop(q, self.output_scale, crop)
 
     def rotated_q(self, padded: torch.Tensor, crop: tuple[int, int, int, int], rotations: torch.Tensor,
@@ -148,7 +156,7 @@ class SharedTrunkQNetwork(RotationQNetwork):
         if not windowed or window >= side:
             q = self.rotated_q(padded[image], crop, rotations)
             return q[torch.arange(n, device=q.device), :, rows.to(q.device).long(), cols.to(q.device).long()]
-        scale, feature_side = self.output_scale, side // 4
+        scale, feature_side = 4 * self.cfg.input_downsample, side // 4  # heightmap cells per feature cell
         top, left = crop[0], crop[1]
         below = -(-self.encoder.input_margin[0] // 4)
         # the unrotated window of each (image, cell): a grasp and its half turn share one encoder pass
@@ -168,14 +176,15 @@ class SharedTrunkQNetwork(RotationQNetwork):
             F.pad(local[w], (c0 // 4, feature_side - cells - c0 // 4, r0 // 4, feature_side - cells - r0 // 4))
             for w, (_, r0, c0) in enumerate(keys)])[sample_window]
         # the rotated features only on the patch around where each cell rotates to, its Q only there
-        centre = self.rotated_location(rotations, rows, cols, crop, feature_side)
+        centre = (self.rotated_location(rotations, rows, cols, crop, 2 * feature_side) + 0.5) / 2 - 0.5
         patch = 2 * PATCH_RADIUS + 1
         corners = (torch.round(centre) - PATCH_RADIUS).clamp(0, feature_side - patch).long().tolist()
         grids, index_list = self.rotation_grids(feature_side), index.tolist()
         rotated = sample(features, torch.stack([grids[index_list[k], r0: r0 + patch, c0: c0 + patch]
                                                 for k, (c0, r0) in enumerate(corners)]))
         q_patch = self._heads_q(rotated, index, None)
+        q_side, q_patch_side = 2 * feature_side, 2 * patch  # Q's sub-cells
         q_rotated = torch.stack([
-            F.pad(q_patch[k], (c0, feature_side - patch - c0, r0, feature_side - patch - r0))
+            F.pad(q_patch[k], (2 * c0, q_side - q_patch_side - 2 * c0, 2 * r0, q_side - q_patch_side - 2 * r0))
             for k, (c0, r0) in enumerate(corners)])
         return self.read_cells(q_rotated, index_list, rows, cols, crop)

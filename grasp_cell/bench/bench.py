@@ -62,6 +62,14 @@ def limits(report: dict) -> dict:
                                          "comparison": ">=", "ok": cell / sim_only >= CELL_RATIO_TARGET,
                                          "reference_note": "target: the whole cell with training keeps at least "
                                                            f"{CELL_RATIO_TARGET:.0%} of the sim's own attempt rate"}
+    actions = (report.get("cell", {}).get("cell_grasp_attempts_per_s") or {}).get("actions_per_s")
+    if isinstance(actions, (int, float)) and sim_only:
+        # one scripted grasp with its s' render is one primitive, as one action of the cell is (a push too)
+        out["cell_actions_ratio_to_sim_only"] = {
+            "value": round(actions / sim_only, 3), "reference": CELL_RATIO_TARGET, "comparison": ">=",
+            "ok": actions / sim_only >= CELL_RATIO_TARGET,
+            "reference_note": f"target: the cell's actions/s at least {CELL_RATIO_TARGET:.0%} of the sim's own "
+                              "primitives/s (a scripted grasp with its s' render)"}
     if cell is not None and "limit_attempts_per_s" in out:
         out["cell_ratio_to_limit"] = round(cell / out["limit_attempts_per_s"], 3)
         out["cell_ratio_to_critical_path"] = round(cell / out["critical_path_attempts_per_s"], 3)
