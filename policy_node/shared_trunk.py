@@ -9,9 +9,10 @@ once on the unrotated (prepared) input, and only what must see the action frame 
    trunk, giving features at 1/4 of the prepared input (P/4 = 40 cells of 16 mm for the 224 x 224 grid).
 3. Rotate the feature map into each rotation's action frame (the same rotation grids, at P/4).
 4. One head per primitive at 1/4 (`RotationHead`): a depthwise 3x3 and a pointwise convolution, a bias for
-   the rotation it evaluates, ReLU, and that rotation's own readout of each cell's 2 x 2 sub-cells: Q at 1/2
-   (8 mm), as the 'small' network gives it. Why per rotation: the features are computed in the world frame,
-   so a channel that answers to an edge at one world yaw answers to it whichever rotation is evaluated.
+   the rotation it evaluates, ReLU, and a readout (shared, plus the rotation's own correction) of each cell's
+   2 x 2 sub-cells: Q at 1/2 (8 mm), as the 'small' network gives it. Why per rotation: the features are
+   computed in the world frame, so a channel that answers to an edge at one world yaw answers to it whichever
+   rotation is evaluated.
 5. Rotate back by -theta, upsample bilinearly by 4 to the heightmap's cells, crop the padding.
 
 0.32 GMAC a decision (`network.decision_macs`): the encoder's 0.18 once, the heads' 0.14 over 16 rotations and 2
@@ -71,11 +72,14 @@ class Encoder(nn.Module):
 class RotationHead(nn.Module):
     """Rotated features (N, 2w, S, S) and each image's rotation index -> Q (N, 1, 2S, 2S) for one primitive.
 
-    A depthwise 3x3 and a pointwise convolution, the rotation's bias, ReLU, then the rotation's own linear
-    readout of four values per cell, which a pixel shuffle (Shi et al. 2016, sub-pixel convolution) lays out as
-    the cell's 2 x 2 sub-cells: Q at 1/2 of the prepared input (8 mm for the 224 x 224 grid), as the 'small'
-    network's. Why per rotation: the features are computed in the world frame, so what a channel says about an
-    edge's direction, or about where in its cell something lies, means something else in each action frame.
+    A depthwise 3x3 and a pointwise convolution, the rotation's bias, ReLU, then a linear readout of four values
+    per cell, which a pixel shuffle (Shi et al. 2016, sub-pixel convolution) lays out as the cell's 2 x 2
+    sub-cells: Q at 1/2 of the prepared input (8 mm for the 224 x 224 grid), as the 'small' network's. The
+    readout is shared by every rotation plus a correction of each rotation's own. Why the correction: the features
+    are computed in the world frame, so what a channel says about an edge's direction, or about where in its cell
+    something lies, means something else in each action frame. Why shared first: a readout of each rotation's
+    alone learns from a 16th of the samples, and it did not learn (a greedy grasp on a blob after 120 steps: 0 of
+    40 against the shared readout's 40 of 40, test_policy_learning's problem).
     """
 
     def __init__(self, cfg: NetworkConfig) -> None:
@@ -84,12 +88,16 @@ class RotationHead(nn.Module):
         self.spatial = nn.Conv2d(channels, channels, 3, padding=1, groups=channels)
         self.mix = nn.Conv2d(channels, w, 1)
         self.rotation_bias = nn.Parameter(torch.zeros(r, w))
-        self.readout = nn.Parameter(torch.randn(r, 4, w) * 1e-3)  # starts near Q = 0 everywhere
-        self.readout_bias = nn.Parameter(torch.zeros(r, 4))
+        # the readout every rotation shares, which every sample trains, and each rotation's own correction to it,
+        # which only that rotation's samples train (so it starts at zero: a 16th of the data each)
+        self.readout = nn.Conv2d(w, 4, 1)
+        self.rotation_readout = nn.Parameter(torch.zeros(r, 4, w))
+        self.rotation_readout_bias = nn.Parameter(torch.zeros(r, 4))
 
     def forward(self, rotated: torch.Tensor, index: torch.Tensor) -> torch.Tensor:
         hidden = F.relu(self.mix(self.spatial(rotated)) + self.rotation_bias[index][:, :, None, None], inplace=True)
-        q = torch.einsum("nchw,noc->nohw", hidden, self.readout[index]) + self.readout_bias[index][:, :, None, None]
+        own = torch.einsum("nchw,noc->nohw", hidden, self.rotation_readout[index])
+        q = self.readout(hidden) + own + self.rotation_readout_bias[index][:, :, None, None]
         return F.pixel_shuffle(q, 2)
 
 
@@ -106,6 +114,8 @@ class SharedTrunkQNetwork(RotationQNetwork):
             if isinstance(module, nn.Conv2d):
                 nn.init.kaiming_normal_(module.weight, nonlinearity="relu")
                 nn.init.zeros_(module.bias)
+        for head in self.heads:  # start near Q = 0 everywhere
+            nn.init.normal_(head.readout.weight, std=1e-3)
 
     def _heads_q(self, rotated: torch.Tensor, index: torch.Tensor, heads: tuple[int, ...] | None) -> torch.Tensor:
         rotated = rotated.contiguous(memory_format=torch.channels_last)

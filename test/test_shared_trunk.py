@@ -28,8 +28,9 @@ def _with_biases(size=None) -> SharedTrunkQNetwork:
             nn.init.normal_(module.bias, std=0.1)
     for head in net.heads:
         nn.init.normal_(head.rotation_bias, std=0.1)
-        nn.init.normal_(head.readout, std=0.1)
-        nn.init.normal_(head.readout_bias, std=0.1)
+        nn.init.normal_(head.readout.weight, std=0.1)
+        nn.init.normal_(head.rotation_readout, std=0.1)
+        nn.init.normal_(head.rotation_readout_bias, std=0.1)
     return net
 
 
@@ -173,7 +174,8 @@ def test_decision_macs_count_every_convolution_of_a_decision():
     w = 32
     quarter = (side // 4) ** 2
     encoder = (side // 2) ** 2 * w * 4 * 16 + quarter * 2 * w * w * 16 + 2 * quarter * 2 * w * 2 * w * 9
-    heads = 16 * 2 * quarter * (2 * w * 9 + 2 * w * w + 4 * w)  # depthwise, pointwise, the sub-cells' readout
+    # depthwise, pointwise, the sub-cells' shared readout and each rotation's own
+    heads = 16 * 2 * quarter * (2 * w * 9 + 2 * w * w + 4 * w + 4 * w)
     assert decision_macs(make_network(NetworkConfig.preset("shared")), GRID.shape) == encoder + heads
     half = (side // 2) ** 2
     small_per_rotation = (half * w * 4 * 16 + quarter * 2 * w * w * 16 + 2 * quarter * 2 * w * 2 * w * 9
