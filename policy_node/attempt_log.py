@@ -138,7 +138,10 @@ class RunRecord:
         self.metrics_block, self.algo_name, self.log = metrics_block, algo_name, log
         self.attempts = AttemptLog(self.run_dir / "attempts.csv", keep_actions=cell.actions if resumed else None)
         self.successes = SuccessTracker.from_rows(self.attempts.rows_kept)
-        self._saved_at = (cell.actions, agent.steps) if resumed else None
+        # what the checkpoint counts: the recorded steps' counters, not the cell's, which the acting thread moves on
+        # before its steps reach a learner thread (the replay memory holds what was recorded, no more)
+        self.recorded_counts, self.recorded_actions = dict(cell.counts), cell.actions
+        self._saved_at = (self.recorded_actions, agent.steps) if resumed else None
 
     def algo(self) -> str:
         return self.algo_name or f"DQN-{self.agent.config.replay}" + ("-eval" if self.agent.eval_mode else "")
@@ -147,6 +150,8 @@ class RunRecord:
         if step.counts_as_attempt:
             self.successes.add(step.succeeded)
         self.attempts.write(attempt_row(step, self.agent, wall_time))
+        self.recorded_counts.update(step.counts or self.cell.counts)
+        self.recorded_actions = step.action
 
     def after_attempt(self, step, checkpoint_every: int) -> None:
         """metrics.csv at every complete block, checkpoints every `checkpoint_every` attempts and at the end."""
@@ -154,9 +159,9 @@ class RunRecord:
             return
         if len(self.successes) % self.metrics_block == 0:
             self.write_metrics()
-        if checkpoint_every > 0 and self.cell.counts["attempts"] % checkpoint_every == 0:
+        if checkpoint_every > 0 and step.attempt % checkpoint_every == 0:
             self.save_checkpoint()
-        if self.cell.finished():
+        if 0 < self.cell.max_attempts <= step.attempt:
             self.log(f"max_attempts {self.cell.max_attempts} reached: stopping")
             self.save_checkpoint()
 
@@ -165,12 +170,12 @@ class RunRecord:
 
     def save_checkpoint(self) -> None:
         """Checkpoint (skipped in eval mode and when nothing changed since the last)."""
-        if self.agent.eval_mode or self._saved_at == (self.cell.actions, self.agent.steps):
+        if self.agent.eval_mode or self._saved_at == (self.recorded_actions, self.agent.steps):
             return
         start = time.perf_counter()
-        self.agent.save(self.checkpoint_dir, extra=dict(self.cell.counts, actions=self.cell.actions))
-        self._saved_at = (self.cell.actions, self.agent.steps)
-        self.log(f"checkpoint at attempt {self.cell.counts['attempts']} ({len(self.agent.memory)} experiences, "
+        self.agent.save(self.checkpoint_dir, extra=dict(self.recorded_counts, actions=self.recorded_actions))
+        self._saved_at = (self.recorded_actions, self.agent.steps)
+        self.log(f"checkpoint at attempt {self.recorded_counts['attempts']} ({len(self.agent.memory)} experiences, "
                  f"{(time.perf_counter() - start) * 1e3:.0f} ms)")
 
     def close(self) -> None:
@@ -178,7 +183,10 @@ class RunRecord:
         try:
             if self.successes.outcomes:
                 self.write_metrics()
-            if self.cell.actions:
+            # counters no step carries (a time-out, a scene reset asked for) are the cell's own to the end
+            self.recorded_counts.update({k: self.cell.counts[k] for k in ("timeouts", "resets_requested")
+                                         if k in self.cell.counts})
+            if self.recorded_actions:
                 self.save_checkpoint()
         finally:
             self.attempts.close()

@@ -1,4 +1,5 @@
-"""The fleet's learner: one thread that turns every cell's completed steps into updates, free of ROS.
+"""The learner thread: it turns completed steps (a single cell's, or every cell's of a fleet) into updates,
+free of ROS.
 
 Ape-X's split (Horgan et al. 2018, Distributed Prioritized Experience Replay): the cells act with a copy of
 the network (`DQNAgent.start_acting_copy`) and never wait on training; this thread learns from their steps
@@ -22,6 +23,8 @@ from dataclasses import dataclass
 from collections.abc import Callable
 
 from .loop import OnlineLoop, Step
+
+LEARNER_FILE = "learner.json"  # in the run directory: stats() at the end of a run
 
 
 @dataclass

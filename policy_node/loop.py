@@ -24,6 +24,10 @@ grasp B should have done. With a `relabel` callable (the state conditioned on an
 mask remade for B) `learn` also stores that second experience, (s conditioned on B, a, +1, no future: the
 episode of target B ends with the lift), in the replay memory. It costs no sim time, only one target mask.
 
+Learning off the loop (`OnlineLoop(learn_in_loop=False)`, a node whose learner thread trains, policy_node.learner):
+`complete` learns nothing, a rejected step included (the avoid list keeps the rejected action from recurring);
+the caller hands every step to its learner.
+
 Deferred decisions (`OnlineLoop(defer_decisions=True)`, a learner serving several cells): `act` only notes
 the state the cell waits on (phase WAIT_DECISION); the caller decides for every waiting cell in one batched
 forward pass and hands each decision back with `decided`. A step whose s' waits on such a decision is held
@@ -120,6 +124,7 @@ class Step:
     stats: LearnStats | None = None
     learnt: bool = False
     reuse: Decision | None = None  # the decision on s' whose max_q is max Q(s')
+    counts: dict = field(default_factory=dict)  # the cell's counters once this step was completed
 
     @property
     def counts_as_attempt(self) -> bool:
@@ -162,13 +167,15 @@ class OnlineLoop:
 
     def __init__(self, agent: DQNAgent, avoid_repeats: bool = True, reward_config: RewardConfig = RewardConfig(),
                  defer_decisions: bool = False, relabel: Relabel | None = None,
-                 log: Callable[[str], None] | None = None) -> None:
+                 log: Callable[[str], None] | None = None, learn_in_loop: bool = True) -> None:
         """`relabel`: turns on hindsight relabelling (module docstring); None: off. `log`: where the loop says
-        what it leaves out (a fleet's learner thread calls it too)."""
+        what it leaves out (a learner thread calls it too). `learn_in_loop=False`: a learner thread learns
+        every step, rejected ones too (module docstring); deferred decisions imply it."""
         self.agent = agent
         self.avoid_repeats = avoid_repeats
         self.reward_config = reward_config
         self.defer_decisions = defer_decisions
+        self.learn_in_loop = learn_in_loop and not defer_decisions
         self.relabel = relabel
         self.log = log or (lambda text: None)
         self.hindsight_stored = 0  # relabelled experiences added to the replay memory
@@ -334,8 +341,8 @@ class OnlineLoop:
         cell.pending, cell.outcome = None, None
         cell.actions += 1
         step = Step(pending, outcome, result, target, target_hit, next_state, None, cell.actions,
-                    cell.counts["attempts"])
-        if not outcome.executed and not self.defer_decisions:
+                    cell.counts["attempts"], counts=dict(cell.counts))
+        if not outcome.executed and self.learn_in_loop:
             self.learn(step)
         if cell.finished():
             cell.set_phase(DONE)

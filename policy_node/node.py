@@ -8,11 +8,13 @@ messages, keeps the run directory and watches the clock.
 Every cell is a `CellPort` (policy_node.cell_port: its topics and its own `CellLoop`). A fleet (`cells`
 set: a count or a list of namespaces) shares one agent and replay memory; its batched decisions, learner
 thread and run record are policy_node.fleet's `FleetSide`. Without `cells` the node serves the one cell of
-its own namespace, as it always has.
+its own namespace, as it always has, with a learner thread of its own (policy_node.learner): it decides on s'
+and sends the command while the learner trains, so no decision waits on an update.
 """
 
 from __future__ import annotations
 
+import math
 import sys
 import time
 from pathlib import Path
@@ -25,6 +27,7 @@ from rclpy.node import Node
 from sensor_msgs.msg import Image
 
 from cell_contract import names
+from cell_contract.files import atomic_write_json
 from cell_contract.grid import HeightmapGrid
 from cell_contract.listeners import ListenerGate
 from cell_contract.node_main import run_node
@@ -38,6 +41,7 @@ from .attempt_log import RunRecord, metrics_values
 from .cell_port import CellPort
 from .conditioning import Conditioning
 from .fleet import FleetSide
+from .learner import LEARNER_FILE, Learner
 from .loop import (COUNTERS, DONE, WAIT_DECISION, WAIT_NEXT_STATE, WAIT_OUTCOME, WAIT_SIM, WAIT_STATE, OnlineLoop,
                    Pending, Step)
 from .state import Observation
@@ -58,7 +62,7 @@ class PolicyNode(Node):
         self.checkpoint_dir = self.run_dir / "checkpoints"  # RunRecord's
         self.declare_parameter("cells", "", ParameterDescriptor(
             description=table.CELLS_DESCRIPTION, read_only=True, dynamic_typing=True))
-        for row in table.FLEET_PARAMETERS:
+        for row in table.LEARNER_PARAMETERS:
             declare(self, *row)
         try:
             namespaces = names.cell_namespaces(self._p("cells") or [])
@@ -72,8 +76,9 @@ class PolicyNode(Node):
         except CheckpointError as error:
             raise SystemExit(f"policy_node: {error}") from None
         self.agent.eval_mode = bool(self._p("eval"))
+        # a learner thread trains (a fleet's and a single cell's alike), so no decision waits on an update
         self.loop = OnlineLoop(self.agent, avoid_repeats=bool(self._p("avoid_repeats")), defer_decisions=self.fleet,
-                               log=self._log)
+                               log=self._log, learn_in_loop=False)
         self.conditioning = Conditioning(self, self.agent.config.use_target_mask)
         if self._p("hindsight"):
             self.loop.relabel = self.conditioning.relabel
@@ -92,6 +97,9 @@ class PolicyNode(Node):
             self.cell.actions = int(extra.get("actions", 0))
             self.run = RunRecord(self.run_dir, self.agent, self.cell, self._p("metrics_block"), self._p("algo_name"),
                                  resumed=bool(extra), log=self._log)
+            self.agent.start_acting_copy()  # decisions read a copy the learner refreshes after each update
+            self.learner = Learner(self.loop, self._p("updates_per_attempt"), self._on_learnt,
+                                   max_backlog=self._p("learner_backlog"), log=self._log)
         self.add_on_set_parameters_callback(self._on_set_parameters)
         self.add_post_set_parameters_callback(self._after_set_parameters)
         self.create_timer(0.25, self._watchdog)
@@ -127,8 +135,8 @@ class PolicyNode(Node):
         if "max_attempts" in values:
             for port in self.ports:
                 port.cell.max_attempts = int(values["max_attempts"])
-        if "updates_per_attempt" in values and self.fleet:
-            self.fleet_side.learner.ratio = float(values["updates_per_attempt"])
+        if "updates_per_attempt" in values:
+            (self.fleet_side.learner if self.fleet else self.learner).ratio = float(values["updates_per_attempt"])
         if "target_shape" in values or "identifier" in values:
             self.conditioning.describe()
 
@@ -198,14 +206,18 @@ class PolicyNode(Node):
         self._after_loop(port)
 
     def _learn_and_record(self, port: CellPort, step: Step) -> None:
-        """One cell: learn the step now and write its row; a fleet: hand it to the learner thread."""
+        """Hand the step to the learner thread, which learns it and writes its row (`_on_learnt`)."""
         if self.fleet:
             if port.cell.awaiting is not step:  # else it goes to the learner with its s' decision
                 self.fleet_side.submit(port, step)
             return
-        stats = self.loop.learn(step)
-        if stats is not None:
-            port.last_stats, port.last_loss = stats, stats.loss
+        self.learner.submit(port.label, step)
+
+    def _on_learnt(self, label: str, step: Step) -> None:
+        """One cell, on the learner thread: the step's row, metrics and checkpoints."""
+        port = self.ports[0]
+        if step.stats is not None and not math.isnan(step.stats.loss):
+            port.last_stats, port.last_loss = step.stats, step.stats.loss
         self._record(port, step)
 
     def _after_loop(self, port: CellPort) -> None:
@@ -277,14 +289,32 @@ class PolicyNode(Node):
                                 step.pending.decision, port.last_stats, port.last_loss, step.target, mask_cells)
         if self.fleet:
             values.update(self.fleet_side.metrics(port))
+        else:
+            values.update({f"learner_{k}": v for k, v in self.learner.stats().items()})
         port.publish_metrics(values)
 
     def on_shutdown(self) -> None:
         """Called by run_node on the way out: final checkpoint and tables."""
         if self.fleet:
-            self._log(f"learner: {self.fleet_side.close(self.conditioning.target())}")
-        else:
+            self._write_learner_stats(self.fleet_side.close(self.conditioning.target()))
+            return
+        cell = self.cell
+        if cell.phase == WAIT_NEXT_STATE:  # executed, s' not in yet (the sim stopped first): learnt without it
+            self.learner.submit(self.ports[0].label, self.loop.state_lost(cell, self.conditioning.target()))
+        if self.learner.close():  # learns what is queued first
             self.run.close()
+        else:  # a checkpoint taken under a running update could hold half of it: the last periodic one stands
+            self._log("learner: still learning after its drain timeout: no final checkpoint or metrics.csv block")
+        self._write_learner_stats(self.learner.stats())
+
+    def _write_learner_stats(self, stats: dict) -> None:
+        """The learner's figures (the replay ratio reached, its backlog) in the log and in run_dir/learner.json."""
+        self._log(f"learner: {stats}")
+        if not self.agent.eval_mode:
+            try:
+                atomic_write_json(self.run_dir / LEARNER_FILE, stats)
+            except OSError as error:
+                self._log(f"learner: cannot write {LEARNER_FILE}: {error}")
 
 
 def main(args=None) -> int:

@@ -41,11 +41,12 @@ NODE_PARAMETERS = (
 )
 CELLS_DESCRIPTION = ("a fleet: the cells this learner serves, a count (2 = /cell_0, /cell_1) or their namespaces "
                      "('cell_a,cell_b' or a string array); '' = the one cell of the node's own namespace")
-FLEET_PARAMETERS = (
-    ("updates_per_attempt", 1.0, "fleet: the learner's replay ratio, updates per completed step (< 1: some steps "
+# the learner thread's (a fleet's and a single cell's alike: policy_node.learner)
+LEARNER_PARAMETERS = (
+    ("updates_per_attempt", 1.0, "the learner thread's replay ratio, updates per completed step (< 1: some steps "
      "are only stored; > 1: extra replayed minibatches)", 0.0, 16.0, LIVE, None),
-    ("learner_backlog", 8, "fleet: steps waiting for the learner beyond which it stores them without training, "
-     "so it never falls behind the cells", 1, 10**6, RUN, None),
+    ("learner_backlog", 8, "steps waiting for the learner thread beyond which it stores them without training, "
+     "so it never falls behind the cell(s)", 1, 10**6, RUN, None),
 )
 GRID_NOTE = "until /heightmap/metadata arrives"
 RESOLUTION = ("resolution", 0.002, f"heightmap cell size (m) {GRID_NOTE}", 0.0005, 0.1, RUN, None)

@@ -304,14 +304,16 @@ def test_avoid_skips_actions_that_already_failed_here():
 
 
 @pytest.mark.slow  # trains two agents side by side
-def test_updates_on_executed_windows_match_updates_on_full_q_maps():
-    """The windowed trunk (PixelQNetwork.executed_q) trains exactly as picking the pixel from full Q maps."""
+@pytest.mark.parametrize("network", ["shared", "small"])
+def test_updates_on_executed_windows_match_updates_on_full_q_maps(network):
+    """The windowed trunk (the network's executed_q) trains exactly as picking the pixel from full Q maps."""
     from policy_node.bench import synthetic_tabletop
 
-    config = AgentConfig(seed=4, precision="fp32", batch_size=4, threads=1, learn_threads=1)
+    config = AgentConfig(network=network, seed=4, precision="fp32", batch_size=4, threads=1, learn_threads=1)
     windowed, full_maps = DQNAgent(config), DQNAgent(dataclasses.replace(config, windowed_update=False))
-    trunk_inputs = []  # what the full-map agent's trunk sees: whole rotated squares, never a window
-    full_maps.net.trunk.register_forward_hook(lambda module, args, out: trunk_inputs.append(args[0].shape[-1]))
+    trunk_inputs = []  # what the full-map agent's trunk sees: whole (rotated) squares, never a window
+    trunk = full_maps.net.trunk if network == "small" else full_maps.net.encoder
+    trunk.register_forward_hook(lambda module, args, out: trunk_inputs.append(args[0].shape[-1]))
     scenes = [synthetic_tabletop(seed) for seed in range(4)]
     for k in range(6):
         s, s_next = scenes[k % 4], scenes[(k + 1) % 4]
@@ -400,3 +402,24 @@ def test_a_grasp_only_agent_skips_the_push_head_and_decides_the_same():
         assert torch.isneginf(a.q_maps[PUSH]).all() and torch.isfinite(b.q_maps[PUSH]).all()
         skipping.learn(Transition(s, a, float(k % 2), True, s_next, a.max_q))
         both.learn(Transition(s, b, float(k % 2), True, s_next, b.max_q))
+
+
+def test_an_update_trains_a_grasp_at_its_rotation_and_the_half_turn_a_push_at_its_own_alone():
+    """Known answer for the grasp symmetry: the rotations the executed-pixel loss reads, sample by sample."""
+    from policy_node.bench import synthetic_tabletop
+
+    agent = DQNAgent(AgentConfig(seed=2, precision="fp32", batch_size=0, threads=1, learn_threads=1))
+    trained = []
+    executed_q = agent.net.executed_q
+
+    def spy(x, rotations, rows, cols, **kwargs):
+        trained.append((rotations.tolist(), rows.tolist(), cols.tolist()))
+        return executed_q(x, rotations, rows, cols, **kwargs)
+
+    agent.net.executed_q = spy
+    s = synthetic_tabletop(0)
+    for primitive, rotation in (("grasp", 3), ("grasp", 13), ("push", 5)):
+        decision = agent.decide(s)
+        decision.primitive, decision.rotation, decision.row, decision.col = primitive, rotation, 100, 120
+        agent.learn(Transition(s, decision, 1.0, False))
+    assert trained == [([3, 11], [100, 100], [120, 120]), ([13, 5], [100, 100], [120, 120]), ([5], [100], [120])]

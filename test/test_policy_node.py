@@ -45,6 +45,7 @@ class FakeCell:
         self.drop_outcomes = set(drop_outcomes)  # command numbers whose outcome is "lost"
         self.commands = 0
         self.command_times, self.outcome_times = {}, {}  # command number -> time.monotonic() of its arrival / outcome
+        self.after_outcome = None  # called with the command number once its outcome and s' are out
         self.attempts = 0
         self.grasp_yaws = []
         self.color_pub = probe.publisher(names.HEIGHTMAP_COLOR, Image)
@@ -107,6 +108,8 @@ class FakeCell:
         if success:
             self.new_scene()  # the object was lifted: a new one appears
         self.publish_state()
+        if self.after_outcome is not None:
+            self.after_outcome(self.commands)
 
 
 def read_csv(path):
@@ -175,27 +178,25 @@ STOPPED_IN_A_CALLBACK = "stopped while a callback ran"
 
 def stop_after_the_third_outcome(run_dir, log_path):
     """Run a policy against a fake cell with a 224 x 224 map and SIGINT it while it decides on the third outcome's
-    s' (16 rotations of the full map: hundreds of ms). The policy sends a command, then learns the step before it:
-    the third outcome waits while step 2 is learnt, and its decision starts once step 2's metrics are out. The
-    stop goes half a decision after those metrics, a decision timed as the second outcome took to bring the third
-    command. (A stop while it learns lands in no publish, a fixed delay after the outcome lands anywhere on a
-    loaded host: neither proves anything.) Returns the policy's log."""
+    s' (the rotated-input network: 16 trunk passes over the full map, hundreds of ms). The policy decides as soon
+    as the outcome and s' are in (its learner thread trains meanwhile), so the stop goes half a decision after the
+    cell has published them, a decision timed as the second outcome took to bring the third command.
+    Returns the policy's log."""
     probe = RosProbe("fake_cell_stop")
     try:
         cell = FakeCell(probe, grid=HeightmapGrid(Workspace(), 0.002))
-        params = dict(POLICY_PARAMS, run_dir=str(run_dir), checkpoint_every=0, epsilon_start=0.0, epsilon_end=0.0)
+        params = dict(POLICY_PARAMS, run_dir=str(run_dir), checkpoint_every=0, epsilon_start=0.0, epsilon_end=0.0,
+                      network="small")
         with node_process("policy_node.node", params=params, log_path=log_path) as process:
             stops = []
 
-            def stop_in_the_third_decision(msg: DiagnosticArray) -> None:
-                learnt = {kv.key: kv.value for kv in msg.status[0].values}.get("attempt")
-                if learnt == "2" and not stops and 3 in cell.command_times:
+            def stop_in_the_third_decision(command: int) -> None:
+                if command == 3 and not stops:
                     decision_s = cell.command_times[3] - cell.outcome_times[2]
                     stops.append(threading.Timer(0.5 * decision_s, process.send_signal, [signal.SIGINT]))
                     stops[0].start()
 
-            probe.node.create_subscription(DiagnosticArray, names.POLICY_METRICS, stop_in_the_third_decision,
-                                           stream_qos(20))
+            cell.after_outcome = stop_in_the_third_decision
             drive(probe, cell, 3)
             assert probe.wait_for(lambda: process.poll() is not None, 60), "the policy did not stop"
     finally:

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 from cell_contract.shapes import OBJECT_SETS, SHAPES
 
+import json
 import os
 import subprocess
 import sys
@@ -206,7 +207,7 @@ def run_cell(spec: RunSpec, show_progress: bool = True, stop: threading.Event | 
         "node_params": node_params, "params_file": params_file_record(spec.params_file), "domain_id": domain,
         "commit": git_commit(), "exit_codes": exit_codes, "error": error,
         "bag": {"path": str(run_dir / "bag"), "messages": bag_counts} if recording else None,
-        "targeted": None,
+        "targeted": None, "learner": _learner_stats(run_dir),
     }
     if any(r.get("target_shape") for r in rows):
         policy = spec.node_params.get("policy_node", {})
@@ -217,6 +218,14 @@ def run_cell(spec: RunSpec, show_progress: bool = True, stop: threading.Event | 
             summary["targeted"] = {"error": f"targeted metrics failed: {type(exc).__name__}: {exc}"}
     atomic_write_json(run_dir / "summary.json", summary, default=str)
     return summary
+
+
+def _learner_stats(run_dir: Path) -> dict | None:
+    """What the policy's learner thread reached (its replay ratio and backlog), as it wrote it at shutdown."""
+    try:
+        return json.loads((run_dir / "learner.json").read_text())
+    except (OSError, ValueError):
+        return None
 
 
 def _write_rows(rows: list[dict], path: Path) -> None:
