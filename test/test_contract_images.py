@@ -68,3 +68,31 @@ def test_pointcloud_round_trip_packs_rgb():
     back_xyz, back_rgb = pointcloud2_to_xyzrgb(msg)
     np.testing.assert_array_equal(back_xyz, xyz)
     np.testing.assert_array_equal(back_rgb, rgb)
+
+
+def test_camera_info_k_and_p_are_laid_out_as_ros_readers_expect():
+    # sensor_msgs/CameraInfo, row-major: K = [fx 0 cx; 0 fy cy; 0 0 1], P = [fx 0 cx 0; 0 fy cy 0; 0 0 1 0]. Other
+    # readers (RViz, image_proc) take K, which a round trip through our own reader (P first) never looks at.
+    msg = camera_info_from_intrinsics(PinholeIntrinsics(640, 480, 500.0, 510.0, 319.5, 239.5), frame_id="cam")
+    assert (msg.width, msg.height, msg.header.frame_id) == (640, 480, "cam")
+    assert list(msg.k) == [500.0, 0.0, 319.5, 0.0, 510.0, 239.5, 0.0, 0.0, 1.0]
+    assert list(msg.p) == [500.0, 0.0, 319.5, 0.0, 0.0, 510.0, 239.5, 0.0, 0.0, 0.0, 1.0, 0.0]
+    assert list(msg.r) == [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0] and list(msg.d) == [0.0] * 5
+
+
+def test_camera_info_reads_p_over_a_different_k_and_all_of_k_alone():
+    # a rectified camera: P (the rectified image's intrinsics) differs from K (the raw one's) and is what applies
+    k = [400.0, 0.0, 320.0, 0.0, 410.0, 240.0, 0.0, 0.0, 1.0]
+    p = [500.0, 0.0, 300.0, 0.0, 0.0, 510.0, 200.0, 0.0, 0.0, 0.0, 1.0, 0.0]
+    assert intrinsics_from_camera_info(CameraInfo(width=640, height=480, k=k, p=p)) == \
+        PinholeIntrinsics(640, 480, 500.0, 510.0, 300.0, 200.0)
+    assert intrinsics_from_camera_info(CameraInfo(width=640, height=480, k=k)) == \
+        PinholeIntrinsics(640, 480, 400.0, 410.0, 320.0, 240.0)
+
+
+@pytest.mark.parametrize("encoding, pixel", [
+    ("rgb8", [10, 20, 30]), ("bgr8", [30, 20, 10]), ("rgba8", [10, 20, 30, 99]), ("bgra8", [30, 20, 10, 99]),
+])
+def test_each_colour_encoding_comes_out_as_rgb(encoding, pixel):
+    image = np.array([[pixel]], dtype=np.uint8)
+    assert color_to_rgb(image, encoding).tolist() == [[[10, 20, 30]]]

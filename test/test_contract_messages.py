@@ -2,6 +2,7 @@
 a pose, and colour/depth pairing by stamp."""
 
 import math
+from dataclasses import astuple
 
 import pytest
 
@@ -19,6 +20,23 @@ def test_grid_survives_metadata_and_back_with_the_readers_z_max():
     assert grid_from_metadata(msg).workspace.z_max == Workspace().z_max
     msg.origin.position.z = 1.0  # above the reader's top: the box is raised just above z_min
     assert grid_from_metadata(msg).workspace.z_max == pytest.approx(1.0 + MIN_HEIGHT_SPAN_M)
+
+
+def test_a_non_square_grid_has_columns_along_x_and_rows_along_y_in_metadata():
+    # 0.2 m of x and 0.12 m of y at 4 mm: 50 columns (MapMetaData width) by 30 rows (height); a square grid, as
+    # every default one is, cannot tell the two apart
+    grid = HeightmapGrid(Workspace(0.3, 0.5, -0.1, 0.02, -0.002, 0.25), 0.004)
+    assert (grid.width, grid.height, grid.shape) == (50, 30, (30, 50))
+    assert grid.cell_center(29, 49) == pytest.approx((0.3 + 49.5 * 0.004, -0.1 + 29.5 * 0.004))
+    msg = grid_to_metadata(grid)
+    assert (msg.width, msg.height) == (50, 30)
+    assert (msg.origin.position.x, msg.origin.position.y, msg.origin.position.z) == (0.3, -0.1, -0.002)
+    msg.width, msg.height = 40, 25  # a grid described by another node: x spans width, y spans height
+    back = grid_from_metadata(msg, z_max=0.25).workspace
+    assert (back.x_max, back.y_max) == pytest.approx((0.3 + 40 * 0.004, -0.1 + 25 * 0.004))
+    back = grid_from_metadata(grid_to_metadata(grid), z_max=0.25)
+    assert back.shape == (30, 50) and back.resolution == 0.004
+    assert astuple(back.workspace) == pytest.approx(astuple(grid.workspace))  # -0.1 + 30 * 0.004 is 0.02 - 1e-17
 
 
 def test_unusable_metadata_raises_value_error():

@@ -337,3 +337,69 @@ def test_fast_path_equals_reference_on_the_bench_frame():
     rgb_view = np.ascontiguousarray(color[:, :, ::-1])[:, :, ::-1]  # what color_to_rgb makes of bgr8
     assert not rgb_view.flags.c_contiguous
     assert_identical(Projector(GRID).heightmaps(rgb_view, depth, intrinsics, pose), ref)
+
+
+# A pinhole camera with fx != fy and cx != cy, so a swapped focal length or centre shows too.
+PINHOLE = Intrinsics(8, 6, 100.0, 50.0, 3.0, 2.0)
+# Optical frame looking along world +x from (0.1, 0.2, 0.3): optical x (right) = world -y, optical y (down) =
+# world -z, optical z (forward) = world +x. Rotation columns (0, -1, 0), (0, 0, -1), (1, 0, 0); its quaternion
+# by Shepperd's formula on that matrix (trace 0): w = 1/2, x = -1/2, y = 1/2, z = -1/2.
+LOOKING_ALONG_X = ((0.1, 0.2, 0.3), (-0.5, 0.5, -0.5, 0.5))
+# Pixel (u, v) at depth d is, in the optical frame, d * ((u - cx) / fx, (v - cy) / fy, 1): worked out here by
+# hand for the corners, a pixel off the centre in u alone and one off it in v alone.
+#   (u, v):   optical direction (x, y, 1)   world ray, looking along +x   world ray, top down (x, -y, -z)
+HAND_RAYS = {
+    (0, 0): ((-0.03, -0.04), (1.0, 0.03, 0.04), (-0.03, 0.04, -1.0)),
+    (7, 0): ((0.04, -0.04), (1.0, -0.04, 0.04), (0.04, 0.04, -1.0)),
+    (0, 5): ((-0.03, 0.06), (1.0, 0.03, -0.06), (-0.03, -0.06, -1.0)),
+    (7, 5): ((0.04, 0.06), (1.0, -0.04, -0.06), (0.04, -0.06, -1.0)),
+    (7, 2): ((0.04, 0.0), (1.0, -0.04, 0.0), (0.04, 0.0, -1.0)),  # right of the centre only
+    (3, 5): ((0.0, 0.06), (1.0, 0.0, -0.06), (0.0, -0.06, -1.0)),  # below the centre only
+    (3, 2): ((0.0, 0.0), (1.0, 0.0, 0.0), (0.0, 0.0, -1.0)),  # the principal point
+}
+
+
+def test_camera_rays_follow_the_pinhole_model_worked_by_hand():
+    along_x = CameraPose.from_arrays(*LOOKING_ALONG_X)
+    np.testing.assert_allclose(along_x.rotation(), [[0, 0, 1], [-1, 0, 0], [0, -1, 0]], atol=1e-15)
+    identity = camera_rays(PINHOLE, np.eye(3))
+    rays_x = camera_rays(PINHOLE, along_x.rotation())
+    rays_down = camera_rays(PINHOLE, CameraPose.from_arrays((0.5, 0.0, 0.4), TOP_DOWN).rotation())
+    assert identity.shape == (3, 8 * 6) and identity.dtype == np.float32
+    for (u, v), (optical, world_x, world_down) in HAND_RAYS.items():
+        pixel = v * PINHOLE.width + u  # row-major
+        np.testing.assert_allclose(identity[:, pixel], (*optical, 1.0), atol=1e-7, err_msg=f"pixel {(u, v)}")
+        np.testing.assert_allclose(rays_x[:, pixel], world_x, atol=1e-7, err_msg=f"pixel {(u, v)}")
+        np.testing.assert_allclose(rays_down[:, pixel], world_down, atol=1e-7, err_msg=f"pixel {(u, v)}")
+
+
+def test_points_of_off_centre_pixels_are_the_hand_computed_ones():
+    depth = np.full((6, 8), np.nan, dtype=np.float32)
+    for (u, v) in HAND_RAYS:
+        depth[v, u] = 0.5
+    color = np.zeros((6, 8, 3), dtype=np.uint8)
+    projector = Projector(GRID)
+    # looking along +x from (0.1, 0.2, 0.3): 0.5 m ahead, 0.5 * 0.04 = 2 cm to the right (-y) per 4 px in u, and
+    # 0.5 * 0.06 = 3 cm down (-z) per 3 px in v; pixels come back in row-major order
+    xyz, _ = projector.points(color, depth, PINHOLE, CameraPose.from_arrays(*LOOKING_ALONG_X))
+    by_hand = {(0, 0): (0.6, 0.215, 0.32), (7, 0): (0.6, 0.18, 0.32), (0, 5): (0.6, 0.215, 0.27),
+               (7, 5): (0.6, 0.18, 0.27), (7, 2): (0.6, 0.18, 0.3), (3, 5): (0.6, 0.2, 0.27), (3, 2): (0.6, 0.2, 0.3)}
+    order = sorted(by_hand, key=lambda uv: uv[1] * PINHOLE.width + uv[0])
+    np.testing.assert_allclose(xyz, [by_hand[uv] for uv in order], atol=1e-6)
+    # top down from (0.5, 0.0, 0.4): image right is world +x, image down is world -y, the points 0.5 m below it
+    xyz, _ = projector.points(color, depth, PINHOLE, CameraPose.from_arrays((0.5, 0.0, 0.4), TOP_DOWN))
+    by_hand = {(0, 0): (0.485, 0.02, -0.1), (7, 0): (0.52, 0.02, -0.1), (0, 5): (0.485, -0.03, -0.1),
+               (7, 5): (0.52, -0.03, -0.1), (7, 2): (0.52, 0.0, -0.1), (3, 5): (0.5, -0.03, -0.1), (3, 2): (0.5, 0.0, -0.1)}
+    np.testing.assert_allclose(xyz, [by_hand[uv] for uv in order], atol=1e-6)
+
+
+def test_a_point_seen_off_centre_lands_in_its_hand_computed_heightmap_cell():
+    # top down from (0.5, 0.0, 0.4), pixel (7, 0) at depth 0.325: world (0.5 + 0.325 * 0.04, 0.325 * 0.04, 0.075)
+    # = (0.513, 0.013, 0.075), i.e. column floor((0.513 - 0.276) / 0.002) = 118, row floor((0.013 + 0.224) / 0.002)
+    # = 118 (both mid-cell), height 0.075 - z_min; a flipped v would give row floor((-0.013 + 0.224) / 0.002) = 105
+    depth = np.full((6, 8), np.nan, dtype=np.float32)
+    depth[0, 7] = 0.325
+    color = np.full((6, 8, 3), 9, dtype=np.uint8)
+    heights = Projector(GRID).heightmaps(color, depth, PINHOLE, CameraPose.from_arrays((0.5, 0.0, 0.4), TOP_DOWN))[1]
+    assert [tuple(c) for c in np.argwhere(np.isfinite(heights))] == [(118, 118)]
+    assert heights[118, 118] == pytest.approx(0.075 - WS.z_min, abs=1e-6)

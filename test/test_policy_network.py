@@ -182,6 +182,20 @@ def test_rotation_yaw_convention():
     assert symmetric_rotation(3) == 11
 
 
+def test_rotation_conventions_follow_a_non_default_number_of_rotations():
+    # the env and the small test agents use 4 or 8 rotations; with the default 16 nearly every answer here differs
+    quarter = math.pi / 2
+    assert [rotation_yaw(r, 4) for r in range(4)] == pytest.approx([0.0, quarter, math.pi, -quarter])
+    assert rotation_angle(3, 4) == pytest.approx(3 * quarter)
+    assert rotation_yaw(3, 8) == pytest.approx(3 * math.pi / 4) and rotation_yaw(5, 8) == pytest.approx(-3 * math.pi / 4)
+    assert [yaw_to_rotation(y, 4) for y in (quarter, -quarter, 0.7, 1.0, math.pi, 2 * math.pi)] == [1, 3, 0, 1, 2, 0]
+    assert yaw_to_rotation(3 * math.pi / 4, 8) == 3
+    assert symmetric_rotation(1, 4) == 3 and symmetric_rotation(3, 8) == 7 and symmetric_rotation(0, 2) == 1
+    depth = np.zeros(GRID.shape, np.float32)
+    assert action_pose(GRID, 3, 10, 20, depth, num_rotations=8)[3] == pytest.approx(3 * math.pi / 4)
+    assert action_pose(GRID, 1, 10, 20, depth, num_rotations=4)[3] == pytest.approx(quarter)
+
+
 def test_action_pose_uses_cell_centres_and_heights():
     depth = np.full(GRID.shape, np.nan, np.float32)
     depth[10, 20] = 0.04

@@ -270,6 +270,26 @@ def test_prioritized_prefers_high_surprise():
         PrioritizedReplay(0.5)
 
 
+def test_a_non_default_priority_exponent_sets_the_rank_probabilities():
+    # a = 3 over n = 4 ranks: P(k) = ((k + 1) / 4)^3 - (k / 4)^3 = (1, 7, 19, 37) / 64; the default a = 2 would
+    # give (1, 3, 5, 7) / 16, and a = 1 the uniform 1/4
+    assert power_rank_probabilities(4, 3.0).tolist() == pytest.approx([1 / 64, 7 / 64, 19 / 64, 37 / 64])
+    memory = memory_with_surprise([0.3, 0.0, 0.9, 0.5])  # ranks 1, 0, 3, 2
+    by_rank = np.array([7, 1, 37, 19]) / 64
+    sampler = make_sampler("prioritized", priority_exponent=3.0)
+    assert isinstance(sampler, PrioritizedReplay) and sampler.exponent == 3.0
+    np.testing.assert_allclose(sampler.probabilities(memory), by_rank, rtol=1e-12)
+    # the draws too, not only p: 4000 draws have a standard error below 0.008, a = 2 would be off by up to 0.14
+    np.testing.assert_allclose(draw_frequencies(sampler, memory, draws=4000), by_rank, atol=0.03)
+    np.testing.assert_allclose(make_sampler("prioritized", priority_exponent=1.0).probabilities(memory), 0.25)
+    # tail_prioritized hands the exponent to its prioritized half: tail of 1 (the last experience) half the time
+    mixed = make_sampler("tail_prioritized", tail_length=1, tail_fraction=0.5, priority_exponent=3.0)
+    assert mixed.prioritized.exponent == 3.0
+    expected = 0.5 * by_rank + 0.5 * np.array([0.0, 0.0, 0.0, 1.0])
+    np.testing.assert_allclose(mixed.probabilities(memory), expected, rtol=1e-12)
+    np.testing.assert_allclose(draw_frequencies(mixed, memory, draws=4000), expected, atol=0.03)
+
+
 def test_tail_prioritized_mixes_by_tail_fraction():
     surprise = np.r_[np.linspace(1.0, 2.0, 16), np.zeros(4)]  # the tail (last 4) is unsurprising
     memory = memory_with_surprise(surprise)

@@ -42,6 +42,24 @@ def test_change_ignores_outlier_jumps():
     assert change_detected(*moved(1000, 0.5), RewardConfig(change_outlier_m=1.0))
 
 
+def test_change_thresholds_come_from_the_config():
+    # 5 mm on more than 10 cells: a move that the defaults (1 cm on more than 300 cells) would ignore
+    cfg = RewardConfig(change_height_m=0.005, change_min_cells=10)
+    assert changed_cells(*moved(11, 0.007), cfg) == 11 and change_detected(*moved(11, 0.007), cfg)
+    assert not change_detected(*moved(10, 0.007), cfg)  # more than 10, not 10
+    assert changed_cells(*moved(400, 0.004), cfg) == 0
+    assert not change_detected(*moved(11, 0.007)) and changed_cells(*moved(11, 0.007)) == 0
+
+
+def test_reward_values_come_from_the_config():
+    cfg = RewardConfig(grasp_reward=2.0, push_reward=0.25, target_reward=3.0, wrong_object_reward=-0.5)
+    assert compute_reward("grasp", True, success=True, changed=True, cfg=cfg).reward == 2.0
+    assert compute_reward("push", True, success=True, changed=True, cfg=cfg).reward == 0.25
+    assert compute_reward("grasp", True, True, True, targeted=True, target_hit=True, cfg=cfg).reward == 3.0
+    assert compute_reward("grasp", True, True, True, targeted=True, target_hit=False, cfg=cfg).reward == -0.5
+    assert compute_reward("grasp", True, success=False, changed=True, cfg=cfg).reward == 0.0
+
+
 @settings(max_examples=40, deadline=None)
 @given(st.integers(0, 1000), st.floats(-0.2, 0.2, allow_nan=False))
 def test_change_count_property(cells, by):

@@ -62,6 +62,15 @@ def test_mean_ci_by_hand():
     assert result["n"] == 5
 
 
+@pytest.mark.parametrize("level, quantile", [(0.90, 2.131847), (0.99, 4.604095)])  # t(0.95, 4), t(0.995, 4)
+def test_mean_ci_and_paired_difference_at_other_levels_by_hand(level, quantile):
+    values = [0.90, 0.92, 0.94, 0.96, 0.98]  # mean 0.94, s = 0.0316228; at 95 % the quantile would be 2.776445
+    half = quantile * 0.0316228 / math.sqrt(5)
+    assert mean_ci(values, level)["ci95"] == pytest.approx([0.94 - half, 0.94 + half], abs=1e-6)
+    paired = paired_difference(dict(enumerate(values)), dict.fromkeys(range(5), 0.0), level)
+    assert paired["ci95"] == pytest.approx([0.94 - half, 0.94 + half], abs=1e-6)
+
+
 def test_mean_ci_leaves_out_missing_values_and_gives_no_interval_below_two():
     assert mean_ci([0.5, None, float("nan")]) == {"mean": 0.5, "ci95": None, "n": 1}
     assert mean_ci([]) == {"mean": None, "ci95": None, "n": 0}

@@ -233,7 +233,7 @@ def prefill_checkpoint(dataset: Dataset, directory: Path, config=None) -> tuple[
                                 targeted=bool(t.outcome.target_shape), target_hit=t.outcome.target_hit,
                                 scene_reset=t.outcome.scene_reset)
         next_value = agent.max_q(next_state) if result.future else 0.0
-        agent.memory.add(state, primitive_index(t.primitive), yaw_to_rotation(t.yaw), row, col, result.reward,
+        agent.memory.add(state, primitive_index(t.primitive), yaw_to_rotation(t.yaw, agent.config.num_rotations), row, col, result.reward,
                          label(result.reward, next_value, agent.config.gamma, result.future),
                          next_state=next_state, next_value=next_value, future=result.future,
                          scene_reset=t.outcome.scene_reset)
