@@ -70,7 +70,8 @@ class Encoder(nn.Module):
 
 
 class RotationHead(nn.Module):
-    """Rotated features (N, 2w, S, S) and each image's rotation index -> Q (N, 1, 2S, 2S) for one primitive.
+    """Rotated features (N, 3w, S, S: the shared ones and the stem's) and each image's rotation index -> Q
+    (N, 1, 2S, 2S) for one primitive.
 
     A depthwise 3x3 and a pointwise convolution, the rotation's bias, ReLU, then a linear readout of four values
     per cell, which a pixel shuffle (Shi et al. 2016, sub-pixel convolution) lays out as the cell's 2 x 2
@@ -84,7 +85,7 @@ class RotationHead(nn.Module):
 
     def __init__(self, cfg: NetworkConfig) -> None:
         super().__init__()
-        channels, w, r = 2 * cfg.width, cfg.width, cfg.num_rotations
+        channels, w, r = 3 * cfg.width, cfg.width, cfg.num_rotations  # shared features + the stem's
         self.spatial = nn.Conv2d(channels, channels, 3, padding=1, groups=channels)
         self.mix = nn.Conv2d(channels, w, 1)
         self.rotation_bias = nn.Parameter(torch.zeros(r, w))
@@ -109,6 +110,10 @@ class SharedTrunkQNetwork(RotationQNetwork):
     def __init__(self, cfg: NetworkConfig) -> None:
         super().__init__(cfg)
         self.encoder = Encoder(cfg)
+        # the rotated input's own view, at 8 mm: one kernel-4 stride-2 convolution to the 1/4 grid (test_policy_learning's
+        # bar, a grasp that must close across it: 0.65 greedy success after 200 steps without it, 0.94 with it,
+        # 1.0 for the rotated-input network; the features alone carry too little of an edge's direction)
+        self.stem = nn.Conv2d(cfg.in_channels, cfg.width, 4, stride=2, padding=1)
         self.heads = nn.ModuleList([RotationHead(cfg) for _ in range(cfg.num_primitives)])
         for module in self.modules():
             if isinstance(module, nn.Conv2d):
@@ -122,11 +127,17 @@ class SharedTrunkQNetwork(RotationQNetwork):
         chosen = range(self.cfg.num_primitives) if heads is None else heads
         return torch.cat([self.heads[k](rotated, index) for k in chosen], 1)
 
-    def _rotated_back(self, features: torch.Tensor, index: torch.Tensor, crop, heads) -> torch.Tensor:
-        """Q maps (N, heads, H, W) from features (N, 2w, P/4, P/4), image n evaluated at rotation index[n]."""
+    def _stem(self, rotated_half: torch.Tensor) -> torch.Tensor:
+        return F.relu(self.stem(rotated_half.contiguous(memory_format=torch.channels_last)), inplace=True)
+
+    def _rotated_back(self, features: torch.Tensor, half: torch.Tensor, index: torch.Tensor, crop,
+                      heads) -> torch.Tensor:
+        """Q maps (N, heads, H, W) from features (N, 2w, P/4, P/4) and the input at 8 mm (N, C, P/2, P/2), image n
+        evaluated at rotation index[n]."""
         side = features.shape[-1]
         rotated = sample(features, self.rotation_grids(side)[index])
-        q = self._heads_q(rotated, index, heads)  # (N, heads, 2 side, 2 side): the cells' sub-cells
+        stem = self._stem(sample(half, self.rotation_grids(half.shape[-1])[index]))
+        q = self._heads_q(torch.cat([rotated, stem], 1), index, heads)  # (N, heads, 2 side, 2 side): the cells' sub-cells
         q = sample(q.contiguous(), self.rotation_grids(q.shape[-1], back=True)[index])
         return upsample_crop(q, self.output_scale, crop)
 
@@ -134,14 +145,18 @@ class SharedTrunkQNetwork(RotationQNetwork):
                   heads: tuple[int, ...] | None = None) -> torch.Tensor:
         """Q maps (N, primitives or len(heads), H, W) of prepared images at the given rotation indices."""
         features = self.encoder(padded.contiguous(memory_format=torch.channels_last))
-        return self._rotated_back(features, self._rotation_indices(rotations), crop, heads)
+        return self._rotated_back(features, F.avg_pool2d(padded, 2), self._rotation_indices(rotations), crop, heads)
 
     def _every_rotation(self, padded, crop, heads=None):
         n, r = padded.shape[0], self.cfg.num_rotations
         features = self.encoder(padded.contiguous(memory_format=torch.channels_last))  # once per state
-        features = features.expand(r, -1, -1, -1) if n == 1 else features.repeat_interleave(r, dim=0)
+        half = F.avg_pool2d(padded, 2)
+        if n == 1:
+            features, half = features.expand(r, -1, -1, -1), half.expand(r, -1, -1, -1)
+        else:
+            features, half = features.repeat_interleave(r, dim=0), half.repeat_interleave(r, dim=0)
         index = torch.arange(r, device=padded.device).repeat(n)
-        return self._rotated_back(features, index, crop, heads)
+        return self._rotated_back(features, half, index, crop, heads)
 
     def window_side(self) -> int:
         """Side, in prepared-input pixels, of the unrotated window the encoder runs on for one executed cell:
@@ -192,7 +207,18 @@ class SharedTrunkQNetwork(RotationQNetwork):
         grids, index_list = self.rotation_grids(feature_side), index.tolist()
         rotated = sample(features, torch.stack([grids[index_list[k], r0: r0 + patch, c0: c0 + patch]
                                                 for k, (c0, r0) in enumerate(corners)]))
-        q_patch = self._heads_q(rotated, index, None)
+        # the stem on the rotated 8 mm input under the patch: stem cell f reads its pixels 2f-1..2f+2, so one
+        # cell of margin on each side (kept inside the square, whose zero border the full pass sees too)
+        half = F.avg_pool2d(padded, 2)[image]
+        half_side, span = half.shape[-1], 2 * (patch + 2)
+        half_grids = self.rotation_grids(half_side)
+        starts = [(min(max(0, 2 * (r0 - 1)), half_side - span), min(max(0, 2 * (c0 - 1)), half_side - span))
+                  for c0, r0 in corners]
+        stem = self._stem(sample(half, torch.stack([half_grids[index_list[k], hr: hr + span, hc: hc + span]
+                                                    for k, (hr, hc) in enumerate(starts)])))
+        stem = torch.stack([stem[k, :, r0 - hr // 2: r0 - hr // 2 + patch, c0 - hc // 2: c0 - hc // 2 + patch]
+                            for k, ((c0, r0), (hr, hc)) in enumerate(zip(corners, starts))])
+        q_patch = self._heads_q(torch.cat([rotated, stem], 1), index, None)
         q_side, q_patch_side = 2 * feature_side, 2 * patch  # Q's sub-cells
         q_rotated = torch.stack([
             F.pad(q_patch[k], (2 * c0, q_side - q_patch_side - 2 * c0, 2 * r0, q_side - q_patch_side - 2 * r0))

@@ -138,8 +138,9 @@ class OrientedHead(nn.Module):
         self.k, self.weight = k, weight
 
     def forward(self, rotated, index):
-        shifted = F.pad(rotated[:, :, :, self.k:], (0, self.k))
-        q = self.weight * rotated * rotated * shifted
+        depth = rotated[:, :1]  # the encoder's channel; the stem's follow it
+        shifted = F.pad(depth[:, :, :, self.k:], (0, self.k))
+        q = self.weight * depth * depth * shifted
         return q.repeat_interleave(2, dim=2).repeat_interleave(2, dim=3)  # the same Q in each cell's sub-cells
 
 
@@ -174,9 +175,10 @@ def test_decision_macs_count_every_convolution_of_a_decision():
     w = 32
     quarter = (side // 4) ** 2
     encoder = (side // 2) ** 2 * w * 4 * 16 + quarter * 2 * w * w * 16 + 2 * quarter * 2 * w * 2 * w * 9
-    # depthwise, pointwise, the sub-cells' shared readout and each rotation's own
-    heads = 16 * 2 * quarter * (2 * w * 9 + 2 * w * w + 4 * w + 4 * w)
-    assert decision_macs(make_network(NetworkConfig.preset("shared")), GRID.shape) == encoder + heads
+    stem = 16 * quarter * w * 4 * 16  # the rotated 8 mm input, kernel 4, to the 1/4 grid
+    # on the shared features and the stem's: depthwise, pointwise, the sub-cells' shared readout and each rotation's
+    heads = 16 * 2 * quarter * (3 * w * 9 + 3 * w * w + 4 * w + 4 * w)
+    assert decision_macs(make_network(NetworkConfig.preset("shared")), GRID.shape) == encoder + stem + heads
     half = (side // 2) ** 2
     small_per_rotation = (half * w * 4 * 16 + quarter * 2 * w * w * 16 + 2 * quarter * 2 * w * 2 * w * 9
                           + 2 * quarter * 2 * w * w * 9 + half * w * 2 * w + 2 * half * w)
