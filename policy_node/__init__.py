@@ -2,12 +2,15 @@
 
 The science lives in ROS-free modules that a test, a notebook or the Gymnasium env can import:
 
-- `network`  pixel-wise Q network over 16 rotations (push and grasp heads)
+- `network`  pixel-wise Q networks over 16 rotations (push and grasp heads): what they share, and the
+             rotated-input network; `shared_trunk` the default, its trunk run once per state
 - `state`    the observation (colour + depth heightmaps, optional target mask) and its compression
 - `replay`   replay memory persisted to disk, and the sampling strategies (none, uniform,
              prioritized, tail, tail_prioritized)
 - `rewards`  rewards, change detection and the DQN label
-- `agent`    the DQN agent: epsilon-greedy decisions, Huber updates on the executed pixel, checkpoints
+- `agent`    the DQN agent and its config, in three parts: `acting` (epsilon-greedy decisions), `learning`
+             (Huber updates on the executed pixel), `checkpoint` (checkpoints and models)
+- `loop`     the online loop of a cell; `learner` the thread that trains beside it
 - `geometry` action (primitive, rotation, row, col) <-> world pose
 - `bench`    decision / update timings for `grasp_cell bench`
 

@@ -1,0 +1,76 @@
+"""Two variants of the cell, each run on the same training seeds, compared seed by seed: the figures of one
+`grasp_cell run` directory, the comparison of a metric between the variants (means with t intervals, the
+range of the reference's seeds, the paired difference) and the success curves in one plot.
+
+Used by the before/after checks under results/ (learning-check, network-check); each check's script fixes its
+variants, seeds, criterion and wording.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+from pathlib import Path
+
+import numpy as np
+
+from cell_contract.files import atomic_savefig
+from grasp_cell.intervals import mean_ci, paired_difference
+from grasp_cell.plots import read_grasp_successes, sliding_mean
+
+WINDOWS = {"all": (0, 1000), "last500": (500, 1000)}  # grasp attempts [start, end) of a 1000-attempt run
+
+
+def run_figures(run_dir: Path, windows: dict = WINDOWS, extra_ms=()) -> tuple[dict, list[float]]:
+    """(figures, the run's grasp successes in order): success per window, pushes, the median update (and the
+    medians of the `extra_ms` columns of attempts.csv), wall time and commit, from summary.json and attempts.csv."""
+    summary = json.loads((run_dir / "summary.json").read_text())
+    successes = read_grasp_successes(run_dir / "attempts.csv")
+    with open(run_dir / "attempts.csv", newline="") as handle:
+        rows = list(csv.DictReader(handle))
+    figures = {f"success_{name}": float(np.mean(successes[a:b])) if successes[a:b] else None  # a stopped run
+               for name, (a, b) in windows.items()}
+    figures.update(attempts=len(successes), summary_success_rate=summary["success_rate"], pushes=summary["pushes"])
+    for column in ("update_ms",) + tuple(extra_ms):
+        values = [float(r[column]) for r in rows if r.get(column) not in (None, "", "nan")]
+        figures[f"{column}_median"] = float(np.median(values)) if values else None
+    figures.update(wall_s=summary["wall_s"], commit=summary.get("commit"))
+    return figures, successes
+
+
+def compare(per_seed: dict[str, dict[int, float]], reference: str, candidate: str) -> dict:
+    """One metric, variant -> seed -> value: both variants' means with t intervals, the reference seeds' range,
+    whether the candidate's mean lies within it (or above it: `candidate_mean_at_least_reference_min`), and the
+    paired difference candidate - reference."""
+    ref, cand = list(per_seed[reference].values()), list(per_seed[candidate].values())
+    cand_mean = float(np.mean(cand))
+    return {
+        reference: mean_ci(ref), candidate: mean_ci(cand), f"{reference}_range": [min(ref), max(ref)],
+        f"{candidate}_mean_within_{reference}_range": min(ref) <= cand_mean <= max(ref),
+        f"{candidate}_mean_at_least_{reference}_min": cand_mean >= min(ref),
+        f"{candidate}_minus_{reference}_paired": paired_difference(per_seed[candidate], per_seed[reference]),
+    }
+
+
+def plot_curves(curves: dict[str, list[float]], png: Path, dashed: str, title: str, window: int = 100) -> None:
+    """Sliding-mean success of each run ('<variant>-...-seed<k>'), one colour per seed, the `dashed` variant dashed."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    figure, axes = plt.subplots(figsize=(8, 4.5), dpi=110)
+    colours = ("tab:blue", "tab:orange", "tab:green", "tab:red", "tab:purple")
+    for name, successes in curves.items():
+        variant, seed = name.split("-")[0], int(name.rsplit("seed", 1)[1])
+        axes.plot(np.arange(1, len(successes) + 1), sliding_mean(successes, window), color=colours[seed % len(colours)],
+                  linestyle="--" if variant == dashed else "-", label=f"{variant}, seed {seed}")
+    axes.set_xlabel("grasp attempt")
+    axes.set_ylabel(f"grasp success, last {window}")
+    axes.set_ylim(0, 1.02)
+    axes.grid(alpha=0.3)
+    axes.set_title(title)
+    axes.legend(loc="lower right", ncol=2, fontsize=8)
+    figure.tight_layout()
+    atomic_savefig(figure, png)
+    plt.close(figure)

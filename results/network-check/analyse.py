@@ -1,0 +1,83 @@
+"""Does the shared-trunk network learn as well as the rotated-input one? (protocol.md here, fixed before the runs)
+
+    .venv/bin/python results/network-check/analyse.py runs/network-check    # or results/network-check/runs
+
+3 training seeds x 1000 grasp attempts each way, tail replay, blocks, fp32. Copies each finished run's tables
+(attempts.csv, metrics.csv, outcomes.csv, summary.json) to runs/ here, and writes summary.json and
+network_check.png. The criterion: on all 1000 attempts and on the last 500, the shared seeds' mean is at least the
+lowest rotated-input seed, and the paired mean difference is not below -3 points. The candidates stopped before
+the one compared (protocol.md) are reported with the seed they ran.
+"""
+
+from __future__ import annotations
+
+import shutil
+import sys
+from pathlib import Path
+
+from cell_contract.files import atomic_write_json
+from grasp_cell.study.paired_runs import WINDOWS, compare, plot_curves, run_figures
+
+HERE = Path(__file__).resolve().parent
+SEEDS = (0, 1, 2)
+REFERENCE, CANDIDATE = "small", "shared"
+STOPPED = ("shared1-tail-seed0", "shared2-tail-seed0", "shared3-tail-seed0")  # earlier candidates (protocol.md)
+LOSS_POINTS = -0.03
+TABLES = ("attempts.csv", "metrics.csv", "outcomes.csv", "summary.json")
+
+
+def keep(run: Path) -> None:
+    """The run's tables under runs/ here (no checkpoints, no logs)."""
+    target = HERE / "runs" / run.name
+    if run.resolve() == target.resolve():
+        return
+    target.mkdir(parents=True, exist_ok=True)
+    for name in TABLES:
+        if (run / name).is_file():
+            shutil.copy2(run / name, target / name)
+
+
+def main(runs: Path) -> int:
+    figures, curves = {}, {}
+    for variant in (REFERENCE, CANDIDATE):
+        for seed in SEEDS:
+            name = f"{variant}-tail-seed{seed}"
+            if not (runs / name / "summary.json").is_file():
+                print(f"{name}: not finished")
+                continue
+            keep(runs / name)
+            figures[name], curves[name] = run_figures(runs / name, extra_ms=("decision_ms",))
+    stopped = {}
+    for name in STOPPED:
+        if (runs / name / "summary.json").is_file():
+            keep(runs / name)
+            stopped[name], _ = run_figures(runs / name, extra_ms=("decision_ms",))
+    done = [s for s in SEEDS if f"{REFERENCE}-tail-seed{s}" in figures and f"{CANDIDATE}-tail-seed{s}" in figures]
+    comparison = {}
+    if len(done) >= 2:
+        for metric in (f"success_{w}" for w in WINDOWS):
+            per = {v: {s: figures[f"{v}-tail-seed{s}"][metric] for s in done} for v in (REFERENCE, CANDIDATE)}
+            c = compare(per, REFERENCE, CANDIDATE)
+            paired = c[f"{CANDIDATE}_minus_{REFERENCE}_paired"]["mean"]
+            c["met"] = bool(c[f"{CANDIDATE}_mean_at_least_{REFERENCE}_min"] and paired >= LOSS_POINTS)
+            comparison[metric] = c
+    document = {
+        "what": "grasp_cell run --attempts 1000 --replay tail, blocks, 8 objects, fp32, seeds 0-2: the shared-trunk "
+                "network (the trunk once per state) against the rotated-input network (the trunk once per rotation)",
+        "criterion": "on all 1000 and the last 500: shared seeds' mean >= the lowest rotated-input seed, and the paired "
+                     "mean difference >= -3 points",
+        "seeds_compared": done, "runs": figures, "comparison": comparison, "stopped_candidates": stopped,
+    }
+    atomic_write_json(HERE / "summary.json", document)
+    if curves:
+        plot_curves(curves, HERE / "network_check.png", dashed=REFERENCE,
+                    title="rotated-input network (dashed) and shared trunk (solid), tail replay, blocks")
+    for metric, c in comparison.items():
+        p = c[f"{CANDIDATE}_minus_{REFERENCE}_paired"]
+        print(f"{metric}: {REFERENCE} {c[REFERENCE]['mean']:.3f} {c[REFERENCE]['ci95']}, {CANDIDATE} "
+              f"{c[CANDIDATE]['mean']:.3f} {c[CANDIDATE]['ci95']}; paired {p['mean']:+.3f} {p['ci95']}; met: {c['met']}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main(Path(sys.argv[1]) if len(sys.argv) > 1 else HERE / "runs"))
