@@ -38,7 +38,7 @@ import torch.nn.functional as F
 from .geometry import NUM_ROTATIONS
 
 
-NETWORK_PRESETS = ("shared", "separable", "small", "large")
+NETWORK_PRESETS = ("shared", "narrow", "separable", "small", "large")
 
 
 @dataclass(frozen=True)
@@ -60,12 +60,15 @@ class NetworkConfig:
 
     @staticmethod
     def preset(name: str, in_channels: int = 4, num_rotations: int = NUM_ROTATIONS) -> NetworkConfig:
-        """'shared' (CPU default: the trunk once per state, 0.32 GMAC a decision), 'small' (the trunk once per
-        rotation, 4.1 GMAC) or 'large' (GPU)."""
+        """'shared' (the trunk once per state, 0.45 GMAC a decision), 'narrow' (the trunk once per rotation at
+        half the channels, 1.08 GMAC), 'separable' (depthwise-separable, 0.87 GMAC), 'small' (the trunk once per
+        rotation, 4.10 GMAC) or 'large' (GPU)."""
         if name == "shared":
             return NetworkConfig(in_channels, num_rotations, rotate="features")
         if name == "small":
             return NetworkConfig(in_channels, num_rotations)
+        if name == "narrow":
+            return NetworkConfig(in_channels, num_rotations, width=16)
         if name == "separable":
             return NetworkConfig(in_channels, num_rotations, separable=True)
         if name == "large":
