@@ -65,9 +65,10 @@ class AgentConfig:
     """Every hyper-parameter of the agent, named and explicit (CleanRL style)."""
 
     # network
-    # 'shared' (CPU: the trunk once per state, its features rotated), 'small' (the trunk once per rotation: the
-    # default before 'shared', 5x the decision's time) or 'large' (GPU); network.NETWORK_PRESETS
-    network: str = "shared"
+    # 'narrow' (CPU: the input rotated, the trunk once per rotation at half the channels), 'small' (the same at
+    # full width: the default before 'narrow'), 'shared' (the trunk once per state: fastest, learns less), or
+    # 'large' (GPU); network.NETWORK_PRESETS, results/network-check/ for how they learn
+    network: str = "narrow"
     num_rotations: int = NUM_ROTATIONS  # 16 -> 22.5 degree steps
     use_target_mask: bool = False  # extra input channel: the target shape's cells (targeted mode)
     # optimisation

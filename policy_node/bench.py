@@ -2,9 +2,10 @@
 
 `bench_figures()` returns a JSON-able dict (wired into `grasp_cell bench`); `python -m policy_node.bench`
 prints it. Figures are medians over `repeats` runs after warm-up, on a synthetic 224 x 224 tabletop with
-8 objects, the default agent (shared network, 16 rotations, `tail` replay with batch 8), on
-`threads` torch threads; the 'small' network (the trunk once per rotation) is measured in the same run as
-the reference beside the decision and the update, with each network's GMAC.
+8 objects, the default agent (16 rotations, `tail` replay with batch 8), on
+`threads` torch threads; the 'small' network (the trunk once per rotation, full width) is measured in the
+same run as the reference beside the decision and the update, and every CPU preset's fp32 decision with its
+GMAC (`decision_ms_by_network`).
 Run: `.venv/bin/python -m policy_node.bench` (or `grasp_cell bench`).
 """
 
@@ -25,7 +26,8 @@ from .state import Observation, encode_state
 
 DECISION_TARGET_MS = 30.0  # full decision (both primitives, all rotations, arg-max) on 2 threads
 UPDATE_TARGET_MS = 60.0  # online step + replayed minibatch on the cell's one learn thread
-REFERENCE_NETWORK = "small"  # the trunk once per rotation: the default before the shared trunk
+REFERENCE_NETWORK = "small"  # the trunk once per rotation at full width: the default before the narrow network
+CPU_NETWORKS = ("shared", "narrow", "separable", "small")  # each measured in the same run, fp32
 REFERENCE_DECISION_S = 30.0  # VPG's four DenseNet-121 trunks over 16 rotations, measured on 2 CPU cores
 ATTEMPT_BUDGET_MS = 1000.0 / 1.7  # >= 1.7 attempts/s end to end, so all policy work per attempt fits
 EXPERIENCE_BUDGET_BYTES = 100_000  # <= 100 KB per stored experience
@@ -97,7 +99,7 @@ def _gmac(network: str, grid=(224, 224)) -> float:
     return round(decision_macs(DQNAgent(AgentConfig(network=network, device="cpu")).net, grid) / 1e9, 3)
 
 
-def bench_figures(repeats: int = 20, threads: int = 2, device: str = "cpu", network: str = "shared",
+def bench_figures(repeats: int = 20, threads: int = 2, device: str = "cpu", network: str = AgentConfig.network,
                   precision: str = "auto") -> dict:
     """Decision ms, update ms and bytes per experience of the policy core, with their references.
 
@@ -132,6 +134,7 @@ def bench_figures(repeats: int = 20, threads: int = 2, device: str = "cpu", netw
         cell_updates = (_updates_on(cell_threads, network, device, precision, max(5, repeats // 2), scenes)
                         if cell_threads != threads else None)
         reference_decisions = _fp32_decisions(REFERENCE_NETWORK, device, max(5, repeats // 2), scenes)
+        by_network = {name: _fp32_decisions(name, device, max(5, repeats // 2), scenes) for name in CPU_NETWORKS}
         reference_updates = _updates_on(cell_threads, REFERENCE_NETWORK, device, "fp32", max(5, repeats // 2), scenes)
     finally:
         torch.set_num_threads(previous_threads)
@@ -167,6 +170,9 @@ def bench_figures(repeats: int = 20, threads: int = 2, device: str = "cpu", netw
                    reference_name=f"the {REFERENCE_NETWORK!r} network's fp32 decision on the same {threads} threads, "
                                   f"in the same run (reference = decision_ms)")
     figures["decision_ms_reference_network"] = ref_dec
+    figures["decision_ms_by_network"] = {
+        name: dict(_median_ms(times), gmac=_gmac(name), threads=threads, precision="fp32")
+        for name, times in by_network.items()}
     if fp32 is not None:
         dec32 = _median_ms(fp32)
         dec32.update(reference=DECISION_TARGET_MS, comparison="<=", ok=dec32["value"] <= DECISION_TARGET_MS,
@@ -211,7 +217,7 @@ def main(argv=None) -> int:
     parser.add_argument("--repeats", type=int, default=20)
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--device", default="cpu")
-    parser.add_argument("--network", default="shared", choices=NETWORK_PRESETS)
+    parser.add_argument("--network", default=AgentConfig.network, choices=NETWORK_PRESETS)
     parser.add_argument("--precision", default="auto", choices=("auto", "fp32", "bf16"))
     args = parser.parse_args(argv)
     print(json.dumps(bench_figures(args.repeats, args.threads, args.device, args.network, args.precision), indent=2))

@@ -38,7 +38,7 @@ import torch.nn.functional as F
 from .geometry import NUM_ROTATIONS
 
 
-NETWORK_PRESETS = ("shared", "narrow", "separable", "small", "large")
+NETWORK_PRESETS = ("narrow", "shared", "separable", "small", "large")
 
 
 @dataclass(frozen=True)
@@ -60,8 +60,8 @@ class NetworkConfig:
 
     @staticmethod
     def preset(name: str, in_channels: int = 4, num_rotations: int = NUM_ROTATIONS) -> NetworkConfig:
-        """'shared' (the trunk once per state, 0.45 GMAC a decision), 'narrow' (the trunk once per rotation at
-        half the channels, 1.08 GMAC), 'separable' (depthwise-separable, 0.87 GMAC), 'small' (the trunk once per
+        """'narrow' (the CPU default: the trunk once per rotation at half the channels, 1.08 GMAC a decision),
+        'shared' (the trunk once per state, 0.45 GMAC), 'separable' (depthwise-separable, 0.87 GMAC), 'small' (the trunk once per
         rotation, 4.10 GMAC) or 'large' (GPU)."""
         if name == "shared":
             return NetworkConfig(in_channels, num_rotations, rotate="features")

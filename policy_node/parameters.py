@@ -73,8 +73,8 @@ AGENT_PARAMETERS = (
     ("min_object_height", _d.min_object_height, "height (m) above which a cell is an object", 0.0, 0.2, RUN, None),
     ("push_reach_cells", _d.push_reach_cells, "pushes start within this many cells of an object", 0, 200, RUN, None),
     ("avoid_radius_cells", _d.avoid_radius_cells, "half-size of the square skipped around such an action", 0, 100, RUN, None),
-    ("network", _d.network, "Q network: shared (the trunk once per state; CPU default), small (the trunk once per "
-     "rotation) or large (GPU)", None, None, RUN, NETWORK_PRESETS),
+    ("network", _d.network, "Q network: narrow (the trunk once per rotation at half the channels; CPU default), small "
+     "(full width), shared (the trunk once per state), separable, or large (GPU)", None, None, RUN, NETWORK_PRESETS),
     ("precision", _d.precision, "auto = bf16 convolutions on CPUs with native bf16", None, None, RUN, PRECISIONS),
     ("device", _d.device, "auto (CUDA when available), cpu, cuda, cuda:N", None, None, RUN, None),
     ("threads", _d.threads, "torch threads for decisions (0 = the faster of every core and one, re-timed as it runs)", 0, 256, RUN, None),

@@ -1,8 +1,10 @@
-"""The shared-trunk Q network (preset 'shared', the CPU default): the trunk once per state, its features rotated.
+"""The shared-trunk Q network (preset 'shared'): the trunk once per state, its features rotated.
 
-Today's other network (`network.PixelQNetwork`, preset 'small') rotates the input 16 times and runs the whole
-trunk on each rotation: 4.1 GMAC a decision, beyond what two fp32 CPU cores do in 30 ms. Here the trunk runs
-once on the unrotated (prepared) input, and only what must see the action frame runs per rotation:
+The rotated-input networks (`network.PixelQNetwork`, presets 'narrow', the CPU default, and 'small') rotate the
+input 16 times and run the whole trunk on each rotation: 4.1 GMAC a decision at full width, beyond what two
+fp32 CPU cores do in 30 ms. Here the trunk runs once on the unrotated (prepared) input, and only what must see
+the action frame runs per rotation. It is the fastest decision here and learns less: 35-63 % grasp success per
+100 attempts where the rotated-input networks reached 74-86 % (results/network-check/), so it is not the default.
 
 1. `prepare` as PixelQNetwork does (downsample to 4 mm cells, zero-pad to the square P that is rotated).
 2. Encoder, once per state: the same two kernel-4 stride-2 convolutions and residual block(s) as the 'small'
