@@ -116,17 +116,18 @@ def test_executed_pixel_loss_only_touches_the_executed_primitives():
     assert float(big) == pytest.approx(3.0 - 0.5)  # linear beyond delta = 1
 
 
-def test_learning_moves_the_executed_q_towards_the_label():
-    agent = DQNAgent(small_config(replay="none", lr=1e-3))
+@pytest.mark.parametrize("network", ["narrow", "small"])
+def test_learning_moves_the_executed_q_towards_the_label(network):
+    agent = DQNAgent(small_config(replay="none", lr=1e-3, network=network))
     obs = scene(4)
     d = agent.decide(obs, explore=False)
     before = d.q_value
-    for _ in range(5):
+    for _ in range(8):
         stats = agent.learn(Transition(obs, d, 1.0, future=False))
     after = float(agent.q_maps(obs)[d.primitive_index, d.rotation, d.row, d.col])
     assert stats.label == 1.0 and stats.replayed == 0 and math.isnan(stats.replay_loss)
     assert after > before + 0.2
-    assert agent.updates == 5 and agent.replay_updates == 0 and len(agent.memory) == 5
+    assert agent.updates == 8 and agent.replay_updates == 0 and len(agent.memory) == 8
 
 
 def test_label_uses_the_future_term_and_memory_records_it():

@@ -252,8 +252,11 @@ def spec_from_args(args) -> RunSpec:
                                     retarget_each_scene="true" if getattr(args, "retarget", False) else None,
                                     random_colours="true" if getattr(args, "random_colours", False) else None),
             "heightmap_node": {},
+            # the policy stops acting at the run's total (resumed, its counters go on from the checkpoint's): a
+            # policy that decides on s' at once would otherwise have one more grasp out when the runner stops the cell
             "policy_node": given(seed=args.seed, replay=args.replay, run_dir=str(run_dir.resolve()),
-                                 resume=str(bool(args.resume)).lower(), **targeted_policy_params(args)),
+                                 resume=str(bool(args.resume)).lower(), max_attempts=args.attempts,
+                                 **targeted_policy_params(args)),
         },
     )
 
