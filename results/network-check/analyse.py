@@ -1,12 +1,12 @@
-"""Does the shared-trunk network learn as well as the rotated-input one? (protocol.md here, fixed before the runs)
+"""Does a cheaper network learn as well as the rotated-input one? (protocol.md here, fixed before the runs)
 
     .venv/bin/python results/network-check/analyse.py runs/network-check    # or results/network-check/runs
 
 3 training seeds x 1000 grasp attempts each way, tail replay, blocks, fp32. Copies each finished run's tables
 (attempts.csv, metrics.csv, outcomes.csv, summary.json) to runs/ here, and writes summary.json and
-network_check.png. The criterion: on all 1000 attempts and on the last 500, the shared seeds' mean is at least the
-lowest rotated-input seed, and the paired mean difference is not below -3 points. The candidates stopped before
-the one compared (protocol.md) are reported with the seed they ran.
+network_check.png. The criterion: on all 1000 attempts and on the last 500, the candidate seeds' mean is at least
+the lowest rotated-input seed, and the paired mean difference is not below -3 points. The shared-trunk candidates
+stopped before (protocol.md) are reported with the attempts they ran.
 """
 
 from __future__ import annotations
@@ -20,8 +20,9 @@ from grasp_cell.study.paired_runs import WINDOWS, compare, plot_curves, run_figu
 
 HERE = Path(__file__).resolve().parent
 SEEDS = (0, 1, 2)
-REFERENCE, CANDIDATE = "small", "shared"
-STOPPED = ("shared1-tail-seed0", "shared2-tail-seed0", "shared3-tail-seed0")  # earlier candidates (protocol.md)
+REFERENCE, CANDIDATE = "small", "narrow"
+STOPPED = ("shared1-tail-seed0", "shared2-tail-seed0", "shared3-tail-seed0", "shared4-tail-seed0-stopped",
+           "shared4-tail-seed1-stopped")  # the shared-trunk candidates before (protocol.md)
 LOSS_POINTS = -0.03
 TABLES = ("attempts.csv", "metrics.csv", "outcomes.csv", "summary.json")
 
@@ -62,16 +63,16 @@ def main(runs: Path) -> int:
             c["met"] = bool(c[f"{CANDIDATE}_mean_at_least_{REFERENCE}_min"] and paired >= LOSS_POINTS)
             comparison[metric] = c
     document = {
-        "what": "grasp_cell run --attempts 1000 --replay tail, blocks, 8 objects, fp32, seeds 0-2: the shared-trunk "
-                "network (the trunk once per state) against the rotated-input network (the trunk once per rotation)",
-        "criterion": "on all 1000 and the last 500: shared seeds' mean >= the lowest rotated-input seed, and the paired "
-                     "mean difference >= -3 points",
+        "what": "grasp_cell run --attempts 1000 --replay tail, blocks, 8 objects, fp32, seeds 0-2: the rotated-input "
+                "network at half the channels (narrow, 1.08 GMAC a decision) against it at full width (small, 4.10)",
+        "criterion": "on all 1000 and the last 500: narrow seeds' mean >= the lowest small seed, and the paired mean "
+                     "difference >= -3 points",
         "seeds_compared": done, "runs": figures, "comparison": comparison, "stopped_candidates": stopped,
     }
     atomic_write_json(HERE / "summary.json", document)
     if curves:
         plot_curves(curves, HERE / "network_check.png", dashed=REFERENCE,
-                    title="rotated-input network (dashed) and shared trunk (solid), tail replay, blocks")
+                    title="rotated-input network, width 32 (small, dashed) and 16 (narrow, solid), tail replay, blocks")
     for metric, c in comparison.items():
         p = c[f"{CANDIDATE}_minus_{REFERENCE}_paired"]
         print(f"{metric}: {REFERENCE} {c[REFERENCE]['mean']:.3f} {c[REFERENCE]['ci95']}, {CANDIDATE} "
