@@ -3,7 +3,8 @@
 The science lives in ROS-free modules that a test, a notebook or the Gymnasium env can import:
 
 - `network`  pixel-wise Q networks over 16 rotations (push and grasp heads): what they share, and the
-             rotated-input network; `shared_trunk` the default, its trunk run once per state
+             rotated-input networks (`narrow`, the default); `shared_trunk`, its trunk run once per state;
+             `precision` the device and the convolutions' arithmetic
 - `state`    the observation (colour + depth heightmaps, optional target mask) and its compression
 - `replay`   replay memory persisted to disk, and the sampling strategies (none, uniform,
              prioritized, tail, tail_prioritized)

@@ -24,7 +24,7 @@ import torch
 from cell_contract.names import PRIMITIVES
 
 from .geometry import GRASP, PUSH, symmetric_rotation
-from .network import autocast
+from .precision import autocast
 from .state import Observation, batch_inputs
 
 if TYPE_CHECKING:

@@ -45,7 +45,8 @@ from .checkpoint import (
 )
 from .geometry import NUM_ROTATIONS
 from .learning import LearningMixin, LearnStats, PreparedInputs, Transition, executed_pixel_loss
-from .network import PRECISIONS, NetworkConfig, make_network, resolve_device, resolve_precision
+from .network import NetworkConfig, make_network
+from .precision import PRECISIONS, resolve_device, resolve_precision
 from .payloads import config_from_dict
 from .replay import REPLAY_STRATEGIES, ReplayMemory, make_sampler
 from .state import input_channels

@@ -103,7 +103,7 @@ def bench_figures(repeats: int = 20, threads: int = 2, device: str = "cpu", netw
                   precision: str = "auto") -> dict:
     """Decision ms, update ms and bytes per experience of the policy core, with their references.
 
-    `precision` 'auto' uses bf16 convolutions where the CPU has native bf16 (see network.resolve_precision);
+    `precision` 'auto' uses bf16 convolutions where the CPU has native bf16 (see precision.resolve_precision);
     the fp32 decision time is then reported as well.
     """
     previous_threads = torch.get_num_threads()

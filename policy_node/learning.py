@@ -19,7 +19,7 @@ import torch.nn.functional as F
 
 from .acting import Decision, _use_threads
 from .geometry import GRASP, symmetric_rotation
-from .network import autocast
+from .precision import autocast
 from .replay import DECODE_CACHE_STATES
 from .rewards import label as dqn_label
 from .state import Observation

@@ -9,7 +9,8 @@ from __future__ import annotations
 from cell_contract.shapes import SHAPES
 
 from .agent import OPTIMIZERS, AgentConfig
-from .network import NETWORK_PRESETS, PRECISIONS
+from .network import NETWORK_PRESETS
+from .precision import PRECISIONS
 from .replay import REPLAY_STRATEGIES
 
 _d = AgentConfig()

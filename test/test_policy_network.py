@@ -13,7 +13,8 @@ from cell_contract.grid import HeightmapGrid
 from policy_node.geometry import (
     GRASP, PUSH, action_pose, rotation_angle, rotation_yaw, symmetric_rotation, wrap_angle, yaw_to_rotation,
 )
-from policy_node.network import NetworkConfig, PixelQNetwork, padded_side, resolve_device, rotate
+from policy_node.network import NetworkConfig, PixelQNetwork, padded_side, rotate
+from policy_node.precision import resolve_device
 
 torch.set_num_threads(2)
 GRID = HeightmapGrid()  # 224 x 224, 2 mm
@@ -226,7 +227,7 @@ def test_cropped_upsampling_equals_upsample_then_crop():
 
 
 def test_precision_choices():
-    from policy_node.network import autocast, cpu_has_native_bf16, resolve_precision
+    from policy_node.precision import autocast, cpu_has_native_bf16, resolve_precision
     cpu = torch.device("cpu")
     assert resolve_precision("fp32", cpu) is None
     assert resolve_precision("bf16", cpu) is torch.bfloat16
@@ -245,7 +246,7 @@ def test_precision_choices():
 
 def test_a_network_first_run_under_bf16_autocast_keeps_fp32_rotation_grids():
     # the grids are cached on first use: made inside autocast they must still be the exact fp32 ones
-    from policy_node.network import autocast
+    from policy_node.precision import autocast
     cpu = torch.device("cpu")
     x = torch.randn(1, 4, 64, 64)
     fresh = PixelQNetwork(NetworkConfig()).eval()

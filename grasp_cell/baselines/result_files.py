@@ -24,7 +24,7 @@ import numpy as np
 import torch
 
 from cell_contract.files import atomic_savefig, atomic_write_csv, atomic_write_json
-from policy_node.network import cpu_has_native_bf16
+from policy_node.precision import cpu_has_native_bf16
 
 from .config import ALGO_LABELS, BaselineConfig
 from .evaluation import EpisodeResult, checkpoint_summary
