@@ -118,3 +118,8 @@ def cell_namespaces(cells) -> list[str]:
 def cell_label(namespace: str) -> str:
     """'/cell_3' -> 'cell_3': the `cell` column of a fleet's tables."""
     return namespace_of(namespace).lstrip("/")
+
+
+# In a run directory: what the policy's learner thread reached (its replay ratio, backlog), written at shutdown by
+# policy_node and read into summary.json by `grasp_cell run`.
+LEARNER_FILE = "learner.json"

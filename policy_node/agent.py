@@ -67,7 +67,7 @@ class AgentConfig:
 
     # network
     # 'narrow' (CPU: the input rotated, the trunk once per rotation at half the channels), 'small' (the same at
-    # full width: the default before 'narrow'), 'shared' (the trunk once per state: fastest, learns less), or
+    # full width: the default before 'narrow'), 'shared' (the trunk once per state: the fewest GMAC, learns less), or
     # 'large' (GPU); network.NETWORK_PRESETS, results/network-check/ for how they learn
     network: str = "narrow"
     num_rotations: int = NUM_ROTATIONS  # 16 -> 22.5 degree steps

@@ -25,7 +25,7 @@ from .network import NETWORK_PRESETS, decision_macs
 from .state import Observation, encode_state
 
 DECISION_TARGET_MS = 30.0  # full decision (both primitives, all rotations, arg-max) on 2 threads
-UPDATE_TARGET_MS = 60.0  # online step + replayed minibatch on the cell's one learn thread
+UPDATE_TARGET_MS = 60.0  # online step + replayed minibatch on the cell's one learn thread (the speed work's target; 100 before)
 REFERENCE_NETWORK = "small"  # the trunk once per rotation at full width: the default before the narrow network
 CPU_NETWORKS = ("shared", "narrow", "separable", "small")  # each measured in the same run, fp32
 REFERENCE_DECISION_S = 30.0  # VPG's four DenseNet-121 trunks over 16 rotations, measured on 2 CPU cores
@@ -133,8 +133,9 @@ def bench_figures(repeats: int = 20, threads: int = 2, device: str = "cpu", netw
         cell_threads = resolve_threads(0, 0)[1]
         cell_updates = (_updates_on(cell_threads, network, device, precision, max(5, repeats // 2), scenes)
                         if cell_threads != threads else None)
-        reference_decisions = _fp32_decisions(REFERENCE_NETWORK, device, max(5, repeats // 2), scenes)
+        # every CPU preset by the same procedure (fp32 decisions back to back); the reference is one of them
         by_network = {name: _fp32_decisions(name, device, max(5, repeats // 2), scenes) for name in CPU_NETWORKS}
+        reference_decisions = by_network[REFERENCE_NETWORK]
         reference_updates = _updates_on(cell_threads, REFERENCE_NETWORK, device, "fp32", max(5, repeats // 2), scenes)
     finally:
         torch.set_num_threads(previous_threads)
@@ -165,10 +166,12 @@ def bench_figures(repeats: int = 20, threads: int = 2, device: str = "cpu", netw
                                  "reference_name": f"the {REFERENCE_NETWORK!r} network's decision (the trunk once per "
                                                    "rotation); convolutions only (network.decision_macs)"}}
     ref_dec = _median_ms(reference_decisions)
+    same_procedure = _median_ms(by_network[network])["value"] if network in by_network else None
     ref_dec.update(gmac=reference_gmac, reference=dec["value"], comparison=">=",
-                   speedup_of_the_network=round(ref_dec["value"] / dec["value"], 2),
+                   speedup_of_the_network=round(ref_dec["value"] / same_procedure, 2) if same_procedure else None,
                    reference_name=f"the {REFERENCE_NETWORK!r} network's fp32 decision on the same {threads} threads, "
-                                  f"in the same run (reference = decision_ms)")
+                                  "in the same run (reference = decision_ms; speedup_of_the_network compares both "
+                                  "timed by the same procedure, decision_ms_by_network)")
     figures["decision_ms_reference_network"] = ref_dec
     figures["decision_ms_by_network"] = {
         name: dict(_median_ms(times), gmac=_gmac(name), threads=threads, precision="fp32")

@@ -77,7 +77,10 @@ def start_agent(config: AgentConfig, checkpoint_dir: Path, resume: bool, init_ch
         stored = DQNAgent.read_checkpoint(source)["config"].get("network", config.network)
         if stored != config.network:
             logger.info(f"{source} holds a {stored!r} network: using it ({config.network!r} is for fresh agents)")
-            config = dataclasses.replace(config, network=stored)
+            try:
+                config = dataclasses.replace(config, network=stored)
+            except (TypeError, ValueError) as error:
+                raise CheckpointError(f"its network {stored!r} is unusable ({error})") from None
         agent, extra = DQNAgent.load(source, config)
     except CheckpointError as error:
         raise CheckpointError(f"cannot start from {source}: {error}") from None

@@ -24,8 +24,6 @@ from collections.abc import Callable
 
 from .loop import OnlineLoop, Step
 
-LEARNER_FILE = "learner.json"  # in the run directory: stats() at the end of a run
-
 
 @dataclass
 class LearnerStats:
@@ -115,6 +113,8 @@ class Learner:
         start = time.perf_counter()
         agent = self.loop.agent
         self.loop.learn(step, update=updates > 0)
+        if step.stats is None:  # eval mode (or a step recorded, not learnt): nothing trained
+            updates = 0
         for _ in range(updates - 1):
             agent.replay_update()
         if updates:

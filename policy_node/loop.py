@@ -12,8 +12,9 @@ Two objects, so that several cells can share one agent (and its replay memory):
 
 Learning is split from completing: `complete` returns a `Step` that carries the next command already
 decided, and `learn(step)` does the update afterwards, so a caller can send the next command before
-(or while) the agent learns. A rejected command is learnt before the next decision (else the same
-greedy action would be chosen, and rejected, again). `act` takes a decision made elsewhere, so
+(or while) the agent learns. With learning in the loop (the env's `cell_dqn`), a rejected command is learnt
+before the next decision (else the same greedy action would be chosen, and rejected, again); with a learner
+thread the avoid list keeps it from recurring. `act` takes a decision made elsewhere, so
 decisions for several waiting cells can come from one batched forward pass.
 
 The avoid list holds the last AVOID_LIMIT failed actions, in the node and in the env's cell_dqn alike.

@@ -41,7 +41,7 @@ from .attempt_log import RunRecord, metrics_values
 from .cell_port import CellPort
 from .conditioning import Conditioning
 from .fleet import FleetSide
-from .learner import LEARNER_FILE, Learner
+from .learner import Learner
 from .loop import (COUNTERS, DONE, WAIT_DECISION, WAIT_NEXT_STATE, WAIT_OUTCOME, WAIT_SIM, WAIT_STATE, OnlineLoop,
                    Pending, Step)
 from .state import Observation
@@ -234,8 +234,9 @@ class PolicyNode(Node):
 
     def _record(self, port: CellPort, step: Step) -> None:
         self.run.record(step, f"{time.time():.3f}")
-        self._publish_learnt(port, step)
+        # the files first: a stop can shut the context down between the check in _publish_learnt and its publish
         self.run.after_attempt(step, self._p("checkpoint_every"))
+        self._publish_learnt(port, step)
 
     def _log(self, text: str) -> None:
         if rclpy.ok():
@@ -312,9 +313,9 @@ class PolicyNode(Node):
         self._log(f"learner: {stats}")
         if not self.agent.eval_mode:
             try:
-                atomic_write_json(self.run_dir / LEARNER_FILE, stats)
+                atomic_write_json(self.run_dir / names.LEARNER_FILE, stats)
             except OSError as error:
-                self._log(f"learner: cannot write {LEARNER_FILE}: {error}")
+                self._log(f"learner: cannot write {names.LEARNER_FILE}: {error}")
 
 
 def main(args=None) -> int:

@@ -3,7 +3,7 @@
 The rotated-input networks (`network.PixelQNetwork`, presets 'narrow', the CPU default, and 'small') rotate the
 input 16 times and run the whole trunk on each rotation: 4.1 GMAC a decision at full width, beyond what two
 fp32 CPU cores do in 30 ms. Here the trunk runs once on the unrotated (prepared) input, and only what must see
-the action frame runs per rotation. It is the fastest decision here and learns less: 35-63 % grasp success per
+the action frame runs per rotation. It does the fewest multiply-accumulates here and learns less: 35-63 % grasp success per
 100 attempts where the rotated-input networks reached 74-86 % (results/network-check/), so it is not the default.
 
 1. `prepare` as PixelQNetwork does (downsample to 4 mm cells, zero-pad to the square P that is rotated).
@@ -17,8 +17,8 @@ the action frame runs per rotation. It is the fastest decision here and learns l
    rotation is evaluated.
 5. Rotate back by -theta, upsample bilinearly by 4 to the heightmap's cells, crop the padding.
 
-0.32 GMAC a decision (`network.decision_macs`): the encoder's 0.18 once, the heads' 0.14 over 16 rotations and 2
-primitives; the 'small' network does 4.10. VPG's
+0.45 GMAC a decision (`network.decision_macs`): the encoder's 0.18 once, the rotated input's stem 0.05 and the
+heads' 0.22 over 16 rotations and 2 primitives; the 'small' network does 4.10, 'narrow' 1.08. VPG's
 Q maps are likewise computed coarse and upsampled (Zeng et al. 2018: 1/16 of the input, bilinear).
 
 The update (`executed_q`) is exact for this network too and cheap: the loss reads one heightmap cell per

@@ -123,8 +123,8 @@ class SB3DDPGHyperparameters:
 
 @dataclass
 class CellDQNHyperparameters:
-    """policy_node AgentConfig values, spelt out so the summary records them: the node's defaults, which
-    trained the shipped networks, so the env and the nodes run the same learner. Hindsight relabelling is on
+    """policy_node AgentConfig values, spelt out so the summary records them: the node's defaults when the
+    shipped networks were trained (the `small` network), so the env and the nodes run the same learner. Hindsight relabelling is on
     whenever the env has an identifier mask, as in the node (its `hindsight` parameter)."""
 
     network: str = "small"

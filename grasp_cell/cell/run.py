@@ -26,6 +26,7 @@ from tqdm import tqdm
 from cell_contract import names
 from cell_contract.dds import cell_environment, private_domain_id
 from cell_contract.files import atomic_write_csv, atomic_write_json
+from cell_contract.names import LEARNER_FILE
 from cell_contract.outcome import ALL_OUTCOME_KEYS
 
 from .launcher import FROZEN_POLICY_PARAMS, POLICY_NODES, CellProcesses, params_file_record
@@ -132,6 +133,7 @@ def run_cell(spec: RunSpec, show_progress: bool = True, stop: threading.Event | 
     domain = spec.domain_id if spec.domain_id is not None else private_domain_id()
     os.environ.update({k: v for k, v in cell_environment(domain).items() if k.startswith(_ENV_PREFIXES)})
     previous = read_outcomes_csv(run_dir / "outcomes.csv") if spec.resume and (run_dir / "outcomes.csv").exists() else []
+    (run_dir / LEARNER_FILE).unlink(missing_ok=True)  # an earlier leg's: this leg's policy writes its own
 
     node_params = {name: dict(params) for name, params in spec.node_params.items()}
     if spec.record:  # the recorder must hear every command, as the sim does
@@ -223,7 +225,7 @@ def run_cell(spec: RunSpec, show_progress: bool = True, stop: threading.Event | 
 def _learner_stats(run_dir: Path) -> dict | None:
     """What the policy's learner thread reached (its replay ratio and backlog), as it wrote it at shutdown."""
     try:
-        return json.loads((run_dir / "learner.json").read_text())
+        return json.loads((run_dir / LEARNER_FILE).read_text())
     except (OSError, ValueError):
         return None
 
@@ -252,11 +254,12 @@ def spec_from_args(args) -> RunSpec:
                                     retarget_each_scene="true" if getattr(args, "retarget", False) else None,
                                     random_colours="true" if getattr(args, "random_colours", False) else None),
             "heightmap_node": {},
-            # the policy stops acting at the run's total (resumed, its counters go on from the checkpoint's): a
-            # policy that decides on s' at once would otherwise have one more grasp out when the runner stops the cell
+            # a fresh run's policy stops acting at the run's total: deciding on s' at once, it would otherwise have one
+            # more grasp out when the runner stops the cell. Not when resuming: the policy's count comes from its
+            # checkpoint, the runner's from outcomes.csv, and after a hard kill the two differ
             "policy_node": given(seed=args.seed, replay=args.replay, run_dir=str(run_dir.resolve()),
-                                 resume=str(bool(args.resume)).lower(), max_attempts=args.attempts,
-                                 **targeted_policy_params(args)),
+                                 resume=str(bool(args.resume)).lower(),
+                                 max_attempts=None if args.resume else args.attempts, **targeted_policy_params(args)),
         },
     )
 
