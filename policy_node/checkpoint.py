@@ -74,16 +74,12 @@ def start_agent(config: AgentConfig, checkpoint_dir: Path, resume: bool, init_ch
     try:
         # the network is the checkpoint's: the `network` setting chooses a fresh agent's (a model trained with
         # another preset, e.g. before the default changed, still starts)
-        stored = DQNAgent.read_checkpoint(source)["config"].get("network", config.network)
-        if stored != config.network:
-            logger.info(f"{source} holds a {stored!r} network: using it ({config.network!r} is for fresh agents)")
-            try:
-                config = dataclasses.replace(config, network=stored)
-            except (TypeError, ValueError) as error:
-                raise CheckpointError(f"its network {stored!r} is unusable ({error})") from None
-        agent, extra = DQNAgent.load(source, config)
+        agent, extra = DQNAgent.load(source, config, stored_network=True)
     except CheckpointError as error:
         raise CheckpointError(f"cannot start from {source}: {error}") from None
+    if agent.config.network != config.network:
+        logger.info(f"{source} holds a {agent.config.network!r} network: using it ({config.network!r} is for fresh "
+                    "agents)")
     logger.info(f"loaded checkpoint {source} (step {agent.steps}, {len(agent.memory)} experiences)")
     return agent, (extra if source == checkpoint_dir else {})
 
@@ -167,11 +163,12 @@ class CheckpointMixin:
 
     @classmethod
     def load(cls, directory: str | os.PathLike, config: AgentConfig | None = None,
-             eval_mode: bool = False) -> tuple[DQNAgent, dict]:
+             eval_mode: bool = False, stored_network: bool = False) -> tuple[DQNAgent, dict]:
         """An agent restored from a checkpoint, and the checkpoint's `extra` dict.
 
         With `config`, its values win (e.g. another device or replay strategy) but the architecture fields
-        must match the checkpoint's; without it the stored config is used, which resumes exactly.
+        must match the checkpoint's (with `stored_network`, the checkpoint's network preset replaces config's
+        first); without it the stored config is used, which resumes exactly.
         """
         from .agent import AgentConfig
 
@@ -182,6 +179,8 @@ class CheckpointMixin:
             raise CheckpointError(f"{payload['path']}: unusable config ({exc})") from None
         if config is None:
             config = stored
+        elif stored_network:
+            config = dataclasses.replace(config, network=stored.network)
         mismatch = [f for f in ARCHITECTURE_FIELDS if getattr(config, f) != getattr(stored, f)]
         if mismatch:
             raise CheckpointError(f"{payload['path']}: network differs in {mismatch} "
