@@ -31,9 +31,10 @@ demo-train: $(STAMP)
 test: $(STAMP)
 	$(BIN)/python -m pytest -q --durations=15 test
 
-# the pure cores only: no processes, no DDS (markers: pytest.ini, rule: test/conftest.py)
+# the unit tier (test/unit/) less its training runs: no node, no DDS (tiers: test/conftest.py); prints its time
 test-fast: $(STAMP)
-	$(BIN)/python -m pytest -q -m "not slow" test
+	@start=$$(date +%s); $(BIN)/python -m pytest -q -m "not slow" test/unit && \
+		echo "make test-fast: $$(( $$(date +%s) - start )) s"
 
 lint: $(STAMP)
 	$(BIN)/ruff check .

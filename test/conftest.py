@@ -2,10 +2,14 @@
 
 Isolation: every pytest process gets its own DDS domain, localhost discovery only.
 
-Tiers: a test module that starts processes or joins a DDS graph is `slow`, found from its imports
-(`SLOW_IMPORTS`), so a new test lands in the right tier without a marker. A pure test that is slow for
-another reason (a training run) carries `@pytest.mark.slow` itself. `make test-fast` runs `-m "not slow"`;
-`make test` runs everything.
+Tiers, one folder each, with a marker of the same name set from the folder:
+- `test/unit/`: pure cores. No DDS graph, no node process (a short tool such as `git ls-files` is fine).
+  A module there that imports one of `NODE_IMPORTS` fails collection, so the tier stays what it says.
+- `test/nodes/`: one node (or one process) over DDS.
+- `test/system/`: whole cells, fleets, studies, builds, network namespaces.
+`slow` is every test outside `unit`, plus a pure test that is slow for another reason (a training run), which
+carries `@pytest.mark.slow` itself. `make test-fast` runs `-m "not slow"`; `make test` runs everything.
+Helpers shared by the tiers (`node_process`, `ros_probe`, `fuzz_messages`) live in `test/` itself.
 """
 
 import ast
@@ -16,16 +20,20 @@ from pathlib import Path
 
 import pytest
 
-REPO = Path(__file__).resolve().parents[1]
+TESTS = Path(__file__).resolve().parent
+REPO = TESTS.parent
 sys.path.insert(0, str(REPO))
+sys.path.insert(0, str(TESTS))  # the tiers' shared helpers
+TIERS = ("unit", "nodes", "system")
+# a test may reuse another tier's builders (`from test_policy_agent import small_config`); module names are unique
+sys.path[1:1] = [str(TESTS / tier) for tier in TIERS]
 
 from cell_contract.dds import cell_environment, private_domain_id, remove_dead_shm_segments  # noqa: E402
 
 os.environ.update(cell_environment(domain_id=private_domain_id()))
 
-# Importing any of these (or a submodule) means the module starts processes or joins DDS.
-SLOW_IMPORTS = frozenset({"subprocess", "multiprocessing", "rclpy", "node_process", "ros_probe",
-                          "grasp_cell.cell.launcher", "grasp_cell.bench"})
+# Importing any of these (or a submodule) means the module joins a DDS graph or starts a node.
+NODE_IMPORTS = frozenset({"multiprocessing", "rclpy", "node_process", "ros_probe", "grasp_cell.cell.launcher"})
 
 
 def imported_modules(path: Path) -> set[str]:
@@ -44,14 +52,27 @@ def imported_modules(path: Path) -> set[str]:
     return names
 
 
+def tier_of(path: Path) -> str:
+    relative = path.resolve().relative_to(TESTS)
+    if len(relative.parts) < 2 or relative.parts[0] not in TIERS:
+        raise pytest.UsageError(f"{path}: a test module belongs in one of test/{{{','.join(TIERS)}}}/")
+    return relative.parts[0]
+
+
 @functools.cache
-def starts_processes_or_dds(path: Path) -> bool:
-    return bool(imported_modules(path) & SLOW_IMPORTS)
+def check_tier(path: Path) -> str:
+    tier = tier_of(path)
+    if tier == "unit" and (joined := sorted(imported_modules(path) & NODE_IMPORTS)):
+        raise pytest.UsageError(f"{path}: imports {', '.join(joined)} and so belongs in test/nodes/ or "
+                                "test/system/, not test/unit/")
+    return tier
 
 
 def pytest_collection_modifyitems(config, items):
     for item in items:
-        if starts_processes_or_dds(Path(item.fspath)):
+        tier = check_tier(Path(item.fspath))
+        item.add_marker(getattr(pytest.mark, tier))
+        if tier != "unit":
             item.add_marker(pytest.mark.slow)
 
 

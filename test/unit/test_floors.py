@@ -11,7 +11,7 @@ from pathlib import Path
 
 import pytest
 
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[2]
 GROUND = "cell_contract"
 NODE_PACKAGES = ("grasp_sim_node", "heightmap_node", "policy_node", "scripted_policy_node")
 TOP = "grasp_cell"

@@ -6,7 +6,7 @@ import re
 import subprocess
 from pathlib import Path
 
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[2]
 PAGES = [REPO / "README.md", *sorted((REPO / "docs").glob("*.md")), *sorted((REPO / "msgs_doc").glob("*.md"))]
 # How the product must never speak of itself; built so that this file does not match its own patterns.
 FORBIDDEN = [re.compile(pattern) for pattern in (

@@ -19,7 +19,7 @@ import yaml
 
 from cell_contract.dds import private_domain_id
 
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[2]
 LEARNER_ADDRESS, CELL_ADDRESS = "198.18.0.1/24", "198.18.0.2/24"  # RFC 2544 benchmarking range only
 UDP_ONLY = """<?xml version="1.0" encoding="UTF-8" ?>
 <profiles xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles">

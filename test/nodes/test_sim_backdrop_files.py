@@ -9,7 +9,7 @@ from pathlib import Path
 
 import pybullet as p
 
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[2]
 
 
 INVISIBLE_COPIES = ("import os, signal\n"

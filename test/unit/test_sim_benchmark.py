@@ -14,7 +14,7 @@ from grasp_sim_node.cell import CellConfig, GraspCell
 from grasp_sim_node.scene_file import SceneFileError
 from scripted_policy_node.floors import EDGE_MARGIN, ObjectBox, colour_grasp, heuristic_grasp, oracle_grasp
 
-SCENES = Path(__file__).resolve().parents[1] / "scenes"
+SCENES = Path(__file__).resolve().parents[2] / "scenes"
 
 
 def boxes_of(cell):

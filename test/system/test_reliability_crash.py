@@ -39,7 +39,7 @@ from policy_node.replay import ReplayMemory
 from policy_node.state import Observation
 from ros_probe import RosProbe
 
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[2]
 CHECKPOINT_EVERY = 5
 LOADED = re.compile(r"loaded checkpoint (\S+) \(step (\d+), (\d+) experiences\)")
 SO_FAR = re.compile(r"(\d+) attempts so far")

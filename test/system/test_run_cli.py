@@ -13,7 +13,7 @@ from pathlib import Path
 
 import yaml
 
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[2]
 ATTEMPTS, MORE = 10, 5
 SMALL = {  # small images and a coarse grid: the same files and the same resume on a loaded machine
     "/**": {"ros__parameters": {"resolution": 0.004}},

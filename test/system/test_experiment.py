@@ -8,7 +8,7 @@ from pathlib import Path
 
 import pytest
 
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[2]
 # Enough attempts for both halves of the novelty schedule; two runs (a learner and a floor) of a few attempts
 # check every file, the summary and resume as well as longer or more runs would.
 ATTEMPTS, NOVELTY_AFTER = 6, 3

@@ -1,4 +1,4 @@
-"""`grasp_cell bench`: the limits beside the figures, and the whole cell's speed section on a real cell."""
+"""`grasp_cell bench`: the limits it prints beside the figures (the cell's own section: test/system/test_bench_cell.py)."""
 
 import pytest
 
@@ -54,11 +54,3 @@ def test_limits_without_the_cell_or_a_part_say_only_what_was_measured():
 
 def test_the_cell_section_runs_last_after_its_parts():
     assert SECTION_NAMES[-1] == "cell" and {"sim", "heightmap", "policy", "transport"} <= set(SECTION_NAMES)
-
-
-def test_cell_speed_times_a_real_cell(tmp_path):
-    from grasp_cell.bench.cell_speed import bench_figures
-
-    figure = bench_figures(attempts=6, warmup=1)["cell_grasp_attempts_per_s"]
-    assert figure["value"] > 0 and figure["grasp_attempts_timed"] >= 4
-    assert figure["decision_ms_median"] > 0 and figure["update_ms_median"] > 0

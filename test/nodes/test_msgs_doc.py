@@ -25,7 +25,7 @@ from grasp_cell.study.protocol import load_protocol
 from node_process import node_process
 from ros_probe import RosProbe
 
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[2]
 DOCS = REPO / "msgs_doc"
 CONFIG = REPO / "config" / "grasp_cell.yaml"
 PROTOCOL = REPO / "results" / "study-v2" / "protocol.yaml"

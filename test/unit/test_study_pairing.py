@@ -14,7 +14,7 @@ import pytest
 from grasp_cell.study.protocol import load_protocol
 from grasp_sim_node.cell import CellConfig, GraspCell
 
-PROTOCOL = Path(__file__).resolve().parents[1] / "results" / "study-v2" / "protocol.yaml"
+PROTOCOL = Path(__file__).resolve().parents[2] / "results" / "study-v2" / "protocol.yaml"
 SCENES = 3
 
 

@@ -12,7 +12,7 @@ from pathlib import Path
 
 import pytest
 
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[2]
 EXECUTABLES = ("grasp_sim_node", "heightmap_node", "policy_node", "scripted_policy_node", "grasp_cell")
 
 

@@ -13,7 +13,7 @@ from policy_node.agent import DQNAgent
 
 from test_policy_agent import run_steps, small_config
 
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[2]
 
 
 def test_export_model_command(tmp_path):

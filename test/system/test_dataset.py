@@ -12,7 +12,7 @@ import pytest
 from grasp_cell.bags.dataset import load_bag, save_npz
 from grasp_cell.cell.run import RunSpec, read_outcomes_csv, run_cell
 
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[2]
 
 
 @pytest.fixture(scope="module")

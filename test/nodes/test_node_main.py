@@ -7,7 +7,7 @@ from pathlib import Path
 
 from cell_contract.dds import cell_environment, private_domain_id
 
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[2]
 
 # A node whose timer callback is mid-publish when the signal shuts its context down: rclpy then raises
 # RCLError ("publisher's context is invalid") out of spin. A second signal follows during on_shutdown.

@@ -14,7 +14,7 @@ import yaml
 
 from grasp_cell.study.protocol import ProtocolError, load_protocol, parse_protocol, subset
 
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[2]
 BLOCKS, NOVEL = "blocks", "irregular"  # the object sets before and after the shift, as in the study
 
 TINY = {
