@@ -36,6 +36,7 @@ import torch.nn as nn
 import torch.nn.functional as F
 
 from .geometry import NUM_ROTATIONS
+from .image_warps import padded_side, rotation_grid, rotation_matrices, sample, upsample_crop, upsample_source
 
 
 NETWORK_PRESETS = ("narrow", "shared", "separable", "small", "large")
@@ -81,78 +82,6 @@ class NetworkConfig:
 
     def to_dict(self) -> dict:
         return asdict(self)
-
-
-def rotation_matrices(angles: torch.Tensor, height: int, width: int) -> torch.Tensor:
-    """(N, 2, 3) affine_grid matrices that sample input pixel c + R(angle) (u - c) for output pixel u.
-
-    affine_grid works in normalised coordinates (x along columns, y along rows, each in [-1, 1]); the
-    aspect factors keep the rotation a true rotation in pixel units for non-square images.
-    """
-    cos, sin = torch.cos(angles), torch.sin(angles)
-    theta = torch.zeros(angles.shape[0], 2, 3, dtype=angles.dtype, device=angles.device)
-    theta[:, 0, 0] = cos
-    theta[:, 0, 1] = -sin * (height / width)
-    theta[:, 1, 0] = sin * (width / height)
-    theta[:, 1, 1] = cos
-    return theta
-
-
-def rotation_grid(angles: torch.Tensor, height: int, width: int) -> torch.Tensor:
-    """(N, H, W, 2) grid_sample grid of rotate() for each angle (fp32, also under bf16 autocast)."""
-    # affine_grid is a matmul: under CPU autocast it would come out bf16, and a grid cached then stays bf16
-    with torch.autocast(device_type=angles.device.type, enabled=False):
-        theta = rotation_matrices(angles.float(), height, width)
-        return F.affine_grid(theta, [angles.shape[0], 1, height, width], align_corners=False)
-
-
-def sample(images: torch.Tensor, grid: torch.Tensor) -> torch.Tensor:
-    """Bilinear grid_sample with zeros outside, always in fp32 (also under bf16 autocast)."""
-    with torch.autocast(device_type=images.device.type, enabled=False):  # sampling grids stay exact (fp32)
-        return F.grid_sample(images.float(), grid, mode="bilinear", padding_mode="zeros", align_corners=False)
-
-
-def rotate(images: torch.Tensor, angles: torch.Tensor) -> torch.Tensor:
-    """Rotate each image of (N, C, H, W) about its centre: out(u) = in(c + R(angle) (u - c)).
-
-    Content at offset p in the input appears at offset R(-angle) p: an edge along `angle` ends up along +col.
-    Bilinear, zeros outside, always in fp32 (also under bf16 autocast).
-    """
-    with torch.autocast(device_type=images.device.type, enabled=False):
-        return sample(images, rotation_grid(angles, *images.shape[2:]))
-
-
-def padded_side(height: int, width: int, multiple: int = 4) -> int:
-    """Smallest square side >= the diagonal, a multiple of `multiple`, with the same parity offsets."""
-    side = math.ceil(math.hypot(height, width) / multiple) * multiple
-    return side
-
-
-def upsample_source(low_size: tuple[int, int], scale: int, crop: tuple[int, int, int, int]) -> tuple[int, int, int, int]:
-    """(r0, r1, c0, c1): the low-resolution cells `upsample_crop` reads for `crop` (those under it, plus one
-    cell of margin so no output pixel sees the edge clamping)."""
-    top, left, height, width = crop
-    low_h, low_w = low_size
-    r0, c0 = max(0, top // scale - 1), max(0, left // scale - 1)
-    r1, c1 = min(low_h, -(-(top + height) // scale) + 1), min(low_w, -(-(left + width) // scale) + 1)
-    return r0, r1, c0, c1
-
-
-def upsample_crop(q: torch.Tensor, scale: int, crop: tuple[int, int, int, int],
-                  source: tuple[int, int, int, int] | None = None) -> torch.Tensor:
-    """Bilinear x`scale` upsampling of q, cropped to (top, left, height, width) at the upsampled scale.
-
-    Only the low-resolution cells under the crop (`upsample_source`) are upsampled: identical to upsampling
-    everything and cropping, at half the cost. With `source`, q holds just those cells, already cut out.
-    """
-    top, left, height, width = crop
-    if source is None:
-        source = upsample_source(q.shape[2:], scale, crop)
-        q = q[:, :, source[0]:source[1], source[2]:source[3]]
-    r0, _, c0, _ = source
-    up = F.interpolate(q, scale_factor=scale, mode="bilinear", align_corners=False)
-    dr, dc = top - r0 * scale, left - c0 * scale
-    return up[:, :, dr: dr + height, dc: dc + width]
 
 
 def conv(in_channels: int, out_channels: int, kernel: int, stride: int = 1, padding: int = 0,
@@ -328,6 +257,34 @@ class RotationQNetwork(nn.Module):
         """(N * R, primitives or len(heads), H, W): Q maps of every rotation of each prepared image, image-major."""
         raise NotImplementedError
 
+    def executed_q(self, x: torch.Tensor | None, rotations: torch.Tensor, rows: torch.Tensor, cols: torch.Tensor,
+                   images: torch.Tensor | None = None,
+                   prepared: tuple[torch.Tensor, tuple[int, int, int, int]] | None = None,
+                   windowed: bool = True) -> torch.Tensor:
+        """(N, num_primitives): Q of image x[images[n]] (default x[n]) at rotation rotations[n] and heightmap
+        cell (rows[n], cols[n]); `images` lets samples of one state share its preparation. `prepared`: what
+        `prepare(x)` returns, when the caller kept it (x is then unused and may be None). `windowed=False`
+        runs the whole maps and picks the cells (the reference the window is checked against).
+
+        The same values as forward(x, rotations)[n, :, rows[n], cols[n]], and the same gradients: each
+        subclass's `_windowed_q` runs only the part of the network that cell depends on (its docstring says
+        why that part suffices), on a window of `window_side()`; a network that cannot say runs it all.
+        """
+        padded, crop = prepared if prepared is not None else self.prepare(x)
+        n = padded.shape[0] if images is None else images.shape[0]
+        if rotations.shape != (n,) or rows.shape != (n,) or cols.shape != (n,):
+            raise ValueError(f"need one rotation, row and col per sample for {n} samples")
+        image = torch.arange(n) if images is None else images.cpu().long()
+        window = self.window_side()
+        if not windowed or window is None or window >= padded.shape[-1]:
+            q = self.rotated_q(padded[image.to(padded.device)], crop, rotations)
+            return q[torch.arange(n, device=q.device), :, rows.to(q.device).long(), cols.to(q.device).long()]
+        return self._windowed_q(padded, crop, image, rotations, rows, cols, window)
+
+    def window_side(self) -> int | None:
+        """Side of the window `_windowed_q` runs on (None: unknown, run the whole maps)."""
+        return None
+
     def forward(self, x: torch.Tensor, rotations: torch.Tensor) -> torch.Tensor:
         """Q maps (N, num_primitives, H, W) of image x[n] at rotation index rotations[n]."""
         if rotations.shape != (x.shape[0],):
@@ -394,32 +351,15 @@ class PixelQNetwork(RotationQNetwork):
         return self.rotated_q(padded.expand(r, -1, -1, -1) if n == 1 else padded.repeat_interleave(r, dim=0),
                               crop, rotations, heads)
 
-    def executed_q(self, x: torch.Tensor | None, rotations: torch.Tensor, rows: torch.Tensor, cols: torch.Tensor,
-                   images: torch.Tensor | None = None,
-                   prepared: tuple[torch.Tensor, tuple[int, int, int, int]] | None = None,
-                   windowed: bool = True) -> torch.Tensor:
-        """(N, num_primitives): Q of image x[images[n]] (default x[n]) at rotation rotations[n] and heightmap
-        cell (rows[n], cols[n]); `images` lets samples of one state share its preparation. `prepared`: what
-        `prepare(x)` returns, when the caller kept it (x is then unused and may be None). `windowed=False`
-        runs the whole maps and picks the cells (the reference the window is checked against).
-
-        The same values as forward(x, rotations)[n, :, rows[n], cols[n]], and the same gradients: that cell
-        reads the trunk's output at a few cells around where it rotates to (bilinear rotation back, bilinear
-        upsampling), and those read the rotated input only within the trunk's receptive radius. So the trunk
-        runs on that window alone, aligned to the trunk's stride and kept inside the padded square (whose
-        zero border the full pass also sees); everything outside it is left at zero and reaches no used value.
-        """
-        padded, crop = prepared if prepared is not None else self.prepare(x)
-        n = padded.shape[0] if images is None else images.shape[0]
-        if rotations.shape != (n,) or rows.shape != (n,) or cols.shape != (n,):
-            raise ValueError(f"need one rotation, row and col per sample for {n} samples")
-        if images is not None:
-            padded = padded[images.to(padded.device).long()]
+    def _windowed_q(self, padded: torch.Tensor, crop: tuple[int, int, int, int], image: torch.Tensor,
+                    rotations: torch.Tensor, rows: torch.Tensor, cols: torch.Tensor, window: int) -> torch.Tensor:
+        """executed_q on windows: that cell reads the trunk's output at a few cells around where it rotates to
+        (bilinear rotation back, bilinear upsampling), and those read the rotated input only within the
+        trunk's receptive radius. So the trunk runs on that window alone, aligned to the trunk's stride and
+        kept inside the padded square (whose zero border the full pass also sees); everything outside it is
+        left at zero and reaches no used value."""
+        padded = padded[image]
         side = padded.shape[-1]
-        window = self._window_side()
-        if not windowed or window is None or window >= side:
-            q = self.rotated_q(padded, crop, rotations)
-            return q[torch.arange(n, device=q.device), :, rows.to(q.device).long(), cols.to(q.device).long()]
         index = self._rotation_indices(rotations)
         out_side = side // 2
         centre = self.rotated_location(rotations, rows, cols, crop, out_side)  # (col, row) in trunk output cells
@@ -439,7 +379,7 @@ class PixelQNetwork(RotationQNetwork):
             for k, (c0, r0) in enumerate(starts)])
         return self.read_cells(full, index, rows, cols, crop)  # likewise: only the cells the upsampling reads
 
-    def _window_side(self) -> int | None:
+    def window_side(self) -> int | None:
         """Side of the rotated-input window executed_q runs the trunk on (None: unknown trunk, run it all)."""
         radius = getattr(self.trunk, "receptive_radius", None)
         if radius is None:

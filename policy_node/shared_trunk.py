@@ -34,7 +34,8 @@ import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
-from .network import NetworkConfig, ResidualBlock, RotationQNetwork, sample, upsample_crop
+from .image_warps import sample, upsample_crop
+from .network import NetworkConfig, ResidualBlock, RotationQNetwork
 
 # How far the executed cell's Q reaches (c = where the cell lies in the rotated 1/4 map, rounded):
 # - its bilinear upsampling reads the 2 x 2 rotated-back sub-cells (1/2) around it, each of which the rotation back
@@ -166,23 +167,12 @@ class SharedTrunkQNetwork(RotationQNetwork):
         below, above = self.encoder.input_margin
         return 4 * (2 * FEATURE_RADIUS + 1 + -(-below // 4) + -(-above // 4))
 
-    def executed_q(self, x: torch.Tensor | None, rotations: torch.Tensor, rows: torch.Tensor, cols: torch.Tensor,
-                   images: torch.Tensor | None = None,
-                   prepared: tuple[torch.Tensor, tuple[int, int, int, int]] | None = None,
-                   windowed: bool = True) -> torch.Tensor:
-        """(N, num_primitives): Q of image x[images[n]] (default x[n]) at rotation rotations[n] and heightmap
-        cell (rows[n], cols[n]); the arguments as PixelQNetwork.executed_q's. The same values and gradients as
-        forward(x, rotations)[n, :, rows[n], cols[n]] (see the module docstring for why the windows suffice)."""
-        padded, crop = prepared if prepared is not None else self.prepare(x)
-        n = padded.shape[0] if images is None else images.shape[0]
-        if rotations.shape != (n,) or rows.shape != (n,) or cols.shape != (n,):
-            raise ValueError(f"need one rotation, row and col per sample for {n} samples")
-        image = (torch.arange(n) if images is None else images.cpu().long()).tolist()
+    def _windowed_q(self, padded: torch.Tensor, crop: tuple[int, int, int, int], image: torch.Tensor,
+                    rotations: torch.Tensor, rows: torch.Tensor, cols: torch.Tensor, window: int) -> torch.Tensor:
+        """executed_q on windows (see the module docstring for why the windows suffice)."""
+        side = padded.shape[-1]
+        image = image.tolist()
         index = self._rotation_indices(rotations)
-        side, window = padded.shape[-1], self.window_side()
-        if not windowed or window >= side:
-            q = self.rotated_q(padded[image], crop, rotations)
-            return q[torch.arange(n, device=q.device), :, rows.to(q.device).long(), cols.to(q.device).long()]
         scale, feature_side = 4 * self.cfg.input_downsample, side // 4  # heightmap cells per feature cell
         top, left = crop[0], crop[1]
         below = -(-self.encoder.input_margin[0] // 4)

@@ -13,7 +13,8 @@ from cell_contract.grid import HeightmapGrid
 from policy_node.geometry import (
     GRASP, PUSH, action_pose, rotation_angle, rotation_yaw, symmetric_rotation, wrap_angle, yaw_to_rotation,
 )
-from policy_node.network import NetworkConfig, PixelQNetwork, padded_side, rotate
+from policy_node.image_warps import padded_side, rotate
+from policy_node.network import NetworkConfig, PixelQNetwork
 from policy_node.precision import resolve_device
 
 torch.set_num_threads(2)
@@ -218,7 +219,7 @@ def test_yaw_quaternion_round_trip():
 
 
 def test_cropped_upsampling_equals_upsample_then_crop():
-    from policy_node.network import upsample_crop
+    from policy_node.image_warps import upsample_crop
     q = torch.randn(2, 2, 30, 30)
     for scale, crop in [(4, (12, 12, 96, 96)), (2, (1, 3, 44, 37)), (4, (0, 0, 120, 120))]:
         full = F.interpolate(q, scale_factor=scale, mode="bilinear", align_corners=False)
@@ -306,14 +307,14 @@ def test_a_window_smaller_than_the_receptive_field_is_caught(monkeypatch):
     x = torch.randn(n, 4, *size, generator=torch.Generator().manual_seed(3))
     rotations, rows, cols = _executed_cells(size, n, net.cfg.num_rotations)
     full = net(x, rotations)[torch.arange(n), :, rows, cols]
-    monkeypatch.setattr(net, "_window_side", lambda: 24)  # the comparison above would fail for this
+    monkeypatch.setattr(net, "window_side", lambda: 24)  # the comparison above would fail for this
     assert not torch.allclose(net.executed_q(x, rotations, rows, cols), full, rtol=0, atol=1e-6 * full.detach().abs().max().item())
 
 
 def test_cached_rotation_grids_give_the_q_maps_of_fresh_rotations_bit_for_bit():
     """q_maps samples with grids computed once per size; the maps are those of rotate() computing them afresh,
     and grids first built inside inference mode still serve a training pass."""
-    from policy_node.network import upsample_crop
+    from policy_node.image_warps import upsample_crop
     net = _with_biases(NetworkConfig())
     x = torch.randn(1, 4, 224, 224, generator=torch.Generator().manual_seed(4))
     with torch.inference_mode():
