@@ -1,1 +1,1 @@
-"""The top floor of grasp_cell: the umbrella CLI and tools that span several nodes."""
+"""The top layer of grasp_cell: the umbrella CLI and tools that span several nodes."""

@@ -38,16 +38,16 @@ COMMAND_GROUPS = (
         ("evaluate", "grasp_cell.evaluate.evaluate",
          "the benchmark: a frozen policy, a floor or the oracle on scene files or random clutter, VPG's metrics with "
          "95 % CIs"),
-        ("targeted-benchmark", "grasp_cell.evaluate.targeted",
+        ("targeted-benchmark", "grasp_cell.evaluate.targeted_benchmark",
          "the targeted test: a frozen policy on random-colour scenes, a target per scene, several test seeds disjoint "
          "from the training and selection seeds, 95 % CIs over seeds"),
-        ("targeted-metrics", "grasp_cell.targeted.metrics",
+        ("targeted-metrics", "grasp_cell.targeted.targeted_metrics",
          "the targeted-shape paper's success ratio and time to grasp from a targeted run directory (outcomes.csv)"),
     )),
     ("study", (
         ("study", "grasp_cell.study.driver",
          "the replay-tail study with a shift: novelty and conflict protocols, frozen probes, paired seeds, 95 % CIs"),
-        ("experiment", "grasp_cell.study.experiment",
+        ("experiment", "grasp_cell.study.first_study",
          "the first replay-tail study (train then mixed objects, mean +- std over seeds), kept to reproduce its tables"),
         ("screen", "grasp_cell.study.screen",
          "score learner settings offline on a finished run's experiences (how well Q predicts each grasp before "
@@ -67,7 +67,7 @@ COMMAND_GROUPS = (
          "train the shape identifier on sim ground truth and score it on held-out scenes (plain and recoloured)"),
         ("export-model", "grasp_cell.evaluate.export",
          "the network alone of a checkpoint (no replay memory), e.g. into models/default/"),
-        ("bench", "grasp_cell.bench.bench",
+        ("bench", "grasp_cell.bench.command",
          "performance figures as JSON on stdout"),
     )),
 )

@@ -23,7 +23,7 @@ import torch
 
 from cell_contract.names import PRIMITIVES
 
-from .geometry import GRASP, PUSH, symmetric_rotation
+from .actions import GRASP, PUSH, symmetric_rotation
 from .precision import autocast
 from .state import Observation, batch_inputs
 

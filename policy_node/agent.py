@@ -43,7 +43,7 @@ from .checkpoint import (
     ARCHITECTURE_FIELDS, CHECKPOINT_FILE, CHECKPOINT_FORMAT, DEFAULT_MODEL, MODEL_FILE, MODEL_FORMAT, SHIPPED_MODELS,
     SHIPPED_MODELS_DIR, CheckpointError, CheckpointMixin, shipped_model, start_agent,
 )
-from .geometry import NUM_ROTATIONS
+from .actions import NUM_ROTATIONS
 from .learning import LearningMixin, LearnStats, PreparedInputs, Transition, executed_pixel_loss
 from .network import NetworkConfig, make_network
 from .precision import PRECISIONS, resolve_device, resolve_precision

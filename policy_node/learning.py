@@ -18,7 +18,7 @@ import torch
 import torch.nn.functional as F
 
 from .acting import Decision, _use_threads
-from .geometry import GRASP, symmetric_rotation
+from .actions import GRASP, symmetric_rotation
 from .precision import autocast
 from .replay import DECODE_CACHE_STATES
 from .rewards import label as dqn_label

@@ -48,7 +48,7 @@ from cell_contract.outcome import Outcome, is_busy
 from cell_contract.shapes import NOVEL_SHAPE, SHAPES
 
 from .agent import Decision, DQNAgent, LearnStats, Transition
-from .geometry import action_pose
+from .actions import action_pose
 from .rewards import RewardConfig, RewardResult, change_detected, compute_reward
 from .state import Observation
 

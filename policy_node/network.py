@@ -35,7 +35,7 @@ import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
-from .geometry import NUM_ROTATIONS
+from .actions import NUM_ROTATIONS
 from .image_warps import padded_side, rotation_grid, rotation_matrices, sample, upsample_crop, upsample_source
 
 

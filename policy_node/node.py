@@ -7,7 +7,7 @@ messages, keeps the run directory and watches the clock.
 
 Every cell is a `CellPort` (policy_node.cell_port: its topics and its own `CellLoop`). A fleet (`cells`
 set: a count or a list of namespaces) shares one agent and replay memory; its batched decisions, learner
-thread and run record are policy_node.fleet's `FleetSide`. Without `cells` the node serves the one cell of
+thread and run record are policy_node.fleet_side's `FleetSide`. Without `cells` the node serves the one cell of
 its own namespace, as it always has, with a learner thread of its own (policy_node.learner): it decides on s'
 and sends the command while the learner trains, so no decision waits on an update.
 """
@@ -40,7 +40,7 @@ from .agent import CheckpointError, EpsilonSchedule, start_agent
 from .attempt_log import RunRecord, metrics_values
 from .cell_port import CellPort
 from .conditioning import Conditioning
-from .fleet import FleetSide
+from .fleet_side import FleetSide
 from .learner import Learner
 from .loop import (COUNTERS, DONE, WAIT_DECISION, WAIT_NEXT_STATE, WAIT_OUTCOME, WAIT_SIM, WAIT_STATE, OnlineLoop,
                    Pending, Step)

@@ -214,7 +214,7 @@ def prefill_checkpoint(dataset: Dataset, directory: Path, config=None) -> tuple[
     max Q(s') from the fresh network, as the online loop would have labelled them.
     """
     from policy_node.agent import AgentConfig, DQNAgent
-    from policy_node.geometry import primitive_index, yaw_to_rotation
+    from policy_node.actions import primitive_index, yaw_to_rotation
     from policy_node.rewards import change_detected, compute_reward, label
     from policy_node.state import Observation
 

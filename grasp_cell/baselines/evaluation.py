@@ -10,7 +10,7 @@ import numpy as np
 from tqdm import tqdm
 
 from cell_contract.shapes import BLOCK_SHAPES
-from grasp_cell.targeted.metrics import Episode
+from grasp_cell.targeted.targeted_metrics import Episode
 from grasp_cell.targeted.scoring import aggregate, fresh_scene_chance, seed_scores
 from grasp_sim_node.objects import TARGET_SHAPES_OF_SET
 
@@ -28,7 +28,7 @@ class EpisodeResult:
     lifted_shape: str = ""  # '' when nothing was lifted
 
     def scored(self, index: int, attempts_before: int) -> Episode:
-        """The episode as the targeted scoring reads the cell's (grasp_cell.targeted.metrics.Episode)."""
+        """The episode as the targeted scoring reads the cell's (grasp_cell.targeted.targeted_metrics.Episode)."""
         end = "target" if self.success else "other" if self.lifted_other else "reset"
         return Episode(index=index, target_shape=self.target, end=end, lifted_shape=self.lifted_shape,
                        end_attempt=attempts_before + self.actions, actions=self.actions, grasps=self.actions,

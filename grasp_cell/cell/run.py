@@ -32,7 +32,7 @@ from cell_contract.outcome import ALL_OUTCOME_KEYS
 from .launcher import FROZEN_POLICY_PARAMS, POLICY_NODES, CellProcesses, params_file_record
 from .monitor import OutcomeMonitor
 from grasp_cell.plots import plot_learning_curve
-from grasp_cell.targeted.metrics import evaluate_run, headline, read_rows
+from grasp_cell.targeted.targeted_metrics import evaluate_run, headline, read_rows
 
 GRAPH_TIMEOUT_S = 30.0  # for the monitor (and recorder) to discover the sim's and heightmap's publishers
 STALL_TIMEOUT_S = 180.0  # no executed action for this long = the cell is stuck; stop and say so

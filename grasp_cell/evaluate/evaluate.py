@@ -4,7 +4,7 @@ protocol (Zeng et al. 2018): completion, grasp success, action efficiency, with 
 A case is a scene file (every reset reloads it) or random clutter of N objects of an object set (drops drawn
 from the cell's seed). Each case runs on one or more cells (`--parallel`: a clutter case is split over cells
 with seeds seed, seed + 1, ...; scene files take one cell each). The sim ends every test run itself (see
-metrics.py): cleared, `max_failed_actions` (10) consecutive failed actions, or the action cap
+benchmark_metrics.py): cleared, `max_failed_actions` (10) consecutive failed actions, or the action cap
 (`max_scene_actions`). The learned policy runs with eval:=true (greedy, no learning) from a checkpoint or a model
 (`--model default` = the shipped network, models/default/); `--no-push` makes it grasp-only.
 
@@ -33,7 +33,7 @@ from grasp_cell.cell.launcher import FROZEN_POLICY_PARAMS
 from grasp_cell.cell.parallel import run_in_parallel
 from grasp_cell.cell.run import RunSpec, git_commit, read_outcomes_csv, run_cell
 
-from .metrics import evaluation, runs_of, segment_runs, table
+from .benchmark_metrics import evaluation, runs_of, segment_runs, table
 
 POLICIES = ("learned", "random", "heuristic", "oracle")
 MAX_FAILED_ACTIONS = 10  # VPG: a test run ends after 10 consecutive failed actions

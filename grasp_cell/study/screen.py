@@ -108,7 +108,7 @@ def screen_one(replay_file: str, base_config: dict, setting: dict, experiences: 
     import torch
 
     from policy_node.agent import AgentConfig, Decision, DQNAgent, Transition
-    from policy_node.geometry import GRASP
+    from policy_node.actions import GRASP
     from policy_node.replay import ReplayMemory
 
     torch.set_num_threads(1)

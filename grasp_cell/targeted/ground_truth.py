@@ -1,6 +1,6 @@
 """The sim's ground truth in heightmap form: which object each heightmap cell shows.
 
-Top floor (it needs both the sim core and the heightmap projection): a labelled frame is projected
+Top layer (it needs both the sim core and the heightmap projection): a labelled frame is projected
 exactly like the colour image, so each cell carries the object id of the very point the colour and
 depth heightmaps kept (the highest one). The shape identifier trains and is scored on these labels,
 and the Gymnasium env builds its ground-truth target masks from them.

@@ -9,7 +9,7 @@ from __future__ import annotations
 import numpy as np
 
 from grasp_cell.intervals import mean_ci
-from grasp_cell.targeted.metrics import Episode
+from grasp_cell.targeted.targeted_metrics import Episode
 
 DEFAULT_TEST_SEEDS = (5101, 5102, 5103, 5104, 5105)
 

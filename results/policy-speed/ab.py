@@ -17,7 +17,7 @@ sys.path.insert(0, ".")
 sys.path.insert(1, sys.argv[1])
 import policy_node_before.agent as B  # noqa: E402
 import policy_node.agent as A  # noqa: E402
-from policy_node.bench import synthetic_tabletop  # noqa: E402
+from policy_node.policy_bench import synthetic_tabletop  # noqa: E402
 
 threads, reps = int(sys.argv[2]), int(sys.argv[3])
 what = sys.argv[4].split(",") if len(sys.argv) > 4 else []

@@ -10,7 +10,7 @@ import torch
 sys.path.insert(0, ".")
 sys.path.insert(1, sys.argv[1])
 import policy_node_before.agent as B  # noqa: E402
-from policy_node.bench import synthetic_tabletop  # noqa: E402
+from policy_node.policy_bench import synthetic_tabletop  # noqa: E402
 
 reps = int(sys.argv[2])
 scenes = [synthetic_tabletop(s) for s in range(8)]

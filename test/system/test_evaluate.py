@@ -8,7 +8,7 @@ import subprocess
 import sys
 from pathlib import Path
 
-from grasp_cell.evaluate.metrics import METRICS
+from grasp_cell.evaluate.benchmark_metrics import METRICS
 from policy_node.agent import DQNAgent
 
 from test_policy_agent import run_steps, small_config

@@ -2,7 +2,7 @@
 
 import numpy as np
 
-from grasp_cell.bench.fleet import _slope_per_1000
+from grasp_cell.bench.fleet_bench import _slope_per_1000
 from grasp_cell.plots import plot_soak_resources
 
 

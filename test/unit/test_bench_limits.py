@@ -2,7 +2,7 @@
 
 import pytest
 
-from grasp_cell.bench.bench import CELL_RATIO_TARGET, SECTION_NAMES, limits
+from grasp_cell.bench.command import CELL_RATIO_TARGET, SECTION_NAMES, limits
 
 
 def report(**cell):

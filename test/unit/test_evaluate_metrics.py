@@ -6,7 +6,7 @@ import json
 import numpy as np
 import pytest
 
-from grasp_cell.evaluate.metrics import (
+from grasp_cell.evaluate.benchmark_metrics import (
     METRICS, RunResult, bootstrap_ci, evaluation, per_run_values, runs_of, segment_runs, table,
 )
 

@@ -9,7 +9,7 @@ import pytest
 from grasp_cell.study import screen as learner_screen
 from grasp_cell.cli import main as cli_main
 from policy_node.agent import AgentConfig, DQNAgent
-from policy_node.geometry import GRASP, PUSH
+from policy_node.actions import GRASP, PUSH
 from policy_node.replay import ReplayMemory
 from policy_node.state import Observation
 

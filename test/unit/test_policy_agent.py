@@ -12,7 +12,7 @@ from policy_node.agent import (
     CHECKPOINT_FILE, AgentConfig, CheckpointError, DQNAgent, EpsilonSchedule, Transition, executed_pixel_loss,
     valid_masks,
 )
-from policy_node.geometry import GRASP, PUSH
+from policy_node.actions import GRASP, PUSH
 from policy_node.state import Observation
 
 torch.set_num_threads(2)
@@ -308,7 +308,7 @@ def test_avoid_skips_actions_that_already_failed_here():
 @pytest.mark.parametrize("network", ["shared", "small"])
 def test_updates_on_executed_windows_match_updates_on_full_q_maps(network):
     """The windowed trunk (the network's executed_q) trains exactly as picking the pixel from full Q maps."""
-    from policy_node.bench import synthetic_tabletop
+    from policy_node.policy_bench import synthetic_tabletop
 
     config = AgentConfig(network=network, seed=4, precision="fp32", batch_size=4, threads=1, learn_threads=1)
     windowed, full_maps = DQNAgent(config), DQNAgent(dataclasses.replace(config, windowed_update=False))
@@ -330,7 +330,7 @@ def test_updates_on_executed_windows_match_updates_on_full_q_maps(network):
 
 def test_automatic_decision_threads_pick_the_faster_count_and_change_no_q_value():
     from policy_node.agent import ThreadChooser
-    from policy_node.bench import synthetic_tabletop
+    from policy_node.policy_bench import synthetic_tabletop
 
     chooser = ThreadChooser(2, probe_every=5)
     picks = []
@@ -355,7 +355,7 @@ def test_kept_inputs_of_replayed_states_leave_the_same_weights_bit_for_bit():
     """Replayed states' prepared inputs are kept (PreparedInputs); training with them kept and without gives
     the same weights exactly, and an entry serves only the very object it was made for."""
     from policy_node.agent import PreparedInputs
-    from policy_node.bench import synthetic_tabletop
+    from policy_node.policy_bench import synthetic_tabletop
 
     config = AgentConfig(seed=5, precision="fp32", batch_size=4, threads=1, learn_threads=1)
     kept, fresh = DQNAgent(config), DQNAgent(config)
@@ -387,7 +387,7 @@ def test_kept_inputs_of_replayed_states_leave_the_same_weights_bit_for_bit():
 
 def test_a_grasp_only_agent_skips_the_push_head_and_decides_the_same():
     """grasp_only decisions compute no push maps (-inf there) and choose exactly what the full maps give."""
-    from policy_node.bench import synthetic_tabletop
+    from policy_node.policy_bench import synthetic_tabletop
     from policy_node.network import PixelQNetwork
 
     config = AgentConfig(seed=6, precision="fp32", batch_size=2, threads=1, learn_threads=1, grasp_only=True)
@@ -407,7 +407,7 @@ def test_a_grasp_only_agent_skips_the_push_head_and_decides_the_same():
 
 def test_an_update_trains_a_grasp_at_its_rotation_and_the_half_turn_a_push_at_its_own_alone():
     """Known answer for the grasp symmetry: the rotations the executed-pixel loss reads, sample by sample."""
-    from policy_node.bench import synthetic_tabletop
+    from policy_node.policy_bench import synthetic_tabletop
 
     agent = DQNAgent(AgentConfig(seed=2, precision="fp32", batch_size=0, threads=1, learn_threads=1))
     trained = []

@@ -4,7 +4,7 @@ import json
 
 import pytest
 
-from policy_node.bench import DECISION_TARGET_MS, bench_figures, synthetic_tabletop
+from policy_node.policy_bench import DECISION_TARGET_MS, bench_figures, synthetic_tabletop
 from policy_node.state import encode_state
 
 

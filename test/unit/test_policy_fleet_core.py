@@ -15,7 +15,7 @@ import torch
 from cell_contract.grid import HeightmapGrid, Workspace
 from cell_contract.outcome import Outcome
 from policy_node.agent import AgentConfig, DQNAgent
-from policy_node.fleet import FleetSide
+from policy_node.fleet_side import FleetSide
 from policy_node.learner import Learner
 from policy_node.loop import WAIT_DECISION, WAIT_NEXT_STATE, WAIT_SIM, CellLoop, OnlineLoop
 from policy_node.state import Observation

@@ -10,7 +10,7 @@ import pytest
 import torch
 
 from policy_node.agent import AgentConfig, DQNAgent, Transition
-from policy_node.geometry import rotation_angle
+from policy_node.actions import rotation_angle
 from policy_node.state import Observation
 
 pytestmark = pytest.mark.slow  # each test trains a learner

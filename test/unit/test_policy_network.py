@@ -10,7 +10,7 @@ import torch.nn.functional as F
 
 from cell_contract.geometry import quaternion_to_yaw, yaw_to_quaternion
 from cell_contract.grid import HeightmapGrid
-from policy_node.geometry import (
+from policy_node.actions import (
     GRASP, PUSH, action_pose, rotation_angle, rotation_yaw, symmetric_rotation, wrap_angle, yaw_to_rotation,
 )
 from policy_node.image_warps import padded_side, rotate

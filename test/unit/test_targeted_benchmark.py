@@ -7,10 +7,10 @@ import json
 
 import pytest
 
-from grasp_cell.evaluate import targeted as benchmark
-from grasp_cell.evaluate.targeted import recorded_seeds
+from grasp_cell.evaluate import targeted_benchmark as benchmark
+from grasp_cell.evaluate.targeted_benchmark import recorded_seeds
 from grasp_cell.targeted.scoring import SeedOverlap, check_disjoint, random_pick_chance, seed_scores, t_interval
-from grasp_cell.targeted.metrics import Episode
+from grasp_cell.targeted.targeted_metrics import Episode
 from policy_node.shape_identifier import ShapeSegmenter, save_identifier
 
 TRAIN_SUMMARY = {"node_params": {"grasp_sim_node": {"seed": 0, "object_set": "blocks"}, "policy_node": {"seed": 3}}}

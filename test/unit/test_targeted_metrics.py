@@ -10,7 +10,7 @@ from cell_contract.files import atomic_write_csv
 from cell_contract.outcome import Outcome
 from grasp_cell.cli import build_parser
 from grasp_cell.cell.run import OUTCOME_COLUMNS, outcome_rows, read_outcomes_csv, spec_from_args
-from grasp_cell.targeted.metrics import episodes_from_outcomes, evaluate_run, success_rows, time_to_grasp
+from grasp_cell.targeted.targeted_metrics import episodes_from_outcomes, evaluate_run, success_rows, time_to_grasp
 
 S = 1_000_000_000  # ns per second
 

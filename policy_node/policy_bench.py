@@ -1,12 +1,12 @@
 """Performance figures of the policy core, each next to the reference it is judged against.
 
-`bench_figures()` returns a JSON-able dict (wired into `grasp_cell bench`); `python -m policy_node.bench`
+`bench_figures()` returns a JSON-able dict (wired into `grasp_cell bench`); `python -m policy_node.policy_bench`
 prints it. Figures are medians over `repeats` runs after warm-up, on a synthetic 224 x 224 tabletop with
 8 objects, the default agent (16 rotations, `tail` replay with batch 8), on
 `threads` torch threads; the 'small' network (the trunk once per rotation, full width) is measured in the
 same run as the reference beside the decision and the update, and every CPU preset's fp32 decision with its
 GMAC (`decision_ms_by_network`).
-Run: `.venv/bin/python -m policy_node.bench` (or `grasp_cell bench`).
+Run: `.venv/bin/python -m policy_node.policy_bench` (or `grasp_cell bench`).
 """
 
 from __future__ import annotations

@@ -2,7 +2,7 @@
 cell per test seed, every object a random colour (so colour says nothing about shape), a new target drawn
 for every scene among the object set's shapes.
 
-Per test seed: the first `--episodes` episodes (grasp_cell.targeted.metrics: an episode ends with a lift or
+Per test seed: the first `--episodes` episodes (grasp_cell.targeted.targeted_metrics: an episode ends with a lift or
 a scene reset). Reported per seed and as the mean over seeds with a 95 % Student-t interval over seeds (the
 seeds are the independent units: every scene of one seed comes from one sim stream):
 
@@ -31,7 +31,7 @@ from cell_contract.files import atomic_savefig, atomic_write_json
 from cell_contract.shapes import OBJECT_SETS
 
 from grasp_cell.cell.launcher import FROZEN_POLICY_PARAMS
-from grasp_cell.targeted.metrics import episodes_from_outcomes, first_state_stamp_ns, read_rows
+from grasp_cell.targeted.targeted_metrics import episodes_from_outcomes, first_state_stamp_ns, read_rows
 from grasp_cell.targeted.scoring import (DEFAULT_TEST_SEEDS, SeedOverlap, aggregate, check_disjoint, identifier_seeds,
                                          random_pick_chance, seed_scores)
 

@@ -9,11 +9,11 @@ import platform
 import sys
 import time
 
-# (section, module with bench_figures()); node packages are imported only here, at the top floor.
+# (section, module with bench_figures()); node packages are imported only here, at the top layer.
 SECTIONS = (
-    ("sim", "grasp_sim_node.bench"),
-    ("heightmap", "heightmap_node.bench"),
-    ("policy", "policy_node.bench"),
+    ("sim", "grasp_sim_node.sim_bench"),
+    ("heightmap", "heightmap_node.heightmap_bench"),
+    ("policy", "policy_node.policy_bench"),
     ("transport", "grasp_cell.bench.transport"),
     ("cell", "grasp_cell.bench.cell_speed"),  # last: the whole cell, after its parts, in the same run
 )
@@ -123,8 +123,8 @@ def run_soak(attempts: int, replay_capacity: int) -> dict:
 
 
 def run_fleet_bench(cells, attempts: int, ratio: float) -> dict:
-    """Only the fleet section (grasp_cell/bench/fleet.py): several whole cells, so not part of the default bench."""
-    from .fleet import bench_figures
+    """Only the fleet section (grasp_cell/bench/fleet_bench.py): several whole cells, so not part of the default bench."""
+    from .fleet_bench import bench_figures
 
     report = report_header()
     start = time.perf_counter()
@@ -135,7 +135,7 @@ def run_fleet_bench(cells, attempts: int, ratio: float) -> dict:
 
 
 def run_fleet_soak(attempts: int, kill_every: int, replay_capacity: int, params_file: str | None = None) -> dict:
-    from .fleet import soak_figures
+    from .fleet_bench import soak_figures
 
     report = report_header()
     start = time.perf_counter()

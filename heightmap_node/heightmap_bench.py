@@ -1,4 +1,4 @@
-"""Performance figures of heightmap_node, for `grasp_cell bench` (or `python -m heightmap_node.bench`).
+"""Performance figures of heightmap_node, for `grasp_cell bench` (or `python -m heightmap_node.heightmap_bench`).
 
 - Core: the fast path (projection.Projector) against the straightforward reference
   (reference.py) on the same synthetic 640x480 frame into the default 224x224 grid; median

@@ -1,8 +1,8 @@
-"""The floor order of docs/architecture.md, checked on every import of the product's source (ast, no imports run).
+"""The layer order of docs/architecture.md, checked on every import of the product's source (ast, no imports run).
 
-Ground floor `cell_contract` imports no other package of the project. The node packages import only
-`cell_contract`: never each other, never `grasp_cell`. On the top floor, `grasp_cell`'s wings stand in the order
-of `WING_FLOOR`; a wing imports only wings on a lower floor (two wings on one floor never import each other);
+Ground layer `cell_contract` imports no other package of the project. The node packages import only
+`cell_contract`: never each other, never `grasp_cell`. On the top layer, `grasp_cell`'s wings stand in the order
+of `WING_LAYER`; a wing imports only wings on a lower layer (two wings on one layer never import each other);
 `cli.py` lists them all.
 """
 
@@ -15,8 +15,8 @@ REPO = Path(__file__).resolve().parents[2]
 GROUND = "cell_contract"
 NODE_PACKAGES = ("grasp_sim_node", "heightmap_node", "policy_node", "scripted_policy_node")
 TOP = "grasp_cell"
-# The top floor's wings, lowest first. A top-level module of grasp_cell other than cli.py is a shared helper (floor 0).
-WING_FLOOR = {
+# The top layer's wings, lowest first. A top-level module of grasp_cell other than cli.py is a shared helper (layer 0).
+WING_LAYER = {
     "plots": 0,
     "targeted": 1,
     "bags": 2,
@@ -54,7 +54,7 @@ def imports_of(path: Path) -> list[tuple[int, str]]:
 
 
 def unit_of(module: str) -> str | None:
-    """The floor unit a module belongs to: a package of the project, `grasp_cell.<wing>`, or None (not ours)."""
+    """The layer unit a module belongs to: a package of the project, `grasp_cell.<wing>`, or None (not ours)."""
     parts = module.split(".")
     if parts[0] not in PROJECT:
         return None
@@ -63,14 +63,14 @@ def unit_of(module: str) -> str | None:
     return f"{TOP}.{parts[1]}" if len(parts) > 1 else TOP
 
 
-def wing_floor(unit: str, source: Path) -> int:
+def wing_layer(unit: str, source: Path) -> int:
     wing = unit.split(".", 1)[1]
-    if wing in WING_FLOOR:
-        return WING_FLOOR[wing]
+    if wing in WING_LAYER:
+        return WING_LAYER[wing]
     if (REPO / TOP / f"{wing}.py").is_file():
         return 0  # a shared helper module at the top level
     if (REPO / TOP / wing).is_dir():
-        pytest.fail(f"{source}: wing grasp_cell/{wing}/ has no floor: add it to WING_FLOOR and docs/architecture.md")
+        pytest.fail(f"{source}: wing grasp_cell/{wing}/ has no layer: add it to WING_LAYER and docs/architecture.md")
     return -1  # a name imported from the package itself (`from grasp_cell import __version__`)
 
 
@@ -82,8 +82,8 @@ def allowed(importer: str, imported: str, source: Path) -> bool:
     if importer in NODE_PACKAGES:
         return imported == GROUND
     if imported in (GROUND, *NODE_PACKAGES) or imported == TOP:
-        return True  # the top floor may use the node packages' pure cores
-    return wing_floor(imported, source) < wing_floor(importer, source)
+        return True  # the top layer may use the node packages' pure cores
+    return wing_layer(imported, source) < wing_layer(importer, source)
 
 
 def source_files():
@@ -102,7 +102,7 @@ def violations() -> list[str]:
     return found
 
 
-def test_every_import_respects_the_floor_order():
+def test_every_import_respects_the_layer_order():
     assert violations() == []
 
 
@@ -114,7 +114,7 @@ def test_the_rule_catches_what_it_forbids():
     assert not allowed("heightmap_node", "grasp_cell.plots", contract)
     assert not allowed(GROUND, "policy_node", contract)
     assert not allowed("grasp_cell.cell", "grasp_cell.envs", contract)  # a wing never imports one above it
-    assert not allowed("grasp_cell.study", "grasp_cell.bench", contract)  # nor one on its own floor
+    assert not allowed("grasp_cell.study", "grasp_cell.bench", contract)  # nor one on its own layer
     assert not allowed("grasp_cell.plots", "grasp_cell.targeted", contract)
     assert allowed("grasp_cell.envs", "grasp_cell.targeted", contract)
     assert allowed("grasp_cell.cli", "grasp_cell.evaluate", contract)
