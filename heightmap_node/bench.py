@@ -86,7 +86,9 @@ def node_figures(frames: int = 30, warmup: int = 3, timeout: float = 60.0) -> di
     domain = private_domain_id()
     env = cell_environment(domain_id=domain)
     env["PYTHONPATH"] = str(REPO) + os.pathsep + env.get("PYTHONPATH", "")
-    process = subprocess.Popen([sys.executable, "-m", "heightmap_node.node"], cwd=REPO, env=env,
+    # The camera pose on /camera/pose, as the figures in msgs_doc were measured (a tf lookup adds microseconds).
+    process = subprocess.Popen([sys.executable, "-m", "heightmap_node.node", "--ros-args", "-p",
+                                "camera_pose_source:=topic"], cwd=REPO, env=env,
                                stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
     saved = {k: os.environ.get(k) for k in ("ROS_AUTOMATIC_DISCOVERY_RANGE", "FASTRTPS_DEFAULT_PROFILES_FILE",
                                             "RMW_IMPLEMENTATION")}

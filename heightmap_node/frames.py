@@ -52,11 +52,11 @@ def decode_intrinsics(msg) -> PinholeIntrinsics:
         raise FrameError(f"camera_info: {error}") from None
 
 
-def decode_pose(msg) -> CameraPose:
-    """PoseStamped of the optical frame in `world` -> CameraPose (finite, unit quaternion)."""
+def decode_pose(msg, world_frame: str = WORLD_FRAME) -> CameraPose:
+    """PoseStamped of the optical frame in `world_frame` -> CameraPose (finite, unit quaternion)."""
     frame = msg.header.frame_id
-    if frame not in ("", WORLD_FRAME):
-        raise FrameError(f"camera pose is in frame {frame!r}; expected {WORLD_FRAME!r}")
+    if frame not in ("", world_frame):
+        raise FrameError(f"camera pose is in frame {frame!r}; expected {world_frame!r}")
     p, q = msg.pose.position, msg.pose.orientation
     problem = quaternion_problem(q.x, q.y, q.z, q.w)  # the cell's rule: finite and unit length
     if problem:

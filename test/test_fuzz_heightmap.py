@@ -6,14 +6,14 @@ import numpy as np
 from fuzz_messages import fuzz_camera_info, fuzz_image, fuzz_pose
 from node_process import node_process
 from ros_probe import RosProbe
-from test_heightmap_node import Camera, pose_msg
+from test_heightmap_node import TOPIC_POSE, Camera, pose_msg
 
 MESSAGES_PER_TOPIC = 1000
 
 
 def test_thousand_fuzzed_messages_per_topic(tmp_path):
     log = tmp_path / "heightmap_node.log"
-    with node_process("heightmap_node.node", log_path=log) as process:
+    with node_process("heightmap_node.node", params=TOPIC_POSE, log_path=log) as process:
         probe = RosProbe("heightmap_fuzzer")
         try:
             camera = Camera(probe)

@@ -22,6 +22,7 @@ from node_process import node_process
 from ros_probe import RosProbe
 
 STATUS = "/heightmap_node/status"
+TOPIC_POSE = {"camera_pose_source": "topic"}  # these tests play a camera that publishes /camera/pose
 INTRINSICS = Intrinsics(320, 240, 280.0, 280.0, 159.5, 119.5)
 POSE = CameraPose.from_arrays((0.5, 0.0, 0.5), (1.0, 0.0, 0.0, 0.0))  # straight down
 BOX = Box(center=(0.55, 0.04, 0.03), size=(0.06, 0.04, 0.06), color=(10, 200, 30))
@@ -96,7 +97,7 @@ class Camera:
 @pytest.fixture(scope="module")
 def cell(tmp_path_factory):
     log = tmp_path_factory.mktemp("heightmap") / "heightmap_node.log"
-    with node_process("heightmap_node.node", log_path=log) as process:
+    with node_process("heightmap_node.node", params=TOPIC_POSE, log_path=log) as process:
         probe = RosProbe("heightmap_test_camera")
         try:
             camera = Camera(probe)
