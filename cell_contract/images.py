@@ -99,6 +99,20 @@ def depth_to_metres(image: np.ndarray, encoding: str) -> np.ndarray:
     raise ImageFormatError(f"{encoding!r} is not a depth encoding ({', '.join(DEPTH_ENCODINGS)})")
 
 
+MAX_MILLIMETRES = 65535  # the largest 16UC1 depth
+
+
+def depth_to_millimetres(depth_m: np.ndarray) -> np.ndarray:
+    """float metres (NaN, inf, <= 0 = no return) -> 16UC1 millimetres, rounded to nearest, 0 = no return
+    (as a RealSense publishes it); depths beyond 65.535 m are no return too."""
+    depth = np.asarray(depth_m, dtype=np.float64)
+    with np.errstate(invalid="ignore"):
+        valid = np.isfinite(depth) & (depth > 0)
+        millimetres = np.where(valid, np.rint(np.where(valid, depth, 0.0) * 1000.0), 0.0)
+    millimetres[millimetres > MAX_MILLIMETRES] = 0
+    return millimetres.astype(np.uint16)
+
+
 def camera_info_from_intrinsics(intr: PinholeIntrinsics, stamp=None, frame_id: str = "") -> CameraInfo:
     msg = CameraInfo()
     if stamp is not None:

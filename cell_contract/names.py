@@ -34,6 +34,26 @@ RESET_SCENE_SERVICE = "grasp_cell/reset_scene"
 # image_transport's names: the raw topic plus the transport's suffix.
 COLOR_IMAGE_COMPRESSED = COLOR_IMAGE + "/compressed"
 DEPTH_IMAGE_COMPRESSED = DEPTH_IMAGE + "/compressedDepth"
+# The camera topics of realsense-ros (realsense2_camera 4.x, camera_namespace and camera_name both "camera",
+# align_depth.enable true): depth aligned to colour, in the colour optical frame. grasp_sim_node publishes
+# exactly these with camera_layout realsense; heightmap_node reads them through REALSENSE_REMAPS.
+REALSENSE_COLOR_IMAGE = "camera/camera/color/image_raw"
+REALSENSE_COLOR_CAMERA_INFO = "camera/camera/color/camera_info"
+REALSENSE_DEPTH_IMAGE = "camera/camera/aligned_depth_to_color/image_raw"
+REALSENSE_DEPTH_CAMERA_INFO = "camera/camera/aligned_depth_to_color/camera_info"
+# layout -> (colour image, depth image, colour camera_info, depth camera_info)
+CAMERA_LAYOUTS = {
+    "cell": (COLOR_IMAGE, DEPTH_IMAGE, COLOR_CAMERA_INFO, DEPTH_CAMERA_INFO),
+    "realsense": (REALSENSE_COLOR_IMAGE, REALSENSE_DEPTH_IMAGE, REALSENSE_COLOR_CAMERA_INFO, REALSENSE_DEPTH_CAMERA_INFO),
+}
+
+
+def camera_remaps(layout: str) -> list[str]:
+    """ROS arguments that point heightmap_node's camera subscriptions at `layout`'s topics."""
+    rules = zip(CAMERA_LAYOUTS["cell"][:3], CAMERA_LAYOUTS[layout][:3])
+    return [arg for cell, other in rules if cell != other for arg in ("-r", f"{cell}:={other}")]
+
+
 # As tf2 and robot_state_publisher name them.
 TF = "tf"
 TF_STATIC = "tf_static"
@@ -67,6 +87,10 @@ TOPIC_TYPES = {
     OUTCOME: "diagnostic_msgs/msg/DiagnosticArray",
     TARGET_SHAPE: "std_msgs/msg/String",
     COLOR_IMAGE_COMPRESSED: "sensor_msgs/msg/CompressedImage",
+    REALSENSE_COLOR_IMAGE: "sensor_msgs/msg/Image",
+    REALSENSE_DEPTH_IMAGE: "sensor_msgs/msg/Image",
+    REALSENSE_COLOR_CAMERA_INFO: "sensor_msgs/msg/CameraInfo",
+    REALSENSE_DEPTH_CAMERA_INFO: "sensor_msgs/msg/CameraInfo",
     DEPTH_IMAGE_COMPRESSED: "sensor_msgs/msg/CompressedImage",
     TF: "tf2_msgs/msg/TFMessage",
     TF_STATIC: "tf2_msgs/msg/TFMessage",

@@ -30,7 +30,7 @@ except ImportError:  # a pip install builds tf2_msgs at `make` (interfaces/build
 from cell_contract import names
 from cell_contract.compressed import compressed_color, compressed_depth
 from cell_contract.geometry import quaternion_problem, quaternion_to_yaw
-from cell_contract.images import camera_info_from_intrinsics, numpy_to_image
+from cell_contract.images import camera_info_from_intrinsics, depth_to_millimetres, numpy_to_image
 from cell_contract.node_main import run_node
 from cell_contract.outcome import BUSY_MESSAGE, to_status
 from cell_contract.messages import pose_stamped
@@ -46,6 +46,8 @@ from .transforms import (
 )
 
 TF_QUEUE_DEPTH = 100  # tf2_ros' broadcaster depth
+# layout -> (colour encoding, depth encoding); the topics are names.CAMERA_LAYOUTS'
+CAMERA_ENCODINGS = {"cell": ("rgb8", "32FC1"), "realsense": ("bgr8", "16UC1")}
 MARKER_TYPES = {"cylinder": Marker.CYLINDER}  # every other object is shown as its bounding box
 
 
@@ -53,6 +55,9 @@ class GraspSimNode(Node):
     def __init__(self):
         super().__init__(names.SIM_NODE)
         self._declare_parameters()
+        self._layout = self._param("camera_layout")
+        if self._layout not in names.CAMERA_LAYOUTS:
+            raise ValueError(check_choice("camera_layout", self._layout, tuple(names.CAMERA_LAYOUTS)))
         self.cell = GraspCell(self._cell_config())
         self._lock = threading.Lock()  # the PyBullet client is used by one thread at a time
         self._commands: queue.Queue = queue.Queue(maxsize=1)
@@ -62,13 +67,16 @@ class GraspSimNode(Node):
 
         stream, latched = stream_qos(), latched_qos()
         self.clock_pub = self.create_publisher(Clock, names.CLOCK, stream)
-        self.color_pub = self.create_publisher(Image, names.COLOR_IMAGE, stream)
-        self.depth_pub = self.create_publisher(Image, names.DEPTH_IMAGE, stream)
-        self.color_compressed_pub = self.create_publisher(CompressedImage, names.COLOR_IMAGE_COMPRESSED, stream)
-        self.depth_compressed_pub = self.create_publisher(CompressedImage, names.DEPTH_IMAGE_COMPRESSED, stream)
-        self.color_info_pub = self.create_publisher(CameraInfo, names.COLOR_CAMERA_INFO, stream)
-        self.depth_info_pub = self.create_publisher(CameraInfo, names.DEPTH_CAMERA_INFO, stream)
-        self.pose_pub = self.create_publisher(PoseStamped, names.CAMERA_POSE, latched)
+        color_topic, depth_topic, color_info_topic, depth_info_topic = names.CAMERA_LAYOUTS[self._layout]
+        self.color_pub = self.create_publisher(Image, color_topic, stream)
+        self.depth_pub = self.create_publisher(Image, depth_topic, stream)
+        # image_transport's names: the raw topic plus the transport's suffix
+        self.color_compressed_pub = self.create_publisher(CompressedImage, color_topic + "/compressed", stream)
+        self.depth_compressed_pub = self.create_publisher(CompressedImage, depth_topic + "/compressedDepth", stream)
+        self.color_info_pub = self.create_publisher(CameraInfo, color_info_topic, stream)
+        self.depth_info_pub = self.create_publisher(CameraInfo, depth_info_topic, stream)
+        # A RealSense has no pose topic: its pose is the chain in /tf_static
+        self.pose_pub = self.create_publisher(PoseStamped, names.CAMERA_POSE, latched) if self._layout == "cell" else None
         self.joint_pub = self.create_publisher(JointState, names.JOINT_STATES, stream)
         self.scene_pub = self.create_publisher(MarkerArray, names.SCENE, latched)
         self.outcome_pub = self.create_publisher(DiagnosticArray, names.OUTCOME, event_qos())
@@ -129,6 +137,10 @@ class GraspSimNode(Node):
         declare(self, "camera_fov_deg", cam.vertical_fov_deg, "vertical field of view", 10.0, 120.0, read_only=True)
         declare(self, "camera_eye", list(cam.eye), "camera position in world (m)", read_only=True)
         declare(self, "camera_target", list(cam.target), "point the camera looks at in world (m)", read_only=True)
+        declare(self, "camera_layout", "cell", "camera topics and encodings: cell (/camera/{color,depth}/image_raw, "
+                "rgb8 + 32FC1 metres, /camera/pose) or realsense (realsense-ros' /camera/camera/color/image_raw and "
+                "aligned_depth_to_color/image_raw, bgr8 + 16UC1 millimetres, the pose only in /tf_static)",
+                choices=tuple(names.CAMERA_LAYOUTS), read_only=True)
         declare(self, "static_backdrop", True, "render the table and the parked arm once and each frame only the "
                 "objects (the same images, about ten times faster); false draws the whole scene every frame",
                 read_only=True)
@@ -302,14 +314,18 @@ class GraspSimNode(Node):
         info = camera_info_from_intrinsics(cell.camera.intrinsics, stamp, optical)
         self.color_info_pub.publish(info)
         self.depth_info_pub.publish(info)
-        self.color_pub.publish(numpy_to_image(rgb, "rgb8", stamp, optical))
-        self.depth_pub.publish(numpy_to_image(depth, "32FC1", stamp, optical))
+        color_encoding, depth_encoding = CAMERA_ENCODINGS[self._layout]
+        color = rgb if color_encoding == "rgb8" else rgb[:, :, ::-1]
+        depth = depth if depth_encoding == "32FC1" else depth_to_millimetres(depth)
+        self.color_pub.publish(numpy_to_image(color, color_encoding, stamp, optical))
+        self.depth_pub.publish(numpy_to_image(depth, depth_encoding, stamp, optical))
         # image_transport's way: encode only for someone listening
         if self.color_compressed_pub.get_subscription_count() > 0:
             self.color_compressed_pub.publish(compressed_color(rgb, stamp, optical, self._param("jpeg_quality")))
         if self.depth_compressed_pub.get_subscription_count() > 0:
-            self.depth_compressed_pub.publish(compressed_depth(depth, stamp, optical, "32FC1", self._param("png_level")))
-        if camera_pose:
+            self.depth_compressed_pub.publish(compressed_depth(depth, stamp, optical, depth_encoding,
+                                                               self._param("png_level")))
+        if camera_pose and self.pose_pub is not None:
             self.pose_pub.publish(self._camera_pose(stamp))
         joint_names, positions, velocities, efforts = cell.arm.joint_states()
         joints = JointState(name=joint_names, position=positions, velocity=velocities, effort=efforts)
