@@ -29,11 +29,16 @@
     camera_width: 640
     camera_height: 480
     camera_fov_deg: 45.0
+    camera_layout: cell      # cell | realsense (realsense-ros' topics, bgr8 + 16UC1 mm, pose only in /tf_static)
 
 /**/heightmap_node:
   ros__parameters:
     resolution: 0.002
     cloud_workspace_only: false
+    camera_pose_source: tf   # tf (world_frame -> camera frame in /tf, /tf_static) | topic (/camera/pose)
+    world_frame: world
+    camera_frame: ""         # "" = the depth image's frame_id
+    max_transform_age: 0.5   # seconds a moving transform's nearest sample may be from a frame's stamp
 
 /**/policy_node:
   ros__parameters:
