@@ -144,6 +144,10 @@ class TransformBuffer:
         if static:
             edge.stamps, edge.transforms = [int(stamp_ns)], [transform]
             return
+        if edge.stamps and stamp_ns < edge.stamps[-1] - self.history_ns:
+            # Older than anything kept could be: the publisher's clock went back (a restarted sim, a bag
+            # replayed again). tf2 clears its buffer then; this frame's history restarts.
+            edge.stamps, edge.transforms = [], []
         i = bisect.bisect_left(edge.stamps, stamp_ns)
         if i < len(edge.stamps) and edge.stamps[i] == stamp_ns:
             edge.transforms[i] = transform  # republished at the same stamp: the newer value wins

@@ -159,6 +159,16 @@ def test_history_is_bounded_by_time_and_by_count():
     assert buffer.lookup("world", "tool", 500, 0).translation[0] == 500.0
 
 
+def test_a_clock_that_goes_back_restarts_the_frames_history():
+    buffer = TransformBuffer(history_ns=10 * S)
+    for k in range(5):
+        buffer.add("world", "tool", (500 + k) * S, moved(x=1.0), static=False)
+    buffer.add("world", "tool", 2 * S, moved(x=2.0), static=False)  # a restarted publisher, sim time from 0
+    assert buffer.lookup("world", "tool", 2 * S, 0).translation == (2.0, 0.0, 0.0)
+    with pytest.raises(TransformError, match="stale"):
+        buffer.lookup("world", "tool", 504 * S, S)  # the old clock's samples are gone
+
+
 def test_out_of_order_samples_are_sorted_and_a_repeated_stamp_replaced():
     buffer = TransformBuffer()
     buffer.add("world", "tool", 2 * S, moved(x=2.0), static=False)
