@@ -7,7 +7,7 @@ import math
 
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
-from geometry_msgs.msg import PoseStamped
+from geometry_msgs.msg import PoseStamped, TransformStamped
 from nav_msgs.msg import MapMetaData
 from sensor_msgs.msg import CameraInfo, Image
 from visualization_msgs.msg import Marker, MarkerArray
@@ -35,6 +35,27 @@ def fuzz_pose(rng: np.random.Generator) -> PoseStamped:
     if rng.random() < 0.3:  # near-valid: inside the workspace, mangled orientation
         p.x, p.y, p.z = float(rng.uniform(0.3, 0.7)), float(rng.uniform(-0.2, 0.2)), float(rng.uniform(0, 0.05))
     q.x, q.y, q.z, q.w = _float(rng), _float(rng), _float(rng), _float(rng)
+    return msg
+
+
+def fuzz_transform(rng: np.random.Generator, protected=()) -> TransformStamped:
+    """A transform for /tf or /tf_static: nasty values, stamps and frame names (empty, its own parent,
+    loops among a few names). Only unusable ones name a frame in `protected`, so a test's good chain
+    is attacked but never legitimately re-parented."""
+    names = ("world", "", "map", "a", "b", "c", "x" * 300, "/world", "\x00")
+    msg = TransformStamped()
+    msg.header.stamp.sec = int(rng.choice([0, 1, 100, 2**31 - 1, -5, int(rng.integers(0, 1000))]))
+    msg.header.stamp.nanosec = int(rng.integers(0, 10**9))
+    t, r = msg.transform.translation, msg.transform.rotation
+    if rng.random() < 0.5:  # a usable transform among stray frames
+        msg.header.frame_id, msg.child_frame_id = str(rng.choice(names)), str(rng.choice(names[2:6]))
+        t.x, t.y, t.z = (float(v) for v in rng.normal(0, 1, 3))
+        q = rng.normal(size=4)
+        r.x, r.y, r.z, r.w = (float(v) for v in q / np.linalg.norm(q))
+    else:  # unusable values, on any frame
+        msg.header.frame_id, msg.child_frame_id = str(rng.choice(names + tuple(protected))), str(rng.choice(names + tuple(protected)))
+        t.x, t.y, t.z = _float(rng), _float(rng), _float(rng)
+        r.x, r.y, r.z, r.w = _float(rng), _float(rng), _float(rng), float(rng.choice((math.nan, 0.0, 2.0, math.inf)))
     return msg
 
 

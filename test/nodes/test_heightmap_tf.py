@@ -15,6 +15,7 @@ from cell_contract.geometry import yaw_to_quaternion
 from cell_contract.grid import HeightmapGrid
 from cell_contract.images import camera_info_from_intrinsics, image_to_numpy, numpy_to_image
 from cell_contract.sim_time import to_nanoseconds, to_time_msg
+from fuzz_messages import fuzz_transform
 from heightmap_node.projection import CameraPose, Projector
 from heightmap_node.synthetic import render
 from heightmap_node.transform_chain import RigidTransform
@@ -227,3 +228,26 @@ def test_unusable_transforms_are_counted_and_not_kept(robot):
     robot.probe.spin(0.1)
     assert robot.answer(robot.frame(POSE, stamp_s)) is not None
     assert process.poll() is None
+
+
+def test_fuzzed_transforms_never_kill_the_node(robot):
+    robot, process, log = robot
+    barrier = robot.probe.barrier("heightmap_node", log=log)
+    rng = np.random.default_rng(3)
+    before = int(robot.status()["bad_transforms"])
+    chain = ("base", "camera_link", OPTICAL, names.WORLD_FRAME)
+    for i in range(300):
+        transforms = [fuzz_transform(rng, protected=chain) for _ in range(int(rng.integers(1, 4)))]
+        (robot.tf_static if i % 5 == 0 else robot.tf).publish(TFMessage(transforms=transforms))
+        if i % 10 == 0:
+            barrier()  # paced by the node: its readers are never overrun
+    barrier()
+    assert process.poll() is None, log.read_text()[-2000:]
+    assert robot.probe.wait_for(lambda: int(robot.status()["bad_transforms"]) > before + 100, 5), robot.status()
+    robot.publish_static()  # the fuzz replaced the latched static message: the robot's comes back
+    stamp_s = robot.next_stamp_s()
+    robot.move(POSE, stamp_s)
+    robot.probe.spin(0.2)
+    depth_msg = robot.answer(robot.frame(POSE, stamp_s), timeout=10.0)
+    assert depth_msg is not None, (robot.status(), log.read_text()[-2000:])
+    assert_box_in_place(depth_msg, POSE)
