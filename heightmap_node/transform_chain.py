@@ -42,27 +42,42 @@ class TransformError(ValueError):
         self.kind = kind
 
 
-def quaternion_multiply(a, b) -> np.ndarray:
+def quaternion_multiply(a, b) -> tuple[float, float, float, float]:
     """Hamilton product a * b of (x, y, z, w) quaternions: rotate by b, then by a."""
     ax, ay, az, aw = a
     bx, by, bz, bw = b
-    return np.array([aw * bx + ax * bw + ay * bz - az * by,
-                     aw * by - ax * bz + ay * bw + az * bx,
-                     aw * bz + ax * by - ay * bx + az * bw,
-                     aw * bw - ax * bx - ay * by - az * bz])
+    return (aw * bx + ax * bw + ay * bz - az * by,
+            aw * by - ax * bz + ay * bw + az * bx,
+            aw * bz + ax * by - ay * bx + az * bw,
+            aw * bw - ax * bx - ay * by - az * bz)
 
 
-def slerp(a, b, fraction: float) -> np.ndarray:
+def rotate(q, v) -> tuple[float, float, float]:
+    """Vector v rotated by the unit quaternion q (plain floats: a chain is a few edges, numpy would cost more)."""
+    x, y, z, w = q
+    vx, vy, vz = v
+    # v + 2 w (u x v) + 2 u x (u x v), u = (x, y, z)
+    cx, cy, cz = y * vz - z * vy, z * vx - x * vz, x * vy - y * vx
+    return (vx + 2.0 * (w * cx + y * cz - z * cy),
+            vy + 2.0 * (w * cy + z * cx - x * cz),
+            vz + 2.0 * (w * cz + x * cy - y * cx))
+
+
+def _unit(q) -> tuple[float, float, float, float]:
+    norm = math.sqrt(sum(c * c for c in q))
+    return tuple(c / norm for c in q)
+
+
+def slerp(a, b, fraction: float) -> tuple[float, float, float, float]:
     """Unit quaternion a fraction of the way from a to b along the shorter arc."""
-    a, b = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
-    dot = float(np.dot(a, b))
+    dot = sum(p * q for p, q in zip(a, b))
     if dot < 0.0:  # q and -q are one rotation: take the short way
-        b, dot = -b, -dot
+        b, dot = tuple(-c for c in b), -dot
     if dot > 0.9995:  # nearly equal: the normalised chord is exact to rounding
-        q = a + fraction * (b - a)
-        return q / np.linalg.norm(q)
+        return _unit(tuple(p + fraction * (q - p) for p, q in zip(a, b)))
     angle = math.acos(min(dot, 1.0))
-    return (math.sin((1.0 - fraction) * angle) * a + math.sin(fraction * angle) * b) / math.sin(angle)
+    wa, wb = math.sin((1.0 - fraction) * angle), math.sin(fraction * angle)
+    return _unit(tuple((wa * p + wb * q) / math.sin(angle) for p, q in zip(a, b)))
 
 
 @dataclass(frozen=True)
@@ -77,18 +92,18 @@ class RigidTransform:
 
     def then(self, child: RigidTransform) -> RigidTransform:
         """parent->self composed with self->child: the child's pose in this transform's parent."""
-        t = np.asarray(self.translation) + self.matrix() @ np.asarray(child.translation)
-        q = quaternion_multiply(self.rotation, child.rotation)
-        return RigidTransform(tuple(float(v) for v in t), tuple(float(v) for v in q / np.linalg.norm(q)))
+        moved = rotate(self.rotation, child.translation)
+        t = tuple(a + b for a, b in zip(self.translation, moved))
+        return RigidTransform(t, _unit(quaternion_multiply(self.rotation, child.rotation)))
 
     def inverse(self) -> RigidTransform:
         x, y, z, w = self.rotation
-        t = -(self.matrix().T @ np.asarray(self.translation))
-        return RigidTransform(tuple(float(v) for v in t), (-x, -y, -z, w))
+        back = (-x, -y, -z, w)
+        return RigidTransform(tuple(-c for c in rotate(back, self.translation)), back)
 
     def interpolate(self, other: RigidTransform, fraction: float) -> RigidTransform:
-        t = np.asarray(self.translation) + fraction * (np.asarray(other.translation) - np.asarray(self.translation))
-        return RigidTransform(tuple(float(v) for v in t), tuple(float(v) for v in slerp(self.rotation, other.rotation, fraction)))
+        t = tuple(a + fraction * (b - a) for a, b in zip(self.translation, other.translation))
+        return RigidTransform(t, slerp(self.rotation, other.rotation, fraction))
 
 
 def checked_transform(translation, rotation) -> RigidTransform:
@@ -205,7 +220,7 @@ class TransformBuffer:
         if source == target:
             return RigidTransform()
         for frame in (source, target):
-            if frame not in self.frames():
+            if frame not in self._edges and not any(edge.parent == frame for edge in self._edges.values()):
                 raise TransformError(f"frame {frame!r} is not in the transforms received on /tf and /tf_static"
                                      + (f" (known: {', '.join(sorted(self.frames())[:8])})" if self._edges else ""))
         up_source, up_target = self._ancestors(source), self._ancestors(target)
