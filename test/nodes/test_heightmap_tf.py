@@ -21,7 +21,7 @@ from heightmap_node.synthetic import render
 from heightmap_node.transform_chain import RigidTransform
 from node_process import node_process
 from ros_probe import RosProbe
-from test_heightmap_node import BOX, INTRINSICS, POSE, STATUS
+from test_heightmap_node import BOX, INTRINSICS, POSE, STATUS, set_parameters
 
 TFMessage = pytest.importorskip("tf2_msgs.msg", reason="`make` builds tf2_msgs").TFMessage
 
@@ -251,3 +251,21 @@ def test_fuzzed_transforms_never_kill_the_node(robot):
     depth_msg = robot.answer(robot.frame(POSE, stamp_s), timeout=10.0)
     assert depth_msg is not None, (robot.status(), log.read_text()[-2000:])
     assert_box_in_place(depth_msg, POSE)
+
+
+def test_camera_frame_overrides_the_images_frame_and_world_frame_must_name_one(robot):
+    robot, process, _ = robot
+    (refused,) = set_parameters(robot.probe, world_frame="")
+    assert not refused.successful and "world_frame" in refused.reason
+    (accepted,) = set_parameters(robot.probe, camera_frame=OPTICAL)
+    assert accepted.successful, accepted.reason
+    try:
+        stamp_s = robot.next_stamp_s()
+        robot.move(POSE, stamp_s)
+        robot.probe.spin(0.1)
+        depth_msg = robot.answer(robot.frame(POSE, stamp_s, frame_id="driver_named_this_wrongly"))
+        assert depth_msg is not None, robot.status()
+        assert_box_in_place(depth_msg, POSE)
+    finally:
+        set_parameters(robot.probe, camera_frame="")
+    assert process.poll() is None
