@@ -12,6 +12,7 @@ Run: `.venv/bin/python -m policy_node.policy_bench` (or `grasp_cell bench`).
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import platform
 import statistics
@@ -95,7 +96,9 @@ def _updates_on(threads: int, network: str, device: str, precision: str, repeats
     return times
 
 
+@functools.cache
 def _gmac(network: str, grid=(224, 224)) -> float:
+    """A decision's GMAC, counted once per network (a counted pass costs as much as a timed one)."""
     return round(decision_macs(DQNAgent(AgentConfig(network=network, device="cpu")).net, grid) / 1e9, 3)
 
 
