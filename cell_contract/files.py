@@ -24,17 +24,48 @@ def temporary_sibling(path: Path) -> Path:
     return path.with_name(f".{path.name}.tmp-{os.getpid()}")
 
 
+class _WriteErrorKeeper:
+    """A binary file that remembers the OSError its write raised: torch.save turns a full disk into a RuntimeError
+    ("unexpected pos ..."), and the writer's caller should see the disk's own error."""
+
+    def __init__(self, handle: BinaryIO) -> None:
+        self.handle, self.error = handle, None
+
+    def write(self, data) -> int:
+        try:
+            return self.handle.write(data)
+        except OSError as error:
+            self.error = error
+            raise
+
+    def __getattr__(self, name):
+        return getattr(self.handle, name)
+
+
 def atomic_write(path: str | os.PathLike, write: Callable[[BinaryIO], None]) -> Path:
-    """Call write(binary file) on a temporary sibling of `path`, fsync it, then rename it over `path`."""
+    """Call write(binary file) on a temporary sibling of `path`, fsync it, then rename it over `path`.
+
+    A failed write (ENOSPC on a full disk) raises OSError naming `path` and leaves the old file and no temporary."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = temporary_sibling(path)
     try:
         with open(tmp, "wb") as handle:
-            write(handle)
-            handle.flush()
-            os.fsync(handle.fileno())
+            keeper = _WriteErrorKeeper(handle)
+            try:
+                write(keeper)
+                handle.flush()
+                os.fsync(handle.fileno())
+            except Exception as error:
+                cause = keeper.error or (error if isinstance(error, OSError) else None)
+                if cause is None:
+                    raise
+                raise OSError(cause.errno, cause.strerror or str(cause), str(path)) from error
         os.replace(tmp, path)
+    except OSError as error:
+        if error.filename is None:  # e.g. the close that flushed the last bytes: name the file
+            raise OSError(error.errno, error.strerror, str(path)) from error
+        raise
     finally:
         if tmp.exists():
             tmp.unlink()

@@ -4,8 +4,9 @@ the values of /policy/metrics.
 Pure Python; the node writes through these so a test can read the same files back.
 
 - attempts.csv: one row per action the policy learned from (grasps and pushes; `primitive` tells),
-  appended and flushed as it happens. On resume it is cut back to the checkpoint's last action, so a
-  crash between checkpoints does not leave rows the resumed run will write again.
+  appended as it happens, each row in one write that is undone if it fails (a full disk leaves no torn row).
+  On resume it is cut back to the checkpoint's last action, so a crash between checkpoints does not leave rows
+  the resumed run will write again.
 - A fleet (one learner, several cells: `FleetRecord`) writes the same files with a `cell` column first;
   `action` and `attempt` then count the whole fleet's, in the order the learner learnt them.
 - metrics.csv: the targeted-shape paper's format `algo,ts,#episodes,success`: one row per block of
@@ -16,6 +17,7 @@ Pure Python; the node writes through these so a test can read the same files bac
 from __future__ import annotations
 
 import csv
+import functools
 import io
 import math
 import os
@@ -56,13 +58,26 @@ class AttemptLog:
                     except (KeyError, TypeError, ValueError):
                         continue  # a torn last line from a crash
         self.rows_kept = kept
+        self.fields = fields
         atomic_write_text(self.path, _csv_text(fields, kept))
-        self._handle = open(self.path, "a", newline="")
-        self._writer = csv.DictWriter(self._handle, fieldnames=fields, extrasaction="ignore")
+        # unbuffered: a row that fails half-way (ENOSPC) is cut off again, and no buffer holds its rest for later
+        self._handle = open(self.path, "ab", buffering=0)
 
     def write(self, row: dict) -> None:
-        self._writer.writerow({k: _cell(v) for k, v in row.items()})
-        self._handle.flush()
+        """Append one row whole; on an OSError (a full disk) the file is cut back to its last complete row and the
+        error raised."""
+        buffer = io.StringIO()
+        csv.DictWriter(buffer, fieldnames=self.fields, extrasaction="ignore").writerow(
+            {k: _cell(v) for k, v in row.items()})
+        data = buffer.getvalue().encode()
+        end = os.fstat(self._handle.fileno()).st_size
+        try:
+            written = 0
+            while written < len(data):
+                written += os.write(self._handle.fileno(), data[written:])
+        except OSError:
+            os.ftruncate(self._handle.fileno(), end)
+            raise
 
     def close(self) -> None:
         if not self._handle.closed:
@@ -129,8 +144,28 @@ def write_metrics_csv(path: str | os.PathLike, algo: str, outcomes, block: int) 
     atomic_write_text(path, _csv_text(METRICS_FIELDS, metrics_rows(algo, list(outcomes), block)))
 
 
+def stops_at_a_failed_write(method):
+    """A record's writing method: the first OSError (a full disk) is kept in `failure` and logged, and from then on
+    every such method writes nothing, so attempts.csv, metrics.csv and the last good checkpoint stay a consistent
+    set to resume from (a later row or checkpoint would have a gap before it)."""
+    @functools.wraps(method)
+    def guarded(self, *args, **kwargs):
+        if self.failure is not None:
+            return None
+        try:
+            return method(self, *args, **kwargs)
+        except OSError as error:
+            self.failure = error
+            self.log(f"cannot write the run directory ({error}): it takes no more writes; the last checkpoint "
+                     "stands")
+            return None
+    return guarded
+
+
 class RunRecord:
     """A policy run directory: attempts.csv, metrics.csv and checkpoints/ of one cell's loop."""
+
+    failure: OSError | None = None  # the write that failed (stops_at_a_failed_write)
 
     def __init__(self, run_dir: Path, agent, cell, metrics_block: int, algo_name: str, resumed: bool, log) -> None:
         self.run_dir, self.agent, self.cell = Path(run_dir), agent, cell
@@ -146,6 +181,7 @@ class RunRecord:
     def algo(self) -> str:
         return self.algo_name or f"DQN-{self.agent.config.replay}" + ("-eval" if self.agent.eval_mode else "")
 
+    @stops_at_a_failed_write
     def record(self, step, wall_time: str) -> None:
         if step.counts_as_attempt:
             self.successes.add(step.succeeded)
@@ -153,6 +189,7 @@ class RunRecord:
         self.recorded_counts.update(step.counts or self.cell.counts)
         self.recorded_actions = step.action
 
+    @stops_at_a_failed_write
     def after_attempt(self, step, checkpoint_every: int) -> None:
         """metrics.csv at every complete block, checkpoints every `checkpoint_every` attempts and at the end."""
         if not step.counts_as_attempt:
@@ -165,9 +202,11 @@ class RunRecord:
             self.log(f"max_attempts {self.cell.max_attempts} reached: stopping")
             self.save_checkpoint()
 
+    @stops_at_a_failed_write
     def write_metrics(self) -> None:
         write_metrics_csv(self.run_dir / "metrics.csv", self.algo(), self.successes.outcomes, self.metrics_block)
 
+    @stops_at_a_failed_write
     def save_checkpoint(self) -> None:
         """Checkpoint (skipped in eval mode and when nothing changed since the last)."""
         if self.agent.eval_mode or self._saved_at == (self.recorded_actions, self.agent.steps):
@@ -197,6 +236,8 @@ class FleetRecord:
     cell, written by the learner thread as it learns each step (so the files and the checkpoint's replay
     memory always agree). The checkpoint's extra holds each cell's counters (`cells`) and the fleet's."""
 
+    failure: OSError | None = None  # the write that failed (stops_at_a_failed_write)
+
     def __init__(self, run_dir: Path, agent, metrics_block: int, algo_name: str, resumed_extra: dict | None,
                  log) -> None:
         self.run_dir, self.agent = Path(run_dir), agent
@@ -218,6 +259,7 @@ class FleetRecord:
     def algo(self) -> str:
         return self.algo_name or f"DQN-{self.agent.config.replay}-fleet" + ("-eval" if self.agent.eval_mode else "")
 
+    @stops_at_a_failed_write
     def record(self, cell: str, step, counts: dict, wall_time: str) -> None:
         """One learnt step of `cell`; `counts` are that cell's counters (CellLoop.counts) at the time."""
         self.actions += 1
@@ -232,6 +274,7 @@ class FleetRecord:
         mine["actions"] = mine.get("actions", 0) + 1
         mine["attempts_learnt"] = mine.get("attempts_learnt", 0) + int(step.counts_as_attempt)
 
+    @stops_at_a_failed_write
     def after_attempt(self, step, checkpoint_every: int) -> None:
         if not step.counts_as_attempt:
             return
@@ -240,9 +283,11 @@ class FleetRecord:
         if checkpoint_every > 0 and self.attempts_total % checkpoint_every == 0:
             self.save_checkpoint()
 
+    @stops_at_a_failed_write
     def write_metrics(self) -> None:
         write_metrics_csv(self.run_dir / "metrics.csv", self.algo(), self.successes.outcomes, self.metrics_block)
 
+    @stops_at_a_failed_write
     def save_checkpoint(self) -> None:
         if self.agent.eval_mode or self._saved_at == (self.actions, self.agent.steps):
             return

@@ -3,7 +3,8 @@
 Checkpoints (`save` / `load`): a directory with `agent.pt` (network, optimizer, counters, RNG, config;
 read back with torch.load(weights_only=True)) and the replay file it names (`replay-<n>.npz`).
 Each file is written to a temporary name and renamed into place, the replay first, so the directory
-always holds a consistent pair; older replay files are removed afterwards.
+always holds a consistent pair; older replay files are removed afterwards, and a new one whose agent.pt could not
+be written (a full disk) at once.
 
 Models (`export_model`; `load` reads them too): the network alone, for shipping a trained policy, e.g.
 models/default/policy.pt: config, fp32 weights, counters and a free-form JSON description; no optimizer and no
@@ -112,12 +113,26 @@ class CheckpointMixin:
             "torch_version": str(torch.__version__),
         }
         path = directory / CHECKPOINT_FILE
-        atomic_write(path, lambda f: torch.save(payload, f))
+        try:
+            atomic_write(path, lambda f: torch.save(payload, f))
+        except BaseException:
+            # no agent.pt names the new replay file: on a full disk it would hold the space the next save needs
+            if replay_name != self._replay_file_named(path):
+                (directory / replay_name).unlink(missing_ok=True)
+            raise
         for old in directory.glob("replay-*.npz"):
             if old.name != replay_name:
                 old.unlink(missing_ok=True)
         remove_stale_temporaries(directory)  # what a writer killed mid-write (kill -9) left behind
         return path
+
+    @staticmethod
+    def _replay_file_named(path: Path) -> str | None:
+        """The replay file the checkpoint at `path` names (None if there is none or it is unreadable)."""
+        try:
+            return str(CheckpointMixin.read_checkpoint(path)["replay"]["file"])
+        except (CheckpointError, KeyError, TypeError):
+            return None
 
     def export_model(self, path: str | os.PathLike, description: dict | None = None) -> Path:
         """Write the network alone (see the module docstring) to `path` (a .pt file, or a directory that gets

@@ -246,6 +246,12 @@ class PolicyNode(Node):
 
     # --- time-outs and re-synchronisation --------------------------------------------------
     def _watchdog(self) -> None:
+        failure = (self.fleet_side.record if self.fleet else self.run).failure
+        if failure is not None:
+            # a run that cannot write would learn what no resume keeps: stop, with the last checkpoint whole
+            self.get_logger().error(f"stopping: cannot write the run directory ({failure}); free space and resume "
+                                    f"from {self.checkpoint_dir}")
+            raise SystemExit(1)
         for port in self.ports:
             self._watch(port)
 

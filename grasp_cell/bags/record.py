@@ -2,7 +2,9 @@
 
 Messages are taken in serialized (CDR) form and stored byte for byte as published, with
 the publisher's QoS in metadata.yaml. Ctrl-C / SIGTERM stop cleanly: the bag is closed and
-its metadata written, nothing received is lost.
+its metadata written, nothing received is lost. A write that fails (a full disk) stops the recording with an error
+naming the bag (`failure`): the MCAP file keeps every chunk completed before it, which a reader reads in
+sequence (the file has no summary then), and the recorder goes on without writing.
 """
 
 from __future__ import annotations
@@ -86,6 +88,7 @@ class BagRecorder:
         self.executor.add_node(self.node)
         self._subscribed: set[str] = set()
         self.unavailable: dict[str, str] = {}  # topic -> why it is not recorded
+        self.failure: OSError | None = None  # the write that stopped the recording
         # The cell's own topics are subscribed at once (their types and durability are the
         # contract's), so nothing published before discovery of the graph settles is missed;
         # any other topic is subscribed as soon as it has a publisher to take its type from.
@@ -132,8 +135,24 @@ class BagRecorder:
         with self._lock:
             if self._writer is None:
                 return
-            self._writer.write(self._connection(topic, type_name), time.time_ns(), data)
+            try:
+                self._writer.write(self._connection(topic, type_name), time.time_ns(), data)
+            except OSError as error:
+                self._stop_writing(error)
+                return
             self.counts[topic] += 1
+
+    def _stop_writing(self, error: OSError) -> None:
+        """The bag takes no more messages after a failed write; what it holds is kept (see the module docstring)."""
+        self.failure = error
+        self.node.get_logger().error(
+            f"bag {self.output}: write failed after {sum(self.counts.values())} messages ({error}): recording "
+            "stopped; the bag holds the chunks completed before")
+        try:
+            self._writer.close()  # its last chunk and summary, should the space be back
+        except OSError:
+            pass
+        self._writer = None
 
     def spin_for(self, seconds: float) -> None:
         deadline = time.monotonic() + seconds
@@ -145,8 +164,12 @@ class BagRecorder:
         for _ in range(20):
             self.executor.spin_once(timeout_sec=0.01)
         with self._lock:
-            self._writer.close()
-            self._writer = None
+            if self._writer is not None:
+                try:
+                    self._writer.close()
+                except OSError as error:
+                    self._stop_writing(error)
+                self._writer = None
         self.executor.shutdown()
         self.node.destroy_node()
         rclpy.shutdown(context=self.context)
@@ -179,4 +202,7 @@ def main(args) -> int:
         recorder.spin_for(0.2)
     counts = recorder.close()
     print(f"closed {args.output}: " + ", ".join(f"{t} {n}" for t, n in counts.items() if n), flush=True)
+    if recorder.failure is not None:
+        print(f"the recording stopped early: {recorder.failure}", flush=True)
+        return 1
     return 0

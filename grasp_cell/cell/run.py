@@ -208,7 +208,9 @@ def run_cell(spec: RunSpec, show_progress: bool = True, stop: threading.Event | 
         "wall_s": round(wall, 1), "attempts_per_s": round(monitor.grasps / wall, 3) if wall > 0 else None,
         "node_params": node_params, "params_file": params_file_record(spec.params_file), "domain_id": domain,
         "commit": git_commit(), "exit_codes": exit_codes, "error": error,
-        "bag": {"path": str(run_dir / "bag"), "messages": bag_counts} if recording else None,
+        "bag": {"path": str(run_dir / "bag"), "messages": bag_counts,
+                "failure": str(recording.recorder.failure) if recording.recorder.failure else None}
+        if recording else None,
         "targeted": None, "learner": _learner_stats(run_dir),
     }
     if any(r.get("target_shape") for r in rows):
