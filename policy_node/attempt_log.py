@@ -30,7 +30,8 @@ from cell_contract.files import atomic_write_text
 ATTEMPT_FIELDS = (
     "action", "attempt", "primitive", "executed", "x", "y", "z", "yaw", "rotation", "row", "col", "explored",
     "q_value", "success", "reward", "label", "target_shape", "target_hit", "changed", "scene_reset", "epsilon",
-    "loss", "replay_loss", "replay_size", "replay", "decision_ms", "update_ms", "stamp_ns", "wall_time",
+    "loss", "replay_loss", "replay_size", "replay", "decision_ms", "update_ms", "stamp_ns", "outcome_stamp_ns",
+    "next_stamp_ns", "wall_time",
 )
 FLEET_ATTEMPT_FIELDS = ("cell",) + ATTEMPT_FIELDS
 METRICS_FIELDS = ("algo", "ts", "#episodes", "success")
@@ -320,7 +321,10 @@ def attempt_row(step, agent, wall_time: str) -> dict:
         "target_hit": step.target_hit, "changed": step.result.changed, "scene_reset": outcome.scene_reset,
         "epsilon": d.epsilon, "loss": stats.loss if stats else "", "replay_loss": stats.replay_loss if stats else "",
         "replay_size": len(agent.memory), "replay": agent.config.replay, "decision_ms": d.decision_ms,
-        "update_ms": stats.update_ms if stats else "", "stamp_ns": step.pending.state.stamp_ns, "wall_time": wall_time,
+        "update_ms": stats.update_ms if stats else "", "stamp_ns": step.pending.state.stamp_ns,
+        # the sim times of s, of the outcome and of s' (empty: learnt without it): one episode's, in this order
+        "outcome_stamp_ns": outcome.stamp_ns,
+        "next_stamp_ns": step.next_state.stamp_ns if step.next_state is not None else "", "wall_time": wall_time,
     }
 
 

@@ -245,6 +245,13 @@ class OnlineLoop:
         if outcome.primitive != pending.decision.primitive or not (
                 math.isclose(outcome.x, x, abs_tol=POSE_TOLERANCE_M) and math.isclose(outcome.y, y, abs_tol=POSE_TOLERANCE_M)):
             return None, f"outcome for another command ({outcome.primitive} at ({outcome.x:.3f}, {outcome.y:.3f})); ignored"
+        if outcome.stamp_ns < pending.state.stamp_ns:
+            # the sim's clock went back: a restarted sim answered a command decided on its predecessor's scene, so
+            # this outcome and the s' after it belong to another episode than s
+            cell.counts["timeouts"] += 1
+            cell.forget_command()
+            return None, (f"{outcome.primitive} outcome stamped before the state it was decided on (the sim "
+                          "restarted): not learnt, acting on the next state")
         if not outcome.executed:
             cell.counts["rejected"] += 1
             warning = f"{outcome.primitive} rejected: {outcome.message}"

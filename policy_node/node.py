@@ -153,16 +153,17 @@ class PolicyNode(Node):
             if observation is None:
                 return
             observation = self.conditioning.condition(observation)
-            if self.fleet and self.loop.clock_went_back(port.cell, observation):
+            if self.loop.clock_went_back(port.cell, observation):
                 self._cell_restarted(port, observation, "the cell restarted")
                 return
             self._handle(port, self.loop.on_state(port.cell, observation, self.conditioning.target()))
 
     def _cell_restarted(self, port: CellPort, first: Observation | None, how: str) -> None:
-        """Fleet: the cell came back with a command of its old life in flight; act on `first`, its first
+        """The cell came back (a restarted sim: its clock went back) with a command of its old life in flight: that
+        command, its outcome and its s' are forgotten, or the step is learnt without s'; act on `first`, its first
         heightmap (None: the one still to come)."""
         cell = port.cell
-        self.get_logger().warn(f"{port.label}: {how} during a {cell.pending.decision.primitive}: acting on its "
+        self.get_logger().warn(f"{port.prefix}{how} during a {cell.pending.decision.primitive}: acting on its "
                                "first heightmap")
         cell.latest = first  # without one, the killed sim's last frame is not kept: its scene is gone
         if first is None:
