@@ -3,7 +3,7 @@ subscriptions, then it still turns a good frame into the right heightmap."""
 
 import numpy as np
 
-from fuzz_messages import fuzz_camera_info, fuzz_image, fuzz_pose
+from grasp_cell.bench.fuzz_messages import fuzz_camera_info, fuzz_image, fuzz_pose
 from node_process import node_process
 from ros_probe import RosProbe
 from test_heightmap_node import Camera, pose_msg

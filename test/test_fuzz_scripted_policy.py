@@ -27,7 +27,7 @@ from cell_contract.outcome import Outcome, to_status
 from cell_contract.qos import stream_qos
 from cell_contract.shapes import SHAPE_COLOURS
 from cell_contract.sim_time import to_nanoseconds
-from fuzz_messages import fuzz_image, fuzz_metadata, fuzz_outcome, fuzz_scene, fuzz_target, hostile_depth
+from grasp_cell.bench.fuzz_messages import fuzz_heightmap, fuzz_metadata, fuzz_outcome, fuzz_scene, fuzz_target
 from node_process import node_process
 from ros_probe import RosProbe
 
@@ -42,18 +42,7 @@ def release() -> DiagnosticArray:
 
 
 def fuzz_depth(rng: np.random.Generator) -> Image:
-    """Heightmaps that decode: the grid's size with hostile heights, the wrong size, three channels; and
-    generic fuzzed images."""
-    stamp = Time(sec=int(rng.integers(0, 1000)))
-    kind = int(rng.integers(4))
-    if kind == 0:
-        return fuzz_image(rng, GRID.shape)
-    if kind == 1:
-        return numpy_to_image(hostile_depth(rng, GRID.shape), "32FC1", stamp, names.WORLD_FRAME)
-    if kind == 2:
-        shape = tuple(int(v) for v in rng.choice([(1, 1), (GRID.height, 1), (GRID.height // 2, GRID.width), (300, 300)]))
-        return numpy_to_image(hostile_depth(rng, shape), "32FC1", stamp, names.WORLD_FRAME)
-    return numpy_to_image(rng.integers(0, 256, (*GRID.shape, 3), dtype=np.uint8), "rgb8", stamp, names.WORLD_FRAME)
+    return fuzz_heightmap(rng, GRID.shape)
 
 
 def box_marker(object_id: int, x: float, y: float, colour) -> Marker:

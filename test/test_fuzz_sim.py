@@ -7,7 +7,7 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import PoseStamped
 
 from cell_contract import names
-from fuzz_messages import fuzz_pose
+from grasp_cell.bench.fuzz_messages import fuzz_pose
 from node_process import node_process
 from ros_probe import RosProbe
 

@@ -15,7 +15,7 @@ from cell_contract import names
 from cell_contract.grid import HeightmapGrid, Workspace
 from cell_contract.images import camera_info_from_intrinsics, image_to_numpy, numpy_to_image, pointcloud2_to_xyzrgb
 from cell_contract.sim_time import to_nanoseconds, to_time_msg
-from fuzz_messages import fuzz_camera_info, fuzz_image, fuzz_pose
+from grasp_cell.bench.fuzz_messages import fuzz_camera_info, fuzz_image, fuzz_pose
 from heightmap_node.projection import CameraPose, Projector
 from heightmap_node.synthetic import Box, Intrinsics, render
 from node_process import node_process

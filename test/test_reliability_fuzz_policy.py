@@ -35,7 +35,7 @@ from cell_contract.images import numpy_to_image
 from cell_contract.outcome import OUTCOME_KEYS, Outcome, to_status
 from cell_contract.qos import stream_qos
 from cell_contract.sim_time import to_nanoseconds, to_time_msg
-from fuzz_messages import fuzz_image, fuzz_metadata, fuzz_outcome, fuzz_target, hostile_depth
+from grasp_cell.bench.fuzz_messages import fuzz_image, fuzz_metadata, fuzz_outcome, fuzz_target, hostile_depth
 from node_process import node_process
 from ros_probe import RosProbe
 

@@ -122,6 +122,19 @@ def run_soak(attempts: int, replay_capacity: int) -> dict:
     return report
 
 
+def run_fuzz(messages: int, only: list[str] | None = None) -> dict:
+    """Only the fuzz section (grasp_cell/bench/fuzz.py): minutes per node at 10 000 messages, so not in the default
+    bench (the CI's fuzz tests send 1000)."""
+    from .fuzz import bench_figures
+
+    report = report_header()
+    start = time.perf_counter()
+    report["fuzz"] = bench_figures(messages=messages, only=only)
+    report["fuzz"]["bench_wall_s"] = round(time.perf_counter() - start, 1)
+    report["load_average_at_end"] = [round(v, 2) for v in os.getloadavg()]
+    return report
+
+
 def run_fleet_bench(cells, attempts: int, ratio: float) -> dict:
     """Only the fleet section (grasp_cell/bench/fleet.py): several whole cells, so not part of the default bench."""
     from .fleet import bench_figures
@@ -154,6 +167,11 @@ def add_arguments(parser) -> None:
     parser.add_argument("--soak-attempts", type=int, default=5000, help="soak length in grasp attempts (default 5000)")
     parser.add_argument("--soak-replay-capacity", type=int, default=1000,
                        help="the policy's replay_capacity during the soak (default 1000: fills early)")
+    parser.add_argument("--fuzz", type=int, nargs="?", const=10_000, default=None, metavar="N",
+                        help="only the fuzz: N malformed messages (default 10000) per subscription of every node, "
+                        "each node's RSS and open descriptors before and after, crashes")
+    parser.add_argument("--fuzz-nodes", nargs="*", help="the fuzz's nodes (default all: grasp_sim_node "
+                        "heightmap_node scripted_policy_heuristic scripted_policy_colour policy_node)")
     parser.add_argument("--fleet", action="store_true", help="only the fleet: batched against single decisions, "
                        "learner updates/s, N cells + 1 learner for each N of --fleet-cells (docs/fleet.md)")
     parser.add_argument("--fleet-cells", type=int, nargs="+", default=[1, 2], help="fleet sizes (default 1 2)")
@@ -168,6 +186,11 @@ def add_arguments(parser) -> None:
 
 
 def main(args) -> int:
+    if getattr(args, "fuzz", None) is not None:
+        report = run_fuzz(args.fuzz, args.fuzz_nodes)
+        json.dump(report, sys.stdout, indent=2)
+        sys.stdout.write("\n")
+        return 1 if report["fuzz"]["crashes"] or any("error" in r for r in report["fuzz"]["nodes"].values()) else 0
     if getattr(args, "fleet", False) or getattr(args, "fleet_soak", False):
         report = (run_fleet_soak(args.fleet_soak_attempts, args.fleet_soak_kill_every, args.soak_replay_capacity,
                                  args.fleet_soak_params)

@@ -1,9 +1,10 @@
 """Sim time that jumps back: a real sim stopped the moment it answered a command and started again under the
 same cell name (its clock starts again from 0, on another scene) while the policy holds a command decided on the
-old sim's last heightmap, or still waits for that heightmap. Nothing is learnt across the jump: in every row of attempts.csv the state, the outcome and s' are
-stamped in that order (a step mixing the two sims' episodes is not: the new clock is behind the old one).
-Without the restart checks (an outcome stamped before its state, a single cell's heightmap stamped before it)
-the new sim executes the old command on its own scene and that step is learnt."""
+old sim's last heightmap, or still waits for that heightmap. Nothing is learnt across the jump: in every row of
+attempts.csv the state, the outcome and s' are stamped in that order (a step mixing the two sims' episodes is
+not: the new clock is behind the old one). Without the restart checks (an outcome stamped before its state, a
+single cell's heightmap stamped before it) the new sim executes the old command on its own scene and that step
+is learnt, or the restart goes unseen until a time-out."""
 
 from __future__ import annotations
 

@@ -1,4 +1,5 @@
-"""Seeded generators of malformed and adversarial messages for every subscription type."""
+"""Seeded generators of malformed and adversarial messages for every subscription type: the fuzz tests' and
+`grasp_cell bench --fuzz`'s (grasp_cell/bench/fuzz.py)."""
 
 from __future__ import annotations
 
@@ -9,9 +10,12 @@ import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import PoseStamped
 from nav_msgs.msg import MapMetaData
+from builtin_interfaces.msg import Time
 from sensor_msgs.msg import CameraInfo, Image
 from visualization_msgs.msg import Marker, MarkerArray
 
+from cell_contract import names
+from cell_contract.images import numpy_to_image
 from cell_contract.outcome import OUTCOME_KEYS
 from cell_contract.shapes import SHAPES
 
@@ -159,3 +163,19 @@ def fuzz_scene(rng: np.random.Generator) -> MarkerArray:
         marker.color.r, marker.color.g, marker.color.b, marker.color.a = (_float(rng) for _ in range(4))
         msg.markers.append(marker)
     return msg
+
+
+def fuzz_heightmap(rng: np.random.Generator, shape: tuple[int, int]) -> Image:
+    """Heightmaps that decode: the grid's `shape` with hostile heights, the wrong size, three channels; and
+    generic fuzzed images."""
+    stamp = Time(sec=int(rng.integers(0, 1000)))
+    kind = int(rng.integers(4))
+    height, width = shape
+    if kind == 0:
+        return fuzz_image(rng, shape)
+    if kind == 1:
+        return numpy_to_image(hostile_depth(rng, shape), "32FC1", stamp, names.WORLD_FRAME)
+    if kind == 2:
+        wrong = tuple(int(v) for v in rng.choice([(1, 1), (height, 1), (height // 2, width), (300, 300)]))
+        return numpy_to_image(hostile_depth(rng, wrong), "32FC1", stamp, names.WORLD_FRAME)
+    return numpy_to_image(rng.integers(0, 256, (height, width, 3), dtype=np.uint8), "rgb8", stamp, names.WORLD_FRAME)
