@@ -163,8 +163,9 @@ class PolicyNode(Node):
         command, its outcome and its s' are forgotten, or the step is learnt without s'; act on `first`, its first
         heightmap (None: the one still to come)."""
         cell = port.cell
+        # throttled: a publisher of hostile stamps (old, or at the end of time) can make every state look like one
         self.get_logger().warn(f"{port.prefix}{how} during a {cell.pending.decision.primitive}: acting on its "
-                               "first heightmap")
+                               "first heightmap", throttle_duration_sec=5.0)
         cell.latest = first  # without one, the killed sim's last frame is not kept: its scene is gone
         if first is None:
             port.pairs.clear()

@@ -161,6 +161,7 @@ def fuzz_node(key: str, messages: int, domain: int, work_dir: Path, seed: int = 
 
         barrier()
         result["before"] = _footprint(process.pid)
+        timeline = result["timeline"] = []  # {"round", "rss_kb", "fds"} every PROGRESS_EVERY rounds
         rng = np.random.default_rng(seed)
         start = time.monotonic()
         sent = 0
@@ -171,8 +172,9 @@ def fuzz_node(key: str, messages: int, domain: int, work_dir: Path, seed: int = 
             if not barrier() or process.poll() is not None:
                 break
             if (round_ + 1) % PROGRESS_EVERY == 0:
+                timeline.append(dict(round=round_ + 1, **_footprint(process.pid)))
                 print(f"fuzz {key}: {round_ + 1}/{messages} rounds, {time.monotonic() - start:.0f} s, "
-                      f"RSS {rss_kb(process.pid)} kB", file=sys.stderr, flush=True)
+                      f"RSS {timeline[-1]['rss_kb']} kB", file=sys.stderr, flush=True)
         spin_until(lambda: False, 1.0)
         alive = process.poll() is None and barrier()
         result.update({
@@ -183,6 +185,14 @@ def fuzz_node(key: str, messages: int, domain: int, work_dir: Path, seed: int = 
         if alive and result["before"]["rss_kb"] and result["after"]["rss_kb"]:
             result["rss_growth_kb"] = result["after"]["rss_kb"] - result["before"]["rss_kb"]
             result["fd_change"] = result["after"]["fds"] - result["before"]["fds"]
+            # from a tenth of the way in: what the first messages allocate once (a policy's first decisions and
+            # updates, image buffers of the largest size seen) is not a growth that goes on
+            warm = next((t for t in timeline if t["round"] >= messages // 10 and t["rss_kb"]), None)
+            if warm is not None:
+                rss = [t["rss_kb"] for t in timeline if t["round"] >= warm["round"] and t["rss_kb"]]
+                result["after_warm_up"] = {"from_round": warm["round"], "rss_kb_at_start": warm["rss_kb"],
+                                           "rss_kb_min": min(rss), "rss_kb_max": max(rss),
+                                           "rss_growth_kb": result["after"]["rss_kb"] - warm["rss_kb"]}
         text = log_path.read_text(errors="replace") if log_path.exists() else ""
         result["log_lines"] = {"warn": text.count("[WARN]"), "error": text.count("[ERROR]"),
                                "traceback": text.count("Traceback")}

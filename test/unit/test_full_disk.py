@@ -101,6 +101,7 @@ def test_a_full_disk_leaves_no_torn_row_in_attempts_csv(tmp_path):
                 written = action
         assert failure.value.errno == errno.ENOSPC
         assert written < 9_999, "the disk filled"
+        print(f"{written - 3} rows went into the full disk's last page before one did not fit ({failure.value})")
         text = path.read_bytes()
         assert text.endswith(b"\r\n"), text[-200:]
         rows = read_rows(path)
