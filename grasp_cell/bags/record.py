@@ -142,16 +142,17 @@ class BagRecorder:
                 return
             self.counts[topic] += 1
 
-    def _stop_writing(self, error: OSError) -> None:
+    def _stop_writing(self, error: OSError, close: bool = True) -> None:
         """The bag takes no more messages after a failed write; what it holds is kept (see the module docstring)."""
         self.failure = error
         self.node.get_logger().error(
             f"bag {self.output}: write failed after {sum(self.counts.values())} messages ({error}): recording "
             "stopped; the bag holds the chunks completed before")
-        try:
-            self._writer.close()  # its last chunk and summary, should the space be back
-        except OSError:
-            pass
+        if close:
+            try:
+                self._writer.close()  # its last chunk and summary, should the space be back
+            except OSError:
+                pass
         self._writer = None
 
     def spin_for(self, seconds: float) -> None:
@@ -168,7 +169,7 @@ class BagRecorder:
                 try:
                     self._writer.close()
                 except OSError as error:
-                    self._stop_writing(error)
+                    self._stop_writing(error, close=False)
                 self._writer = None
         self.executor.shutdown()
         self.node.destroy_node()
