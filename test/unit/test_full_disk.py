@@ -18,7 +18,7 @@ import pytest
 import torch
 
 from policy_node.agent import AgentConfig, DQNAgent, Transition
-from policy_node.attempt_log import ATTEMPT_FIELDS, AttemptLog, RunRecord
+from policy_node.attempt_log import ATTEMPT_FIELDS, AttemptLog, FleetRecord, RunRecord
 from policy_node.state import Observation
 from small_disk import PAGE, fill, small_disk
 
@@ -118,26 +118,36 @@ def test_a_full_disk_leaves_no_torn_row_in_attempts_csv(tmp_path):
         assert [int(r["action"]) for r in read_rows(path)] == [1, 2]
 
 
-def test_a_run_record_writes_nothing_after_its_first_failed_write(tmp_path):
+def one_cell_record(run_dir, agent, log):
+    cell = SimpleNamespace(actions=0, counts={"attempts": 0, "timeouts": 0, "resets_requested": 0}, max_attempts=0)
+    record = RunRecord(run_dir, agent, cell, metrics_block=1, algo_name="", resumed=False, log=log)
+    return record, lambda actions: setattr(record, "recorded_actions", actions)
+
+
+def fleet_record(run_dir, agent, log):
+    record = FleetRecord(run_dir, agent, metrics_block=1, algo_name="", resumed_extra=None, log=log)
+    return record, lambda actions: setattr(record, "actions", actions)
+
+
+@pytest.mark.parametrize("make_record", [one_cell_record, fleet_record], ids=["one cell", "fleet"])
+def test_a_run_record_writes_nothing_after_its_first_failed_write(tmp_path, make_record):
     """The first failure is kept (the node stops on it) and nothing is written after it, so the files and the
     last checkpoint stay a consistent set to resume from."""
     with small_disk(tmp_path / "disk", "64m") as disk:
         agent = train(new_agent(), 0, 2)
-        cell = SimpleNamespace(actions=0, counts={"attempts": 0, "timeouts": 0, "resets_requested": 0},
-                               max_attempts=0)
         lines = []
-        record = RunRecord(disk / "run", agent, cell, metrics_block=1, algo_name="", resumed=False, log=lines.append)
-        record.recorded_actions = 2
+        record, set_actions = make_record(disk / "run", agent, lines.append)
+        set_actions(2)
         record.save_checkpoint()
         checkpoint = {p.name: p.read_bytes() for p in record.checkpoint_dir.iterdir()}
         train(agent, 2, 4)
         filler = fill(disk)
-        record.recorded_actions = 4
+        set_actions(4)
         record.save_checkpoint()  # does not fit: kept, not raised
         assert record.failure is not None and record.failure.errno == errno.ENOSPC
         assert any("cannot write the run directory" in line for line in lines), lines
         filler.unlink()
-        record.recorded_actions = 5
+        set_actions(5)
         record.save_checkpoint()  # space again, but the run is stopping: nothing written after the failure
         record.write_metrics()
         record.close()
