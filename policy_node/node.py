@@ -153,17 +153,19 @@ class PolicyNode(Node):
             if observation is None:
                 return
             observation = self.conditioning.condition(observation)
-            if self.fleet and self.loop.clock_went_back(port.cell, observation):
+            if self.loop.clock_went_back(port.cell, observation):
                 self._cell_restarted(port, observation, "the cell restarted")
                 return
             self._handle(port, self.loop.on_state(port.cell, observation, self.conditioning.target()))
 
     def _cell_restarted(self, port: CellPort, first: Observation | None, how: str) -> None:
-        """Fleet: the cell came back with a command of its old life in flight; act on `first`, its first
+        """The cell came back (a restarted sim: its clock went back) with a command of its old life in flight: that
+        command, its outcome and its s' are forgotten, or the step is learnt without s'; act on `first`, its first
         heightmap (None: the one still to come)."""
         cell = port.cell
-        self.get_logger().warn(f"{port.label}: {how} during a {cell.pending.decision.primitive}: acting on its "
-                               "first heightmap")
+        # throttled: a publisher of hostile stamps (old, or at the end of time) can make every state look like one
+        self.get_logger().warn(f"{port.prefix}{how} during a {cell.pending.decision.primitive}: acting on its "
+                               "first heightmap", throttle_duration_sec=5.0)
         cell.latest = first  # without one, the killed sim's last frame is not kept: its scene is gone
         if first is None:
             port.pairs.clear()
@@ -246,6 +248,12 @@ class PolicyNode(Node):
 
     # --- time-outs and re-synchronisation --------------------------------------------------
     def _watchdog(self) -> None:
+        failure = (self.fleet_side.record if self.fleet else self.run).failure
+        if failure is not None:
+            # a run that cannot write would learn what no resume keeps: stop, with the last checkpoint whole
+            self.get_logger().error(f"stopping: cannot write the run directory ({failure}); free space and resume "
+                                    f"from {self.checkpoint_dir}")
+            raise SystemExit(1)
         for port in self.ports:
             self._watch(port)
 

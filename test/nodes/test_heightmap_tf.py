@@ -15,7 +15,7 @@ from cell_contract.geometry import yaw_to_quaternion
 from cell_contract.grid import HeightmapGrid
 from cell_contract.images import camera_info_from_intrinsics, image_to_numpy, numpy_to_image
 from cell_contract.sim_time import to_nanoseconds, to_time_msg
-from fuzz_messages import fuzz_transform
+from grasp_cell.bench.fuzz_messages import fuzz_transform
 from heightmap_node.projection import CameraPose, Projector
 from heightmap_node.synthetic import render
 from heightmap_node.transform_chain import RigidTransform
