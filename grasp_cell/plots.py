@@ -2,12 +2,12 @@
 
 from __future__ import annotations
 
-import csv
 from pathlib import Path
 
 import numpy as np
 
 from cell_contract.files import atomic_savefig
+from cell_contract.run_tables import read_table
 
 
 def sliding_mean(values, window: int) -> np.ndarray:
@@ -23,8 +23,7 @@ def sliding_mean(values, window: int) -> np.ndarray:
 
 def read_grasp_successes(attempts_csv: Path) -> list[float]:
     """Success (0/1) of every grasp attempt, in order, from a policy attempts.csv."""
-    with open(attempts_csv, newline="") as handle:
-        rows = [row for row in csv.DictReader(handle) if row.get("primitive", "grasp") == "grasp"]
+    rows = [row for row in read_table(attempts_csv) if row.get("primitive", "grasp") == "grasp"]
     return [1.0 if str(row["success"]).lower() in ("1", "true", "1.0") else 0.0 for row in rows]
 
 

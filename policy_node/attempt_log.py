@@ -24,6 +24,7 @@ from collections import deque
 from pathlib import Path
 
 from cell_contract.files import atomic_write_text
+from cell_contract.run_tables import read_table
 
 ATTEMPT_FIELDS = (
     "action", "attempt", "primitive", "executed", "x", "y", "z", "yaw", "rotation", "row", "col", "explored",
@@ -48,13 +49,12 @@ class AttemptLog:
         self.path.parent.mkdir(parents=True, exist_ok=True)
         kept: list[dict] = []
         if keep_actions is not None and self.path.exists():
-            with open(self.path, newline="") as handle:
-                for row in csv.DictReader(handle):
-                    try:
-                        if int(row["action"]) <= keep_actions:
-                            kept.append(row)
-                    except (KeyError, TypeError, ValueError):
-                        continue  # a torn last line from a crash
+            for row in read_table(self.path):
+                try:
+                    if int(row["action"]) <= keep_actions:
+                        kept.append(row)
+                except (KeyError, TypeError, ValueError):
+                    continue  # a torn last line from a crash
         self.rows_kept = kept
         atomic_write_text(self.path, _csv_text(fields, kept))
         self._handle = open(self.path, "a", newline="")

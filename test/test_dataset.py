@@ -10,7 +10,8 @@ import numpy as np
 import pytest
 
 from grasp_cell.bags.dataset import load_bag, save_npz
-from grasp_cell.cell.run import RunSpec, read_outcomes_csv, run_cell
+from grasp_cell.cell.run import RunSpec, run_cell
+from grasp_cell.cell.run_directory import RunDirectory, executed_grasps
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -32,7 +33,7 @@ def test_bag_becomes_transitions_matching_the_outcomes(recorded_run, tmp_path):
     run_dir, summary = recorded_run
     assert (run_dir / "bag" / "metadata.yaml").is_file()
     dataset = load_bag([run_dir / "bag"])
-    rows = [r for r in read_outcomes_csv(run_dir / "outcomes.csv") if r["primitive"] == "grasp" and r["executed"] == "1"]
+    rows = executed_grasps(RunDirectory(run_dir).read_outcomes())
     success_by_attempt = {int(r["attempt"]): r["success"] == "true" for r in rows}
     grasps = [t for t in dataset.transitions if t.primitive == "grasp"]
     # The run starts the policy once the recorder hears the sim, and the policy sends only

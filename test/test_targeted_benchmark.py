@@ -7,6 +7,7 @@ import json
 
 import pytest
 
+from grasp_cell.cell.run_directory import RunDirectory, executed_grasps
 from grasp_cell.evaluate import targeted as benchmark
 from grasp_cell.evaluate.targeted import recorded_seeds
 from grasp_cell.targeted.scoring import SeedOverlap, check_disjoint, random_pick_chance, seed_scores, t_interval
@@ -79,7 +80,7 @@ def test_the_colour_only_policy_grasps_the_object_of_the_target_colour_over_dds(
         "heightmap_node": {}, "scripted_policy": {"mode": "colour", "seed": 0}})
     summary = run_cell(spec, show_progress=False)
     assert not summary.get("error"), summary.get("error")
-    rows = [r for r in benchmark.read_rows(spec.run_dir / "outcomes.csv") if r["primitive"] == "grasp" and r["executed"] == "1"]
+    rows = executed_grasps(RunDirectory(spec.run_dir).read_outcomes())
     lifted = [r["object_shape"] for r in rows if r["success"] == "true"]
     # a rule grasps ten times a second here: a few more than 3 may land before the cell stops
     assert len(rows) >= 3 and len(lifted) >= 2 and set(lifted) == {"flat_bar"}, rows

@@ -6,10 +6,10 @@ import json
 
 import pytest
 
-from cell_contract.files import atomic_write_csv
 from cell_contract.outcome import Outcome
 from grasp_cell.cli import build_parser
-from grasp_cell.cell.run import OUTCOME_COLUMNS, outcome_rows, read_outcomes_csv, spec_from_args
+from grasp_cell.cell.run import spec_from_args
+from grasp_cell.cell.run_directory import OUTCOME_COLUMNS, RunDirectory, outcome_rows
 from grasp_cell.targeted.metrics import episodes_from_outcomes, evaluate_run, success_rows, time_to_grasp
 
 S = 1_000_000_000  # ns per second
@@ -31,8 +31,8 @@ class Stream:
         return self
 
     def rows(self, tmp_path):
-        atomic_write_csv(tmp_path / "outcomes.csv", OUTCOME_COLUMNS, outcome_rows(self.outcomes))
-        return read_outcomes_csv(tmp_path / "outcomes.csv")
+        RunDirectory(tmp_path).write_outcomes(outcome_rows(self.outcomes), OUTCOME_COLUMNS)
+        return RunDirectory(tmp_path).read_outcomes()
 
 
 def test_episodes_end_at_a_lift_or_a_reset(tmp_path):
@@ -163,7 +163,5 @@ def test_retargeting_runs_report_success_per_target(tmp_path):
 
 
 def test_outcome_rows_are_what_outcomes_csv_reads_back(tmp_path):
-    from grasp_cell.cell.run import outcome_rows
-
     s = Stream().add(lifted="cube", along=["novel"]).add(executed=False).add("push")
     assert s.rows(tmp_path) == outcome_rows(s.outcomes)  # run_cell keeps them in memory, no round trip

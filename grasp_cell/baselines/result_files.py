@@ -12,8 +12,6 @@ rewritten after every checkpoint so a stopped run keeps what it measured:
 
 from __future__ import annotations
 
-import csv
-import json
 import os
 import platform
 import time
@@ -24,6 +22,7 @@ import numpy as np
 import torch
 
 from cell_contract.files import atomic_savefig, atomic_write_csv, atomic_write_json
+from cell_contract.run_tables import SUMMARY_JSON, read_document, read_table
 from policy_node.precision import cpu_has_native_bf16
 
 from .config import ALGO_LABELS, BaselineConfig
@@ -77,11 +76,11 @@ class ResultWriter:
         atomic_write_csv(self.out / f"success_{algo}.csv", SUCCESS_HEADER, self.success_rows)
         atomic_write_csv(self.out / f"time_to_grasp_{algo}.csv", TIME_HEADER, self.time_rows)
         atomic_write_csv(self.out / f"train_{algo}.csv", TRAIN_HEADER, self.train_rows)
-        summary_path = self.out / "summary.json"
+        summary_path = self.out / SUMMARY_JSON
         summary = {}
         if summary_path.is_file():
             try:
-                summary = json.loads(summary_path.read_text())
+                summary = read_document(summary_path)
             except ValueError:
                 summary = {}  # a foreign or broken file is replaced, not merged
         wall = time.perf_counter() - self.started
@@ -111,9 +110,8 @@ def read_success_csvs(out: Path) -> dict[str, dict[int, list[float]]]:
     """algo label -> ts -> success ratios of the test runs, from every success_*.csv in `out`."""
     curves: dict[str, dict[int, list[float]]] = {}
     for path in sorted(Path(out).glob("success_*.csv")):
-        with open(path, newline="") as handle:
-            for row in csv.DictReader(handle):
-                curves.setdefault(row["algo"], {}).setdefault(int(row["ts"]), []).append(float(row["success"]))
+        for row in read_table(path):
+            curves.setdefault(row["algo"], {}).setdefault(int(row["ts"]), []).append(float(row["success"]))
     return curves
 
 

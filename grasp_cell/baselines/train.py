@@ -30,7 +30,6 @@ play a step), `evaluation` (episodes, checkpoint and test scores), `result_files
 
 from __future__ import annotations
 
-import json
 import math
 import time
 from dataclasses import asdict
@@ -38,6 +37,7 @@ from pathlib import Path
 
 import torch
 
+from cell_contract.run_tables import SUMMARY_JSON, read_document
 from cell_contract.shapes import OBJECT_SETS
 from grasp_cell.targeted.scoring import DEFAULT_TEST_SEEDS
 
@@ -90,7 +90,7 @@ def run_baseline(config: BaselineConfig, hyperparameters=None) -> dict:
             test_env.close()
         writer.test = test_document(config, per_seed, time.perf_counter() - start)
         writer.flush()
-    return json.loads((Path(config.out) / "summary.json").read_text())[config.algo]
+    return read_document(Path(config.out) / SUMMARY_JSON)[config.algo]
 
 
 

@@ -7,21 +7,13 @@ parameters, for `attempts` grasp attempts; the rate is taken from the policy's a
 
 from __future__ import annotations
 
-import csv
 import statistics
 import sys
 import tempfile
 from pathlib import Path
 
 from grasp_cell.cell.run import RunSpec, run_cell
-
-
-def _rows(run_dir: Path) -> list[dict]:
-    path = run_dir / "attempts.csv"
-    if not path.exists():
-        return []
-    with open(path, newline="") as handle:
-        return list(csv.DictReader(handle))
+from grasp_cell.cell.run_directory import RunDirectory
 
 
 def _median(rows: list[dict], column: str) -> float | None:
@@ -39,7 +31,7 @@ def bench_figures(attempts: int = 100, warmup: int = 10, seed: int = 0) -> dict:
             "policy_node": {"seed": seed, "run_dir": str(run_dir.resolve())},
         })
         summary = run_cell(spec, show_progress=sys.stderr.isatty())
-        rows = _rows(run_dir)
+        rows = RunDirectory(run_dir).read_attempts(missing_ok=True)
     timed = rows[warmup:]
     if len(timed) < 2:
         return {"error": f"the cell completed {len(rows)} actions: too few to time ({summary.get('error')})"}

@@ -13,7 +13,6 @@ process group) is left. The figures come back as a dict (JSON on stdout from the
 
 from __future__ import annotations
 
-import csv
 import os
 import signal
 import sys
@@ -25,6 +24,7 @@ from cell_contract.files import atomic_write_json
 
 from grasp_cell.cell.launcher import NODE_MODULES
 from grasp_cell.cell.run import RunSpec, run_cell
+from grasp_cell.cell.run_directory import RunDirectory
 
 SUPERVISOR = "supervisor"  # this process: grasp_cell run's monitor (outcome counting) lives here
 
@@ -144,14 +144,6 @@ class ProcessSampler:
         self._thread.join()
 
 
-def _attempt_rows(run_dir: Path) -> list[dict]:
-    path = run_dir / "attempts.csv"
-    if not path.exists():
-        return []
-    with open(path, newline="") as handle:
-        return list(csv.DictReader(handle))
-
-
 def _attempts_by(rows: list[dict], t: float) -> int:
     """Grasp attempts the policy had learned from by Unix time t."""
     done = [int(r["attempt"]) for r in rows if float(r["wall_time"]) <= t]
@@ -237,7 +229,7 @@ def bench_figures(attempts: int = 5000, replay_capacity: int = 1000, sample_ever
             os.kill(pid, signal.SIGKILL)
         except ProcessLookupError:
             pass
-    rows = _attempt_rows(run_dir)
+    rows = RunDirectory(run_dir).read_attempts(missing_ok=True)
     last = rows[-1] if rows else {}
     figures = {
         "attempts": summary["attempts"], "wall_s": summary["wall_s"], "attempts_per_s": summary["attempts_per_s"],

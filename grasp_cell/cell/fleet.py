@@ -19,25 +19,23 @@ learner's replay ratio and backlog, its memory and file descriptors over time), 
 from __future__ import annotations
 
 import os
-import sys
 import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from tqdm import tqdm
-
 from cell_contract import names
 from cell_contract.dds import cell_environment, private_domain_id
-from cell_contract.files import atomic_write_csv, atomic_write_json
 
 from .launcher import CellProcesses, params_file_record
 from .monitor import OutcomeMonitor
+from .run_directory import RunDirectory, executed_grasps, outcome_rows
+from .supervise import (SPIN_S, STALL_TIMEOUT_S, Hook, Supervised, Watch, export_dds_environment, report_missing,
+                        supervise, wait_for_publishers)
 
 ROLES = ("all", "learner", "cell")
 CELL_NODES = ("grasp_sim_node", "heightmap_node")
 GRAPH_TIMEOUT_S = 60.0
-STALL_TIMEOUT_S = 180.0
 SAMPLE_EVERY_S = 10.0  # the learner's memory and descriptors
 KILL_WAIT_S = 20.0  # a due kill waits this long for its cell to be mid-primitive
 # the monitor may hear a cell's last outcome before the learner has taken it in; a learner stopped then never
@@ -121,16 +119,66 @@ def _resources(pid: int) -> dict:
         return {}
 
 
-def _wait_for_outcome_publishers(monitor: OutcomeMonitor, namespaces, groups) -> None:
-    deadline = time.monotonic() + GRAPH_TIMEOUT_S
-    topics = [names.absolute(names.OUTCOME, ns) for ns in namespaces]
-    while time.monotonic() < deadline:
-        if all(monitor.node.count_publishers(topic) for topic in topics):
+class KillDrill(Hook):
+    """The fault drill: SIGKILL one cell (in turn) every `every` fleet attempts, mid-primitive if one comes within
+    KILL_WAIT_S, and restart it at once."""
+
+    def __init__(self, every: int, cells: dict[int, CellProcesses], labels: dict[int, str], monitor: OutcomeMonitor,
+                 total: int, restart) -> None:
+        self.every, self.cells, self.labels, self.monitor, self.total = every, cells, labels, monitor, total
+        self.restart = restart
+        self.next_kill = every
+        self.due_since: float | None = None
+        self.kills: list[dict] = []
+
+    def due(self) -> bool:
+        # kills fall inside the run: one due at its last attempt would only restart a cell that is about to stop
+        return bool(self.every and self.cells and self.next_kill < self.total and self.monitor.grasps >= self.next_kill)
+
+    def pending(self) -> bool:
+        return self.due()  # a kill that fell due still happens before the end (a busy cell, or any after KILL_WAIT_S)
+
+    def spin(self, monitor: OutcomeMonitor) -> bool:
+        if not self.due():
+            return False
+        # one callback at a time, so a cell's command is seen before its outcome clears it
+        monitor.spin_until(SPIN_S, lambda: any(monitor.in_flight(self.labels[k]) for k in self.cells))
+        return True
+
+    def turn(self, elapsed_s: float) -> None:
+        if not self.due():
             return
-        if any(group.dead() for group in groups):
-            return
-        monitor.spin_for(0.2)
-    print(f"grasp_cell run: not every cell's outcome publisher seen after {GRAPH_TIMEOUT_S:.0f} s", file=sys.stderr)
+        if self.due_since is None:
+            self.due_since = elapsed_s
+        cells = list(self.cells)
+        order = cells[len(self.kills) % len(cells):] + cells[:len(self.kills) % len(cells)]
+        busy = [k for k in order if self.monitor.in_flight(self.labels[k])]
+        if not busy and elapsed_s - self.due_since <= KILL_WAIT_S:
+            return  # mid-primitive, if one comes in time
+        victim = busy[0] if busy else order[0]
+        self.due_since = None
+        self.cells[victim].kill()
+        self.monitor.forget_in_flight(self.labels[victim])
+        self.restart(self.cells[victim])
+        self.kills.append({"cell": self.labels[victim], "mid_primitive": bool(busy), "at_attempts": self.monitor.grasps,
+                           "at_outcome": len(self.monitor.outcomes), "wall_s": round(elapsed_s, 1)})
+        self.next_kill += self.every
+
+
+class ResourceSampler(Hook):
+    """The learner's memory and descriptors every SAMPLE_EVERY_S."""
+
+    def __init__(self, learner: CellProcesses, monitor: OutcomeMonitor) -> None:
+        self.learner, self.monitor = learner, monitor
+        self.last_s = 0.0
+        self.samples: list[dict] = []
+
+    def turn(self, elapsed_s: float) -> None:
+        if elapsed_s - self.last_s > SAMPLE_EVERY_S and self.learner.processes:
+            self.last_s = elapsed_s
+            usage = _resources(self.learner.processes["policy_node"].pid)
+            if usage:
+                self.samples.append({"wall_s": round(elapsed_s, 1), "attempts": self.monitor.grasps, **usage})
 
 
 def _wait_for_learner(monitor: OutcomeMonitor, attempts: dict[str, int]) -> None:
@@ -142,25 +190,44 @@ def _wait_for_learner(monitor: OutcomeMonitor, attempts: dict[str, int]) -> None
         monitor.spin_for(0.2)
 
 
-def run_fleet(spec: FleetSpec, stop: threading.Event | None = None) -> dict:
-    """Run the spec's role until every cell it watches made spec.attempts grasp attempts."""
+def _check(spec: FleetSpec) -> None:
     if spec.role not in ROLES:
         raise ValueError(f"role must be one of {ROLES}")
     if spec.cells < 1:
         raise SystemExit("--cells must be >= 1")
-    namespaces = spec.namespaces()
     if spec.role == "cell" and not 0 <= spec.cell_index < spec.cells:
         raise SystemExit(f"--cell-index must be in 0..{spec.cells - 1}")
-    run_dir = spec.run_dir
-    if run_dir.exists() and not spec.resume and spec.role != "cell" and any(run_dir.iterdir()):
-        raise SystemExit(f"{run_dir} exists; pass --resume to continue it or --name for a new run")
-    run_dir.mkdir(parents=True, exist_ok=True)
+
+
+def _fleet_watch(spec: FleetSpec, monitor: OutcomeMonitor, remaining: dict[str, int], learner) -> Watch:
+    """A fleet counts each watched cell's grasps up to its share; any outcome is progress."""
+    def stall_error() -> str:
+        error = f"no outcome for {STALL_TIMEOUT_S:.0f} s; see {RunDirectory(spec.run_dir).logs}"
+        return error + (f"\nlearner log:\n{learner.log_tail('policy_node')}" if learner is not None else "")
+
+    return Watch(
+        desc=spec.name, total=sum(remaining.values()), show_progress=spec.show_progress,
+        done=lambda: sum(min(monitor.cell_grasps.get(label, 0), count) for label, count in remaining.items()),
+        progress=lambda: len(monitor.outcomes),
+        figures=lambda elapsed: dict(att_s=f"{monitor.grasps / elapsed:.2f}",
+                                     **{label: f"{monitor.cell_grasps.get(label, 0) / elapsed:.2f}" for label in remaining}),
+        # a split role waits for the other hosts as long as it takes; once attempts flow, a stall is an error
+        stall_armed=lambda: bool(monitor.outcomes) or spec.role == "all", stall_error=stall_error,
+        dead_error=lambda group, name: f"{name} ({group.namespace or 'learner'}) exited:\n{group.log_tail(name)}")
+
+
+def run_fleet(spec: FleetSpec, stop: threading.Event | None = None) -> dict:
+    """Run the spec's role until every cell it watches made spec.attempts grasp attempts."""
+    _check(spec)
+    namespaces = spec.namespaces()
+    directory = RunDirectory(spec.run_dir)
+    directory.claim(spec.resume or spec.role == "cell")  # a cell host adds its files beside the learner's
     domain, env = fleet_environment(spec)
     mine = [spec.cell_index] if spec.role == "cell" else list(range(spec.cells)) if spec.role == "all" else []
     watched = [namespaces[k] for k in mine] if spec.role == "cell" else namespaces
     cells = {k: cell_processes(spec, k, domain, env) for k in mine}
     learner = learner_processes(spec, domain, env) if spec.role in ("all", "learner") else None
-    os.environ.update({k: v for k, v in env.items() if k.startswith(("ROS_", "RMW_", "FASTRTPS"))})
+    export_dds_environment(env)
     monitor = OutcomeMonitor(domain, namespaces=watched)
     groups = list(cells.values()) + ([learner] if learner else [])
     node_pids: set[int] = set()
@@ -169,130 +236,63 @@ def run_fleet(spec: FleetSpec, stop: threading.Event | None = None) -> dict:
         group.start()
         node_pids.update(proc.pid for proc in group.processes.values())
 
-    for group in cells.values():
-        started(group)
-    if cells:
-        _wait_for_outcome_publishers(monitor, [namespaces[k] for k in mine], groups)
-    if learner is not None:
-        started(learner)
+    def launch() -> None:
+        for group in cells.values():
+            started(group)
+        if cells:
+            topics = [(monitor.node, names.absolute(names.OUTCOME, namespaces[k])) for k in mine]
+            report_missing("grasp_cell run", wait_for_publishers(monitor, topics, groups, GRAPH_TIMEOUT_S),
+                           GRAPH_TIMEOUT_S)
+        if learner is not None:
+            started(learner)
+
     labels = [names.cell_label(ns) for ns in watched]
-    previous = _read_rows(run_dir / "outcomes.csv") if spec.resume and spec.role != "cell" else []
+    previous = directory.read_outcomes(missing_ok=True) if spec.resume and spec.role != "cell" else []
     # attempts is each cell's total: a resumed run goes on from the grasps its cells already made
-    already = {label: sum(1 for r in previous if r.get("cell") == label and r["primitive"] == "grasp"
-                          and r["executed"] == "1") for label in labels}
+    already = {label: len(executed_grasps(previous, cell=label)) for label in labels}
     remaining = {label: max(0, spec.attempts - already[label]) for label in labels}
-    total = sum(remaining.values())
-    start = last_progress = last_sample = time.monotonic()
-    samples, kills, error, heard, next_kill = [], [], None, 0, spec.kill_cell_every
-    kill_due_since = None
+    drill = KillDrill(spec.kill_cell_every, cells, {k: names.cell_label(namespaces[k]) for k in cells}, monitor,
+                      sum(remaining.values()), started)
+    hooks = [drill] + ([ResourceSampler(learner, monitor)] if learner is not None else [])
+    settle = (lambda: _wait_for_learner(monitor, {label: already[label] + monitor.cell_grasps.get(label, 0)
+                                                  for label in labels})) if learner is not None else None
+    result = supervise(groups, monitor, _fleet_watch(spec, monitor, remaining, learner), launch, stop=stop,
+                       hooks=hooks, settle=settle, clock_after_launch=True)
+    directory.write_outcomes(previous + _new_rows(spec, monitor, previous))
+    summary = _fleet_summary(spec, monitor, result, labels, already)
+    summary.update(learner_resources=hooks[1].samples if learner is not None else [], cell_kills=drill.kills,
+                   node_params=spec.node_params, params_file=params_file_record(spec.params_file),
+                   node_pids=sorted(node_pids), domain_id=domain, exit_codes=result.exit_codes, error=result.error)
+    directory.write_summary(summary, "summary.json" if spec.role != "cell" else f"summary-{labels[0]}.json")
+    return summary
 
-    def kill_is_due() -> bool:
-        # kills fall inside the run: one due at its last attempt would only restart a cell that is about to stop
-        return bool(spec.kill_cell_every and cells and next_kill < total and monitor.grasps >= next_kill)
 
-    try:
-        with tqdm(total=total, unit="grasp", desc=spec.name, dynamic_ncols=True, disable=not spec.show_progress) as bar:
-            # a kill that fell due still happens before the end (a busy cell, or any after KILL_WAIT_S)
-            while any(monitor.cell_grasps.get(label, 0) < remaining[label] for label in labels) or kill_is_due():
-                if stop is not None and stop.is_set():
-                    error = "interrupted"
-                    break
-                if kill_is_due():  # look after every callback, so a cell's command is seen before its outcome clears it
-                    monitor.spin_until(0.2, lambda: any(monitor.in_flight(names.cell_label(namespaces[k]))
-                                                        for k in cells))
-                else:
-                    monitor.spin_for(0.2)
-                now = time.monotonic()
-                if len(monitor.outcomes) > heard:
-                    heard, last_progress = len(monitor.outcomes), now
-                    done = sum(min(monitor.cell_grasps.get(label, 0), remaining[label]) for label in labels)
-                    bar.update(done - bar.n)
-                    elapsed = max(now - start, 1e-9)
-                    rates = {label: f"{monitor.cell_grasps.get(label, 0) / elapsed:.2f}" for label in labels}
-                    bar.set_postfix(att_s=f"{monitor.grasps / elapsed:.2f}", **rates)
-                due = kill_is_due()
-                if due and kill_due_since is None:
-                    kill_due_since = now
-                if due:
-                    order = list(cells)[len(kills) % len(cells):] + list(cells)[:len(kills) % len(cells)]
-                    busy = [k for k in order if monitor.in_flight(names.cell_label(namespaces[k]))]
-                    if busy or now - kill_due_since > KILL_WAIT_S:  # mid-primitive, if one comes in time
-                        victim = busy[0] if busy else order[0]
-                        label = names.cell_label(namespaces[victim])
-                        kill_due_since = None
-                        cells[victim].kill()
-                        monitor.forget_in_flight(label)
-                        started(cells[victim])
-                        kills.append({"cell": label, "mid_primitive": bool(busy), "at_attempts": monitor.grasps,
-                                      "at_outcome": len(monitor.outcomes), "wall_s": round(now - start, 1)})
-                        next_kill += spec.kill_cell_every
-                if learner is not None and now - last_sample > SAMPLE_EVERY_S and learner.processes:
-                    last_sample = now
-                    usage = _resources(learner.processes["policy_node"].pid)
-                    if usage:
-                        samples.append({"wall_s": round(now - start, 1), "attempts": monitor.grasps, **usage})
-                dead = [(group, name) for group in groups for name in group.dead()]
-                if dead:
-                    group, name = dead[0]
-                    error = f"{name} ({group.namespace or 'learner'}) exited:\n{group.log_tail(name)}"
-                    break
-                # a split role waits for the other hosts as long as it takes; once attempts flow, a stall is an error
-                if (heard or spec.role == "all") and now - last_progress > STALL_TIMEOUT_S:
-                    error = f"no outcome for {STALL_TIMEOUT_S:.0f} s; see {run_dir / 'logs'}"
-                    if learner is not None:
-                        error += f"\nlearner log:\n{learner.log_tail('policy_node')}"
-                    break
-        if error is None and learner is not None:
-            _wait_for_learner(monitor, {label: already[label] + monitor.cell_grasps.get(label, 0) for label in labels})
-    except KeyboardInterrupt:
-        error = "interrupted"
-    finally:
-        wall = time.monotonic() - start
-        exit_codes = {}
-        for group in groups:
-            for node, code in group.stop().items():
-                exit_codes[f"{group.namespace}/{node}" if group.namespace else node] = code
-        monitor.spin_for(0.5)
-        monitor.close()
-
-    rows = [{"cell": cell, **row} for cell, row in zip(monitor.cells, _outcome_rows(monitor.outcomes))]
+def _new_rows(spec: FleetSpec, monitor: OutcomeMonitor, previous: list[dict]) -> list[dict]:
+    """This leg's outcomes.csv rows, each with its cell."""
+    rows = [{"cell": cell, **row} for cell, row in zip(monitor.cells, outcome_rows(monitor.outcomes))]
     if spec.role == "learner":
         # a learner host joins cells already running: its monitor first gets each cell's last few outcomes
         # (the outcome topic keeps them for late readers); the ones a resumed run already recorded go
         recorded = {tuple(sorted(row.items())) for row in previous}
         rows = [row for row in rows if tuple(sorted(row.items())) not in recorded]
-    if rows or previous:
-        all_rows = previous + rows
-        atomic_write_csv(run_dir / "outcomes.csv", list(all_rows[0]), all_rows)
+    return rows
+
+
+def _fleet_summary(spec: FleetSpec, monitor: OutcomeMonitor, result: Supervised, labels: list[str],
+                   already: dict[str, int]) -> dict:
+    wall = result.wall_s
     per_cell = {label: {"attempts": monitor.cell_grasps.get(label, 0), "before_resume": already[label],
                         "commands": monitor.cell_commands.get(label, 0),
                         "heightmap_frames": monitor.heightmap_frames.get(label),
                         "attempts_per_s": round(monitor.cell_grasps.get(label, 0) / wall, 3) if wall else None}
                 for label in labels}
-    summary = {
-        "name": spec.name, "run_dir": str(run_dir), "role": spec.role, "cells": spec.cells,
+    return {
+        "name": spec.name, "run_dir": str(spec.run_dir), "role": spec.role, "cells": spec.cells,
         "cell_index": spec.cell_index if spec.role == "cell" else None, "attempts": monitor.grasps,
         "successes": monitor.successes, "pushes": monitor.pushes, "wall_s": round(wall, 1),
         "attempts_per_s": round(monitor.grasps / wall, 3) if wall else None, "per_cell": per_cell,
-        "learner": monitor.learner_stats(), "learner_resources": samples, "cell_kills": kills,
-        "node_params": spec.node_params, "params_file": params_file_record(spec.params_file), "node_pids": sorted(node_pids),
-        "domain_id": domain, "exit_codes": exit_codes, "error": error,
+        "learner": monitor.learner_stats(),
     }
-    atomic_write_json(run_dir / ("summary.json" if spec.role != "cell" else f"summary-{labels[0]}.json"), summary,
-                      default=str)
-    return summary
-
-
-def _outcome_rows(outcomes) -> list[dict]:
-    from .run import outcome_rows  # one format for outcomes.csv, single cell or fleet
-
-    return outcome_rows(outcomes)
-
-
-def _read_rows(path: Path) -> list[dict]:
-    from .run import read_outcomes_csv
-
-    return read_outcomes_csv(path) if path.exists() else []
 
 
 def report(summary: dict) -> str:

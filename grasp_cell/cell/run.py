@@ -12,31 +12,24 @@ from __future__ import annotations
 
 from cell_contract.shapes import OBJECT_SETS, SHAPES
 
-import json
-import os
 import subprocess
-import sys
 import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from tqdm import tqdm
-
 from cell_contract import names
 from cell_contract.dds import cell_environment, private_domain_id
-from cell_contract.files import atomic_write_csv, atomic_write_json
-from cell_contract.names import LEARNER_FILE
-from cell_contract.outcome import ALL_OUTCOME_KEYS
 
 from .launcher import FROZEN_POLICY_PARAMS, POLICY_NODES, CellProcesses, params_file_record
 from .monitor import OutcomeMonitor
+from .run_directory import RunDirectory, grasp_successes, outcome_rows
+from .supervise import STALL_TIMEOUT_S, Supervised, Watch, export_dds_environment, report_missing, supervise, \
+    wait_for_publishers
 from grasp_cell.plots import plot_learning_curve
-from grasp_cell.targeted.metrics import evaluate_run, headline, read_rows
+from grasp_cell.targeted.metrics import evaluate_run, headline
 
 GRAPH_TIMEOUT_S = 30.0  # for the monitor (and recorder) to discover the sim's and heightmap's publishers
-STALL_TIMEOUT_S = 180.0  # no executed action for this long = the cell is stuck; stop and say so
-_ENV_PREFIXES = ("ROS_", "RMW_", "FASTRTPS")
 
 
 @dataclass
@@ -79,24 +72,6 @@ class BackgroundRecorder:
         return self.recorder.close()
 
 
-OUTCOME_COLUMNS = ("primitive", "executed", "message", "stamp_ns", *ALL_OUTCOME_KEYS)
-
-
-def outcome_rows(outcomes) -> list[dict]:
-    """Outcomes as outcomes.csv rows: every value a string, as the file reads back."""
-    return [{"primitive": o.primitive, "executed": str(int(o.executed)), "message": o.message,
-             "stamp_ns": str(o.stamp_ns), **o.to_values()} for o in outcomes]
-
-
-read_outcomes_csv = read_rows
-
-
-def grasp_successes(outcome_rows: list[dict]) -> list[float]:
-    """0/1 per executed grasp attempt, in order."""
-    return [1.0 if r["success"] == "true" else 0.0 for r in outcome_rows
-            if r["primitive"] == "grasp" and r["executed"] == "1"]
-
-
 def git_commit() -> str:
     """The repository's short HEAD, for the record ('unknown' outside a git checkout)."""
     try:
@@ -106,133 +81,98 @@ def git_commit() -> str:
         return "unknown"
 
 
-def _wait_for_listeners(cell: CellProcesses, monitor: OutcomeMonitor, recording: BackgroundRecorder | None) -> str | None:
-    """Block until the monitor (and recorder) see the running nodes' publishers; the reason if not."""
+def _launch(cell: CellProcesses, monitor: OutcomeMonitor, recording: BackgroundRecorder | None) -> None:
+    """Start the nodes. A recorded run starts the policy last, once the recorder hears the sim: DDS drops what a
+    volatile topic (the images) published before a subscriber matched, and a bag must hold every step. Else every
+    node starts at once (the policy's start-up overlaps the sim's): the monitor reads the outcome topic transient
+    local, so outcomes published before it matched still reach it."""
+    cell.start(only=tuple(n for n in cell.nodes if n not in POLICY_NODES) if recording else None)
     watched = [(monitor.node, names.OUTCOME)] if "grasp_sim_node" in cell.processes else []
     if recording:
         topics = {"grasp_sim_node": (names.OUTCOME, names.COLOR_IMAGE, names.DEPTH_IMAGE),
                   "heightmap_node": (names.HEIGHTMAP_COLOR, names.HEIGHTMAP_DEPTH)}
         watched += [(recording.recorder.node, t) for node in cell.processes for t in topics.get(node, ())]
-    deadline = time.monotonic() + GRAPH_TIMEOUT_S
-    while time.monotonic() < deadline:
-        missing = [topic for node, topic in watched if node.count_publishers(topic) == 0]
-        if not missing:
-            return None
-        if cell.dead():
-            return None  # the run loop reports it with the node's log
-        monitor.spin_for(0.1)  # the policy may be acting already: its outcomes count from the first
-    return f"no publisher of {missing} seen after {GRAPH_TIMEOUT_S:.0f} s; early outcomes may be missed"
+    report_missing("grasp_cell run", wait_for_publishers(monitor, watched, [cell], GRAPH_TIMEOUT_S), GRAPH_TIMEOUT_S)
+    cell.start()  # the policy, where it waited for the recorder
+
+
+def _cell_watch(spec: RunSpec, monitor: OutcomeMonitor, previous: list[dict], show_progress: bool) -> Watch:
+    """A cell counts grasps (or, `scene_resets`, test runs); an executed action is progress (a frozen policy may
+    push for a while), a rejected command is not: a policy that asks only for what the sim rejects would
+    otherwise run without end."""
+    by_scenes = spec.scene_resets > 0
+    # resumed, `attempts` is the run's total (as for a fleet): the grasps of the legs before count
+    before = 0 if by_scenes else len(grasp_successes(previous))
+    return Watch(
+        desc=spec.name, total=spec.scene_resets if by_scenes else spec.attempts, unit="run" if by_scenes else "grasp",
+        initial=before, position=spec.progress_position, show_progress=show_progress,
+        done=lambda: monitor.scene_resets if by_scenes else before + monitor.grasps,
+        progress=lambda: monitor.grasps + monitor.pushes,
+        figures=lambda elapsed: dict(success50=f"{monitor.recent_success:.2f}", grasps=monitor.grasps,
+                                     pushes=monitor.pushes, att_s=f"{monitor.grasps / elapsed:.2f}"),
+        stall_error=lambda: (f"no executed action for {STALL_TIMEOUT_S:.0f} s ({monitor.rejected} commands "
+                             f"rejected in all); see {RunDirectory(spec.run_dir).logs}"))
 
 
 def run_cell(spec: RunSpec, show_progress: bool = True, stop: threading.Event | None = None) -> dict:
     """Run one cell for spec.attempts grasps; `stop` (set from another thread) ends it early."""
-    run_dir = spec.run_dir
-    if run_dir.exists() and not spec.resume and any(run_dir.iterdir()):
-        raise SystemExit(f"{run_dir} exists; pass --resume to continue it or --name for a new run")
-    run_dir.mkdir(parents=True, exist_ok=True)
+    directory = RunDirectory(spec.run_dir)
+    directory.claim(spec.resume)
     domain = spec.domain_id if spec.domain_id is not None else private_domain_id()
-    os.environ.update({k: v for k, v in cell_environment(domain).items() if k.startswith(_ENV_PREFIXES)})
-    previous = read_outcomes_csv(run_dir / "outcomes.csv") if spec.resume and (run_dir / "outcomes.csv").exists() else []
-    (run_dir / LEARNER_FILE).unlink(missing_ok=True)  # an earlier leg's: this leg's policy writes its own
+    export_dds_environment(cell_environment(domain))
+    previous = directory.read_outcomes(missing_ok=True) if spec.resume else []
+    directory.forget_learner_stats()
 
     node_params = {name: dict(params) for name, params in spec.node_params.items()}
     if spec.record:  # the recorder must hear every command, as the sim does
         for name in set(node_params) & set(POLICY_NODES):
             node_params[name].setdefault("command_listeners", 2)
-    cell = CellProcesses(domain, run_dir / "logs", node_params, spec.params_file)
+    cell = CellProcesses(domain, directory.logs, node_params, spec.params_file)
     monitor = OutcomeMonitor(domain)
-    recording = BackgroundRecorder(run_dir / "bag", domain) if spec.record else None
-    start = time.monotonic()
-    last_progress = start
-    error = None
-    # A recorded run starts the policy last, once the recorder hears the sim: DDS drops what a volatile topic
-    # (the images) published before a subscriber matched, and a bag must hold every step. Else every node starts
-    # at once (the policy's start-up overlaps the sim's): the monitor reads the outcome topic transient local,
-    # so outcomes published before it matched still reach it.
-    cell.start(only=tuple(n for n in cell.nodes if n not in POLICY_NODES) if recording else None)
-    warning = _wait_for_listeners(cell, monitor, recording)
-    if warning:
-        print(f"grasp_cell run: {warning}", file=sys.stderr)
-    cell.start()  # the policy, where it waited for the recorder
-    by_scenes = spec.scene_resets > 0
-    total, unit = (spec.scene_resets, "run") if by_scenes else (spec.attempts, "grasp")
-    # resumed, `attempts` is the run's total (as for a fleet): the grasps of the legs before count
-    before = 0 if by_scenes else len(grasp_successes(previous))
-    done = lambda: monitor.scene_resets if by_scenes else before + monitor.grasps  # noqa: E731
-    heard = executed = 0
-    try:
-        with tqdm(total=total, initial=min(before, total), unit=unit, desc=spec.name, dynamic_ncols=True,
-                  position=spec.progress_position, disable=not show_progress, leave=True) as bar:
-            while done() < total:
-                if stop is not None and stop.is_set():
-                    error = "interrupted"
-                    break
-                monitor.spin_for(0.2)
-                if len(monitor.outcomes) > heard:
-                    heard = len(monitor.outcomes)
-                    # an executed action is progress (a frozen policy may push for a while); a rejected command
-                    # is not: a policy that asks only for what the sim rejects would otherwise run without end
-                    if monitor.grasps + monitor.pushes > executed:
-                        executed = monitor.grasps + monitor.pushes
-                        last_progress = time.monotonic()
-                    bar.update(done() - bar.n)
-                    bar.set_postfix(success50=f"{monitor.recent_success:.2f}", grasps=monitor.grasps, pushes=monitor.pushes,
-                                    att_s=f"{monitor.grasps / (time.monotonic() - start):.2f}")
-                dead = cell.dead()
-                if dead:
-                    error = f"{dead[0]} exited:\n{cell.log_tail(dead[0])}"
-                    break
-                if time.monotonic() - last_progress > STALL_TIMEOUT_S:
-                    error = (f"no executed action for {STALL_TIMEOUT_S:.0f} s ({monitor.rejected} commands rejected "
-                             f"in all); see {run_dir / 'logs'}")
-                    break
-    except KeyboardInterrupt:
-        error = "interrupted"
-    finally:
-        wall = time.monotonic() - start
-        exit_codes = cell.stop()
-        monitor.spin_for(0.5)  # outcomes already on the wire
-        monitor.close()
-        bag_counts = recording.stop() if recording else None
+    recording = BackgroundRecorder(directory.path / "bag", domain) if spec.record else None
+    bag = {}
 
+    def stop_recording() -> None:
+        if recording:
+            bag.update(path=str(directory.path / "bag"), messages=recording.stop())
+
+    result = supervise([cell], monitor, _cell_watch(spec, monitor, previous, show_progress),
+                       launch=lambda: _launch(cell, monitor, recording), stop=stop, teardown=stop_recording)
     rows = previous + outcome_rows(monitor.outcomes)
-    _write_rows(rows, run_dir / "outcomes.csv")
-    successes = grasp_successes(rows)
-    if successes:
-        plot_learning_curve(successes, run_dir / "learning_curve.png", title=f"grasp success: {spec.name}")
-    summary = {
-        "name": spec.name, "run_dir": str(run_dir), "attempts": len(successes),
-        "success_rate": round(sum(successes) / len(successes), 4) if successes else None,
-        "pushes": sum(1 for r in rows if r["primitive"] == "push" and r["executed"] == "1"),
-        "rejected": sum(1 for r in rows if r["executed"] != "1"),
-        "wall_s": round(wall, 1), "attempts_per_s": round(monitor.grasps / wall, 3) if wall > 0 else None,
-        "node_params": node_params, "params_file": params_file_record(spec.params_file), "domain_id": domain,
-        "commit": git_commit(), "exit_codes": exit_codes, "error": error,
-        "bag": {"path": str(run_dir / "bag"), "messages": bag_counts} if recording else None,
-        "targeted": None, "learner": _learner_stats(run_dir),
-    }
-    if any(r.get("target_shape") for r in rows):
-        policy = spec.node_params.get("policy_node", {})
-        try:
-            summary["targeted"] = evaluate_run(run_dir, algo=f"DQN-{policy.get('replay', 'tail')}-targeted"
-                                               + ("-eval" if policy.get("eval") == "true" else ""))
-        except (OSError, KeyError, ValueError) as exc:  # the run's own files come first; say why the metrics failed
-            summary["targeted"] = {"error": f"targeted metrics failed: {type(exc).__name__}: {exc}"}
-    atomic_write_json(run_dir / "summary.json", summary, default=str)
+    directory.write_outcomes(rows)
+    summary = _cell_summary(spec, directory, rows, result, monitor.grasps)
+    summary.update(node_params=node_params, params_file=params_file_record(spec.params_file), domain_id=domain,
+                   commit=git_commit(), exit_codes=result.exit_codes, error=result.error, bag=bag or None,
+                   targeted=_targeted_metrics(spec, directory, rows), learner=directory.learner_stats())
+    directory.write_summary(summary)
     return summary
 
 
-def _learner_stats(run_dir: Path) -> dict | None:
-    """What the policy's learner thread reached (its replay ratio and backlog), as it wrote it at shutdown."""
-    try:
-        return json.loads((run_dir / LEARNER_FILE).read_text())
-    except (OSError, ValueError):
+def _cell_summary(spec: RunSpec, directory: RunDirectory, rows: list[dict], result: Supervised, grasps: int) -> dict:
+    """What the cell did, from its outcomes (the legs before a resume included); the learning curve beside."""
+    successes = grasp_successes(rows)
+    if successes:
+        plot_learning_curve(successes, directory.path / "learning_curve.png", title=f"grasp success: {spec.name}")
+    wall = result.wall_s
+    return {
+        "name": spec.name, "run_dir": str(directory.path), "attempts": len(successes),
+        "success_rate": round(sum(successes) / len(successes), 4) if successes else None,
+        "pushes": sum(1 for r in rows if r["primitive"] == "push" and r["executed"] == "1"),
+        "rejected": sum(1 for r in rows if r["executed"] != "1"),
+        "wall_s": round(wall, 1), "attempts_per_s": round(grasps / wall, 3) if wall > 0 else None,
+    }
+
+
+def _targeted_metrics(spec: RunSpec, directory: RunDirectory, rows: list[dict]) -> dict | None:
+    """A targeted run (the sim reported a target_shape) gets the targeted-shape paper's metrics."""
+    if not any(r.get("target_shape") for r in rows):
         return None
-
-
-def _write_rows(rows: list[dict], path: Path) -> None:
-    if rows:
-        atomic_write_csv(path, list(rows[0]), rows)
+    policy = spec.node_params.get("policy_node", {})
+    try:
+        return evaluate_run(directory.path, algo=f"DQN-{policy.get('replay', 'tail')}-targeted"
+                            + ("-eval" if policy.get("eval") == "true" else ""))
+    except (OSError, KeyError, ValueError) as exc:  # the run's own files come first; say why the metrics failed
+        return {"error": f"targeted metrics failed: {type(exc).__name__}: {exc}"}
 
 
 def spec_from_args(args) -> RunSpec:
@@ -297,7 +237,7 @@ def targeted_policy_params(args) -> dict:
 def report(summary: dict) -> str:
     """What the cell did, for a person: attempts, lifts per shape, speed, the files left behind."""
     run_dir = Path(summary["run_dir"])
-    rows = read_outcomes_csv(run_dir / "outcomes.csv") if (run_dir / "outcomes.csv").exists() else []
+    rows = RunDirectory(run_dir).read_outcomes(missing_ok=True)
     lifted: dict[str, int] = {}
     for row in rows:
         if row["primitive"] == "grasp" and row["success"] == "true":

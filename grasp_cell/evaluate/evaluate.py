@@ -31,7 +31,8 @@ from pathlib import Path
 from cell_contract.files import atomic_write_json
 from grasp_cell.cell.launcher import FROZEN_POLICY_PARAMS
 from grasp_cell.cell.parallel import run_in_parallel
-from grasp_cell.cell.run import RunSpec, git_commit, read_outcomes_csv, run_cell
+from grasp_cell.cell.run import RunSpec, git_commit, run_cell
+from grasp_cell.cell.run_directory import RunDirectory
 
 from .metrics import evaluation, runs_of, segment_runs, table
 
@@ -177,13 +178,12 @@ def plan_cells(args, cases: list[Case], out: Path, model: Path | None) -> list[C
 
 def _finished(share: CellShare) -> bool:
     """A cell that already produced its runs under the same parameters (a rerun resumes)."""
-    summary_path = share.spec.run_dir / "summary.json"
-    outcomes = share.spec.run_dir / "outcomes.csv"
-    if not (summary_path.exists() and outcomes.exists()):
+    directory = RunDirectory(share.spec.run_dir)
+    if not (directory.summary_json.exists() and directory.outcomes_csv.exists()):
         return False
-    summary = json.loads(summary_path.read_text())
+    summary = directory.read_summary()
     same = summary.get("node_params") == share.spec.node_params
-    runs = segment_runs(read_outcomes_csv(outcomes), share.case.objects)
+    runs = segment_runs(directory.read_outcomes(), share.case.objects)
     return same and not summary.get("error") and len(runs) >= share.spec.scene_resets
 
 
@@ -198,9 +198,9 @@ def _execute(share: CellShare, stop: threading.Event) -> dict:
 def case_runs(case: Case) -> list:
     runs = []
     for share in case.cells:
-        outcomes = share.spec.run_dir / "outcomes.csv"
-        if outcomes.exists():
-            runs += segment_runs(read_outcomes_csv(outcomes), case.objects)[: share.spec.scene_resets]
+        outcomes = RunDirectory(share.spec.run_dir).read_outcomes(missing_ok=True)
+        if outcomes:
+            runs += segment_runs(outcomes, case.objects)[: share.spec.scene_resets]
     return runs
 
 

@@ -10,10 +10,10 @@ torch.load(weights_only=True) by policy_node's init_checkpoint, `grasp_cell run 
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 from cell_contract.files import atomic_write_json
+from grasp_cell.cell.run_directory import RunDirectory
 
 MAX_MODEL_BYTES = 5 * 1024 * 1024  # a model lives in git
 
@@ -26,9 +26,8 @@ def describe(source: Path, extra: dict, training_command: str | None) -> dict:
     """What the model is: where it came from, how long it trained, on which objects, with which command."""
     description = {"source": str(source), "training_attempts": extra.get("attempts"), "training_actions": extra.get("actions"),
                    "training_pushes": extra.get("pushes")}
-    summary = source / "summary.json"
-    if summary.is_file():
-        run = json.loads(summary.read_text())
+    run = _training_summary(source)
+    if run:
         sim = run.get("node_params", {}).get("grasp_sim_node", {})
         description.update(object_set=sim.get("object_set"), training_seed=sim.get("seed"),
                            training_success_rate=run.get("success_rate"), training_commit=run.get("commit"))
@@ -37,13 +36,18 @@ def describe(source: Path, extra: dict, training_command: str | None) -> dict:
     return description
 
 
+def _training_summary(source: Path) -> dict:
+    """The training run's summary.json ({} where `source` is a checkpoint directory, which has none)."""
+    directory = RunDirectory(source)
+    return directory.read_summary() if directory.summary_json.is_file() else {}
+
+
 def run_identifier(source: Path, given: str | None) -> Path:
     """The identifier a targeted network goes with: `given`, else the one its training run used."""
     if given:
         path = Path(given).expanduser()
     else:
-        summary = source / "summary.json"
-        run = json.loads(summary.read_text()) if summary.is_file() else {}
+        run = _training_summary(source)
         named = run.get("node_params", {}).get("policy_node", {}).get("identifier")
         if not named:
             raise SystemExit("grasp_cell export-model: a targeted network needs its identifier (--identifier FILE)")

@@ -23,7 +23,6 @@ refuses to run otherwise, and benchmark.json records all three sets.
 
 from __future__ import annotations
 
-import json
 import time
 from pathlib import Path
 
@@ -31,7 +30,8 @@ from cell_contract.files import atomic_savefig, atomic_write_json
 from cell_contract.shapes import OBJECT_SETS
 
 from grasp_cell.cell.launcher import FROZEN_POLICY_PARAMS
-from grasp_cell.targeted.metrics import episodes_from_outcomes, first_state_stamp_ns, read_rows
+from grasp_cell.cell.run_directory import RunDirectory
+from grasp_cell.targeted.metrics import episodes_from_outcomes, first_state_stamp_ns
 from grasp_cell.targeted.scoring import (DEFAULT_TEST_SEEDS, SeedOverlap, aggregate, check_disjoint, identifier_seeds,
                                          random_pick_chance, seed_scores)
 
@@ -120,7 +120,7 @@ def main(args) -> int:
         identifier = Path(args.identifier).resolve() if args.identifier else bundled_identifier(model)
         if identifier is None:
             raise SystemExit("grasp_cell targeted-benchmark: no identifier (--identifier, or one shipped beside the model)")
-        train_summary = json.loads((Path(args.train_run) / "summary.json").read_text())
+        train_summary = RunDirectory(args.train_run).read_summary()
         recorded = recorded_seeds(train_summary, load_identifier(identifier).metadata)
     try:
         check_disjoint(args.seeds, recorded)
@@ -147,8 +147,8 @@ def main(args) -> int:
         summary = run_cell(spec)
         if summary.get("error"):
             raise SystemExit(f"grasp_cell targeted-benchmark: seed {seed}: {summary['error']}")
-        episodes = episodes_from_outcomes(read_rows(spec.run_dir / "outcomes.csv"),
-                                          first_state_stamp_ns(spec.run_dir / "attempts.csv"))
+        directory = RunDirectory(spec.run_dir)
+        episodes = episodes_from_outcomes(directory.read_outcomes(), first_state_stamp_ns(directory.attempts_csv))
         per_seed[seed] = seed_scores(episodes, args.episodes)
         cells[seed] = str(spec.run_dir)
     shapes = TARGET_SHAPES_OF_SET.get(args.object_set, BLOCK_SHAPES)

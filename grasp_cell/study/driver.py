@@ -18,7 +18,6 @@ stays: the trained policy).
 
 from __future__ import annotations
 
-import json
 import shutil
 import signal
 import sys
@@ -27,9 +26,10 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-from cell_contract.files import atomic_write_csv, atomic_write_json
+from cell_contract.files import atomic_write_csv
 
-from grasp_cell.cell.run import OUTCOME_COLUMNS, RunSpec, git_commit, read_outcomes_csv, run_cell
+from grasp_cell.cell.run import RunSpec, git_commit, run_cell
+from grasp_cell.cell.run_directory import OUTCOME_COLUMNS, RunDirectory, is_executed_grasp
 from .protocol import ORACLE, TASKS, ProtocolError, ShiftProtocol, StudyProtocol, is_learner, load_protocol, subset
 from .stats import (curve_recovery_attempts, forgetting, recovery_attempts, window_mean)
 
@@ -150,10 +150,7 @@ class StudyRun:
         return found[1] if found is not None else None
 
     def _finished_summary_in(self, directory: Path) -> dict | None:
-        try:
-            summary = json.loads((directory / "summary.json").read_text())
-        except (OSError, ValueError):
-            return None
+        summary = RunDirectory(directory).summary_or_none()
         if not isinstance(summary, dict) or not isinstance(summary.get("statistics"), dict):
             return None
         scored = sum(step.attempts for step in self.steps() if step.kind == "train")
@@ -166,11 +163,8 @@ class StudyRun:
 
     def step_done(self, step: Step) -> bool:
         cell_dir = self.run_dir / step.name
-        try:
-            summary = json.loads((cell_dir / "summary.json").read_text())
-        except (OSError, ValueError):
-            return False
-        if summary.get("error") or (summary.get("attempts") or 0) < step.attempts:
+        summary = RunDirectory(cell_dir).summary_or_none()
+        if summary is None or summary.get("error") or (summary.get("attempts") or 0) < step.attempts:
             return False
         if step.kind == "train" and self.learner:
             return (cell_dir / "checkpoints" / "agent.pt").is_file() or self._later_segment_done(step)
@@ -196,7 +190,7 @@ def scored(rows: list[dict], metric: str, limit: int | None = None) -> tuple[lis
         if limit is not None and len(scores) >= limit:
             break
         kept.append(row)
-        if row["primitive"] == "grasp" and row["executed"] == "1":
+        if is_executed_grasp(row):
             scores.append(1.0 if row.get(metric) == "true" else 0.0)
     return kept, scores
 
@@ -232,7 +226,7 @@ def finish_run(run: StudyRun, cells: dict[str, dict]) -> dict:
     rows, successes, probe_rows = [], [], []
     probes: dict[str, dict[int, float]] = {task: {} for task in TASKS}
     for step in run.steps():
-        cell_rows = read_outcomes_csv(run.run_dir / step.name / "outcomes.csv")
+        cell_rows = RunDirectory(run.run_dir / step.name).read_outcomes()
         kept, scores = scored(cell_rows, metric, step.attempts)
         if step.kind == "train":
             rows += [{"segment": step.index, **row} for row in kept]
@@ -244,7 +238,8 @@ def finish_run(run: StudyRun, cells: dict[str, dict]) -> dict:
             probe_rows.append({"attempt": point if run.learner else "", "task": step.task, "grasps": len(scores),
                                "successes": int(sum(scores)), "rate": "" if rate is None else f"{rate:.4f}",
                                "probe_seed": run.protocol.probe_seeds[step.task]})
-    atomic_write_csv(run.run_dir / "outcomes.csv", ("segment", *OUTCOME_COLUMNS), rows)
+    directory = RunDirectory(run.run_dir)
+    directory.write_outcomes(rows, ("segment", *OUTCOME_COLUMNS))
     write_metrics_csv(run.run_dir / "metrics.csv", f"DQN-{run.agent}" if run.learner else run.agent, successes,
                       METRICS_BLOCK)
     atomic_write_csv(run.run_dir / "probes.csv", ("attempt", "task", "grasps", "successes", "rate", "probe_seed"),
@@ -261,7 +256,7 @@ def finish_run(run: StudyRun, cells: dict[str, dict]) -> dict:
         "commits": sorted({c.get("commit") or "unknown" for c in cells.values()}),
         "finished_commit": git_commit(),
     }
-    atomic_write_json(run.run_dir / "summary.json", summary)
+    directory.write_summary(summary)
     return summary
 
 
@@ -279,7 +274,7 @@ def execute_run(run: StudyRun, stop: threading.Event, show_progress: bool) -> st
     for position, step in enumerate(steps):
         cell_dir = run.run_dir / step.name
         if not redo and run.step_done(step):
-            cells[step.name] = json.loads((cell_dir / "summary.json").read_text())
+            cells[step.name] = RunDirectory(cell_dir).read_summary()
             continue
         redo = True
         if stop.is_set():

@@ -9,7 +9,6 @@ directories, summary.json, summary.md and success_vs_attempts.png into `out`. Fi
 
 from __future__ import annotations
 
-import json
 import os
 import platform
 import shutil
@@ -26,7 +25,8 @@ from cell_contract.shapes import OBJECT_SETS
 
 from grasp_cell.plots import sliding_mean
 from grasp_cell.cell.parallel import run_in_parallel
-from grasp_cell.cell.run import RunSpec, git_commit, grasp_successes, read_outcomes_csv, run_cell
+from grasp_cell.cell.run import RunSpec, git_commit, run_cell
+from grasp_cell.cell.run_directory import RunDirectory, grasp_successes
 from .stats import percent, run_statistics, strategy_summary
 
 FLOORS = ("random", "heuristic")
@@ -79,10 +79,10 @@ def run_specs(protocol: Protocol, out: Path, record: bool) -> list[tuple[str, in
 
 
 def _finished(spec: RunSpec) -> bool:
-    path = spec.run_dir / "summary.json"
-    if not path.exists():
+    directory = RunDirectory(spec.run_dir)
+    if not directory.summary_json.exists():
         return False
-    summary = json.loads(path.read_text())
+    summary = directory.read_summary()
     return not summary.get("error") and summary.get("attempts", 0) >= spec.attempts
 
 
@@ -98,11 +98,11 @@ def summarise(protocol: Protocol, specs, out: Path, wall_s: float) -> dict:
     per_strategy: dict[str, dict[int, dict]] = {}
     curves: dict[str, list[np.ndarray]] = {}
     for strategy, seed, spec in specs:
-        outcomes = spec.run_dir / "outcomes.csv"
         if not _finished(spec):  # a killed or failed run's shorter record would skew the means
             continue
-        successes = grasp_successes(read_outcomes_csv(outcomes))[: protocol.attempts]
-        run_summary = json.loads((spec.run_dir / "summary.json").read_text())
+        directory = RunDirectory(spec.run_dir)
+        successes = grasp_successes(directory.read_outcomes())[: protocol.attempts]
+        run_summary = directory.read_summary()
         stats = run_statistics(successes, protocol.novelty_after)
         stats["pushes"] = run_summary.get("pushes")
         stats["attempts_per_s"] = run_summary.get("attempts_per_s")

@@ -8,13 +8,12 @@ variants, seeds, criterion and wording.
 
 from __future__ import annotations
 
-import csv
-import json
 from pathlib import Path
 
 import numpy as np
 
 from cell_contract.files import atomic_savefig
+from grasp_cell.cell.run_directory import RunDirectory
 from grasp_cell.intervals import mean_ci, paired_difference
 from grasp_cell.plots import read_grasp_successes, sliding_mean
 
@@ -24,10 +23,10 @@ WINDOWS = {"all": (0, 1000), "last500": (500, 1000)}  # grasp attempts [start, e
 def run_figures(run_dir: Path, windows: dict = WINDOWS, extra_ms=()) -> tuple[dict, list[float]]:
     """(figures, the run's grasp successes in order): success per window, pushes, the median update (and the
     medians of the `extra_ms` columns of attempts.csv), wall time and commit, from summary.json and attempts.csv."""
-    summary = json.loads((run_dir / "summary.json").read_text())
-    successes = read_grasp_successes(run_dir / "attempts.csv")
-    with open(run_dir / "attempts.csv", newline="") as handle:
-        rows = list(csv.DictReader(handle))
+    directory = RunDirectory(run_dir)
+    summary = directory.read_summary()
+    successes = read_grasp_successes(directory.attempts_csv)
+    rows = directory.read_attempts()
     figures = {f"success_{name}": float(np.mean(successes[a:b])) if successes[a:b] else None  # a stopped run
                for name, (a, b) in windows.items()}
     figures.update(attempts=len(successes), summary_success_rate=summary["success_rate"], pushes=summary["pushes"])

@@ -18,7 +18,8 @@ import numpy as np
 
 from cell_contract.files import atomic_savefig, atomic_write_json, atomic_write_text
 
-from grasp_cell.cell.run import git_commit, read_outcomes_csv
+from grasp_cell.cell.run import git_commit
+from grasp_cell.cell.run_directory import RunDirectory, executed_grasps
 from grasp_cell.plots import sliding_mean
 from .protocol import FLOORS, ORACLE, STRATEGIES, TASKS, StudyProtocol
 from grasp_cell.intervals import mean_ci, paired_difference
@@ -209,8 +210,7 @@ def _band(stacked: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 
 
 def _scores(run_dir: Path, metric: str) -> list[float]:
-    rows = read_outcomes_csv(run_dir / "outcomes.csv")
-    return [1.0 if r.get(metric) == "true" else 0.0 for r in rows if r["primitive"] == "grasp" and r["executed"] == "1"]
+    return [1.0 if r.get(metric) == "true" else 0.0 for r in executed_grasps(RunDirectory(run_dir).read_outcomes())]
 
 
 def plot_protocol(protocol: StudyProtocol, name: str, found: dict, summary: dict, out: Path) -> list[Path]:

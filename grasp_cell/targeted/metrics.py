@@ -30,7 +30,6 @@ the first state in attempts.csv is used when present, else its time is left out.
 
 from __future__ import annotations
 
-import csv
 import math
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -38,6 +37,7 @@ from pathlib import Path
 import numpy as np
 
 from cell_contract.files import atomic_savefig, atomic_write_csv, atomic_write_json
+from cell_contract.run_tables import ATTEMPTS_CSV, OUTCOMES_CSV, read_table
 
 SUCCESS_FIELDS = ("algo", "ts", "#episodes", "success")
 PAPER_BEST = 0.69  # the targeted-shape paper: DQN after 50,000-75,000 steps
@@ -67,17 +67,11 @@ def _true(text) -> bool:
     return str(text).strip().lower() in ("1", "true", "1.0")
 
 
-def read_rows(path: Path) -> list[dict]:
-    """A CSV file as dicts (outcomes.csv, attempts.csv: what `grasp_cell run` wrote)."""
-    with open(path, newline="") as handle:
-        return list(csv.DictReader(handle))
-
-
 def first_state_stamp_ns(attempts_csv: Path) -> int | None:
     """stamp_ns of the first state the policy acted on (attempts.csv), None when unknown."""
     if not Path(attempts_csv).is_file():
         return None
-    for row in read_rows(attempts_csv):
+    for row in read_table(attempts_csv):
         try:
             return int(row["stamp_ns"])
         except (KeyError, ValueError):
@@ -224,8 +218,8 @@ def evaluate_run(run_dir: Path, episodes_per_test: int = 50, algo: str = "DQN-ta
     run_dir = Path(run_dir)
     out = Path(out) if out else run_dir
     out.mkdir(parents=True, exist_ok=True)
-    outcomes = read_rows(run_dir / "outcomes.csv")
-    episodes = episodes_from_outcomes(outcomes, first_state_stamp_ns(run_dir / "attempts.csv"))
+    outcomes = read_table(run_dir / OUTCOMES_CSV)
+    episodes = episodes_from_outcomes(outcomes, first_state_stamp_ns(run_dir / ATTEMPTS_CSV))
     rows = success_rows(episodes, episodes_per_test, algo, ts, tests)
     executed = [r for r in outcomes if r["executed"] == "1"]
     summary = {
