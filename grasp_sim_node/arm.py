@@ -21,6 +21,8 @@ import numpy as np
 import pybullet as p
 import pybullet_data
 
+from .urdf_copies import invisible_urdf
+
 PANDA_URDF = "franka_panda/panda.urdf"
 ARM_JOINTS = (0, 1, 2, 3, 4, 5, 6)
 FINGER_JOINTS = (9, 10)
@@ -51,8 +53,6 @@ class PandaArm:
         self.client = client
         urdf = PANDA_URDF
         if not visual:
-            from .backdrop import invisible_urdf  # backdrop imports this module
-
             urdf = invisible_urdf(PANDA_URDF)
         self.body = p.loadURDF(urdf, (0.0, 0.0, 0.0), useFixedBase=True, physicsClientId=client)
         joint_count = p.getNumJoints(self.body, physicsClientId=client)

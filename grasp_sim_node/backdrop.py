@@ -9,7 +9,7 @@ z-buffer values, so an object face that dips below the table stays hidden exactl
 
 TinyRenderer draws a link's collision shapes when it has no visual shape, so "without visual shapes" means
 a copy of the URDF whose every visual geometry is a mesh of one degenerate triangle, which covers no pixel
-(`invisible_urdf`); collision shapes, inertials and joints are the original's.
+(`invisible_urdf`, in urdf_copies.py); collision shapes, inertials and joints are the original's.
 
 The backdrop is re-rendered whenever the camera or the arm's joint angles change by more than
 `joint_tolerance` (the arm held at home drifts by far less than that while the scene settles), so a frame
@@ -19,87 +19,18 @@ intersection with the table top (z = 0), which is what the z-buffer approximates
 
 from __future__ import annotations
 
-import atexit
-import functools
-import hashlib
-import os
-import shutil
-import stat
-import tempfile
-import xml.etree.ElementTree as ET
 from dataclasses import dataclass
-from pathlib import Path
 
 import numpy as np
 import pybullet as p
 import pybullet_data
 
-from cell_contract.files import atomic_write_text
-
 from .arm import PANDA_URDF
+from .urdf_copies import invisible_urdf  # noqa: F401  (the cell loads its copies from here)
 
 TABLE_URDF = "plane.urdf"  # its top is the plane z = 0
 TABLE_TOP_Z = 0.0
 JOINT_TOLERANCE_RAD = 1e-3  # ~0.1 mm at the hand's ~1 m from the base: far below a pixel (~1.2 mm at 0.7 m)
-
-
-DEGENERATE_TRIANGLE_OBJ = "v 0 0 0\nv 0 0 0\nv 0 0 0\nf 1 2 3\n"
-
-
-@functools.cache
-def _urdf_directory() -> Path:
-    """This user's directory for the copies, shared by all their cells. Every file in it is named by its
-    content and written atomically, so cells started side by side write the same bytes to the same names,
-    and a cell killed outright leaves nothing of its own behind (a directory per process would outlive
-    every SIGKILL). A directory of that name that is not this user's own, or is writable by others, is not
-    trusted: the process then uses a private one, removed at exit."""
-    shared = Path(tempfile.gettempdir()) / f"grasp_cell_urdf-{os.getuid()}"
-    try:
-        shared.mkdir(mode=0o700, exist_ok=True)
-        info = shared.lstat()
-        if stat.S_ISDIR(info.st_mode) and info.st_uid == os.getuid() and not info.st_mode & 0o022:
-            return shared
-    except OSError:
-        pass
-    private = Path(tempfile.mkdtemp(prefix="grasp_cell_urdf_"))
-    atexit.register(shutil.rmtree, private, True)
-    return private
-
-
-def _content_file(stem: str, suffix: str, text: str) -> Path:
-    """`stem-<hash of text>suffix` in the directory, (re)written if it is not there: a temp cleaner may have
-    removed it since the last call, and a world rebuild loads it again."""
-    path = _urdf_directory() / f"{stem}-{hashlib.sha256(text.encode()).hexdigest()[:16]}{suffix}"
-    if not path.is_file():
-        atomic_write_text(path, text)
-    return path
-
-
-@functools.cache
-def _invisible_urdf_text(name: str) -> str:
-    source = Path(pybullet_data.getDataPath()) / name
-    nothing = _content_file("degenerate_triangle", ".obj", DEGENERATE_TRIANGLE_OBJ)
-    tree = ET.parse(source)
-    for mesh in tree.iter("mesh"):
-        filename = mesh.get("filename", "")
-        relative = filename[len("package://"):] if filename.startswith("package://") else filename
-        if not Path(relative).is_absolute():
-            mesh.set("filename", str((source.parent / relative).resolve()))
-    for visual in tree.iter("visual"):
-        geometry = visual.find("geometry")
-        if geometry is not None:
-            geometry.clear()
-            ET.SubElement(geometry, "mesh", filename=str(nothing))
-    return ET.tostring(tree.getroot(), encoding="unicode")
-
-
-def invisible_urdf(name: str) -> str:
-    """Path of a copy of pybullet_data's `name` with nothing to render: every visual geometry becomes one
-    zero-area triangle (a visual shape, so no fall-back to drawing the collision shapes, and no pixel
-    to fill). Mesh paths are made absolute, so the copy can live outside pybullet_data."""
-    text = _invisible_urdf_text(name)
-    _content_file("degenerate_triangle", ".obj", DEGENERATE_TRIANGLE_OBJ)  # the copy's mesh, if cleaned away
-    return str(_content_file(Path(name.replace("/", "_")).stem, ".urdf", text))
 
 
 @dataclass(frozen=True)

@@ -28,7 +28,7 @@ from .precision import autocast
 from .state import Observation, batch_inputs
 
 if TYPE_CHECKING:
-    from .agent import AgentConfig
+    from .agent_config import AgentConfig
 
 
 @dataclass(frozen=True)

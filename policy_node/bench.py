@@ -21,7 +21,8 @@ import numpy as np
 import torch
 
 from .agent import AgentConfig, DQNAgent, Transition, resolve_threads
-from .network import NETWORK_PRESETS, decision_macs
+from .network import NETWORK_PRESETS
+from .network_factory import decision_macs
 from .state import Observation, encode_state
 
 DECISION_TARGET_MS = 30.0  # full decision (both primitives, all rotations, arg-max) on 2 threads
@@ -164,7 +165,7 @@ def bench_figures(repeats: int = 20, threads: int = 2, device: str = "cpu", netw
                "decision_gmac": {"value": gmac, "unit": "GMAC", "reference": reference_gmac,
                                  "ratio_to_reference": round(reference_gmac / gmac, 2),
                                  "reference_name": f"the {REFERENCE_NETWORK!r} network's decision (the trunk once per "
-                                                   "rotation); convolutions only (network.decision_macs)"}}
+                                                   "rotation); convolutions only (network_factory.decision_macs)"}}
     ref_dec = _median_ms(reference_decisions)
     same_procedure = _median_ms(by_network[network])["value"] if network in by_network else None
     ref_dec.update(gmac=reference_gmac, reference=dec["value"], comparison=">=",

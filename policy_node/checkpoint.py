@@ -9,8 +9,8 @@ Models (`export_model`; `load` reads them too): the network alone, for shipping 
 models/default/policy.pt: config, fp32 weights, counters and a free-form JSON description; no optimizer and no
 replay memory. An agent loaded from a model starts with an empty memory and a fresh optimizer.
 
-agent.py composes CheckpointMixin into DQNAgent, so this module imports AgentConfig and DQNAgent from it
-when a load runs rather than when it is itself imported.
+agent.py composes CheckpointMixin into DQNAgent (and starts a run's agent from a checkpoint, `start_agent`);
+this module knows the agent's class only as the `cls` of its class methods.
 """
 
 from __future__ import annotations
@@ -25,11 +25,12 @@ import torch
 
 from cell_contract.files import atomic_write, remove_stale_temporaries
 
+from .agent_config import AgentConfig
 from .payloads import load_payload
 from .replay import ReplayFormatError, ReplayMemory
 
 if TYPE_CHECKING:
-    from .agent import AgentConfig, DQNAgent
+    from .agent import DQNAgent
 
 CHECKPOINT_FORMAT = "grasp_cell.policy/1"
 CHECKPOINT_FILE = "agent.pt"
@@ -53,35 +54,6 @@ def shipped_model(name: str | os.PathLike) -> Path:
     """A shipped model's name ('default', 'targeted') -> its directory under models/; any other name is a
     path (~ expanded)."""
     return SHIPPED_MODELS_DIR / str(name) if str(name) in SHIPPED_MODELS else Path(name).expanduser()
-
-
-def start_agent(config: AgentConfig, checkpoint_dir: Path, resume: bool, init_checkpoint: str,
-                logger) -> tuple[DQNAgent, dict]:
-    """The agent a run starts with, and the run state its checkpoint carried: the run's own checkpoint
-    when resuming, else `init_checkpoint` (a shipped model's name or a path: network only, no run state),
-    else a fresh agent. A checkpoint that does not load raises CheckpointError, naming it."""
-    from .agent import DQNAgent
-
-    source = None
-    if resume and (checkpoint_dir / "agent.pt").is_file():
-        source = checkpoint_dir
-    elif init_checkpoint:
-        source = shipped_model(init_checkpoint)
-    elif resume:
-        logger.warn(f"resume requested but {checkpoint_dir} holds no checkpoint: starting fresh")
-    if source is None:
-        return DQNAgent(config), {}
-    try:
-        # the network is the checkpoint's: the `network` setting chooses a fresh agent's (a model trained with
-        # another preset, e.g. before the default changed, still starts)
-        agent, extra = DQNAgent.load(source, config, stored_network=True)
-    except CheckpointError as error:
-        raise CheckpointError(f"cannot start from {source}: {error}") from None
-    if agent.config.network != config.network:
-        logger.info(f"{source} holds a {agent.config.network!r} network: using it ({config.network!r} is for fresh "
-                    "agents)")
-    logger.info(f"loaded checkpoint {source} (step {agent.steps}, {len(agent.memory)} experiences)")
-    return agent, (extra if source == checkpoint_dir else {})
 
 
 class CheckpointMixin:
@@ -170,8 +142,6 @@ class CheckpointMixin:
         must match the checkpoint's (with `stored_network`, the checkpoint's network preset replaces config's
         first); without it the stored config is used, which resumes exactly.
         """
-        from .agent import AgentConfig
-
         payload = cls.read_checkpoint(directory)
         try:
             stored = AgentConfig.from_dict(payload["config"])

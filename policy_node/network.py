@@ -448,23 +448,3 @@ class PixelQNetwork(RotationQNetwork):
         # 2 input pixels each; plus the radius, the rounding of the start to the stride (2) and a pixel of slack
         needed = 2 * 3 + radius + 2 + 1
         return 8 * math.ceil(2 * needed / 8)
-
-
-def make_network(cfg: NetworkConfig) -> RotationQNetwork:
-    """The network `cfg` describes: what it rotates decides the class."""
-    if cfg.rotate == "features":
-        from .shared_trunk import SharedTrunkQNetwork  # it builds on this module
-        return SharedTrunkQNetwork(cfg)
-    return PixelQNetwork(cfg)
-
-
-def decision_macs(net: RotationQNetwork, grid_shape: tuple[int, int]) -> int:
-    """Multiply-accumulates of the convolutions in one decision (every primitive and rotation of one state on
-    a grid of `grid_shape`), as torch's FLOP counter counts them (2 FLOP per MAC; rotations, upsampling and
-    the arg-max are not convolutions and are left out)."""
-    from torch.utils.flop_counter import FlopCounterMode
-
-    x = torch.zeros(1, net.cfg.in_channels, *grid_shape, device=net.device)
-    with torch.inference_mode(), FlopCounterMode(display=False) as counter:
-        net.q_maps(x)
-    return counter.get_total_flops() // 2

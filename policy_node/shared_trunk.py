@@ -17,7 +17,7 @@ the action frame runs per rotation. It does the fewest multiply-accumulates here
    rotation is evaluated.
 5. Rotate back by -theta, upsample bilinearly by 4 to the heightmap's cells, crop the padding.
 
-0.45 GMAC a decision (`network.decision_macs`): the encoder's 0.18 once, the rotated input's stem 0.05 and the
+0.45 GMAC a decision (`network_factory.decision_macs`): the encoder's 0.18 once, the rotated input's stem 0.05 and the
 heads' 0.22 over 16 rotations and 2 primitives; the 'small' network does 4.10, 'narrow' 1.08. VPG's
 Q maps are likewise computed coarse and upsampled (Zeng et al. 2018: 1/16 of the input, bilinear).
 

@@ -3,7 +3,8 @@
 Ground floor `cell_contract` imports no other package of the project. The node packages import only
 `cell_contract`: never each other, never `grasp_cell`. On the top floor, `grasp_cell`'s wings stand in the order
 of `WING_FLOOR`; a wing imports only wings on a lower floor (two wings on one floor never import each other);
-`cli.py` lists them all.
+`cli.py` lists them all. And no import circle among the product's modules: following imports from any module
+never leads back to it (imports inside functions count; those under `if TYPE_CHECKING:` do not run).
 """
 
 import ast
@@ -35,11 +36,25 @@ def module_name(path: Path) -> str:
     return ".".join(parts)
 
 
-def imports_in(text: str, module: str, is_package: bool) -> list[tuple[int, str]]:
-    """(line, absolute module) for every import in the source, relative ones resolved; `from a import b` gives a.b."""
+def type_checking_only(tree: ast.AST) -> set[int]:
+    """ids of the statements under `if TYPE_CHECKING:` (imports for annotations alone, never run)."""
+    ids = set()
+    for node in ast.walk(tree):
+        if isinstance(node, ast.If) and "TYPE_CHECKING" in ast.unparse(node.test):
+            ids.update(id(inner) for statement in node.body for inner in ast.walk(statement))
+    return ids
+
+
+def imports_in(text: str, module: str, is_package: bool, runtime_only: bool = False) -> list[tuple[int, str]]:
+    """(line, absolute module) for every import in the source, relative ones resolved; `from a import b` gives a.b.
+    `runtime_only`: without the imports under `if TYPE_CHECKING:`."""
     package = module.split(".") if is_package else module.split(".")[:-1]
+    tree = ast.parse(text)
+    skipped = type_checking_only(tree) if runtime_only else set()
     found = []
-    for node in ast.walk(ast.parse(text)):
+    for node in ast.walk(tree):
+        if id(node) in skipped:
+            continue
         if isinstance(node, ast.Import):
             found += [(node.lineno, alias.name) for alias in node.names]
         elif isinstance(node, ast.ImportFrom):
@@ -49,8 +64,8 @@ def imports_in(text: str, module: str, is_package: bool) -> list[tuple[int, str]
     return found
 
 
-def imports_of(path: Path) -> list[tuple[int, str]]:
-    return imports_in(path.read_text(), module_name(path), path.name == "__init__.py")
+def imports_of(path: Path, runtime_only: bool = False) -> list[tuple[int, str]]:
+    return imports_in(path.read_text(), module_name(path), path.name == "__init__.py", runtime_only)
 
 
 def unit_of(module: str) -> str | None:
@@ -127,3 +142,87 @@ def test_relative_imports_are_resolved():
     assert imports_in("from ..envs import frame\n", "grasp_cell.cell.run", False) == [(1, "grasp_cell.envs.frame")]
     assert imports_in("from .. import plots\n", "grasp_cell.cell", True) == [(1, "grasp_cell.plots")]
     assert imports_in("import policy_node.agent as a\n", "grasp_cell.cell.run", False) == [(1, "policy_node.agent")]
+
+
+def module_graph() -> dict[str, set[str]]:
+    """Every product module -> the product modules it imports at run time (a name imported from a module counts
+    as that module: `from grasp_cell.cell.run import RunSpec` -> grasp_cell.cell.run)."""
+    paths = {module_name(path): path for path in source_files()}
+    graph = {}
+    for module, path in paths.items():
+        targets = set()
+        for _, imported in imports_of(path, runtime_only=True):
+            parts = imported.split(".")
+            while parts and ".".join(parts) not in paths:
+                parts.pop()
+            if parts and ".".join(parts) != module:
+                targets.add(".".join(parts))
+        graph[module] = targets
+    return graph
+
+
+def import_circles(graph: dict[str, set[str]]) -> list[list[str]]:
+    """The circles of `graph`: each group of modules that reach each other (strongly connected, Tarjan's
+    algorithm, iterative), sorted, with more than one module or a module importing itself."""
+    index: dict[str, int] = {}
+    low: dict[str, int] = {}
+    on_stack: set[str] = set()
+    stack: list[str] = []
+    circles = []
+    for root in sorted(graph):
+        if root in index:
+            continue
+        work = [(root, iter(sorted(graph.get(root, ()))))]
+        index[root] = low[root] = len(index)
+        stack.append(root)
+        on_stack.add(root)
+        while work:
+            node, children = work[-1]
+            child = next(children, None)
+            if child is not None:
+                if child not in index:
+                    index[child] = low[child] = len(index)
+                    stack.append(child)
+                    on_stack.add(child)
+                    work.append((child, iter(sorted(graph.get(child, ())))))
+                elif child in on_stack:
+                    low[node] = min(low[node], index[child])
+                continue
+            work.pop()
+            if work:
+                low[work[-1][0]] = min(low[work[-1][0]], low[node])
+            if low[node] == index[node]:
+                group = []
+                while True:
+                    member = stack.pop()
+                    on_stack.discard(member)
+                    group.append(member)
+                    if member == node:
+                        break
+                if len(group) > 1 or node in graph.get(node, ()):
+                    circles.append(sorted(group))
+    return sorted(circles)
+
+
+def test_no_import_circle_among_the_product_modules():
+    assert import_circles(module_graph()) == []
+
+
+def test_the_circle_finder_finds_circles():
+    graph = {"a": {"b"}, "b": {"c"}, "c": {"a", "d"}, "d": set(), "e": {"d", "e"}, "f": {"a"}}
+    assert import_circles(graph) == [["a", "b", "c"], ["e"]]
+    assert import_circles({"a": {"b"}, "b": set()}) == []
+    # the two that stood in the house: the cell runner and the fleet, the arm and the backdrop
+    assert import_circles({"grasp_cell.cell.run": {"grasp_cell.cell.fleet"},
+                           "grasp_cell.cell.fleet": {"grasp_cell.cell.run"}}) == [["grasp_cell.cell.fleet",
+                                                                                   "grasp_cell.cell.run"]]
+
+
+def test_imports_for_annotations_only_are_no_circle():
+    source = "from typing import TYPE_CHECKING\nif TYPE_CHECKING:\n    from .agent import DQNAgent\n"
+    assert imports_in(source, "policy_node.checkpoint", False) == [(1, "typing.TYPE_CHECKING"),
+                                                                   (3, "policy_node.agent.DQNAgent")]
+    assert imports_in(source, "policy_node.checkpoint", False, runtime_only=True) == [(1, "typing.TYPE_CHECKING")]
+    # a lazy import inside a function runs, so it counts
+    assert imports_in("def f():\n    from .agent import DQNAgent\n", "policy_node.checkpoint", False,
+                      runtime_only=True) == [(2, "policy_node.agent.DQNAgent")]

@@ -11,7 +11,8 @@ import torch.nn.functional as F
 import policy_node.shared_trunk as shared_trunk
 from cell_contract.grid import HeightmapGrid
 from policy_node.geometry import GRASP, action_pose, rotation_angle, wrap_angle
-from policy_node.network import NetworkConfig, PixelQNetwork, decision_macs, make_network
+from policy_node.network import NetworkConfig, PixelQNetwork
+from policy_node.network_factory import decision_macs, make_network
 from policy_node.shared_trunk import SharedTrunkQNetwork
 
 torch.set_num_threads(2)
