@@ -7,7 +7,6 @@ studies, the benches) does so here, over `cell_contract.run_tables`.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
 from pathlib import Path
 
 from cell_contract.files import atomic_write_csv, atomic_write_json
@@ -40,32 +39,16 @@ def grasp_successes(rows: list[dict]) -> list[float]:
     return [1.0 if r["success"] == "true" else 0.0 for r in executed_grasps(rows)]
 
 
-@dataclass(frozen=True)
 class RunDirectory:
-    path: Path
+    """runs/<name>/ of one run (a cell, a fleet, a study's step): where each of its files is."""
 
-    def __post_init__(self) -> None:
-        object.__setattr__(self, "path", Path(self.path))
-
-    @property
-    def outcomes_csv(self) -> Path:
-        return self.path / OUTCOMES_CSV
-
-    @property
-    def attempts_csv(self) -> Path:
-        return self.path / ATTEMPTS_CSV
-
-    @property
-    def metrics_csv(self) -> Path:
-        return self.path / METRICS_CSV
-
-    @property
-    def summary_json(self) -> Path:
-        return self.path / SUMMARY_JSON
-
-    @property
-    def logs(self) -> Path:
-        return self.path / "logs"
+    def __init__(self, path: str | Path) -> None:
+        self.path = Path(path)
+        self.outcomes_csv = self.path / OUTCOMES_CSV
+        self.attempts_csv = self.path / ATTEMPTS_CSV
+        self.metrics_csv = self.path / METRICS_CSV
+        self.summary_json = self.path / SUMMARY_JSON
+        self.logs = self.path / "logs"
 
     def claim(self, resume: bool) -> None:
         """Create the directory; one that holds an earlier run is only taken over with `resume`."""

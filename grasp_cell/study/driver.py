@@ -240,7 +240,7 @@ def finish_run(run: StudyRun, cells: dict[str, dict]) -> dict:
                                "probe_seed": run.protocol.probe_seeds[step.task]})
     directory = RunDirectory(run.run_dir)
     directory.write_outcomes(rows, ("segment", *OUTCOME_COLUMNS))
-    write_metrics_csv(run.run_dir / "metrics.csv", f"DQN-{run.agent}" if run.learner else run.agent, successes,
+    write_metrics_csv(directory.metrics_csv, f"DQN-{run.agent}" if run.learner else run.agent, successes,
                       METRICS_BLOCK)
     atomic_write_csv(run.run_dir / "probes.csv", ("attempt", "task", "grasps", "successes", "rate", "probe_seed"),
                      probe_rows)
