@@ -30,8 +30,8 @@ from cell_contract.dds import cell_environment, private_domain_id
 from .launcher import CellProcesses, params_file_record
 from .monitor import OutcomeMonitor
 from .run_directory import RunDirectory, executed_grasps, outcome_rows
-from .supervise import (SPIN_S, STALL_TIMEOUT_S, Hook, Supervised, Watch, export_dds_environment, report_missing,
-                        supervise, wait_for_publishers)
+from .supervise import (SPIN_S, Hook, Supervised, Watch, export_dds_environment, report_missing, supervise,
+                        wait_for_publishers)
 
 ROLES = ("all", "learner", "cell")
 CELL_NODES = ("grasp_sim_node", "heightmap_node")
@@ -201,8 +201,8 @@ def _check(spec: FleetSpec) -> None:
 
 def _fleet_watch(spec: FleetSpec, monitor: OutcomeMonitor, remaining: dict[str, int], learner) -> Watch:
     """A fleet counts each watched cell's grasps up to its share; any outcome is progress."""
-    def stall_error() -> str:
-        error = f"no outcome for {STALL_TIMEOUT_S:.0f} s; see {RunDirectory(spec.run_dir).logs}"
+    def stall_error(seconds: float) -> str:
+        error = f"no outcome for {seconds:.0f} s; see {RunDirectory(spec.run_dir).logs}"
         return error + (f"\nlearner log:\n{learner.log_tail('policy_node')}" if learner is not None else "")
 
     return Watch(

@@ -24,8 +24,7 @@ from cell_contract.dds import cell_environment, private_domain_id
 from .launcher import FROZEN_POLICY_PARAMS, POLICY_NODES, CellProcesses, params_file_record
 from .monitor import OutcomeMonitor
 from .run_directory import RunDirectory, grasp_successes, outcome_rows
-from .supervise import STALL_TIMEOUT_S, Supervised, Watch, export_dds_environment, report_missing, supervise, \
-    wait_for_publishers
+from .supervise import Supervised, Watch, export_dds_environment, report_missing, supervise, wait_for_publishers
 from grasp_cell.plots import plot_learning_curve
 from grasp_cell.targeted.metrics import evaluate_run, headline
 
@@ -110,8 +109,8 @@ def _cell_watch(spec: RunSpec, monitor: OutcomeMonitor, previous: list[dict], sh
         progress=lambda: monitor.grasps + monitor.pushes,
         figures=lambda elapsed: dict(success50=f"{monitor.recent_success:.2f}", grasps=monitor.grasps,
                                      pushes=monitor.pushes, att_s=f"{monitor.grasps / elapsed:.2f}"),
-        stall_error=lambda: (f"no executed action for {STALL_TIMEOUT_S:.0f} s ({monitor.rejected} commands "
-                             f"rejected in all); see {RunDirectory(spec.run_dir).logs}"))
+        stall_error=lambda seconds: (f"no executed action for {seconds:.0f} s ({monitor.rejected} commands "
+                                     f"rejected in all); see {RunDirectory(spec.run_dir).logs}"))
 
 
 def run_cell(spec: RunSpec, show_progress: bool = True, stop: threading.Event | None = None) -> dict:

@@ -52,13 +52,13 @@ def _exited(group: CellProcesses, name: str) -> str:
 @dataclass
 class Watch:
     """What a supervised run counts: `done()` of `total` units on the bar; `progress()` grows while the cell
-    works, and STALL_TIMEOUT_S without growth (once `stall_armed()`) ends the run with `stall_error()`."""
+    works, and STALL_TIMEOUT_S without growth (once `stall_armed()`) ends the run with `stall_error(seconds)`."""
     desc: str
     total: int
     done: Callable[[], int]
     progress: Callable[[], int]
     figures: Callable[[float], dict]  # the bar's figures, given the seconds since the start
-    stall_error: Callable[[], str]
+    stall_error: Callable[[float], str]
     unit: str = "grasp"
     initial: int = 0
     position: int = 0
@@ -142,7 +142,7 @@ def _watch(groups, monitor: OutcomeMonitor, watch: Watch, stop, hooks: Sequence[
             if dead:
                 return watch.dead_error(*dead[0])
             if watch.stall_armed() and now - last_progress > STALL_TIMEOUT_S:
-                return watch.stall_error()
+                return watch.stall_error(STALL_TIMEOUT_S)
     return None
 
 
