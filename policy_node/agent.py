@@ -1,6 +1,7 @@
-"""The DQN push/grasp agent (Zeng et al. 2018) with selectable replay, in pure torch: its configuration and
-the agent that composes its three parts, acting (`acting.py`), learning (`learning.py`) and checkpoint I/O
-(`checkpoint.py`, which also describes the checkpoint and model files).
+"""The DQN push/grasp agent (Zeng et al. 2018) with selectable replay, in pure torch: the agent that composes
+its three parts, acting (`acting.py`), learning (`learning.py`) and checkpoint I/O (`checkpoint.py`, which also
+describes the checkpoint and model files), over one configuration (`agent_config.py`), and the agent a run
+starts with (`start_agent`).
 
 One step of the online loop, top to bottom:
 
