@@ -24,38 +24,15 @@ from cell_contract.files import atomic_write_json
 
 from grasp_cell.cell.launcher import NODE_MODULES
 from grasp_cell.cell.run import RunSpec, run_cell
+from grasp_cell.cell.process_usage import fd_count, read_proc, rss_kb
 from grasp_cell.cell.run_directory import RunDirectory
 
 SUPERVISOR = "supervisor"  # this process: grasp_cell run's monitor (outcome counting) lives here
 
 
-def _read(path: str) -> str | None:
-    try:
-        with open(path, "rb") as handle:
-            return handle.read().decode(errors="replace")
-    except OSError:
-        return None
-
-
-def rss_kb(pid: int) -> int | None:
-    """VmRSS of a process in kB (None once it is gone)."""
-    status = _read(f"/proc/{pid}/status")
-    for line in (status or "").splitlines():
-        if line.startswith("VmRSS:"):
-            return int(line.split()[1])
-    return None
-
-
-def fd_count(pid: int) -> int | None:
-    try:
-        return len(os.listdir(f"/proc/{pid}/fd"))
-    except OSError:
-        return None
-
-
 def alive(pid: int) -> bool:
     """Running (not a zombie awaiting its parent)."""
-    stat = _read(f"/proc/{pid}/stat")
+    stat = read_proc(f"/proc/{pid}/stat")
     return stat is not None and stat[stat.rfind(")") + 2:].split()[0] not in ("Z", "X")
 
 
@@ -83,7 +60,7 @@ def group_members(pgids) -> list[int]:
     pgids, members = set(pgids), []
     for entry in os.listdir("/proc"):
         if entry.isdigit():
-            stat = _read(f"/proc/{entry}/stat")
+            stat = read_proc(f"/proc/{entry}/stat")
             fields = stat[stat.rfind(")") + 2:].split() if stat else []
             if fields and int(fields[2]) in pgids and fields[0] not in ("Z", "X"):
                 members.append(int(entry))
@@ -98,10 +75,10 @@ def node_children(parent: int | None = None) -> dict[str, int]:
     for entry in os.listdir("/proc"):
         if not entry.isdigit():
             continue
-        stat = _read(f"/proc/{entry}/stat")
+        stat = read_proc(f"/proc/{entry}/stat")
         if stat is None or int(stat[stat.rfind(")") + 2:].split()[1]) != parent:
             continue
-        argv = (_read(f"/proc/{entry}/cmdline") or "").split("\0")
+        argv = (read_proc(f"/proc/{entry}/cmdline") or "").split("\0")
         if "-m" in argv and argv.index("-m") + 1 < len(argv) and argv[argv.index("-m") + 1] in modules:
             found[modules[argv[argv.index("-m") + 1]]] = int(entry)
     return found

@@ -29,6 +29,7 @@ from cell_contract.dds import cell_environment, private_domain_id
 
 from .launcher import CellProcesses, params_file_record
 from .monitor import OutcomeMonitor
+from .process_usage import fd_count, rss_kb
 from .run_directory import RunDirectory, executed_grasps, outcome_rows
 from .supervise import (SPIN_S, Hook, Supervised, Watch, export_dds_environment, report_missing, supervise,
                         wait_for_publishers)
@@ -111,12 +112,9 @@ def learner_processes(spec: FleetSpec, domain: int, env: dict) -> CellProcesses:
 
 
 def _resources(pid: int) -> dict:
-    """Resident memory (MB) and open descriptors of a process (all its group's threads share them)."""
-    try:
-        rss_kb = next(int(line.split()[1]) for line in open(f"/proc/{pid}/status") if line.startswith("VmRSS:"))
-        return {"rss_mb": round(rss_kb / 1024, 1), "fds": len(os.listdir(f"/proc/{pid}/fd"))}
-    except (OSError, StopIteration, ValueError):
-        return {}
+    """Resident memory (MB) and open descriptors of a process (all its group's threads share them); {} once gone."""
+    rss, fds = rss_kb(pid), fd_count(pid)
+    return {} if rss is None or fds is None else {"rss_mb": round(rss / 1024, 1), "fds": fds}
 
 
 class KillDrill(Hook):
