@@ -42,6 +42,7 @@ ROBOT_DESCRIPTION = "robot_description"
 HEIGHTMAP_COLOR = "heightmap/color"
 HEIGHTMAP_DEPTH = "heightmap/depth"
 HEIGHTMAP_METADATA = "heightmap/metadata"
+HEIGHTMAP_STATUS = "heightmap_node/status"  # the heightmap node's ~/status
 POINT_CLOUD = "camera/points"
 
 Q_MAP = "policy/q_map"

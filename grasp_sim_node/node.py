@@ -31,6 +31,7 @@ from cell_contract import names
 from cell_contract.compressed import compressed_color, compressed_depth
 from cell_contract.geometry import quaternion_problem, quaternion_to_yaw
 from cell_contract.images import camera_info_from_intrinsics, numpy_to_image
+from cell_contract.liveliness import LivelinessWatch, offer_liveliness
 from cell_contract.node_main import run_node
 from cell_contract.outcome import BUSY_MESSAGE, to_status
 from cell_contract.messages import pose_stamped
@@ -71,7 +72,10 @@ class GraspSimNode(Node):
         self.pose_pub = self.create_publisher(PoseStamped, names.CAMERA_POSE, latched)
         self.joint_pub = self.create_publisher(JointState, names.JOINT_STATES, stream)
         self.scene_pub = self.create_publisher(MarkerArray, names.SCENE, latched)
-        self.outcome_pub = self.create_publisher(DiagnosticArray, names.OUTCOME, event_qos())
+        # with a liveliness lease: a policy tells this sim stopped or cut off from this sim slow by it
+        self.outcome_pub = self.create_publisher(DiagnosticArray, names.OUTCOME, offer_liveliness(event_qos()))
+        # and the other way round: the cell notices when the policy that commands it stops answering
+        self.policy_watch = LivelinessWatch(self, DiagnosticArray, names.POLICY_METRICS, "policy_node")
         self.target_pub = self.create_publisher(String, names.TARGET_SHAPE, latched)
         self._published_target = None
         self.description_pub = self.create_publisher(String, names.ROBOT_DESCRIPTION, latched)

@@ -19,6 +19,7 @@ from sensor_msgs.msg import CameraInfo, Image, PointCloud2
 
 from cell_contract import names
 from cell_contract.grid import HeightmapGrid
+from cell_contract.liveliness import offer_liveliness
 from cell_contract.images import numpy_to_image, xyzrgb_to_pointcloud2
 from cell_contract.node_main import run_node
 from cell_contract.messages import grid_to_metadata
@@ -78,7 +79,8 @@ class HeightmapNode(Node):
         self._depth_pub = self.create_publisher(Image, names.HEIGHTMAP_DEPTH, stream_qos())
         self._metadata_pub = self.create_publisher(MapMetaData, names.HEIGHTMAP_METADATA, latched_qos())
         self._cloud_pub = self.create_publisher(PointCloud2, names.POINT_CLOUD, stream_qos())
-        self._status_pub = self.create_publisher(DiagnosticArray, STATUS_TOPIC, latched_qos())
+        # with a liveliness lease: a policy tells this node stopped from this node slow by it
+        self._status_pub = self.create_publisher(DiagnosticArray, STATUS_TOPIC, offer_liveliness(latched_qos()))
 
         self.create_subscription(Image, names.COLOR_IMAGE, self._on_color, stream_qos())
         self.create_subscription(Image, names.DEPTH_IMAGE, self._on_depth, stream_qos())

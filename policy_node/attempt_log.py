@@ -29,6 +29,7 @@ ATTEMPT_FIELDS = (
     "action", "attempt", "primitive", "executed", "x", "y", "z", "yaw", "rotation", "row", "col", "explored",
     "q_value", "success", "reward", "label", "target_shape", "target_hit", "changed", "scene_reset", "epsilon",
     "loss", "replay_loss", "replay_size", "replay", "decision_ms", "update_ms", "stamp_ns", "wall_time",
+    "outcome_stamp_ns", "next_stamp_ns",
 )
 FLEET_ATTEMPT_FIELDS = ("cell",) + ATTEMPT_FIELDS
 METRICS_FIELDS = ("algo", "ts", "#episodes", "success")
@@ -276,6 +277,9 @@ def attempt_row(step, agent, wall_time: str) -> dict:
         "epsilon": d.epsilon, "loss": stats.loss if stats else "", "replay_loss": stats.replay_loss if stats else "",
         "replay_size": len(agent.memory), "replay": agent.config.replay, "decision_ms": d.decision_ms,
         "update_ms": stats.update_ms if stats else "", "stamp_ns": step.pending.state.stamp_ns, "wall_time": wall_time,
+        # the outcome's stamp and s' (empty: lost; s itself for a rejection): a row pairs one command's outcome
+        # with the state after it, which the fault tests check against the sim's own outcomes
+        "outcome_stamp_ns": outcome.stamp_ns, "next_stamp_ns": step.next_state.stamp_ns if step.next_state else "",
     }
 
 

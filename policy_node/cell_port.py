@@ -21,6 +21,7 @@ from cell_contract import names
 from cell_contract.grid import HeightmapGrid
 from cell_contract.images import ImageFormatError, color_to_rgb, image_to_numpy, numpy_to_image
 from cell_contract.listeners import ListenerGate
+from cell_contract.liveliness import LivelinessWatch, offer_liveliness
 from cell_contract.messages import grid_from_metadata, pose_stamped
 from cell_contract.pairing import StampPairer
 from cell_contract.qos import EVENT_QUEUE_DEPTH, latched_qos, stream_qos
@@ -55,7 +56,9 @@ class CellPort:
         stream, event = stream_qos(), stream_qos(EVENT_QUEUE_DEPTH)
         self.grasp_pub = node.create_publisher(PoseStamped, topic(names.GRASP_COMMAND), event)
         self.push_pub = node.create_publisher(PoseStamped, topic(names.PUSH_COMMAND), event)
-        self.metrics_pub = node.create_publisher(DiagnosticArray, topic(names.POLICY_METRICS), stream)
+        # with a liveliness lease: the cell's sim notices when this learner stops answering
+        self.metrics_pub = node.create_publisher(DiagnosticArray, topic(names.POLICY_METRICS),
+                                                 offer_liveliness(stream_qos()))
         self.q_map_pub = node.create_publisher(Image, topic(names.Q_MAP), stream)
         node.create_subscription(Image, topic(names.HEIGHTMAP_COLOR), lambda m: node._on_image(self, "color", m), stream)
         node.create_subscription(Image, topic(names.HEIGHTMAP_DEPTH), lambda m: node._on_image(self, "depth", m), stream)
@@ -65,6 +68,10 @@ class CellPort:
         node.create_subscription(String, topic(names.TARGET_SHAPE),
                                  lambda m: node.conditioning.on_target_topic(m, self.label), latched_qos())
         self.reset_client = node.create_client(Trigger, topic(names.RESET_SCENE_SERVICE))
+        # a stopped or cut-off sim or heightmap node, told apart from a slow one (cell_contract.liveliness)
+        self.sim_watch = LivelinessWatch(node, DiagnosticArray, topic(names.OUTCOME), f"{self.prefix}{names.SIM_NODE}")
+        self.heightmap_watch = LivelinessWatch(node, DiagnosticArray, topic(names.HEIGHTMAP_STATUS),
+                                               f"{self.prefix}heightmap_node")
 
     def command_publisher(self) -> Publisher:
         """The publisher of the pending command's primitive (grasp or push)."""
@@ -164,10 +171,26 @@ class CellPort:
                                   if info.node_name == names.SIM_NODE)
         return bool(now_listening - self.sim_endpoints)
 
+    def hung(self) -> list[LivelinessWatch]:
+        """The cell's nodes that lost their liveliness (stopped or cut off; a slow one stays alive)."""
+        return [watch for watch in (self.sim_watch, self.heightmap_watch) if watch.lapsed]
+
+    def describe_nodes(self) -> str:
+        """For a time-out's log line: which of the cell's nodes are hung, which merely slow."""
+        return "; ".join(watch.describe() for watch in (self.sim_watch, self.heightmap_watch))
+
+    def liveliness_values(self) -> dict:
+        return {"sim_alive": int(not self.sim_watch.lapsed), "sim_lapses": self.sim_watch.lapses,
+                "heightmap_alive": int(not self.heightmap_watch.lapsed), "heightmap_lapses": self.heightmap_watch.lapses}
+
     def request_frame(self, after: float, waited: float) -> None:
-        """Ask the sim for a new scene (and so a frame) when no usable heightmap came for `after` s."""
+        """Ask the sim for a new scene (and so a frame) when no usable heightmap came for `after` s.
+
+        Not while the sim or the heightmap node is stopped: the request would wait in DDS and the new scene
+        come after the frames still queued in the stopped node, so the first heightmap acted on once it
+        resumes would show a scene already replaced, and the command decided on it would run in another."""
         now = time.monotonic()
-        if after <= 0 or waited < after or now - self.last_reset_request < after:
+        if after <= 0 or waited < after or now - self.last_reset_request < after or self.hung():
             return
         if self.reset_future is not None and not self.reset_future.done():
             # unanswered for request_frame_after s: the server that took it is gone (a killed sim); ask again

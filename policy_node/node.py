@@ -256,7 +256,7 @@ class PolicyNode(Node):
             self._send(port)
         elif cell.phase == WAIT_OUTCOME and waited > self._p("outcome_timeout"):
             self.get_logger().warn(f"{prefix}no outcome for {cell.pending.decision.primitive} after {waited:.0f} s: "
-                                   "re-synchronising")
+                                   f"re-synchronising ({port.describe_nodes()})")
             self._handle(port, self.loop.outcome_timeout(cell))
         elif cell.phase == WAIT_OUTCOME and self.fleet and port.sim_gone():
             self.get_logger().warn(f"{prefix}its sim left during a {cell.pending.decision.primitive}: waiting for "
@@ -267,7 +267,8 @@ class PolicyNode(Node):
             # have gone back far enough to show in the stamps: the new sim's subscription shows the restart
             self._cell_restarted(port, None, "a new sim joined: the cell restarted")
         elif cell.phase == WAIT_NEXT_STATE and waited > self._p("state_timeout"):
-            self.get_logger().warn(f"{prefix}no heightmap at/after the outcome after {waited:.0f} s: learning without s'")
+            self.get_logger().warn(f"{prefix}no heightmap at/after the outcome after {waited:.0f} s: learning without s' "
+                                   f"({port.describe_nodes()})")
             self._handle(port, self.loop.state_lost(cell, self.conditioning.target()))
         elif cell.phase == DONE and not cell.finished():  # max_attempts was raised at runtime
             cell.set_phase(WAIT_STATE)
@@ -288,6 +289,7 @@ class PolicyNode(Node):
     def _publish_metrics(self, port: CellPort, step: Step, mask_cells: int) -> None:
         values = metrics_values(port.cell, self.agent, (self.fleet_side.record if self.fleet else self.run).successes,
                                 step.pending.decision, port.last_stats, port.last_loss, step.target, mask_cells)
+        values.update(port.liveliness_values())
         if self.fleet:
             values.update(self.fleet_side.metrics(port))
         else:

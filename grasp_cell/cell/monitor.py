@@ -16,6 +16,8 @@ from cell_contract.outcome import from_status
 from cell_contract.qos import EVENT_QUEUE_DEPTH, event_qos, latched_qos, stream_qos
 from cell_contract.sim_time import to_nanoseconds
 
+GAPS_KEPT = 3
+
 
 class OutcomeMonitor:
     """Counts executed grasp attempts, their successes, pushes and scene resets on /grasp_cell/outcome, or on
@@ -57,6 +59,14 @@ class OutcomeMonitor:
         # per cell: a command came after the last outcome (counts cannot tell: the first command of a learner
         # that starts after this monitor can be published before the monitor matched its publisher)
         self._commanded: dict[str, bool] = dict.fromkeys(self.cell_grasps, False)
+        # the outcomes heard lately, per cell: a transient-local writer sends its last EVENT_QUEUE_DEPTH outcomes
+        # again to a reader that matches it anew (after a network partition longer than the DDS lease, both
+        # sides forget and rediscover each other), and those must not count twice
+        self._heard: dict[str, deque] = {}
+        self.repeats = 0  # outcomes heard again and not counted
+        # the longest silences between two commands of a cell (a partition or a hung node shows here)
+        self.command_gaps: dict[str, list[dict]] = {}
+        self._last_command: dict[str, float] = {}
 
     def _on_heightmap_status(self, msg: DiagnosticArray, cell: str) -> None:
         for status in msg.status:
@@ -73,6 +83,14 @@ class OutcomeMonitor:
     def _on_command(self, cell: str) -> None:
         self.cell_commands[cell] += 1
         self._commanded[cell] = True
+        now = time.time()
+        last = self._last_command.get(cell)
+        self._last_command[cell] = now
+        if last is not None:
+            gaps = self.command_gaps.setdefault(cell, [])
+            gaps.append({"gap_s": round(now - last, 2), "from_wall": round(last, 2), "to_wall": round(now, 2)})
+            gaps.sort(key=lambda gap: -gap["gap_s"])
+            del gaps[GAPS_KEPT:]
 
     def forget_in_flight(self, cell: str) -> None:
         """The cell was killed: its command in flight will never see an outcome."""
@@ -101,6 +119,12 @@ class OutcomeMonitor:
                 outcome = from_status(status, to_nanoseconds(msg.header.stamp))
             except ValueError:
                 continue
+            key = (outcome.stamp_ns, outcome.primitive, outcome.attempt, f"{outcome.x:.6g}", f"{outcome.y:.6g}", outcome.message)
+            heard = self._heard.setdefault(cell, deque(maxlen=4 * EVENT_QUEUE_DEPTH))
+            if key in heard:
+                self.repeats += 1
+                continue
+            heard.append(key)
             self.outcomes.append(outcome)
             self.cells.append(cell)
             self._commanded[cell] = False
