@@ -335,8 +335,10 @@ class OnlineLoop:
         # s' for learning: the new frame; a rejected command changed nothing (s' = s); a lost frame: none
         next_state = next_obs if next_obs is not None else (pending.state if not outcome.executed else None)
         acting_on = next_state
-        if next_state is None:  # act on a newer frame if one came, else wait for the next
-            fresh = cell.latest is not None and cell.latest.stamp_ns > pending.state.stamp_ns
+        if next_state is None:  # act on a frame of the scene after this action if one came, else wait for the next
+            # one stamped before the outcome (an idle frame shown before the command reached the sim) shows the
+            # scene before the action: a command decided on it would run in a scene that has since changed
+            fresh = cell.latest is not None and cell.latest.stamp_ns >= max(outcome.stamp_ns, pending.state.stamp_ns + 1)
             acting_on = cell.latest if fresh else None
             cell.latest = acting_on
         cell.pending, cell.outcome = None, None

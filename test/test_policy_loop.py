@@ -110,18 +110,22 @@ def test_busy_is_not_learnt_and_the_avoid_list_is_capped():
     assert len(cell.avoid) == AVOID_LIMIT
 
 
-def test_a_lost_s_prime_acts_on_a_newer_state_and_a_time_out_resynchronises():
+def test_a_lost_s_prime_waits_for_a_state_of_the_scene_after_the_action_and_a_time_out_resynchronises():
     loop = make_loop()
     cell = CellLoop(GRID)
     pending = loop.on_state(cell, scene(0, 100))
     loop.sent(cell)
     loop.on_outcome(cell, outcome_for(pending, 500, success=False))
-    newer = scene(1, 300)  # newer than s, older than the outcome
-    assert loop.on_state(cell, newer) is None
+    # newer than s, older than the outcome: an idle frame shown before the command reached the sim, the scene
+    # before the action; acting on it would run the next command in a scene that has since changed
+    before_the_action = scene(1, 300)
+    assert loop.on_state(cell, before_the_action) is None
     step = loop.state_lost(cell)
     assert cell.counts["lost_states"] == 1 and step.next_state is None and not step.result.future
-    assert step.next_pending.state is newer and step.reuse is None and cell.avoid == []
+    assert step.next_pending is None and cell.phase == WAIT_STATE and cell.latest is None and cell.avoid == []
     loop.learn(step)
+    after = loop.on_state(cell, scene(2, 600))  # the next frame, of the scene after the action
+    assert after is not None and after.state.stamp_ns == 600
     loop.sent(cell)
     assert loop.outcome_timeout(cell) is None  # no state since the command: wait for one
     assert cell.counts["timeouts"] == 1 and cell.phase == WAIT_STATE and cell.latest is None
