@@ -275,13 +275,18 @@ class OnlineLoop:
                 and obs.stamp_ns < cell.pending.state.stamp_ns)
 
     def outcome_timeout(self, cell: CellLoop) -> Pending | None:
-        """No outcome came: forget the command; act on a newer state if one came meanwhile."""
+        """No outcome came: forget the command; act on a restarted sim's first state if one came meanwhile (its
+        clock began again: stamped before the command's state), else wait for the next state.
+
+        A state stamped after the command's state may show the scene before the command ran (an idle frame
+        shown before the command reached the sim): if the sim did run it and only its outcome was lost (a
+        partition, a hung sim), a command decided on that state would run in a scene that has since changed."""
         cell.counts["timeouts"] += 1
         sent_on = cell.pending.state.stamp_ns if cell.pending else 0
         cell.forget_command()
         cell.avoid.clear()
-        if cell.latest is not None and cell.latest.stamp_ns != sent_on:
-            return self.act(cell, cell.latest)  # e.g. a restarted sim's first frame
+        if cell.latest is not None and cell.latest.stamp_ns < sent_on:
+            return self.act(cell, cell.latest)
         cell.latest = None
         return None
 

@@ -31,6 +31,12 @@ def outcomes_of(messages) -> list[Outcome]:
     return [from_status(status, to_nanoseconds(msg.header.stamp)) for msg in messages for status in msg.status]
 
 
+def outcomes_from_rows(rows: list[dict]) -> list[Outcome]:
+    """outcomes.csv rows (a runner's record of what the sim published) as outcomes."""
+    return [Outcome(primitive=r["primitive"], executed=r["executed"] == "1", x=float(r["x"]), y=float(r["y"]),
+                    stamp_ns=int(r["stamp_ns"])) for r in rows]
+
+
 def _same(row: dict, outcome: Outcome) -> bool:
     return (int(row["outcome_stamp_ns"]) == outcome.stamp_ns and row["primitive"] == outcome.primitive
             and math.isclose(float(row["x"]), outcome.x, abs_tol=POSE_TOLERANCE_M)

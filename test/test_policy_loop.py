@@ -131,6 +131,19 @@ def test_a_lost_s_prime_waits_for_a_state_of_the_scene_after_the_action_and_a_ti
     assert cell.counts["timeouts"] == 1 and cell.phase == WAIT_STATE and cell.latest is None
 
 
+def test_a_time_out_does_not_act_on_a_state_that_may_predate_the_command():
+    """An outcome that never came (a partition, a hung sim) may be for a command the sim did run: a state stamped
+    after the command's state but before the sim ran it shows the scene before the action, so after the
+    time-out the loop waits for the next state instead of acting on it."""
+    loop = make_loop()
+    cell = CellLoop(GRID)
+    loop.on_state(cell, scene(0, 100))
+    loop.sent(cell)
+    assert loop.on_state(cell, scene(1, 200)) is None  # an idle frame shown before the command reached the sim
+    assert loop.outcome_timeout(cell) is None and cell.phase == WAIT_STATE and cell.latest is None
+    assert loop.on_state(cell, scene(2, 900)).state.stamp_ns == 900  # the next one is acted on
+
+
 def test_two_cells_share_one_agent_and_memory_but_not_their_loop_state():
     loop = make_loop()
     a, b = CellLoop(GRID, max_attempts=1), CellLoop(GRID)
