@@ -145,6 +145,19 @@ def run_fleet_soak(attempts: int, kill_every: int, replay_capacity: int, params_
     return report
 
 
+def run_partition(cut_s: float, attempts: int) -> dict:
+    """Only the partition (grasp_cell/bench/partition.py): a learner and a cell on two network namespaces whose
+    link is cut for `cut_s` s; needs root, takes minutes, so never part of the default bench."""
+    from .partition import bench_figures
+
+    report = report_header()
+    start = time.perf_counter()
+    report["partition"] = bench_figures(cut_s=cut_s, attempts=attempts)
+    report["partition"]["bench_wall_s"] = round(time.perf_counter() - start, 1)
+    report["load_average_at_end"] = [round(v, 2) for v in os.getloadavg()]
+    return report
+
+
 def add_arguments(parser) -> None:
     parser.add_argument("--only", nargs="*", choices=SECTION_NAMES, help="sections to run (default: every section)")
     parser.add_argument("--cell-attempts", type=int, default=100,
@@ -165,9 +178,19 @@ def add_arguments(parser) -> None:
     parser.add_argument("--fleet-soak-kill-every", type=int, default=1000, help="default 1000")
     parser.add_argument("--fleet-soak-params", help="ROS parameter YAML for the soak's nodes, as `grasp_cell run --params` "
                         "(e.g. smaller camera images and grid: the same code paths in less machine time)")
+    parser.add_argument("--partition", action="store_true", help="only the partition: a learner and a cell in two "
+                        "network namespaces, their link down for --partition-s, then up (needs root; docs/reliability.md)")
+    parser.add_argument("--partition-s", type=float, default=120.0, help="how long the link is down (default 120 s)")
+    parser.add_argument("--partition-attempts", type=int, default=10, help="grasp attempts of the cell (default 10)")
 
 
 def main(args) -> int:
+    if getattr(args, "partition", False):
+        report = run_partition(args.partition_s, args.partition_attempts)
+        json.dump(report, sys.stdout, indent=2)
+        sys.stdout.write("\n")
+        section = report["partition"]
+        return 1 if section.get("error") or section.get("exit_codes", [0]) != [0, 0] else 0
     if getattr(args, "fleet", False) or getattr(args, "fleet_soak", False):
         report = (run_fleet_soak(args.fleet_soak_attempts, args.fleet_soak_kill_every, args.soak_replay_capacity,
                                  args.fleet_soak_params)

@@ -251,7 +251,7 @@ def _measure(work: Path, cut: float, heal: float) -> dict:
     stamps = [r["outcome_stamp_ns"] for r in learnt]
     out.update({"attempts_made_by_cell": len(made), "attempts_learnt": len(learnt),
                 "attempts_lost_to_learner": len(made) - len(learnt), "learnt_twice": len(stamps) - len(set(stamps)),
-                "learner_outcomes_heard_again": learner_side.get("outcomes_heard_again"),
+                "learner_heard_outcomes": learner_side.get("attempts"),
                 "learner_error": learner_side.get("error"), "cell_error": cell_side.get("error"),
                 "learner_exit_codes": learner_side.get("exit_codes"), "cell_exit_codes": cell_side.get("exit_codes")})
     return out

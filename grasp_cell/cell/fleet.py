@@ -274,7 +274,6 @@ def run_fleet(spec: FleetSpec, stop: threading.Event | None = None) -> dict:
         "name": spec.name, "run_dir": str(run_dir), "role": spec.role, "cells": spec.cells,
         "cell_index": spec.cell_index if spec.role == "cell" else None, "attempts": monitor.grasps,
         "successes": monitor.successes, "pushes": monitor.pushes, "wall_s": round(wall, 1),
-        "outcomes_heard_again": monitor.repeats,
         "attempts_per_s": round(monitor.grasps / wall, 3) if wall else None, "per_cell": per_cell,
         "learner": monitor.learner_stats(), "learner_resources": samples, "cell_kills": kills,
         "node_params": spec.node_params, "params_file": params_file_record(spec.params_file), "node_pids": sorted(node_pids),

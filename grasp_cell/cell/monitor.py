@@ -59,11 +59,6 @@ class OutcomeMonitor:
         # per cell: a command came after the last outcome (counts cannot tell: the first command of a learner
         # that starts after this monitor can be published before the monitor matched its publisher)
         self._commanded: dict[str, bool] = dict.fromkeys(self.cell_grasps, False)
-        # the outcomes heard lately, per cell: a transient-local writer sends its last EVENT_QUEUE_DEPTH outcomes
-        # again to a reader that matches it anew (after a network partition longer than the DDS lease, both
-        # sides forget and rediscover each other), and those must not count twice
-        self._heard: dict[str, deque] = {}
-        self.repeats = 0  # outcomes heard again and not counted
         # the longest silences between two commands of a cell (a partition or a hung node shows here)
         self.command_gaps: dict[str, list[dict]] = {}
         self._last_command: dict[str, float] = {}
@@ -119,12 +114,6 @@ class OutcomeMonitor:
                 outcome = from_status(status, to_nanoseconds(msg.header.stamp))
             except ValueError:
                 continue
-            key = (outcome.stamp_ns, outcome.primitive, outcome.attempt, f"{outcome.x:.6g}", f"{outcome.y:.6g}", outcome.message)
-            heard = self._heard.setdefault(cell, deque(maxlen=4 * EVENT_QUEUE_DEPTH))
-            if key in heard:
-                self.repeats += 1
-                continue
-            heard.append(key)
             self.outcomes.append(outcome)
             self.cells.append(cell)
             self._commanded[cell] = False

@@ -5,11 +5,13 @@ Both sides notice within a few seconds (DDS liveliness: the learner logs `cell_0
 liveliness`, the cell's sim `policy_node: no DDS liveliness`) and log the other back after the heal; neither
 crashes; the command in flight when the link drops is forgotten once DDS drops the cell (its participant lease,
 20 s) and its outcome, published into the cut, is lost to the learner: the cell counts it, the learner learns it
-not (at most one attempt per cut); after the heal the learner's monitor hears the cell's last outcomes again
-(the topic is transient local) and counts none twice; the cell is commanded again within seconds of the heal.
+not (at most one attempt per cut); after the heal the learner's runner, whose monitor reads the transient-local
+outcome topic, hears the cell's outcomes again, and counts none twice; the cell is commanded again within
+seconds of the heal.
 Every step learnt is one outcome the cell's sim published, none twice, s and s' on either side of it.
-The fixes this guards: the liveliness watches (no side logged the cut before) and the monitor's repeat filter
-(without it the learner's outcomes.csv holds the cell's last outcomes twice after the heal).
+The fixes this guards: the liveliness watches (no side logged the cut before), and a time-out that no longer acts
+on a state that may predate the command (the command in flight ran in the cut and its outcome was lost: the
+next command was decided on the scene before it, and `assert_learnt_once_and_in_order` failed).
 `grasp_cell bench --partition` runs the same with a 120 s cut.
 """
 

@@ -193,20 +193,27 @@ def test_a_fleet_cell_whose_sim_is_stopped_is_noticed_while_the_other_cell_goes_
             watch.wait_mid_primitive("/cell_1", timeout=120)
             answered, others = len(watch.outcomes("/cell_1")), len(watch.outcomes("/cell_0"))
             stopped = pause(stopped_cell.processes["grasp_sim_node"].pid)
-            assert watch.when(log, "cell_1: grasp_sim_node: no DDS liveliness", 10), text_of(log)[-2000:]
+            lapse = watch.when(log, "cell_1: grasp_sim_node: no DDS liveliness", 10)
+            assert lapse is not None, text_of(log)[-2000:]
             assert watch.when(log, "cell_1: no outcome for", 10), text_of(log)[-2000:]
             assert "(cell_1: grasp_sim_node not alive" in re.search(r"cell_1: no outcome for .*", text_of(log)).group(0)
             # below the 20 s DDS participant lease: the learner keeps the stopped sim's endpoints, no restart is seen
             watch.probe.spin(max(0.0, stopped + HUNG_FOR_S - time.monotonic()))
             assert len(watch.outcomes("/cell_1")) == answered
             assert len(watch.outcomes("/cell_0")) > others, "the other cell stood still while cell_1 hung"
-            resume(stopped_cell.processes["grasp_sim_node"].pid)
+            during = len(watch.outcomes("/cell_0")) - others
+            commands = len(watch.commands["/cell_1"])
+            resumed = resume(stopped_cell.processes["grasp_sim_node"].pid)
             assert watch.when(log, "cell_1: grasp_sim_node back after", 10), text_of(log)[-2000:]
+            assert watch.probe.wait_for(lambda: len(watch.commands["/cell_1"]) > commands, 30), text_of(log)[-2000:]
+            acted = watch.commands["/cell_1"][commands] - resumed
             assert watch.probe.wait_for(lambda: len(watch.outcomes("/cell_1")) >= answered + 3, 60), text_of(log)[-2000:]
             assert not any(group.dead() for group in (*cells, learner)), text_of(log)[-2000:]
         assert "Traceback" not in text_of(log) and "the cell restarted" not in text_of(log)
         for k in range(2):
             rows = read_rows(spec.run_dir / "attempts.csv", cell=f"cell_{k}")
             assert_learnt_once_and_in_order(rows, outcomes_of(watch.outcomes(f"/cell_{k}")))
+        print(f"cell_1's lapse logged {lapse - stopped:.1f} s after SIGSTOP; cell_0 answered {during} commands "
+              f"meanwhile; cell_1 commanded again {acted:.2f} s after SIGCONT")
     finally:
         watch.probe.close()
