@@ -178,11 +178,17 @@ def _first(lines, text: str, after: float, before: float = float("inf")) -> tupl
     return next(((t, line) for t, line in lines if after <= t < before and text in line), None)
 
 
-def partition_run(work: Path, cut_s: float, attempts: int = 10, cut_after: int = 3, timeout_s: float = 900.0) -> dict:
-    """One learner + one cell, the link cut for `cut_s` s once `cut_after` attempts are learnt; the figures."""
+def partition_run(work: Path, cut_s: float, attempts: int = 10, cut_after: int = 3, timeout_s: float = 900.0,
+                  camera_rate: float = 1.0) -> dict:
+    """One learner + one cell, the link cut for `cut_s` s once `cut_after` attempts are learnt; the figures.
+
+    `camera_rate`: the sim's idle frames per second (its default 1). Faster, an idle frame nearly always reaches
+    the learner between its decision and the primitive, the state a command lost in the cut may predate."""
     work.mkdir(parents=True, exist_ok=True)
     params = work / "small.yaml"
-    params.write_text(yaml.safe_dump(SMALL))
+    node_params = yaml.safe_load(yaml.safe_dump(SMALL))
+    node_params["/**/grasp_sim_node"]["ros__parameters"]["camera_rate"] = camera_rate
+    params.write_text(yaml.safe_dump(node_params))
     env = two_host_environment(work)
     hosts = TwoHosts()
     processes: list = []
@@ -210,6 +216,7 @@ def partition_run(work: Path, cut_s: float, attempts: int = 10, cut_after: int =
         stop_roles(processes)
         hosts.close()
     figures: dict = {"cut_s": cut_s, "attempts_per_role": attempts, "cut_after_learnt": cut_after,
+                     "camera_rate": camera_rate,
                      "exit_codes": [p.returncode for p in processes], "namespaces_removed": hosts.gone(),
                      "cut_wall": cut, "heal_wall": heal}
     if cut is None:

@@ -29,7 +29,8 @@ def test_a_30_s_partition_is_noticed_on_both_sides_and_healed_without_counting_t
     reason = cannot_create_namespaces()
     if reason:
         pytest.skip(f"partition test skipped: {reason}")
-    figures = partition_run(tmp_path, CUT_S, attempts=8, cut_after=3, timeout_s=600)
+    # idle frames at 5 Hz: one reaches the learner between its decision and the primitive cut off in flight
+    figures = partition_run(tmp_path, CUT_S, attempts=8, cut_after=3, timeout_s=600, camera_rate=5.0)
     print(figures)
     assert "error" not in figures, figures
     assert figures["namespaces_removed"], figures
