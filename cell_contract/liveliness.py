@@ -65,6 +65,7 @@ class LivelinessWatch:
 
     @property
     def lapsed(self) -> bool:
+        """Alive once, silent now (stopped, hung or cut off); a writer its node closed is not lapsed."""
         return self.seen and not self.alive
 
     def silent_for(self) -> float:
@@ -83,13 +84,19 @@ class LivelinessWatch:
             return
         self.alive = alive
         log = self.node.get_logger()
-        if not alive:
+        topic = self.subscription.topic_name
+        if not alive and info.not_alive_count == 0:
+            # the writer is gone, not silent: its node closed it (a clean stop) or DDS dropped its participant
+            self.seen = False
+            self.lost_at = None
+        elif not alive:
             self.lost_at = time.monotonic()
             self.lapses += 1
-            log.warn(f"{self.what}: no DDS liveliness on {self.topic} for {WATCH_LEASE_S:.0f} s: "
+            log.warn(f"{self.what}: no DDS liveliness on {topic} for {WATCH_LEASE_S:.0f} s: "
                      "stopped, hung or cut off (a slow node stays alive)")
-        elif self.seen and self.lost_at is not None:
+        elif self.lost_at is not None:
             self.last_lapse_s = time.monotonic() - self.lost_at + WATCH_LEASE_S
+            self.lost_at = None
             log.info(f"{self.what} back after {self.last_lapse_s:.1f} s without liveliness")
         self.seen = self.seen or alive
         if self.on_change is not None:

@@ -45,6 +45,10 @@ def test_a_30_s_partition_is_noticed_on_both_sides_and_healed_without_counting_t
         assert figures[key] is not None and figures[key] < 30, (key, figures)
     # commanded again after the heal (generous: only guards against a hang; the figure is in docs/reliability.md)
     assert figures["commanded_again_after_heal_s"] is not None and figures["commanded_again_after_heal_s"] < 60, figures
+    # the command in flight at the cut: forgotten once DDS dropped the cell (the cut outlasts its 20 s lease)
+    assert isinstance(figures["command_in_flight"], list), figures
+    assert any("its sim left" in entry["log"] or "no outcome for" in entry["log"]
+               for entry in figures["command_in_flight"]), figures
     assert figures["learnt_twice"] == 0
     assert 0 <= figures["attempts_lost_to_learner"] <= 1, figures
     outcomes = outcomes_from_rows(read_rows(tmp_path / "cell_host" / "fleet" / "outcomes.csv"))
