@@ -282,7 +282,8 @@ def _fleet_summary(spec: FleetSpec, monitor: OutcomeMonitor, result: Supervised,
     per_cell = {label: {"attempts": monitor.cell_grasps.get(label, 0), "before_resume": already[label],
                         "commands": monitor.cell_commands.get(label, 0),
                         "heightmap_frames": monitor.heightmap_frames.get(label),
-                        "attempts_per_s": round(monitor.cell_grasps.get(label, 0) / wall, 3) if wall else None}
+                        "attempts_per_s": round(monitor.cell_grasps.get(label, 0) / wall, 3) if wall else None,
+                        "longest_command_gaps": monitor.command_gaps.get(label, [])}
                 for label in labels}
     return {
         "name": spec.name, "run_dir": str(spec.run_dir), "role": spec.role, "cells": spec.cells,
