@@ -8,15 +8,17 @@ STAMP := $(VENV)/.grasp_cell-installed
 .PHONY: demo demo-train test test-fast lint bench clean-venv
 
 INTERFACES := interfaces/build_interfaces.py interfaces/wheel_targets.cmake \
-	$(wildcard interfaces/*/package.xml interfaces/*/CMakeLists.txt interfaces/*/msg/*.msg)
+	$(wildcard interfaces/*/package.xml interfaces/*/CMakeLists.txt interfaces/*/msg/*.msg interfaces/*/srv/*.srv \
+		interfaces/*/action/*.action)
 
 $(STAMP): requirements.txt setup.py package.xml $(INTERFACES)
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
 	$(BIN)/pip install -r requirements.txt
 	$(BIN)/pip install --no-deps --no-build-isolation -e .
-	@# tf2_msgs is not among the pip wheels: built here, once. Without it the cell runs, minus /tf.
+	@# tf2_msgs is not among the pip wheels, grasp_cell_interfaces is the project's own: built here, once. Without
+	@# them the cell runs, minus /tf, the policy's service and the typed outcome.
 	$(BIN)/python interfaces/build_interfaces.py || \
-		echo "WARNING: tf2_msgs was not built: grasp_sim_node will not publish /tf and /tf_static"
+		echo "WARNING: interfaces not built: no /tf and /tf_static, no policy service, no typed outcome"
 	touch $(STAMP)
 
 # the shipped network (models/default) on 3 test runs of 10-object clutter: the benchmark's table in a few minutes

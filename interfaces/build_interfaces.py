@@ -1,16 +1,21 @@
-"""Build the interface packages under interfaces/ (tf2_msgs) with colcon from the ROS 2 pip wheels.
+"""Build the interface packages under interfaces/ (tf2_msgs, grasp_cell_interfaces) with colcon from the ROS 2
+pip wheels.
 
-The pip wheels ship rclpy and the common message packages but no tf2_msgs; they do ship ament_cmake,
-rosidl and the typesupport generators, so the package is built the ROS way, once, by `make`:
+The pip wheels ship rclpy and the common message packages but no tf2_msgs, and grasp_cell_interfaces (the
+policy's service and the typed outcome) is the project's own; the wheels do ship ament_cmake, rosidl and the
+typesupport generators, so the packages are built the ROS way, once, by `make`:
 
     .venv/bin/python interfaces/build_interfaces.py            # installs into the venv itself
 
 By default it installs into the venv's own prefix, beside the wheels' message packages
-(lib/libtf2_msgs__*.so, lib/python3.X/site-packages/tf2_msgs, share/tf2_msgs), where the wheels'
-loader already looks: console scripts and node subprocesses need nothing sourced.
+(lib/libtf2_msgs__*.so, lib/python3.X/site-packages/tf2_msgs, share/tf2_msgs, the same for
+grasp_cell_interfaces), where the wheels' loader already looks: console scripts and node subprocesses need
+nothing sourced.
 `--install-base DIR` installs elsewhere (tests build into a temporary directory).
 
-Where a tf2_msgs is importable already (a full ROS install), nothing is built: that one is used.
+Where a package is importable already from elsewhere (tf2_msgs on a full ROS install, or a workspace's
+grasp_cell_interfaces), it is not built: that one is used. Each built package's type hashes are printed
+(msgs_doc/interfaces.md lists them).
 """
 
 from __future__ import annotations
@@ -26,9 +31,14 @@ import time
 from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
-PACKAGES = ("tf2_msgs",)
-# Each package's check: the module to import and the messages whose type hashes are printed.
-CHECKS = {"tf2_msgs": ("tf2_msgs.msg", ("TFMessage",))}
+PACKAGES = ("tf2_msgs", "grasp_cell_interfaces")
+# Each package's check: the modules to import and the interfaces (msg/Name, srv/Name, action/Name) whose type hashes
+# are printed.
+CHECKS = {
+    "tf2_msgs": (("tf2_msgs.msg",), ("msg/TFMessage",)),
+    "grasp_cell_interfaces": (("grasp_cell_interfaces.msg", "grasp_cell_interfaces.srv"),
+                              ("msg/ActionCandidate", "msg/ActionOutcome", "srv/GetActionCandidates")),
+}
 
 
 def python_site_packages(prefix: Path) -> Path:
@@ -96,19 +106,21 @@ def build(packages: list[str], prefix: Path, install_base: Path, build_base: Pat
         return subprocess.run(command, env=env, stdout=log, stderr=subprocess.STDOUT, cwd=build_base).returncode
 
 
-def type_hashes(install_base: Path, package: str, messages) -> dict:
+def type_hashes(install_base: Path, package: str, interfaces) -> dict:
+    """{"package/kind/Name": its RIHS01 hash} from the type descriptions rosidl installs (share/package/kind/Name.json;
+    a service's file describes its request, response and event too, under their own names)."""
     hashes = {}
-    for message in messages:
-        description = json.loads((install_base / "share" / package / "msg" / f"{message}.json").read_text())
-        name = f"{package}/msg/{message}"
+    for interface in interfaces:
+        description = json.loads((install_base / "share" / package / f"{interface}.json").read_text())
+        name = f"{package}/{interface}"
         hashes[name] = next(h["hash_string"] for h in description["type_hashes"] if h["type_name"] == name)
     return hashes
 
 
-def check_import(module: str, install_base: Path, prefix: Path) -> subprocess.CompletedProcess:
+def check_import(modules, install_base: Path, prefix: Path) -> subprocess.CompletedProcess:
     env = None if install_base.resolve() == prefix.resolve() else runtime_environment(install_base)
-    return subprocess.run([sys.executable, "-c", f"import {module}"], env=env, capture_output=True, text=True,
-                          timeout=120)
+    return subprocess.run([sys.executable, "-c", f"import {', '.join(modules)}"], env=env, capture_output=True,
+                          text=True, timeout=120)
 
 
 def main(argv=None) -> int:
@@ -126,7 +138,7 @@ def main(argv=None) -> int:
 
     wanted = []
     for package in PACKAGES:
-        module = CHECKS[package][0]
+        module = CHECKS[package][0][-1]
         found = None if args.force else importable_elsewhere(module, install_base)
         if found:
             print(f"{package}: using the installed one at {found}")
@@ -149,13 +161,13 @@ def main(argv=None) -> int:
         print(f"building {', '.join(wanted)} failed; the whole log is in {log_file}", file=sys.stderr)
         return 1
     for package in wanted:
-        module, messages = CHECKS[package]
-        imported = check_import(module, install_base, prefix)
+        modules, interfaces = CHECKS[package]
+        imported = check_import(modules, install_base, prefix)
         if imported.returncode != 0:
             print(imported.stderr[-3000:], file=sys.stderr)
-            print(f"{package} was built but `import {module}` fails", file=sys.stderr)
+            print(f"{package} was built but `import {', '.join(modules)}` fails", file=sys.stderr)
             return 1
-        for name, type_hash in type_hashes(install_base, package, messages).items():
+        for name, type_hash in type_hashes(install_base, package, interfaces).items():
             print(f"{name}: {type_hash}")
     print(f"built {', '.join(wanted)} in {time.monotonic() - started:.0f} s")
     return 0

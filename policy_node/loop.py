@@ -236,8 +236,10 @@ class OnlineLoop:
             return self.complete(cell, obs, target)
         return None
 
-    def on_outcome(self, cell: CellLoop, outcome: Outcome, target: str = "") -> tuple[Step | None, str | None]:
-        """An outcome: (the completed step or None, a warning worth logging or None)."""
+    def on_outcome(self, cell: CellLoop, outcome: Outcome, target: str = "",
+                   act: bool = True) -> tuple[Step | None, str | None]:
+        """An outcome: (the completed step or None, a warning worth logging or None). `act=False`: decide nothing
+        on completing (a cell that an external executor drives)."""
         pending = cell.pending
         if cell.phase != WAIT_OUTCOME or pending is None:
             return None, f"unexpected {outcome.primitive} outcome while {cell.phase}; ignored"
@@ -252,11 +254,11 @@ class OnlineLoop:
                 cell.forget_command()
                 return None, warning
             cell.outcome = outcome
-            return self.complete(cell, None, target), warning  # no new frame follows a rejection: s' = s
+            return self.complete(cell, None, target, act), warning  # no new frame follows a rejection: s' = s
         cell.outcome = outcome
         cell.set_phase(WAIT_NEXT_STATE)
         if cell.latest is not None and cell.latest.stamp_ns >= outcome.stamp_ns:
-            return self.complete(cell, cell.latest, target), None  # s' arrived before the outcome
+            return self.complete(cell, cell.latest, target, act), None  # s' arrived before the outcome
         return None, None
 
     def conclude(self, cell: CellLoop, outcome: Outcome, next_obs: Observation, target: str = "",
