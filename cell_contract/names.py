@@ -29,6 +29,8 @@ SCENE = "grasp_cell/scene"
 GRASP_COMMAND = "grasp_cell/cmd/grasp"
 PUSH_COMMAND = "grasp_cell/cmd/push"
 OUTCOME = "grasp_cell/outcome"
+# The same outcome typed (grasp_cell_interfaces/msg/ActionOutcome): the sim's and an external executor's
+ACTION_OUTCOME = "grasp_cell/action_outcome"
 TARGET_SHAPE = "grasp_cell/target_shape"  # the target in force, latched ('' = untargeted)
 RESET_SCENE_SERVICE = "grasp_cell/reset_scene"
 # image_transport's names: the raw topic plus the transport's suffix.
@@ -46,6 +48,8 @@ POINT_CLOUD = "camera/points"
 
 Q_MAP = "policy/q_map"
 POLICY_METRICS = "policy/metrics"
+# The policy's ranked actions for a state (grasp_cell_interfaces/srv/GetActionCandidates)
+GET_ACTION_CANDIDATES = "policy/get_action_candidates"
 
 PRIMITIVES = ("grasp", "push")
 

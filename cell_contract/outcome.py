@@ -1,8 +1,10 @@
-"""The outcome of a primitive, as published on /grasp_cell/outcome.
+"""The outcome of a primitive, as published on /grasp_cell/outcome and /grasp_cell/action_outcome.
 
-One diagnostic_msgs/DiagnosticStatus per executed (OK) or rejected (WARN) command;
-`values` are KeyValue strings. This module is pure Python; `to_status` / `from_status`
-convert to and from the message (imported lazily so ROS-free code can use the rest).
+On /grasp_cell/outcome one diagnostic_msgs/DiagnosticStatus per executed (OK) or rejected (WARN) command;
+`values` are KeyValue strings. On /grasp_cell/action_outcome the same as a typed
+grasp_cell_interfaces/msg/ActionOutcome, which also carries the command as it was executed (its stamp names
+the state it was chosen on). This module is pure Python; `to_status` / `from_status` and `to_action_outcome` /
+`from_action_outcome` convert to and from the messages (imported lazily so ROS-free code can use the rest).
 """
 
 from __future__ import annotations
@@ -117,3 +119,55 @@ def from_status(status, stamp_ns: int = 0) -> Outcome:
     values = {kv.key: kv.value for kv in status.values}
     executed = status.level == DiagnosticStatus.OK
     return outcome_from_values(status.name, executed, status.message, values, stamp_ns)
+
+
+def to_action_outcome(outcome: Outcome, command_stamp_ns: int = 0, frame_id: str = "world"):
+    """The typed outcome; `command_stamp_ns`: the executed command's stamp (the state it was chosen on)."""
+    from grasp_cell_interfaces.msg import ActionOutcome
+
+    from .geometry import yaw_to_quaternion
+    from .sim_time import to_time_msg
+
+    msg = ActionOutcome()
+    msg.header.stamp, msg.header.frame_id = to_time_msg(outcome.stamp_ns * 1e-9), frame_id
+    msg.primitive = outcome.primitive
+    command = msg.command
+    command.header.stamp, command.header.frame_id = to_time_msg(command_stamp_ns * 1e-9), frame_id
+    command.pose.position.x, command.pose.position.y, command.pose.position.z = outcome.x, outcome.y, outcome.z
+    if math.isfinite(outcome.yaw):
+        o = command.pose.orientation
+        o.x, o.y, o.z, o.w = yaw_to_quaternion(outcome.yaw)
+    msg.executed, msg.message = outcome.executed, outcome.message
+    msg.success, msg.object_id, msg.object_shape = outcome.success, outcome.object_id, outcome.object_shape
+    msg.lifted_shapes = [shape for shape in outcome.lifted_shapes.split(",") if shape]
+    msg.double_lift = outcome.double_lift
+    msg.target_shape, msg.target_hit = outcome.target_shape, outcome.target_hit
+    msg.attempt = outcome.attempt
+    msg.objects_remaining, msg.objects_removed = outcome.objects_remaining, outcome.objects_removed
+    msg.scene_objects = outcome.scene_objects
+    msg.scene_reset, msg.reset_reason = outcome.scene_reset, outcome.reset_reason
+    return msg
+
+
+def from_action_outcome(msg) -> tuple[Outcome, int]:
+    """(the outcome, its command's stamp in ns) from a typed outcome; ValueError on one that names no primitive
+    or no finite position."""
+    from .geometry import quaternion_problem, quaternion_to_yaw
+    from .sim_time import to_nanoseconds
+
+    if msg.primitive not in ("grasp", "push"):
+        raise ValueError(f"outcome primitive {msg.primitive!r} is neither grasp nor push")
+    position, o = msg.command.pose.position, msg.command.pose.orientation
+    if not all(math.isfinite(v) for v in (position.x, position.y, position.z)):
+        raise ValueError(f"outcome command position ({position.x}, {position.y}, {position.z}) is not finite")
+    quaternion = (o.x, o.y, o.z, o.w)
+    yaw = math.nan if quaternion_problem(*quaternion) else quaternion_to_yaw(*quaternion)
+    outcome = Outcome(
+        primitive=msg.primitive, executed=bool(msg.executed), message=msg.message, attempt=int(msg.attempt),
+        success=bool(msg.success), object_id=int(msg.object_id), object_shape=msg.object_shape,
+        target_shape=msg.target_shape, target_hit=bool(msg.target_hit), objects_remaining=int(msg.objects_remaining),
+        scene_reset=bool(msg.scene_reset), x=float(position.x), y=float(position.y), z=float(position.z), yaw=yaw,
+        lifted_shapes=",".join(msg.lifted_shapes), double_lift=bool(msg.double_lift),
+        objects_removed=int(msg.objects_removed), scene_objects=int(msg.scene_objects), reset_reason=msg.reset_reason,
+        stamp_ns=to_nanoseconds(msg.header.stamp))
+    return outcome, to_nanoseconds(msg.command.header.stamp)

@@ -26,17 +26,21 @@ try:
     from tf2_msgs.msg import TFMessage
 except ImportError:  # a pip install builds tf2_msgs at `make` (interfaces/build_interfaces.py)
     TFMessage = None
+try:
+    from grasp_cell_interfaces.msg import ActionOutcome
+except ImportError:  # built at `make` too: without it only the DiagnosticArray outcome is published
+    ActionOutcome = None
 
 from cell_contract import names
 from cell_contract.compressed import compressed_color, compressed_depth
 from cell_contract.geometry import quaternion_problem, quaternion_to_yaw
 from cell_contract.images import camera_info_from_intrinsics, numpy_to_image
 from cell_contract.node_main import run_node
-from cell_contract.outcome import BUSY_MESSAGE, to_status
+from cell_contract.outcome import BUSY_MESSAGE, to_action_outcome, to_status
 from cell_contract.messages import pose_stamped
 from cell_contract.params import WORKSPACE_PARAMETERS, check_choice, declare, declare_workspace, workspace_from
 from cell_contract.qos import EVENT_QUEUE_DEPTH, event_qos, latched_qos, stream_qos
-from cell_contract.sim_time import to_time_msg
+from cell_contract.sim_time import to_nanoseconds, to_time_msg
 
 from .camera import CameraConfig
 from .cell import CellConfig, GraspCell
@@ -72,6 +76,8 @@ class GraspSimNode(Node):
         self.joint_pub = self.create_publisher(JointState, names.JOINT_STATES, stream)
         self.scene_pub = self.create_publisher(MarkerArray, names.SCENE, latched)
         self.outcome_pub = self.create_publisher(DiagnosticArray, names.OUTCOME, event_qos())
+        self.action_outcome_pub = (None if ActionOutcome is None else
+                                   self.create_publisher(ActionOutcome, names.ACTION_OUTCOME, event_qos()))
         self.target_pub = self.create_publisher(String, names.TARGET_SHAPE, latched)
         self._published_target = None
         self.description_pub = self.create_publisher(String, names.ROBOT_DESCRIPTION, latched)
@@ -200,15 +206,15 @@ class GraspSimNode(Node):
             self.get_logger().warn(f"rejected {primitive}: {reason}", throttle_duration_sec=1.0)
             with self._lock:
                 outcome = self.cell.rejected(primitive, reason, *xyz, yaw)
-            self._publish_outcome(outcome)
+            self._publish_outcome(outcome, to_nanoseconds(msg.header.stamp))
             return
         self._busy.set()
-        self._commands.put((primitive, xyz, yaw))
+        self._commands.put((primitive, xyz, yaw, to_nanoseconds(msg.header.stamp)))
 
     def _work(self) -> None:
         while not self._stop.is_set():
             try:
-                primitive, xyz, yaw = self._commands.get(timeout=0.2)
+                primitive, xyz, yaw, command_stamp_ns = self._commands.get(timeout=0.2)
             except queue.Empty:
                 continue
             accepting = False
@@ -222,7 +228,7 @@ class GraspSimNode(Node):
                     # publishing, a policy that answers the outcome at once was told "busy".
                     self._busy.clear()
                     accepting = True
-                    self._publish_outcome(outcome)
+                    self._publish_outcome(outcome, command_stamp_ns)
                     self._publish_state()  # s': the first frame at or after the outcome stamp
                 self.get_logger().info(
                     f"{primitive} #{outcome.attempt} at ({xyz[0]:.3f}, {xyz[1]:.3f}) yaw {math.degrees(yaw):.0f}: "
@@ -282,12 +288,15 @@ class GraspSimNode(Node):
             if delay > 0:
                 time.sleep(delay)
 
-    def _publish_outcome(self, outcome) -> None:
+    def _publish_outcome(self, outcome, command_stamp_ns: int) -> None:
+        """Both forms: the DiagnosticArray for its readers, then the typed one with the command's stamp."""
         array = DiagnosticArray()
         array.header.stamp = to_time_msg(outcome.stamp_ns * 1e-9)
         array.header.frame_id = names.WORLD_FRAME
         array.status = [to_status(outcome)]
         self.outcome_pub.publish(array)
+        if self.action_outcome_pub is not None:
+            self.action_outcome_pub.publish(to_action_outcome(outcome, command_stamp_ns, names.WORLD_FRAME))
 
     def _publish_state(self, camera_pose: bool = False) -> None:
         """Clock, one RGB-D frame with camera infos, joint states and scene markers, one stamp."""

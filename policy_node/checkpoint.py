@@ -55,6 +55,14 @@ def shipped_model(name: str | os.PathLike) -> Path:
     return SHIPPED_MODELS_DIR / str(name) if str(name) in SHIPPED_MODELS else Path(name).expanduser()
 
 
+def start_source(checkpoint_dir: Path, resume: bool, init_checkpoint: str) -> Path | None:
+    """Where a run's network comes from (start_agent): its own checkpoint when resuming, else init_checkpoint, else
+    nowhere (None: a fresh network)."""
+    if resume and (checkpoint_dir / CHECKPOINT_FILE).is_file():
+        return checkpoint_dir
+    return shipped_model(init_checkpoint) if init_checkpoint else None
+
+
 def start_agent(config: AgentConfig, checkpoint_dir: Path, resume: bool, init_checkpoint: str,
                 logger) -> tuple[DQNAgent, dict]:
     """The agent a run starts with, and the run state its checkpoint carried: the run's own checkpoint
@@ -62,12 +70,8 @@ def start_agent(config: AgentConfig, checkpoint_dir: Path, resume: bool, init_ch
     else a fresh agent. A checkpoint that does not load raises CheckpointError, naming it."""
     from .agent import DQNAgent
 
-    source = None
-    if resume and (checkpoint_dir / "agent.pt").is_file():
-        source = checkpoint_dir
-    elif init_checkpoint:
-        source = shipped_model(init_checkpoint)
-    elif resume:
+    source = start_source(checkpoint_dir, resume, init_checkpoint)
+    if source is None and resume:
         logger.warn(f"resume requested but {checkpoint_dir} holds no checkpoint: starting fresh")
     if source is None:
         return DQNAgent(config), {}

@@ -31,12 +31,13 @@ from cell_contract.files import atomic_write_json
 from cell_contract.grid import HeightmapGrid
 from cell_contract.listeners import ListenerGate
 from cell_contract.node_main import run_node
-from cell_contract.outcome import from_status
+from cell_contract.outcome import from_action_outcome, from_status
 from cell_contract.params import check_choice, declare, declare_workspace
 from cell_contract.sim_time import to_nanoseconds
 
 from . import parameters as table
 from .agent import CheckpointError, EpsilonSchedule, start_agent
+from .checkpoint import start_source
 from .attempt_log import RunRecord, metrics_values
 from .cell_port import CellPort
 from .conditioning import Conditioning
@@ -44,7 +45,13 @@ from .fleet import FleetSide
 from .learner import Learner
 from .loop import (COUNTERS, DONE, WAIT_DECISION, WAIT_NEXT_STATE, WAIT_OUTCOME, WAIT_SIM, WAIT_STATE, OnlineLoop,
                    Pending, Step)
+from .serving import OutcomeFilter, ServedLearning, model_label
 from .state import Observation
+
+try:
+    from .service_port import ServicePort
+except ImportError:  # grasp_cell_interfaces is built at `make` (interfaces/build_interfaces.py)
+    ServicePort = None
 
 
 class PolicyNode(Node):
@@ -100,6 +107,11 @@ class PolicyNode(Node):
             self.agent.start_acting_copy()  # decisions read a copy the learner refreshes after each update
             self.learner = Learner(self.loop, self._p("updates_per_attempt"), self._on_learnt,
                                    max_backlog=self._p("learner_backlog"), log=self._log)
+        self.drive = bool(self._p("drive_cell")) or self.fleet
+        self.outcomes = OutcomeFilter()  # the sim publishes each outcome on two topics
+        self.served = None if self.drive else ServedLearning(self.loop, self.cell)
+        self.service = self._start_service(start_source(self.checkpoint_dir, bool(self._p("resume")),
+                                                        self._p("init_checkpoint")))
         self.add_on_set_parameters_callback(self._on_set_parameters)
         self.add_post_set_parameters_callback(self._after_set_parameters)
         self.create_timer(0.25, self._watchdog)
@@ -140,6 +152,22 @@ class PolicyNode(Node):
         if "target_shape" in values or "identifier" in values:
             self.conditioning.describe()
 
+    def _start_service(self, source):
+        if self.fleet or ServicePort is None:
+            self.get_logger().warn(f"no {names.GET_ACTION_CANDIDATES} service: " + (
+                "a fleet's learner serves its cells' own loops" if self.fleet else
+                "grasp_cell_interfaces is not importable (pip installs: run "
+                "`.venv/bin/python interfaces/build_interfaces.py`)"))
+            return None
+        label, updates_at_start = model_label(source), self.agent.updates
+
+        def model() -> str:
+            learnt = self.agent.updates - updates_at_start
+            return label if self.agent.eval_mode else f"{label}, {learnt} updates learnt since"
+        return ServicePort(self, self.ports[0], model, self._p("service_queue_depth"),
+                           self.served.served.add if self.served else (lambda ranking: None),
+                           lambda msg: self._on_action_outcome(self.ports[0], msg))
+
     # --- inputs ----------------------------------------------------------------------------
     def _on_metadata(self, port: CellPort, msg: MapMetaData) -> None:
         if port.take_grid(msg, self.loop):
@@ -155,6 +183,11 @@ class PolicyNode(Node):
             observation = self.conditioning.condition(observation)
             if self.fleet and self.loop.clock_went_back(port.cell, observation):
                 self._cell_restarted(port, observation, "the cell restarted")
+                return
+            if self.served is not None:  # an external executor drives the cell: s' of its last action, if it waits
+                step = self.served.on_state(observation, self.conditioning.target())
+                if step is not None:
+                    self._learn_and_record(port, step)
                 return
             self._handle(port, self.loop.on_state(port.cell, observation, self.conditioning.target()))
 
@@ -182,10 +215,30 @@ class PolicyNode(Node):
             except ValueError as error:
                 self.get_logger().warn(f"ignoring malformed outcome: {error}", throttle_duration_sec=5.0)
                 continue
-            self.conditioning.on_outcome_target(outcome.target_shape)
+            self._take_outcome(port, outcome, None)
+
+    def _on_action_outcome(self, port: CellPort, msg) -> None:
+        try:
+            outcome, command_stamp = from_action_outcome(msg)
+        except ValueError as error:
+            self.get_logger().warn(f"ignoring malformed {names.ACTION_OUTCOME}: {error}", throttle_duration_sec=5.0)
+            return
+        self._take_outcome(port, outcome, command_stamp)
+
+    def _take_outcome(self, port: CellPort, outcome, command_stamp: int | None) -> None:
+        """An outcome from either topic, once; `command_stamp`: the typed one's (the state its command was chosen on)."""
+        if not self.outcomes.first_time(outcome):
+            return
+        self.conditioning.on_outcome_target(outcome.target_shape)
+        if self.served is not None:
+            steps, warning = self.served.on_outcome(outcome, command_stamp, self.conditioning.target())
+            for step in steps:
+                self._learn_and_record(port, step)
+        else:
             step, warning = self.loop.on_outcome(port.cell, outcome, self.conditioning.target())
-            if warning:
-                self.get_logger().warn(f"{port.prefix}{warning}", throttle_duration_sec=5.0)
+        if warning:
+            self.get_logger().warn(f"{port.prefix}{warning}", throttle_duration_sec=5.0)
+        if self.served is None:
             self._handle(port, step)
 
     # --- the loop's results ----------------------------------------------------------------
@@ -252,6 +305,11 @@ class PolicyNode(Node):
     def _watch(self, port: CellPort) -> None:
         cell, waited = port.cell, port.cell.waited()
         prefix = port.prefix
+        if self.served is not None:  # an external executor drives the cell: only s' can be overdue
+            if cell.phase == WAIT_NEXT_STATE and waited > self._p("state_timeout"):
+                self.get_logger().warn(f"no heightmap at/after the outcome after {waited:.0f} s: learning without s'")
+                self._learn_and_record(port, self.served.state_timeout(self.conditioning.target()))
+            return
         if cell.phase == WAIT_SIM and cell.pending is not None:
             self._send(port)
         elif cell.phase == WAIT_OUTCOME and waited > self._p("outcome_timeout"):

@@ -39,6 +39,10 @@ NODE_PARAMETERS = (
     ("state_timeout", 10.0, "wall seconds to wait for s' after an outcome", 0.5, 3600.0, LIVE, None),
     ("request_frame_after", 5.0, "wall seconds without a usable heightmap before asking the sim for a "
      "new scene on /grasp_cell/reset_scene (0 = never)", 0.0, 3600.0, LIVE, None),
+    ("drive_cell", True, "decide and publish the cell's commands itself; false: only answer "
+     "/policy/get_action_candidates and learn from the outcomes reported for the candidates it served (an external "
+     "executor drives the cell)", None, None, RUN, None),
+    ("service_queue_depth", 16, "requests to /policy/get_action_candidates that wait their turn", 1, 1024, RUN, None),
 )
 CELLS_DESCRIPTION = ("a fleet: the cells this learner serves, a count (2 = /cell_0, /cell_1) or their namespaces "
                      "('cell_a,cell_b' or a string array); '' = the one cell of the node's own namespace")

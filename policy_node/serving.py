@@ -37,7 +37,7 @@ from cell_contract.outcome import Outcome
 from cell_contract.shapes import SHAPES
 
 from .acting import Decision, _use_threads, valid_masks
-from .geometry import GRASP, action_pose
+from .geometry import action_pose
 from .loop import POSE_TOLERANCE_M, WAIT_NEXT_STATE, WAIT_OUTCOME, WAIT_STATE, CellLoop, OnlineLoop, Pending, Step
 from .state import Observation
 
@@ -98,9 +98,9 @@ def check_target(target: str, use_mask: bool, identifier_loaded: bool) -> str:
     return target
 
 
-def check_grid(grid: HeightmapGrid | None, shape: tuple[int, int]) -> None:
-    """The sent heightmaps against the grid they claim (None: the policy's own grid, checked by the caller)."""
-    if grid is not None and grid.shape != shape:
+def check_grid(grid: HeightmapGrid, shape: tuple[int, int]) -> None:
+    """The sent heightmaps against the grid they claim."""
+    if grid.shape != shape:
         raise RequestError(f"metadata describes a {grid.height}x{grid.width} grid but the heightmaps are "
                            f"{shape[0]}x{shape[1]}")
     if shape[0] * shape[1] > MAX_GRID_CELLS or min(shape) < 1:
