@@ -20,7 +20,7 @@ from rclpy.qos import QoSProfile, ReliabilityPolicy
 from cell_contract import names
 from cell_contract.images import ImageFormatError, color_to_rgb, image_to_numpy
 from cell_contract.messages import grid_from_metadata, pose_stamped
-from cell_contract.qos import event_qos
+from cell_contract.qos import EVENT_QUEUE_DEPTH, stream_qos
 from cell_contract.sim_time import to_nanoseconds, to_time_msg
 
 from .serving import (
@@ -46,7 +46,8 @@ class ServicePort:
         qos = QoSProfile(depth=queue_depth, reliability=ReliabilityPolicy.RELIABLE)
         self.service = node.create_service(GetActionCandidates, names.GET_ACTION_CANDIDATES, self._serve,
                                            qos_profile=qos)
-        node.create_subscription(ActionOutcome, names.ACTION_OUTCOME, on_outcome, event_qos())
+        # volatile, as the DiagnosticArray outcome is read: matches a latched publisher (the sim's) and a plain one
+        node.create_subscription(ActionOutcome, names.ACTION_OUTCOME, on_outcome, stream_qos(EVENT_QUEUE_DEPTH))
 
     def _serve(self, request, response):
         try:
