@@ -122,9 +122,13 @@ def rank(agent, state: Observation, grid: HeightmapGrid, primitives: tuple[str, 
          avoid=()) -> Ranking:
     """The state's best `top_k` distinct actions of the allowed primitives (module docstring); fewer when fewer
     are valid, none when no allowed primitive may act anywhere."""
-    _use_threads(agent.thread_chooser.best() if agent.thread_chooser else agent.decide_threads)
+    chooser = agent.thread_chooser  # timed as a decision is: a ranking is one
+    threads = chooser.choose() if chooser else agent.decide_threads
+    _use_threads(threads)
     start = time.perf_counter()
     q = agent.q_maps(state)  # (2, R, H, W)
+    if chooser:
+        chooser.record(threads, (time.perf_counter() - start) * 1e3)
     masks = valid_masks(state.depth, agent.config)
     for index, name in enumerate(PRIMITIVES):
         if name not in primitives:

@@ -15,6 +15,7 @@ SECTIONS = (
     ("heightmap", "heightmap_node.bench"),
     ("policy", "policy_node.bench"),
     ("transport", "grasp_cell.bench.transport"),
+    ("service", "grasp_cell.bench.service"),  # the policy's service call against its decision, over DDS
     ("cell", "grasp_cell.bench.cell_speed"),  # last: the whole cell, after its parts, in the same run
 )
 SECTION_NAMES = tuple(name for name, _ in SECTIONS)
