@@ -137,7 +137,7 @@ def to_action_outcome(outcome: Outcome, command_stamp_ns: int = 0, frame_id: str
     if math.isfinite(outcome.yaw):
         o = command.pose.orientation
         o.x, o.y, o.z, o.w = yaw_to_quaternion(outcome.yaw)
-    msg.executed, msg.message = outcome.executed, outcome.message
+    msg.executed, msg.message = outcome.executed, outcome.message or ("executed" if outcome.executed else "rejected")
     msg.success, msg.object_id, msg.object_shape = outcome.success, outcome.object_id, outcome.object_shape
     msg.lifted_shapes = [shape for shape in outcome.lifted_shapes.split(",") if shape]
     msg.double_lift = outcome.double_lift

@@ -1,6 +1,7 @@
 """The README's ROS way, run as written: colcon build, source install/setup.bash, the executables found
 through the ament index (where `ros2 run` looks), and a node started from there."""
 
+import argparse
 import os
 import re
 import shutil
@@ -99,3 +100,36 @@ def test_the_readmes_node_line_starts_the_node(readme_workspace, tmp_path):
         if process.poll() is None:
             os.killpg(process.pid, signal.SIGKILL)
             process.wait()
+
+
+def readme_full_install() -> list[str]:
+    """The command lines of the README's full-install block (the ``` block under "On a full ROS 2 Jazzy install")."""
+    section = (REPO / "README.md").read_text().split("\nOn a full ROS 2 Jazzy install", 1)[1]
+    block = section.split("```\n", 1)[1].split("```", 1)[0]
+    return [line for line in block.splitlines() if line.strip()]
+
+
+def test_the_full_install_lines_give_colcon_the_interface_package(tmp_path):
+    """colcon finds no package inside another: the README's lines link grasp_cell_interfaces into the workspace,
+    where colcon finds it (an ament_cmake package) beside grasp_cell, and orders it first (grasp_cell uses it)."""
+    from colcon_core.package_augmentation import augment_packages
+    from colcon_core.package_discovery import add_package_discovery_arguments, discover_packages
+    from colcon_core.package_identification import get_package_identification_extensions
+    from colcon_core.topological_order import topological_order_packages
+
+    lines = readme_full_install()
+    build = next(i for i, line in enumerate(lines) if line.startswith("colcon build"))
+    checkout = tmp_path / "checkout"  # what colcon reads of the checkout: the package manifests
+    checkout.mkdir()
+    for name in ("package.xml", "setup.py", "setup.cfg", "interfaces"):
+        (shutil.copytree if (REPO / name).is_dir() else shutil.copy2)(REPO / name, checkout / name)
+    result = subprocess.run(bash(lines[:build]), cwd=checkout, capture_output=True, text=True, timeout=60)
+    assert result.returncode == 0, result.stderr[-2000:]
+    parser = argparse.ArgumentParser()
+    add_package_discovery_arguments(parser)
+    found = discover_packages(parser.parse_args(["--base-paths", str(tmp_path / "grasp_ws" / "src")]),
+                              get_package_identification_extensions())
+    assert {(d.name, d.type) for d in found} == {("grasp_cell", "ros.ament_python"),
+                                                 ("grasp_cell_interfaces", "ros.ament_cmake")}
+    augment_packages(found)  # their dependencies, from package.xml
+    assert [d.descriptor.name for d in topological_order_packages(found)] == ["grasp_cell_interfaces", "grasp_cell"]

@@ -10,12 +10,13 @@ from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import CameraInfo, Image, JointState
 from std_msgs.msg import String
 from std_srvs.srv import Trigger
+from grasp_cell_interfaces.msg import ActionOutcome
 from visualization_msgs.msg import MarkerArray
 
 from cell_contract import names
 from cell_contract.images import image_to_numpy, intrinsics_from_camera_info
-from cell_contract.outcome import from_status
-from cell_contract.sim_time import to_nanoseconds
+from cell_contract.outcome import from_action_outcome, from_status
+from cell_contract.sim_time import to_nanoseconds, to_time_msg
 from node_process import node_process
 from ros_probe import RosProbe
 
@@ -34,6 +35,7 @@ def sim(tmp_path_factory):
         probe = RosProbe()
         for topic, (msg_type, latched) in TOPICS.items():
             probe.subscribe(topic, msg_type, latched)
+        probe.subscribe(names.ACTION_OUTCOME, ActionOutcome)
         probe.grasp = probe.publisher(names.GRASP_COMMAND, PoseStamped)
         probe.push = probe.publisher(names.PUSH_COMMAND, PoseStamped)
         assert probe.wait_for(lambda: all(probe.messages[t] for t in TOPICS if t != names.OUTCOME), 60), (
@@ -88,14 +90,21 @@ def test_grasp_at_a_marker_gets_an_outcome_and_a_fresh_frame(sim):
     markers = [m for m in sim.messages[names.SCENE][-1].markers if m.ns in ("cube", "cylinder")]
     target = markers[0] if markers else [m for m in sim.messages[names.SCENE][-1].markers if m.ns][0]
     frames_before = len(sim.messages[names.DEPTH_IMAGE])
-    sim.grasp.publish(command(target.pose.position.x, target.pose.position.y,
-                              target.pose.position.z + target.scale.z / 2, 0.0))
+    typed_before = len(sim.messages[names.ACTION_OUTCOME])
+    grasp = command(target.pose.position.x, target.pose.position.y, target.pose.position.z + target.scale.z / 2, 0.0)
+    grasp.header.stamp = to_time_msg(0.25)  # the state it was chosen on
+    sim.grasp.publish(grasp)
     array = next_outcome(sim)
     status = array.status[0]
     assert status.name == "grasp" and status.level == DiagnosticStatus.OK
     outcome = from_status(status)
     assert outcome.attempt == 1 and outcome.objects_remaining in (6, 7, 8)
     stamp = to_nanoseconds(array.header.stamp)
+    # the same outcome typed, with the command's stamp
+    assert sim.wait_for(lambda: len(sim.messages[names.ACTION_OUTCOME]) > typed_before, 20), "no typed outcome"
+    typed, command_stamp = from_action_outcome(sim.messages[names.ACTION_OUTCOME][typed_before])
+    assert command_stamp == 250_000_000 and typed.stamp_ns == stamp
+    assert typed.to_values() == outcome.to_values() and typed.executed and typed.message == status.message
     assert sim.wait_for(lambda: any(to_nanoseconds(f.header.stamp) >= stamp
                                     for f in sim.messages[names.DEPTH_IMAGE][frames_before:]), 20)
 
