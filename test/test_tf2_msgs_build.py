@@ -1,7 +1,10 @@
-"""tf2_msgs for pip installs: `make` builds it with colcon from the wheels (interfaces/), and it is
-the upstream type: same name, same fields, same type hash, the same bytes on the wire."""
+"""The interface packages for pip installs: `make` builds them with colcon from the wheels (interfaces/). tf2_msgs
+is the upstream type: same name, same fields, same type hash, the same bytes on the wire. grasp_cell_interfaces
+(the policy's service and the typed outcome) builds with its msg and srv type hashes as msgs_doc/interfaces.md
+lists them."""
 
 import os
+import re
 import shutil
 import subprocess
 import sys
@@ -15,6 +18,9 @@ sys.path.insert(0, str(REPO / "interfaces"))
 from build_interfaces import runtime_environment  # noqa: E402
 
 from cell_contract.processes import stop_process_group  # noqa: E402
+
+# the fresh build compiles both packages' typesupports (about 2 minutes on 2 idle cores; far more beside other work)
+pytestmark = pytest.mark.timeout(1200)
 
 # tf2_msgs/msg/TFMessage's type hash on ROS 2 Jazzy, as its /tf publishers announce it.
 JAZZY_TFMESSAGE_HASH = "RIHS01_e369d0f05a23ae52508854b66f6aa0437f3449d652e8cbf22d5abe85d020f087"
@@ -73,7 +79,7 @@ def fresh_build(tmp_path_factory):
     result = subprocess.run(
         [sys.executable, str(root / "interfaces" / "build_interfaces.py"), "--force",
          "--install-base", str(install), "--build-base", str(root / "build")],
-        capture_output=True, text=True, timeout=600)
+        capture_output=True, text=True, timeout=1100)
     assert result.returncode == 0, result.stdout[-3000:] + result.stderr[-3000:]
     return install, result.stdout
 
@@ -122,3 +128,61 @@ def test_fresh_build_publishes_what_the_venvs_tf2_msgs_reads(fresh_build, tmp_pa
     finally:
         probe.close()
         stop_process_group(publisher)
+
+
+GRASP_CELL_INTERFACES = ("msg/ActionCandidate", "msg/ActionOutcome", "srv/GetActionCandidates")
+
+
+def documented_hashes() -> dict:
+    """{"grasp_cell_interfaces/kind/Name": hash} from msgs_doc/interfaces.md's table."""
+    text = (REPO / "msgs_doc" / "interfaces.md").read_text()
+    return dict(re.findall(r"^\| `(grasp_cell_interfaces/\w+/\w+)` \| `(RIHS01_[0-9a-f]{64})` \|$", text, re.MULTILINE))
+
+
+def test_fresh_build_prints_the_documented_hashes_of_grasp_cell_interfaces(fresh_build):
+    install, printed = fresh_build
+    documented = documented_hashes()
+    assert sorted(documented) == sorted(f"grasp_cell_interfaces/{name}" for name in GRASP_CELL_INTERFACES)
+    for name, type_hash in documented.items():
+        assert f"{name}: {type_hash}" in printed, (name, printed[-2000:])
+    # what `ros2 interface show` and `ros2 interface list` look up: the service is indexed beside the messages
+    from ament_index_python import get_resource
+
+    old = os.environ.get("AMENT_PREFIX_PATH")
+    os.environ["AMENT_PREFIX_PATH"] = str(install)
+    try:
+        interfaces, _ = get_resource("rosidl_interfaces", "grasp_cell_interfaces")
+    finally:
+        os.environ.pop("AMENT_PREFIX_PATH") if old is None else os.environ.__setitem__("AMENT_PREFIX_PATH", old)
+    assert {f"{name}.srv" if name.startswith("srv/") else f"{name}.msg" for name in GRASP_CELL_INTERFACES} <= \
+        set(interfaces.split())
+
+
+def test_the_venv_serves_and_calls_grasp_cell_interfaces_in_one_process():
+    """As a console script would, nothing sourced: the service and the outcome message work through rclpy (a call
+    answered, an outcome serialised and read back)."""
+    env = {key: value for key, value in os.environ.items()
+           if key not in ("PYTHONPATH", "LD_LIBRARY_PATH", "AMENT_PREFIX_PATH", "_ROS_WHEELS_BOOTSTRAP_COMPLETE")}
+    script = textwrap.dedent("""
+        import rclpy
+        from rclpy.serialization import deserialize_message, serialize_message
+        from grasp_cell_interfaces.msg import ActionCandidate, ActionOutcome
+        from grasp_cell_interfaces.srv import GetActionCandidates
+        outcome = ActionOutcome(primitive="grasp", lifted_shapes=["cube"], executed=True)
+        assert deserialize_message(serialize_message(outcome), ActionOutcome) == outcome
+        rclpy.init()
+        node = rclpy.create_node("interfaces_probe")
+        def serve(request, response):
+            response.success = True
+            response.candidates = [ActionCandidate(primitive=p, rotation=request.top_k) for p in request.primitives]
+            return response
+        node.create_service(GetActionCandidates, "probe_candidates", serve)
+        client = node.create_client(GetActionCandidates, "probe_candidates")
+        assert client.wait_for_service(timeout_sec=30)
+        future = client.call_async(GetActionCandidates.Request(primitives=["grasp", "push"], top_k=3))
+        rclpy.spin_until_future_complete(node, future, timeout_sec=30)
+        print([(c.primitive, c.rotation) for c in future.result().candidates])
+    """)
+    result = subprocess.run([sys.executable, "-c", script], env=env, cwd="/", capture_output=True, text=True, timeout=120)
+    assert result.returncode == 0, result.stderr[-2000:]
+    assert result.stdout.strip().splitlines()[-1] == "[('grasp', 3), ('push', 3)]"
