@@ -227,7 +227,7 @@ class PolicyNode(Node):
 
     def _take_outcome(self, port: CellPort, outcome, command_stamp: int | None) -> None:
         """An outcome from either topic, once; `command_stamp`: the typed one's (the state its command was chosen on)."""
-        if not self.outcomes.first_time(outcome):
+        if not self.outcomes.first_time(outcome, names.OUTCOME if command_stamp is None else names.ACTION_OUTCOME):
             return
         self.conditioning.on_outcome_target(outcome.target_shape)
         if self.served is not None:

@@ -24,7 +24,7 @@ from __future__ import annotations
 import hashlib
 import math
 import time
-from collections import OrderedDict, deque
+from collections import OrderedDict
 from dataclasses import dataclass, replace
 from pathlib import Path
 
@@ -187,16 +187,22 @@ def outcome_key(outcome: Outcome) -> tuple:
 
 
 class OutcomeFilter:
-    """The first copy of each outcome passes, a second one (the other topic's) does not."""
+    """The first copy of each outcome passes, its copy from the other topic does not. Two outcomes from one topic
+    both pass, even alike (two rejections of one pose at one sim time: a rejection does not move the clock)."""
 
     def __init__(self, size: int = OUTCOMES_REMEMBERED) -> None:
-        self.seen: deque = deque(maxlen=size)
+        self.size = size
+        self.seen: OrderedDict[tuple, str] = OrderedDict()  # outcome key -> the topic that brought it
 
-    def first_time(self, outcome: Outcome) -> bool:
+    def first_time(self, outcome: Outcome, topic: str) -> bool:
         key = outcome_key(outcome)
-        if key in self.seen:
+        if self.seen.get(key, topic) != topic:
+            del self.seen[key]  # the pair is complete
             return False
-        self.seen.append(key)
+        self.seen[key] = topic
+        self.seen.move_to_end(key)
+        while len(self.seen) > self.size:
+            self.seen.popitem(last=False)
         return True
 
 
