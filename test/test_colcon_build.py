@@ -118,12 +118,13 @@ def test_the_full_install_lines_give_colcon_the_interface_package(tmp_path):
     from colcon_core.topological_order import topological_order_packages
 
     lines = readme_full_install()
-    build = next(i for i, line in enumerate(lines) if line.startswith("colcon build"))
+    build = next(i for i, line in enumerate(lines) if "colcon build" in line)
+    lines = lines[:build] + [lines[build].split("colcon build")[0].rstrip(" &")]  # up to the build itself
     checkout = tmp_path / "checkout"  # what colcon reads of the checkout: the package manifests
     checkout.mkdir()
     for name in ("package.xml", "setup.py", "setup.cfg", "interfaces"):
         (shutil.copytree if (REPO / name).is_dir() else shutil.copy2)(REPO / name, checkout / name)
-    result = subprocess.run(bash(lines[:build]), cwd=checkout, capture_output=True, text=True, timeout=60)
+    result = subprocess.run(bash(lines), cwd=checkout, capture_output=True, text=True, timeout=60)
     assert result.returncode == 0, result.stderr[-2000:]
     parser = argparse.ArgumentParser()
     add_package_discovery_arguments(parser)
