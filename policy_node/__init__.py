@@ -13,7 +13,9 @@ The science lives in ROS-free modules that a test, a notebook or the Gymnasium e
              (Huber updates on the executed pixel), `checkpoint` (checkpoints and models)
 - `loop`     the online loop of a cell; `learner` the thread that trains beside it
 - `geometry` action (primitive, rotation, row, col) <-> world pose
+- `serving`  the service's core: requests checked, actions ranked, served candidates' outcomes learnt from
 - `bench`    decision / update timings for `grasp_cell bench`
 
-`node.py` is the thin ROS 2 layer (the only module that imports rclpy).
+`node.py` is the thin ROS 2 layer, with `cell_port` (a cell's topics) and `service_port` (the service's messages)
+beside it: the modules that import ROS.
 """
