@@ -159,3 +159,28 @@ def fuzz_scene(rng: np.random.Generator) -> MarkerArray:
         marker.color.r, marker.color.g, marker.color.b, marker.color.a = (_float(rng) for _ in range(4))
         msg.markers.append(marker)
     return msg
+
+
+def fuzz_action_outcome(rng: np.random.Generator):
+    """A typed outcome (grasp_cell_interfaces/msg/ActionOutcome) with hostile primitives, poses, stamps and values."""
+    from grasp_cell_interfaces.msg import ActionOutcome
+
+    msg = ActionOutcome()
+    msg.header.stamp.sec = int(rng.choice([0, -1, 2**31 - 1, int(rng.integers(0, 2**31 - 1))]))
+    msg.header.stamp.nanosec = int(rng.choice([0, 999_999_999, 2**32 - 1]))
+    msg.header.frame_id = str(rng.choice(FRAMES))
+    msg.primitive = str(rng.choice(["grasp", "push", "", "jump", "grasp\x00", "\u00ff" * 200]))
+    msg.command = fuzz_pose(rng)
+    msg.command.header.stamp.sec = int(rng.choice([0, -(2**31), 2**31 - 1, 1000]))
+    msg.executed, msg.success, msg.target_hit, msg.scene_reset, msg.double_lift = (bool(rng.random() < 0.5)
+                                                                                   for _ in range(5))
+    msg.message = str(rng.choice(["", "busy: fuzzed", "executed", "\u2603" * 1000]))
+    msg.object_id = int(rng.choice([-1, 0, -(2**31), 2**31 - 1]))
+    msg.object_shape = str(rng.choice(("",) + SHAPES + ("x" * 5000,)))
+    msg.target_shape = str(rng.choice(("", "cube", "\u2603", "teapot")))
+    msg.lifted_shapes = [str(rng.choice(SHAPES + ("", ",", "x" * 100))) for _ in range(int(rng.integers(0, 4)))]
+    msg.attempt = int(rng.choice([0, 1, 2**32 - 1]))
+    msg.objects_remaining, msg.objects_removed, msg.scene_objects = (int(rng.choice([-1, 0, 2**31 - 1]))
+                                                                      for _ in range(3))
+    msg.reset_reason = str(rng.choice(["", "cleared", "x" * 300]))
+    return msg

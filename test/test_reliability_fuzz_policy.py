@@ -1,6 +1,7 @@
 """Malformed input never kills policy_node: >= 1000 fuzzed messages on each of its five subscriptions
-(/heightmap/color, /heightmap/depth, /heightmap/metadata, /grasp_cell/outcome, /grasp_cell/target_shape), as
-one cell and as a fleet's learner (through its first cell's namespace), then it still runs a normal step of
+(/heightmap/color, /heightmap/depth, /heightmap/metadata, /grasp_cell/outcome, /grasp_cell/target_shape) and, for
+one cell, its sixth (the typed /grasp_cell/action_outcome), as one cell and as a fleet's learner (through its first
+cell's namespace), then it still runs a normal step of
 its loop: valid metadata + a valid 112 x 112 heightmap pair -> a command for that state;
 a valid outcome + s' -> it learns (finite loss) and sends the next command.
 
@@ -35,7 +36,8 @@ from cell_contract.images import numpy_to_image
 from cell_contract.outcome import OUTCOME_KEYS, Outcome, to_status
 from cell_contract.qos import stream_qos
 from cell_contract.sim_time import to_nanoseconds, to_time_msg
-from fuzz_messages import fuzz_image, fuzz_metadata, fuzz_outcome, fuzz_target, hostile_depth
+from fuzz_messages import fuzz_action_outcome, fuzz_image, fuzz_metadata, fuzz_outcome, fuzz_target, hostile_depth
+from grasp_cell_interfaces.msg import ActionOutcome
 from node_process import node_process
 from ros_probe import RosProbe
 
@@ -164,12 +166,16 @@ def test_thousand_fuzzed_messages_per_subscription_then_a_normal_step(tmp_path, 
             outcome_pub = probe.publisher(topic(names.OUTCOME), DiagnosticArray)
             target_pub = probe.publisher(topic(names.TARGET_SHAPE), String, latched=True)
             publishers = (color_pub, depth_pub, meta_pub, outcome_pub, target_pub)
+            typed_pub = None if cells else probe.publisher(names.ACTION_OUTCOME, ActionOutcome)  # not in a fleet
+            if typed_pub is not None:
+                publishers += (typed_pub,)
             for pub in publishers:
                 assert probe.wait_for_subscribers(pub, 60), f"policy_node never subscribed: {log.read_text()[-2000:]}"
             barrier = probe.barrier("policy_node", log=log)  # the node's executor is never stuck in a callback
 
             rng = np.random.default_rng(2024)
-            sent = dict.fromkeys(("color", "depth", "metadata", "outcome", "target_shape"), 0)
+            sent = dict.fromkeys(("color", "depth", "metadata", "outcome", "target_shape")
+                                 + (() if cells else ("action_outcome",)), 0)
             answered = 0
             for i in range(MESSAGES_PER_TOPIC):
                 meta_pub.publish(fuzz_metadata(rng, default_metadata()))
@@ -184,6 +190,9 @@ def test_thousand_fuzzed_messages_per_subscription_then_a_normal_step(tmp_path, 
                 sent["outcome"] += 1
                 target_pub.publish(String(data=fuzz_target(rng)))
                 sent["target_shape"] += 1
+                if typed_pub is not None:
+                    typed_pub.publish(fuzz_action_outcome(rng))
+                    sent["action_outcome"] += 1
                 if len(commands) > answered:  # the policy acted: answer its newest command with a hostile outcome
                     primitive, command = commands[-1]
                     answered = len(commands)
