@@ -382,6 +382,9 @@ def test_1000_requests_from_4_clients_are_all_answered_and_memory_stays_flat(tmp
                 else:
                     assert success and count >= 1, message
             assert rss["last"] - rss["first"] < 30 * 1024, rss
+            refused = sum(1 for _, success, _, _ in answers if not success)
+            print(f"1000 requests: {1000 - refused} answered with candidates, {refused} refused with a reason; "
+                  f"policy_node RSS {rss['first'] / 1024:.1f} MiB after 100, {rss['last'] / 1024:.1f} MiB after 1000")
             assert process.poll() is None
         assert "Traceback" not in log.read_text()
     finally:
