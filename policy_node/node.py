@@ -10,6 +10,10 @@ set: a count or a list of namespaces) shares one agent and replay memory; its ba
 thread and run record are policy_node.fleet's `FleetSide`. Without `cells` the node serves the one cell of
 its own namespace, as it always has, with a learner thread of its own (policy_node.learner): it decides on s'
 and sends the command while the learner trains, so no decision waits on an update.
+
+Such a node also serves /policy/get_action_candidates (policy_node.service_port over policy_node.serving): its
+ranked actions for a state. With `drive_cell` false it sends no command of its own and learns from the outcomes
+an external executor reports for the candidates it served.
 """
 
 from __future__ import annotations
@@ -37,9 +41,9 @@ from cell_contract.sim_time import to_nanoseconds
 
 from . import parameters as table
 from .agent import CheckpointError, EpsilonSchedule, start_agent
-from .checkpoint import start_source
 from .attempt_log import RunRecord, metrics_values
 from .cell_port import CellPort
+from .checkpoint import start_source
 from .conditioning import Conditioning
 from .fleet import FleetSide
 from .learner import Learner
@@ -359,7 +363,9 @@ class PolicyNode(Node):
             return
         cell = self.cell
         if cell.phase == WAIT_NEXT_STATE:  # executed, s' not in yet (the sim stopped first): learnt without it
-            self.learner.submit(self.ports[0].label, self.loop.state_lost(cell, self.conditioning.target()))
+            target = self.conditioning.target()
+            lost = self.served.state_timeout(target) if self.served else self.loop.state_lost(cell, target)
+            self.learner.submit(self.ports[0].label, lost)
         if self.learner.close():  # learns what is queued first
             self.run.close()
         else:  # a checkpoint taken under a running update could hold half of it: the last periodic one stands
