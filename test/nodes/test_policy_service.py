@@ -391,3 +391,50 @@ def test_1000_requests_from_4_clients_are_all_answered_and_memory_stays_flat(tmp
         for other in clients:
             other.close()
         probe.close()
+
+
+def test_the_service_answers_while_the_policy_drives_its_cell(tmp_path):
+    """drive_cell (the default): the node's own loop goes on through requests made beside it, and the outcomes that
+    come in both forms, as the sim publishes them, are each taken once."""
+    from test_policy_node import GRID as FAKE_GRID
+    from test_policy_node import POLICY_PARAMS, FakeCell, read_csv
+
+    from cell_contract.outcome import from_status
+
+    run_dir, log = tmp_path / "run", tmp_path / "policy.log"
+    probe = RosProbe("service_beside_the_loop")
+    try:
+        cell = FakeCell(probe)
+        typed_pub = probe.publisher(names.ACTION_OUTCOME, ActionOutcome)
+
+        def both_forms(array):  # the typed copy of every outcome, published after the DiagnosticArray
+            for status in array.status:
+                typed_pub.publish(to_action_outcome(from_status(status, to_nanoseconds(array.header.stamp))))
+
+        probe.node.create_subscription(DiagnosticArray, names.OUTCOME, both_forms, 20)
+        client = probe.node.create_client(GetActionCandidates, SERVICE)
+        params = dict(POLICY_PARAMS, run_dir=str(run_dir), max_attempts=6)
+        with node_process("policy_node.node", params=params, log_path=log) as process:
+            assert probe.wait_for(client.service_is_ready, 90) and probe.wait_for_subscribers(typed_pub, 60)
+            answers = []
+            deadline = time.monotonic() + 240
+            while cell.attempts < 6 and time.monotonic() < deadline:
+                future = client.call_async(GetActionCandidates.Request(primitives=["grasp"], top_k=2))
+                assert probe.wait_for(future.done, 60), "the service did not answer"
+                answers.append(future.result())
+            assert cell.attempts == 6, f"the loop stopped at {cell.attempts} attempts beside {len(answers)} requests"
+            assert probe.wait_for(lambda: len(read_csv(run_dir / "attempts.csv")) >= 6 if (run_dir / "attempts.csv")
+                                  .is_file() else False, 60)
+            probe.spin(1.0)
+            assert process.poll() is None
+        rows = read_csv(run_dir / "attempts.csv")
+        assert [int(r["action"]) for r in rows] == list(range(1, 7)), "one step per command, none twice"
+        served = [a for a in answers if a.success]
+        assert served, "requests on the latest state were answered while the loop ran"
+        for answer in served:
+            for candidate in answer.candidates:
+                check_candidate_geometry(candidate, FAKE_GRID, answer.state_stamp)
+        text = log.read_text()
+        assert "unexpected" not in text and "another command" not in text and "Traceback" not in text
+    finally:
+        probe.close()
