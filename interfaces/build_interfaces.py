@@ -78,6 +78,22 @@ def missing_tools() -> list[str]:
     return [tool for tool in ("cmake", "cc", "c++") if shutil.which(tool) is None]
 
 
+def forget_foreign_builds(packages: list[str], build_base: Path) -> list[str]:
+    """Remove the build folders that CMake configured from another checkout's sources (CMake refuses to reuse
+    them: "does not match the source used to generate cache"); the packages whose folder went."""
+    removed = []
+    for package in packages:
+        cache = build_base / "build" / package / "CMakeCache.txt"
+        if not cache.is_file():
+            continue
+        home = next((line.split("=", 1)[1] for line in cache.read_text(errors="replace").splitlines()
+                     if line.startswith("CMAKE_HOME_DIRECTORY:")), "")
+        if home and Path(home).resolve() != (HERE / package).resolve():
+            shutil.rmtree(cache.parent)
+            removed.append(package)
+    return removed
+
+
 def build(packages: list[str], prefix: Path, install_base: Path, build_base: Path, log_file: Path) -> int:
     colcon = Path(sys.executable).with_name("colcon")
     if not colcon.exists():
@@ -152,6 +168,8 @@ def main(argv=None) -> int:
               "(apt-get install cmake g++)", file=sys.stderr)
         return 1
     build_base.mkdir(parents=True, exist_ok=True)
+    for package in forget_foreign_builds(wanted, build_base):
+        print(f"{package}: its build folder was configured from another checkout; building it afresh")
     log_file = build_base / "build.log"
     started = time.monotonic()
     print(f"building {', '.join(wanted)} with colcon into {install_base} (log: {log_file})", flush=True)

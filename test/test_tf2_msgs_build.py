@@ -15,7 +15,7 @@ import pytest
 
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO / "interfaces"))
-from build_interfaces import runtime_environment  # noqa: E402
+from build_interfaces import HERE, forget_foreign_builds, runtime_environment  # noqa: E402
 
 from cell_contract.processes import stop_process_group  # noqa: E402
 
@@ -186,3 +186,16 @@ def test_the_venv_serves_and_calls_grasp_cell_interfaces_in_one_process():
     result = subprocess.run([sys.executable, "-c", script], env=env, cwd="/", capture_output=True, text=True, timeout=120)
     assert result.returncode == 0, result.stderr[-2000:]
     assert result.stdout.strip().splitlines()[-1] == "[('grasp', 3), ('push', 3)]"
+
+
+def test_a_build_folder_configured_from_another_checkout_is_built_afresh(tmp_path):
+    """CMake refuses a build folder configured from other sources (a worktree's build into the shared venv, then the
+    main checkout's): the script removes such a folder and keeps its own."""
+    for package, home in (("tf2_msgs", "/elsewhere/interfaces/tf2_msgs"),
+                          ("grasp_cell_interfaces", str(HERE / "grasp_cell_interfaces"))):
+        folder = tmp_path / "build" / package
+        folder.mkdir(parents=True)
+        (folder / "CMakeCache.txt").write_text(f"# cache\nCMAKE_HOME_DIRECTORY:INTERNAL={home}\n")
+    assert forget_foreign_builds(["tf2_msgs", "grasp_cell_interfaces"], tmp_path) == ["tf2_msgs"]
+    assert not (tmp_path / "build" / "tf2_msgs").exists()
+    assert (tmp_path / "build" / "grasp_cell_interfaces" / "CMakeCache.txt").is_file()
