@@ -43,7 +43,7 @@ from .acting import (
 from .agent_config import OPTIMIZERS, AgentConfig
 from .checkpoint import (
     ARCHITECTURE_FIELDS, CHECKPOINT_FILE, CHECKPOINT_FORMAT, DEFAULT_MODEL, MODEL_FILE, MODEL_FORMAT, SHIPPED_MODELS,
-    SHIPPED_MODELS_DIR, CheckpointError, CheckpointMixin, shipped_model,
+    SHIPPED_MODELS_DIR, CheckpointError, CheckpointMixin, shipped_model, start_source,
 )
 from .learning import LearningMixin, LearnStats, PreparedInputs, Transition, executed_pixel_loss
 from .network_factory import make_network
@@ -93,12 +93,8 @@ def start_agent(config: AgentConfig, checkpoint_dir: Path, resume: bool, init_ch
     """The agent a run starts with, and the run state its checkpoint carried: the run's own checkpoint
     when resuming, else `init_checkpoint` (a shipped model's name or a path: network only, no run state),
     else a fresh agent. A checkpoint that does not load raises CheckpointError, naming it."""
-    source = None
-    if resume and (checkpoint_dir / "agent.pt").is_file():
-        source = checkpoint_dir
-    elif init_checkpoint:
-        source = shipped_model(init_checkpoint)
-    elif resume:
+    source = start_source(checkpoint_dir, resume, init_checkpoint)
+    if source is None and resume:
         logger.warn(f"resume requested but {checkpoint_dir} holds no checkpoint: starting fresh")
     if source is None:
         return DQNAgent(config), {}

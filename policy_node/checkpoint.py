@@ -57,6 +57,14 @@ def shipped_model(name: str | os.PathLike) -> Path:
     return SHIPPED_MODELS_DIR / str(name) if str(name) in SHIPPED_MODELS else Path(name).expanduser()
 
 
+def start_source(checkpoint_dir: Path, resume: bool, init_checkpoint: str) -> Path | None:
+    """Where a run's network comes from (start_agent): its own checkpoint when resuming, else init_checkpoint, else
+    nowhere (None: a fresh network)."""
+    if resume and (checkpoint_dir / CHECKPOINT_FILE).is_file():
+        return checkpoint_dir
+    return shipped_model(init_checkpoint) if init_checkpoint else None
+
+
 class CheckpointMixin:
     """DQNAgent's checkpoints and models. The agent supplies config, net, optimizer, rng, memory, steps, updates
     and replay_updates (DQNAgent.__init__), and `sync_acting` (ActingMixin)."""
