@@ -9,7 +9,7 @@ Tiers, one folder each, with a marker of the same name set from the folder:
 - `test/system/`: whole cells, fleets, studies, builds, network namespaces.
 `slow` is every test outside `unit`, plus a pure test that is slow for another reason (a training run), which
 carries `@pytest.mark.slow` itself. `make test-fast` runs `-m "not slow"`; `make test` runs everything.
-Helpers shared by the tiers (`node_process`, `ros_probe`, `small_disk`) live in `test/` itself.
+Helpers shared by the tiers (`node_process`, `ros_probe`, `small_disk`, `fault_checks`) live in `test/` itself.
 """
 
 import ast
