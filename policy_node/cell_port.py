@@ -7,6 +7,7 @@ sim leave or be replaced, asking it for a frame, and publishing its Q map and me
 
 from __future__ import annotations
 
+import math
 import time
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
@@ -72,6 +73,11 @@ class CellPort:
         self.sim_watch = LivelinessWatch(node, DiagnosticArray, topic(names.OUTCOME), f"{self.prefix}{names.SIM_NODE}")
         self.heightmap_watch = LivelinessWatch(node, DiagnosticArray, topic(names.HEIGHTMAP_STATUS),
                                                f"{self.prefix}heightmap_node")
+
+    def note_learnt(self, step) -> None:
+        """Keep a learnt step's update figures for this cell's metrics (a step that trained nothing keeps the last)."""
+        if step.stats is not None and not math.isnan(step.stats.loss):
+            self.last_stats, self.last_loss = step.stats, step.stats.loss
 
     def command_publisher(self) -> Publisher:
         """The publisher of the pending command's primitive (grasp or push)."""

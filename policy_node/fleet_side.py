@@ -8,7 +8,6 @@ so no cell waits on training, and come back through `on_learnt` to be recorded a
 
 from __future__ import annotations
 
-import math
 import time
 
 from .attempt_log import FleetRecord
@@ -67,8 +66,7 @@ class FleetSide:
     def on_learnt(self, label: str, step: Step) -> None:
         """On the learner thread: the step's row, the cell's metrics, checkpoints."""
         port = self._by_label[label]
-        if step.stats is not None and not math.isnan(step.stats.loss):
-            port.last_stats, port.last_loss = step.stats, step.stats.loss
+        port.note_learnt(step)
         self.record.record(label, step, port.cell.counts, f"{time.time():.3f}")
         self._publish_metrics(port, step)
         self.record.after_attempt(step, self._checkpoint_every())

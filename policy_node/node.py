@@ -18,7 +18,6 @@ an external executor reports for the candidates it served.
 
 from __future__ import annotations
 
-import math
 import sys
 import time
 from pathlib import Path
@@ -275,8 +274,7 @@ class PolicyNode(Node):
     def _on_learnt(self, label: str, step: Step) -> None:
         """One cell, on the learner thread: the step's row, metrics and checkpoints."""
         port = self.ports[0]
-        if step.stats is not None and not math.isnan(step.stats.loss):
-            port.last_stats, port.last_loss = step.stats, step.stats.loss
+        port.note_learnt(step)
         self._record(port, step)
 
     def _after_loop(self, port: CellPort) -> None:
