@@ -26,7 +26,7 @@ from collections import deque
 from pathlib import Path
 
 from cell_contract.files import atomic_write_text
-from cell_contract.run_tables import read_table
+from cell_contract.run_tables import ATTEMPTS_CSV, METRICS_CSV, read_table
 
 ATTEMPT_FIELDS = (
     "action", "attempt", "primitive", "executed", "x", "y", "z", "yaw", "rotation", "row", "col", "explored",
@@ -172,7 +172,7 @@ class RunRecord:
         self.run_dir, self.agent, self.cell = Path(run_dir), agent, cell
         self.checkpoint_dir = self.run_dir / "checkpoints"
         self.metrics_block, self.algo_name, self.log = metrics_block, algo_name, log
-        self.attempts = AttemptLog(self.run_dir / "attempts.csv", keep_actions=cell.actions if resumed else None)
+        self.attempts = AttemptLog(self.run_dir / ATTEMPTS_CSV, keep_actions=cell.actions if resumed else None)
         self.successes = SuccessTracker.from_rows(self.attempts.rows_kept)
         # what the checkpoint counts: the recorded steps' counters, not the cell's, which the acting thread moves on
         # before its steps reach a learner thread (the replay memory holds what was recorded, no more)
@@ -205,7 +205,7 @@ class RunRecord:
 
     @stops_at_a_failed_write
     def write_metrics(self) -> None:
-        write_metrics_csv(self.run_dir / "metrics.csv", self.algo(), self.successes.outcomes, self.metrics_block)
+        write_metrics_csv(self.run_dir / METRICS_CSV, self.algo(), self.successes.outcomes, self.metrics_block)
 
     @stops_at_a_failed_write
     def save_checkpoint(self) -> None:
@@ -248,7 +248,7 @@ class FleetRecord:
         self.actions = int(extra.get("actions", 0))
         self.attempts_total = int(extra.get("attempts", 0))
         self.cells: dict[str, dict] = {k: dict(v) for k, v in dict(extra.get("cells", {})).items()}
-        self.attempts = AttemptLog(self.run_dir / "attempts.csv", keep_actions=self.actions if resumed_extra else None,
+        self.attempts = AttemptLog(self.run_dir / ATTEMPTS_CSV, keep_actions=self.actions if resumed_extra else None,
                                    fields=FLEET_ATTEMPT_FIELDS)
         self.successes = SuccessTracker.from_rows(self.attempts.rows_kept)
         self._saved_at = (self.actions, agent.steps) if resumed_extra else None
@@ -286,7 +286,7 @@ class FleetRecord:
 
     @stops_at_a_failed_write
     def write_metrics(self) -> None:
-        write_metrics_csv(self.run_dir / "metrics.csv", self.algo(), self.successes.outcomes, self.metrics_block)
+        write_metrics_csv(self.run_dir / METRICS_CSV, self.algo(), self.successes.outcomes, self.metrics_block)
 
     @stops_at_a_failed_write
     def save_checkpoint(self) -> None:

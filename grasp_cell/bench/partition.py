@@ -16,8 +16,6 @@ Needs root and iproute2; the namespaces are removed afterwards, also on failure.
 
 from __future__ import annotations
 
-import csv
-import json
 import os
 import re
 import shutil
@@ -31,6 +29,7 @@ from pathlib import Path
 import yaml
 
 from cell_contract.dds import private_domain_id
+from cell_contract.run_tables import ATTEMPTS_CSV, OUTCOMES_CSV, SUMMARY_JSON, read_document, read_table
 
 REPO = Path(__file__).resolve().parents[2]
 LEARNER_ADDRESS, CELL_ADDRESS = "198.18.0.1/24", "198.18.0.2/24"  # RFC 2544 benchmarking range only
@@ -162,10 +161,7 @@ def stop_roles(processes) -> None:
 
 
 def _rows(path: Path) -> list[dict]:
-    if not path.exists():
-        return []
-    with open(path, newline="") as handle:
-        return list(csv.DictReader(handle))
+    return read_table(path) if path.exists() else []
 
 
 def log_lines(path: Path) -> list[tuple[float, str]]:
@@ -192,7 +188,7 @@ def partition_run(work: Path, cut_s: float, attempts: int = 10, cut_after: int =
     env = two_host_environment(work)
     hosts = TwoHosts()
     processes: list = []
-    learnt_csv = work / "learner_host" / "fleet" / "attempts.csv"
+    learnt_csv = work / "learner_host" / "fleet" / ATTEMPTS_CSV
     cut = heal = None
     try:
         hosts.open()
@@ -244,16 +240,16 @@ def _measure(work: Path, cut: float, heal: float) -> dict:
     out["command_in_flight"] = ([{"after_cut_s": round(t - cut, 1), "log": line[:160]} for t, line in in_flight]
                                 or "answered after the heal")
     cell_summary = work / "cell_host" / "fleet" / "summary-cell_0.json"
-    learner_summary = work / "learner_host" / "fleet" / "summary.json"
-    cell_side = json.loads(cell_summary.read_text()) if cell_summary.exists() else {}
-    learner_side = json.loads(learner_summary.read_text()) if learner_summary.exists() else {}
+    learner_summary = work / "learner_host" / "fleet" / SUMMARY_JSON
+    cell_side = read_document(cell_summary) if cell_summary.exists() else {}
+    learner_side = read_document(learner_summary) if learner_summary.exists() else {}
     gaps = (cell_side.get("per_cell", {}).get("cell_0", {}) or {}).get("longest_command_gaps", [])
     spanning = [g for g in gaps if g["from_wall"] <= heal <= g["to_wall"] or cut <= g["from_wall"] <= heal]
     out["commanded_again_after_heal_s"] = round(spanning[0]["to_wall"] - heal, 2) if spanning else None
     out["longest_command_gap_s"] = gaps[0]["gap_s"] if gaps else None
-    cell_outcomes = _rows(work / "cell_host" / "fleet" / "outcomes.csv")
+    cell_outcomes = _rows(work / "cell_host" / "fleet" / OUTCOMES_CSV)
     made = [r for r in cell_outcomes if r["primitive"] == "grasp" and r["executed"] == "1"]
-    learnt = [r for r in _rows(work / "learner_host" / "fleet" / "attempts.csv")
+    learnt = [r for r in _rows(work / "learner_host" / "fleet" / ATTEMPTS_CSV)
               if r["cell"] == "cell_0" and r["primitive"] == "grasp" and r["executed"] == "1"]
     stamps = [r["outcome_stamp_ns"] for r in learnt]
     out.update({"attempts_made_by_cell": len(made), "attempts_learnt": len(learnt),

@@ -29,6 +29,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from cell_contract.files import atomic_write_json
+from cell_contract.run_tables import read_document
 from grasp_cell.cell.launcher import FROZEN_POLICY_PARAMS
 from grasp_cell.cell.parallel import run_in_parallel
 from grasp_cell.cell.run import RunSpec, git_commit, run_cell
@@ -254,7 +255,7 @@ def tabulate(paths: list[str]) -> str:
     for given in paths:
         path = Path(given)
         try:
-            rows.append((path.parent.name, json.loads(path.read_text())))
+            rows.append((path.parent.name, read_document(path)))
         except (OSError, ValueError) as exc:
             raise SystemExit(f"grasp_cell evaluate: cannot read {path}: {exc}") from None
     return table(rows)
