@@ -202,7 +202,8 @@ def test_a_dispatch_that_raises_in_a_batched_decision_still_hands_the_held_step_
     are stood in for; FleetSide, the loop, the learner and the run record are the real ones)."""
     agent = DQNAgent(config(epsilon_start=0.0, epsilon_end=0.0, batch_size=0))
     loop = OnlineLoop(agent, defer_decisions=True)
-    port = SimpleNamespace(cell=CellLoop(GRID), label="cell_0", last_stats=None, last_loss=None)
+    port = SimpleNamespace(cell=CellLoop(GRID), label="cell_0", last_stats=None, last_loss=None,
+                           note_learnt=lambda step: None)
     stopping = []
 
     def dispatch(port, pending):
@@ -235,7 +236,7 @@ def test_a_fleet_checkpoints_once_every_cell_has_reached_max_attempts(tmp_path):
     agent = DQNAgent(config(epsilon_start=0.0, epsilon_end=0.0, batch_size=0, grasp_only=True))
     loop = OnlineLoop(agent, defer_decisions=True)
     ports = [SimpleNamespace(cell=CellLoop(GRID, max_attempts=1), label=f"cell_{k}", last_stats=None,
-                             last_loss=None) for k in range(2)]
+                             last_loss=None, note_learnt=lambda step: None) for k in range(2)]
     logs = []
     side = FleetSide(SimpleNamespace(create_guard_condition=lambda callback: None), ports, loop, {},
                      run_dir=tmp_path, metrics_block=50, algo_name="", updates_per_attempt=1.0, learner_backlog=10,
