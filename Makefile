@@ -4,8 +4,9 @@ PYTHON ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.grasp_cell-installed
+VIEW_STAMP := $(VENV)/.grasp_cell-view-installed
 
-.PHONY: demo demo-train test test-fast lint bench clean-venv
+.PHONY: demo demo-train test test-fast lint bench view-deps clean-venv
 
 INTERFACES := interfaces/build_interfaces.py interfaces/wheel_targets.cmake \
 	$(wildcard interfaces/*/package.xml interfaces/*/CMakeLists.txt interfaces/*/msg/*.msg)
@@ -19,6 +20,16 @@ $(STAMP): requirements.txt setup.py package.xml $(INTERFACES)
 		echo "WARNING: tf2_msgs was not built: grasp_sim_node will not publish /tf and /tf_static"
 	touch $(STAMP)
 
+# `grasp_cell view` (rerun-sdk, the `view` extra) and what its browser test drives: Playwright on Debian's chromium
+# (no browser download). The plain install above stays without them; `make test` installs them so CI tests the viewer.
+$(VIEW_STAMP): $(STAMP) setup.py
+	$(BIN)/pip install --no-build-isolation -e ".[view,view-test]"
+	command -v chromium >/dev/null 2>&1 || { apt-get update && apt-get install -y --no-install-recommends chromium; } || \
+		echo "WARNING: chromium was not installed (apt-get needs root): the viewer's browser test will be skipped"
+	touch $(VIEW_STAMP)
+
+view-deps: $(VIEW_STAMP)
+
 # the shipped network (models/default) on 3 test runs of 10-object clutter: the benchmark's table in a few minutes
 demo: $(STAMP)
 	$(BIN)/grasp_cell evaluate --clutter 10 --runs 3 --model default --out runs/demo-$$(date +%Y%m%d-%H%M%S)
@@ -28,7 +39,7 @@ demo-train: $(STAMP)
 	$(BIN)/grasp_cell run --attempts 30
 
 # every test (CI runs this)
-test: $(STAMP)
+test: $(STAMP) $(VIEW_STAMP)
 	$(BIN)/python -m pytest -q --durations=15 test
 
 # the pure cores only: no processes, no DDS (markers: pytest.ini, rule: test/conftest.py)

@@ -18,6 +18,8 @@ setup(
         (f"share/{PACKAGE}/config", glob("config/*.yaml") + glob("config/*.xml")),
     ],
     install_requires=["setuptools"],
+    # `grasp_cell view` (Rerun, ~540 MB) and its browser test (Playwright drives the system's chromium): optional
+    extras_require={"view": ["rerun-sdk==0.47.0"], "view-test": ["playwright==1.66.1"]},
     zip_safe=True,
     maintainer="grasp_cell developers",
     maintainer_email="dev@grasp-cell.invalid",
