@@ -16,6 +16,7 @@ ENCODINGS: dict[str, tuple[np.dtype, int]] = {
     "bgra8": (np.dtype(np.uint8), 4),
     "mono8": (np.dtype(np.uint8), 1),
     "32FC1": (np.dtype(np.float32), 1),
+    "32FC3": (np.dtype(np.float32), 3),  # /policy/q_maps: three float layers of one grid
     "16UC1": (np.dtype(np.uint16), 1),
 }
 COLOR_ENCODINGS = ("rgb8", "bgr8", "rgba8", "bgra8")

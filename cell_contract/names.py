@@ -45,6 +45,10 @@ HEIGHTMAP_METADATA = "heightmap/metadata"
 POINT_CLOUD = "camera/points"
 
 Q_MAP = "policy/q_map"
+# 32FC3 on the heightmap grid: the grasp and push Q maps each at their best rotation, and the chosen primitive's at
+# the chosen rotation (channel order Q_MAPS_LAYERS); NaN where a head was not computed
+Q_MAPS = "policy/q_maps"
+Q_MAPS_LAYERS = ("grasp_best_rotation", "push_best_rotation", "chosen_rotation")
 POLICY_METRICS = "policy/metrics"
 
 PRIMITIVES = ("grasp", "push")
@@ -76,6 +80,7 @@ TOPIC_TYPES = {
     HEIGHTMAP_METADATA: "nav_msgs/msg/MapMetaData",
     POINT_CLOUD: "sensor_msgs/msg/PointCloud2",
     Q_MAP: "sensor_msgs/msg/Image",
+    Q_MAPS: "sensor_msgs/msg/Image",
     POLICY_METRICS: "diagnostic_msgs/msg/DiagnosticArray",
 }
 

@@ -28,7 +28,7 @@ from cell_contract.sim_time import to_time_msg
 
 from .loop import CellLoop, Pending
 from .state import Observation
-from .visual import q_map_picture
+from .visual import q_map_layers, q_map_picture
 
 MAX_PENDING_IMAGES = 8  # unpaired heightmap images kept per topic
 COMMAND_WAIT_WARN_S = 5.0  # a command held back this long (no sim listens yet) is logged with who does listen
@@ -57,6 +57,7 @@ class CellPort:
         self.push_pub = node.create_publisher(PoseStamped, topic(names.PUSH_COMMAND), event)
         self.metrics_pub = node.create_publisher(DiagnosticArray, topic(names.POLICY_METRICS), stream)
         self.q_map_pub = node.create_publisher(Image, topic(names.Q_MAP), stream)
+        self.q_maps_pub = node.create_publisher(Image, topic(names.Q_MAPS), stream)
         node.create_subscription(Image, topic(names.HEIGHTMAP_COLOR), lambda m: node._on_image(self, "color", m), stream)
         node.create_subscription(Image, topic(names.HEIGHTMAP_DEPTH), lambda m: node._on_image(self, "depth", m), stream)
         node.create_subscription(MapMetaData, topic(names.HEIGHTMAP_METADATA), lambda m: node._on_metadata(self, m),
@@ -182,12 +183,18 @@ class CellPort:
 
     # --- out -------------------------------------------------------------------------------
     def publish_q_map(self, pending: Pending) -> None:
+        """The decision's Q maps, each topic only while someone subscribes (a viewer, RViz): the picture
+        (/policy/q_map) and the float layers (/policy/q_maps)."""
         d = pending.decision
-        if self.q_map_pub.get_subscription_count() == 0 or d.q_maps is None:
+        if d.q_maps is None:
             return
-        picture = q_map_picture(d.q_map(), d.row, d.col, pending.pose[3])
-        self.q_map_pub.publish(numpy_to_image(picture, "rgb8", to_time_msg(pending.state.stamp_ns * 1e-9),
-                                              names.WORLD_FRAME))
+        stamp = to_time_msg(pending.state.stamp_ns * 1e-9)
+        if self.q_map_pub.get_subscription_count() > 0:
+            picture = q_map_picture(d.q_map(), d.row, d.col, pending.pose[3])
+            self.q_map_pub.publish(numpy_to_image(picture, "rgb8", stamp, names.WORLD_FRAME))
+        if self.q_maps_pub.get_subscription_count() > 0:
+            layers = q_map_layers(d.q_maps.float().cpu().numpy(), d.primitive_index, d.rotation)
+            self.q_maps_pub.publish(numpy_to_image(layers, "32FC3", stamp, names.WORLD_FRAME))
 
     def publish_metrics(self, values: dict) -> None:
         status = DiagnosticStatus(name="policy_node", hardware_id="policy_node", message=self.cell.phase)

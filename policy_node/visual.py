@@ -24,3 +24,15 @@ def q_map_picture(q: np.ndarray, row: int, col: int, yaw: float, arrow_cells: in
     cv2.circle(picture, centre, 4, (255, 255, 255), 1)
     cv2.arrowedLine(picture, centre, tip, (255, 255, 255), 1, tipLength=0.3)
     return picture
+
+
+def q_map_layers(q_maps: np.ndarray, primitive_index: int, rotation: int) -> np.ndarray:
+    """(H, W, 3) float32 for /policy/q_maps from the decision's (P, R, H, W) Q maps: each of the first two
+    primitives at its best rotation per cell (the max over rotations), then the chosen primitive at the chosen
+    rotation. A head that was not computed (-inf: a grasp-only policy's push) is NaN."""
+    q = np.asarray(q_maps, dtype=np.float32)
+    if q.ndim != 4 or q.shape[0] < 2 or not (0 <= primitive_index < q.shape[0] and 0 <= rotation < q.shape[1]):
+        raise ValueError(f"Q maps of shape {q.shape} have no primitive {primitive_index} at rotation {rotation}")
+    layers = np.stack([q[0].max(axis=0), q[1].max(axis=0), q[primitive_index, rotation]], axis=-1)
+    layers[~np.isfinite(layers)] = np.nan
+    return layers
