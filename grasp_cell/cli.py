@@ -33,6 +33,9 @@ COMMAND_GROUPS = (
         ("run", "grasp_cell.cell.run",
          "the whole cell in one command (sim, heightmaps, policy), with a progress bar; also targeted grasping and "
          "fleets of cells"),
+        ("view", "grasp_cell.view.view",
+         "watch a cell learn in Rerun (camera, point cloud, heightmaps, Q maps, actions, outcomes): live in a browser, "
+         "or from a bag or run directory; needs the view extra"),
     )),
     ("evaluate", (
         ("evaluate", "grasp_cell.evaluate.evaluate",

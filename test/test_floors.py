@@ -19,7 +19,7 @@ TOP = "grasp_cell"
 WING_FLOOR = {
     "plots": 0,
     "targeted": 1,
-    "bags": 2,
+    "bags": 2, "view": 2,
     "cell": 3,
     "envs": 4,
     "baselines": 5, "study": 5, "bench": 5, "evaluate": 5,

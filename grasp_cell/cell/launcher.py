@@ -119,3 +119,37 @@ def params_file_record(path: str | None) -> dict | None:
         return {"path": str(path), "text": Path(path).read_text()}
     except OSError as error:
         return {"path": str(path), "text": None, "error": str(error)}
+
+
+class ViewerProcess:
+    """`grasp_cell view` beside a cell (`grasp_cell run --view`): its own process on the cell's domain, serving the
+    web viewer and saving the recording to `save`; its output goes to `log_dir/viewer.log`."""
+
+    ADDRESS_PREFIX = "web viewer at "
+
+    def __init__(self, env: dict, log_dir: Path, save: Path, extra_args: tuple[str, ...] = ()) -> None:
+        self.log_path = Path(log_dir) / "viewer.log"
+        self.log_path.parent.mkdir(parents=True, exist_ok=True)
+        env = dict(env)
+        env["PYTHONPATH"] = str(REPO) + os.pathsep + env.get("PYTHONPATH", "")
+        command = [sys.executable, "-m", "grasp_cell.cli", "view", "--web", "--save", str(save), *extra_args]
+        with open(self.log_path, "ab") as log:
+            self.process = subprocess.Popen(command, env=env, stdout=log, stderr=subprocess.STDOUT,
+                                            start_new_session=True)
+
+    def address(self, timeout: float = 60.0) -> str | None:
+        """The web viewer's address once the viewer has printed it (None: it did not in `timeout` s, or it exited)."""
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            text = self.log_path.read_text(errors="replace") if self.log_path.exists() else ""
+            for line in text.splitlines():
+                if self.ADDRESS_PREFIX in line:
+                    return line.split(self.ADDRESS_PREFIX, 1)[1].strip()
+            if self.process.poll() is not None:
+                return None
+            time.sleep(0.2)
+        return None
+
+    def stop(self, timeout: float = 20.0) -> int:
+        """Ctrl-C (it flushes the recording and closes the file), SIGKILL if it lingers; the exit code."""
+        return stop_process_group(self.process, timeout)

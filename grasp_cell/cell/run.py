@@ -29,7 +29,7 @@ from cell_contract.files import atomic_write_csv, atomic_write_json
 from cell_contract.names import LEARNER_FILE
 from cell_contract.outcome import ALL_OUTCOME_KEYS
 
-from .launcher import FROZEN_POLICY_PARAMS, POLICY_NODES, CellProcesses, params_file_record
+from .launcher import FROZEN_POLICY_PARAMS, POLICY_NODES, CellProcesses, ViewerProcess, params_file_record
 from .monitor import OutcomeMonitor
 from grasp_cell.plots import plot_learning_curve
 from grasp_cell.targeted.metrics import evaluate_run, headline, read_rows
@@ -52,6 +52,7 @@ class RunSpec:
     progress_position: int = 0
     # > 0: stop after this many scene resets (test runs, `grasp_cell evaluate`) instead of after `attempts` grasps
     scene_resets: int = 0
+    view: bool = False  # `grasp_cell view` beside the cell (web viewer; the recording in run_dir/view.rrd)
 
     @property
     def run_dir(self) -> Path:
@@ -106,9 +107,12 @@ def git_commit() -> str:
         return "unknown"
 
 
-def _wait_for_listeners(cell: CellProcesses, monitor: OutcomeMonitor, recording: BackgroundRecorder | None) -> str | None:
-    """Block until the monitor (and recorder) see the running nodes' publishers; the reason if not."""
+def _wait_for_listeners(cell: CellProcesses, monitor: OutcomeMonitor, recording: BackgroundRecorder | None,
+                        viewer: ViewerProcess | None = None) -> str | None:
+    """Block until the monitor (and recorder) see the running nodes' publishers, and a viewer subscribes to the
+    policy's Q maps; the reason if not."""
     watched = [(monitor.node, names.OUTCOME)] if "grasp_sim_node" in cell.processes else []
+    viewing = [names.Q_MAPS] if viewer is not None else []
     if recording:
         topics = {"grasp_sim_node": (names.OUTCOME, names.COLOR_IMAGE, names.DEPTH_IMAGE),
                   "heightmap_node": (names.HEIGHTMAP_COLOR, names.HEIGHTMAP_DEPTH)}
@@ -116,6 +120,7 @@ def _wait_for_listeners(cell: CellProcesses, monitor: OutcomeMonitor, recording:
     deadline = time.monotonic() + GRAPH_TIMEOUT_S
     while time.monotonic() < deadline:
         missing = [topic for node, topic in watched if node.count_publishers(topic) == 0]
+        missing += [topic for topic in viewing if monitor.node.count_subscribers(topic) == 0]
         if not missing:
             return None
         if cell.dead():
@@ -142,15 +147,21 @@ def run_cell(spec: RunSpec, show_progress: bool = True, stop: threading.Event | 
     cell = CellProcesses(domain, run_dir / "logs", node_params, spec.params_file)
     monitor = OutcomeMonitor(domain)
     recording = BackgroundRecorder(run_dir / "bag", domain) if spec.record else None
+    viewer = ViewerProcess(cell.env, run_dir / "logs", run_dir / "view.rrd") if spec.view else None
+    if viewer is not None:
+        address = viewer.address()
+        print(f"grasp_cell run: web viewer at {address}" if address else
+              f"grasp_cell run: the viewer printed no address; see {viewer.log_path}", file=sys.stderr, flush=True)
     start = time.monotonic()
     last_progress = start
     error = None
     # A recorded run starts the policy last, once the recorder hears the sim: DDS drops what a volatile topic
     # (the images) published before a subscriber matched, and a bag must hold every step. Else every node starts
     # at once (the policy's start-up overlaps the sim's): the monitor reads the outcome topic transient local,
-    # so outcomes published before it matched still reach it.
-    cell.start(only=tuple(n for n in cell.nodes if n not in POLICY_NODES) if recording else None)
-    warning = _wait_for_listeners(cell, monitor, recording)
+    # so outcomes published before it matched still reach it. A viewed run, too, starts the policy once the viewer
+    # listens: the policy computes Q maps only for a listener.
+    cell.start(only=tuple(n for n in cell.nodes if n not in POLICY_NODES) if recording or viewer else None)
+    warning = _wait_for_listeners(cell, monitor, recording, viewer)
     if warning:
         print(f"grasp_cell run: {warning}", file=sys.stderr)
     cell.start()  # the policy, where it waited for the recorder
@@ -194,6 +205,7 @@ def run_cell(spec: RunSpec, show_progress: bool = True, stop: threading.Event | 
         monitor.spin_for(0.5)  # outcomes already on the wire
         monitor.close()
         bag_counts = recording.stop() if recording else None
+        viewer_exit = viewer.stop() if viewer else None
 
     rows = previous + outcome_rows(monitor.outcomes)
     _write_rows(rows, run_dir / "outcomes.csv")
@@ -209,6 +221,7 @@ def run_cell(spec: RunSpec, show_progress: bool = True, stop: threading.Event | 
         "node_params": node_params, "params_file": params_file_record(spec.params_file), "domain_id": domain,
         "commit": git_commit(), "exit_codes": exit_codes, "error": error,
         "bag": {"path": str(run_dir / "bag"), "messages": bag_counts} if recording else None,
+        "view": {"path": str(run_dir / "view.rrd"), "exit_code": viewer_exit} if viewer else None,
         "targeted": None, "learner": _learner_stats(run_dir),
     }
     if any(r.get("target_shape") for r in rows):
@@ -246,7 +259,7 @@ def spec_from_args(args) -> RunSpec:
 
     return RunSpec(
         name=name, attempts=args.attempts, out=Path(args.out), params_file=args.params, record=args.record,
-        resume=args.resume, domain_id=args.domain_id,
+        resume=args.resume, domain_id=args.domain_id, view=getattr(args, "view", False),
         node_params={
             "grasp_sim_node": given(seed=args.seed, object_set=args.object_set, camera_rate=0.5,
                                     num_objects=getattr(args, "num_objects", None),
@@ -332,6 +345,8 @@ def add_arguments(parser) -> None:
     parser.add_argument("--domain-id", type=int, help="DDS domain (default: a private one)")
     parser.add_argument("--resume", action="store_true", help="resume from the run directory's checkpoint")
     parser.add_argument("--record", action="store_true", help="also record a rosbag2 (MCAP) bag into the run directory")
+    parser.add_argument("--view", action="store_true", help="start `grasp_cell view` beside the cell: prints the web "
+                        "viewer's address; the recording is kept in the run directory's view.rrd (needs the view extra)")
     parser.add_argument("--target-shape", choices=SHAPES,
                      help="targeted mode: the sim keeps at least one such object in every scene, the policy gets +1 for it "
                      "and -1 for another object; implies grasp-only (see --pushes)")
@@ -365,6 +380,8 @@ def fleet_spec_from_args(args):
 
     if args.record:
         raise SystemExit("--record is for a single cell (record a fleet's cell with `grasp_cell record`)")
+    if getattr(args, "view", False):
+        raise SystemExit("--view is for a single cell (view a fleet with `grasp_cell view --cells N` beside it)")
     single = spec_from_args(args)
     policy = dict(single.node_params["policy_node"])
     if args.updates_per_attempt is not None:

@@ -1,0 +1,1 @@
+"""`grasp_cell view`: the cell in Rerun (see view.py)."""
