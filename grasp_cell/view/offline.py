@@ -88,27 +88,31 @@ class Offline:
 
     # --- a run directory -------------------------------------------------------------------
     def run_dir(self, path: Path) -> None:
+        """Its bags first; then its tables, for what no bag had (a recorded run's outcomes and actions are in both)."""
         path = Path(path)
+        bags = [p for p in sorted(path.iterdir()) if is_bag(p)]
+        for bag in bags:
+            self.bag(bag)
+        in_bags = {key for key, n in self.coverage.counts.items() if n}
         outcomes, attempts = _rows(path / "outcomes.csv"), _rows(path / "attempts.csv")
         for row in outcomes:
             root = row.get("cell", "")
-            self._log(root, names.OUTCOME, self._outcome, self.cell(root), row)
+            if (root, names.OUTCOME) not in in_bags:
+                self._log(root, names.OUTCOME, self._outcome, self.cell(root), row)
         recent: dict[str, deque] = {}
         for row in attempts:
             root = row.get("cell", "")
             self._log(root, "attempts.csv", self._attempt, self.cell(root), row,
-                      recent.setdefault(root, deque(maxlen=SUCCESS_WINDOW)))
-        bags = [p for p in sorted(path.iterdir()) if is_bag(p)]
-        for bag in bags:
-            self.bag(bag)
-        kept = ["outcomes.csv"] * bool(outcomes) + ["attempts.csv"] * bool(attempts) + [b.name for b in bags]
+                      recent.setdefault(root, deque(maxlen=SUCCESS_WINDOW)),
+                      (root, names.GRASP_COMMAND) not in in_bags, (root, names.POLICY_METRICS) not in in_bags)
+        kept = [b.name for b in bags] + ["outcomes.csv"] * bool(outcomes) + ["attempts.csv"] * bool(attempts)
         self.say(f"{path}: read {', '.join(kept) or 'nothing'}")
         lacking = [name for name in RUN_TABLES if not (path / name).exists()]
         if lacking:
             self.say(f"{path}: no {', '.join(lacking)}")
         if not bags:
             self.say(f"{path}: no bag, so no Q maps, camera frames, heightmaps or point cloud (a run keeps its tables; "
-                     "`grasp_cell run --record` also keeps a bag, `grasp_cell run --view --save` a recording)")
+                     "`grasp_cell run --record` also keeps a bag, `grasp_cell run --view` a recording, view.rrd)")
 
     @staticmethod
     def _outcome(log: CellLog, row: dict) -> None:
@@ -117,19 +121,21 @@ class Offline:
                                             int(row.get("stamp_ns") or 0)))
 
     @staticmethod
-    def _attempt(log: CellLog, row: dict, recent: deque) -> None:
+    def _attempt(log: CellLog, row: dict, recent: deque, actions: bool, metrics: bool) -> None:
+        """One row of attempts.csv: its action (unless a bag had the commands) and the policy's figures (unless a
+        bag had /policy/metrics)."""
         stamp = int(row.get("stamp_ns") or 0)
         log.attempt = max(log.attempt, int(row.get("attempt") or 0))
         log.at(stamp)
         x, y, z, yaw = (float(row[k]) for k in ("x", "y", "z", "yaw"))
-        if all(math.isfinite(v) for v in (x, y, z, yaw)):
+        if actions and all(math.isfinite(v) for v in (x, y, z, yaw)):
             log.log_action(row["primitive"], x, y, z, yaw)
-        metrics = {"attempt": row.get("attempt"), "loss": row.get("loss"), "epsilon": row.get("epsilon")}
+        figures = {"attempt": row.get("attempt"), "loss": row.get("loss"), "epsilon": row.get("epsilon")}
         if row.get("primitive") == "grasp" and row.get("executed") in ("1", "true"):
             recent.append(row.get("success") in ("1", "true"))
-            metrics["success_rate_50"] = sum(recent) / len(recent)
-        log.log_metrics(metrics)
-
+            figures["success_rate_50"] = sum(recent) / len(recent)
+        if metrics:
+            log.log_metrics(figures)
 
 def _rows(path: Path) -> list[dict]:
     if not path.exists():
