@@ -23,7 +23,8 @@ class EntityRows:
     times: dict = field(default_factory=dict)  # timeline -> one value per row
 
 
-def read_rrd(path: Path) -> dict[str, EntityRows]:
+def read_rrd(path: Path, extra=()) -> dict[str, EntityRows]:
+    """`extra`: more components whose values to keep (e.g. 'positions': large for a point cloud)."""
     entities: dict[str, EntityRows] = {}
     for chunk in rrc.RrdReader(str(path)).store().stream().to_chunks():
         batch = chunk.to_record_batch()
@@ -44,7 +45,7 @@ def read_rrd(path: Path) -> dict[str, EntityRows]:
             component = name.split(":", 1)[-1]
             if hasattr(column, "value_lengths"):
                 entity.lengths.setdefault(component, []).extend(column.value_lengths().to_pylist())
-            if component in VALUE_COMPONENTS:
+            if component in VALUE_COMPONENTS or component in extra:
                 entity.values.setdefault(component, []).extend(_one(v) for v in column.to_pylist())
     return entities
 

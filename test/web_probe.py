@@ -33,10 +33,11 @@ def pixel_spread(png: Path) -> float:
     return float(np.asarray(cv2.imread(str(png)), dtype=np.float32).std())
 
 
-def screenshots(urls: list[tuple[str, Path]], settle_s: float = 25.0, until=None, timeout_s: float = 240.0,
+def screenshots(urls: list[tuple[str, Path]], until=None, timeout_s: float = 480.0, every_s: float = 10.0,
                 size=(1400, 900)) -> list[str]:
-    """Open each url in turn in one headless Chromium page and screenshot it once `until(png)` holds (or after
-    `timeout_s`), at least `settle_s` after the page loaded; the page's console errors come back."""
+    """Open each url in turn in one headless Chromium page and screenshot it every `every_s` until `until(png)`
+    holds (or `timeout_s` has passed: the last screenshot stays); the page's console errors come back. Loading the
+    viewer's WebAssembly takes Chromium's software renderer about 20 s on an idle machine, minutes on a loaded one."""
     from playwright.sync_api import sync_playwright
 
     errors: list[str] = []
@@ -46,15 +47,13 @@ def screenshots(urls: list[tuple[str, Path]], settle_s: float = 25.0, until=None
             page = browser.new_page(viewport={"width": size[0], "height": size[1]})
             page.on("console", lambda m: errors.append(m.text) if m.type == "error" else None)
             for url, png in urls:
-                page.goto(url, timeout=timeout_s * 1000)
-                page.wait_for_selector("canvas", timeout=timeout_s * 1000)
                 start = time.monotonic()
-                time.sleep(settle_s)
+                page.goto(url, timeout=timeout_s * 1000, wait_until="commit")
                 while True:
+                    time.sleep(every_s)
                     page.screenshot(path=str(png), timeout=timeout_s * 1000)
                     if until is None or until(png) or time.monotonic() - start > timeout_s:
                         break
-                    time.sleep(5.0)
         finally:
             browser.close()
     return errors

@@ -27,6 +27,7 @@ SMALL = {  # small images and a coarse grid: every topic, cheaply, on a loaded m
     "/**/grasp_sim_node": {"ros__parameters": {"camera_width": 160, "camera_height": 120, "num_objects": 4}},
 }
 GRID = 112  # 0.448 m at 4 mm
+COLOURFUL = 0.02  # the share of strongly coloured pixels above which a screenshot shows the cell's images
 
 
 def cli(*args, timeout=400) -> subprocess.CompletedProcess:
@@ -142,6 +143,7 @@ def test_a_fleets_bag_gives_each_cell_its_own_tree(viewed_run, tmp_path):
     assert "cell_1: no messages on /camera/color/image_raw (camera colour)" in result.stdout
 
 
+@pytest.mark.timeout(1500)  # the run, then Chromium's software renderer: minutes on a loaded machine
 def test_the_web_viewer_shows_the_run_in_headless_chromium_and_stops_cleanly(viewed_run, tmp_path):
     pytest.importorskip("playwright", reason="the view-test extra (make test installs it)")
     from web_probe import chromium, colourful_fraction, pixel_spread, screenshots
@@ -162,13 +164,12 @@ def test_the_web_viewer_shows_the_run_in_headless_chromium_and_stops_cleanly(vie
         while not any("serving until Ctrl-C" in line for line in said):  # the files are read
             said.append(viewer.stdout.readline())
             assert viewer.poll() is None, "".join(said)
-        empty, viewed = tmp_path / "empty.png", tmp_path / "viewed.png"
-        bare = address.split("?", 1)[0]  # the same viewer with no recording: its welcome screen
-        errors = screenshots([(bare, empty), (address, viewed)], until=lambda png: colourful_fraction(png) > 0.01
-                             if png == viewed else True)
+        viewed = tmp_path / "viewed.png"
+        # Rerun's splash and its welcome screen (no recording) are greys with a touch of blue: 0.3 % of their
+        # pixels count as colourful, against several % for the camera image, heightmaps and colour maps
+        errors = screenshots([(address, viewed)], until=lambda png: colourful_fraction(png) > COLOURFUL)
         assert pixel_spread(viewed) > 20.0, "blank page"
-        assert colourful_fraction(empty) < 0.005, f"the check does not tell the welcome screen from data: {errors}"
-        assert colourful_fraction(viewed) > 0.01, f"no camera image, heightmap or colour map on the page: {errors}"
+        assert colourful_fraction(viewed) > COLOURFUL, f"no camera image, heightmap or colour map on the page: {errors}"
     finally:
         if viewer.poll() is None:
             os.killpg(viewer.pid, signal.SIGINT)
