@@ -4,7 +4,7 @@ to an .rrd file (`--save`, opened later with `rerun FILE.rrd`).
 
 Live (no PATH): subscribes to the cell of the root namespace, `--cells N` fleet cells (/cell_0 ...) or the
 `--namespaces` given, on the exported ROS_DOMAIN_ID (or `--domain-id`). Offline: PATH is a bag (`grasp_cell
-record`) or a run directory (its CSVs, and its bag if it was recorded). Needs the `view` extra
+record`), a run directory (its CSVs, and its bag if it was recorded) or a recording saved before (.rrd). Needs the `view` extra
 (`pip install .[view]`, `make view-deps`). What is logged where: msgs_doc/viewer.md.
 """
 
@@ -20,7 +20,8 @@ from cell_contract import names
 
 
 def add_arguments(parser) -> None:
-    parser.add_argument("path", nargs="?", help="a bag or a run directory to view offline (default: the live cell)")
+    parser.add_argument("path", nargs="?", help="a bag, a run directory or a saved recording (.rrd) to view offline "
+                        "(default: the live cell)")
     parser.add_argument("--web", action="store_true", help="serve the web viewer on localhost and print its address "
                         "(the default when --save is not given)")
     parser.add_argument("--save", metavar="FILE.rrd", help="write the recording to this .rrd file")
@@ -123,13 +124,16 @@ def _offline(args, stream, path: Path, stop, web: bool) -> int:
     from .offline import Offline, is_bag, is_run_dir
 
     reader = Offline(stream.rec, say=_say)
-    if is_run_dir(path):
+    if path.suffix == ".rrd":  # a recording saved before (`--save`, a viewed run's view.rrd), served again
+        stream.rec.log_file_from_path(path)
+        reader.coverage.counts[("", path.name)] = 1
+    elif is_run_dir(path):
         reader.run_dir(path)
     elif is_bag(path):
         reader.bag(path)
     else:
-        raise SystemExit(f"grasp_cell view: {path} is neither a bag (metadata.yaml, .mcap, .db3) nor a run directory "
-                         "(outcomes.csv, attempts.csv)")
+        raise SystemExit(f"grasp_cell view: {path} is neither a bag (metadata.yaml, .mcap, .db3), a run directory "
+                         "(outcomes.csv, attempts.csv) nor a recording (.rrd)")
     counts = reader.coverage.counts
     _say(f"read {sum(counts.values())} items from {path} into {len(reader.cells)} cell(s)")
     if web and (args.hold or not args.save):

@@ -75,3 +75,12 @@ def test_a_bags_topics_split_into_cell_and_name():
     assert split_topic("/camera/color/image_raw", relative) == ("", names.COLOR_IMAGE)
     assert split_topic("/a/b/policy/q_maps", relative) == ("a/b", names.Q_MAPS)
     assert split_topic("/rosout", relative) is None
+
+
+def test_the_viewer_page_names_every_entity():
+    from pathlib import Path
+
+    from grasp_cell.view.cell_log import ENTITIES
+
+    page = (Path(__file__).resolve().parents[2] / "msgs_doc" / "viewer.md").read_text()
+    assert [entity for entity in ENTITIES if f"| `{entity}` |" not in page] == []
