@@ -31,7 +31,7 @@ from cell_contract import names
 from cell_contract.dds import cell_environment, private_domain_id
 from cell_contract.files import atomic_write_csv, atomic_write_json
 
-from .launcher import CellProcesses, params_file_record
+from .launcher import CellProcesses, ViewerProcess, params_file_record
 from .monitor import OutcomeMonitor
 
 ROLES = ("all", "learner", "cell")
@@ -59,6 +59,7 @@ class FleetSpec:
     domain_id: int | None = None
     kill_cell_every: int = 0  # > 0: SIGKILL one cell (in turn) every this many fleet attempts, restart it at once
     show_progress: bool = True
+    view: bool = False  # role all: `grasp_cell view` of every cell beside the fleet (the recording in run_dir/view.rrd)
 
     @property
     def run_dir(self) -> Path:
@@ -162,6 +163,12 @@ def run_fleet(spec: FleetSpec, stop: threading.Event | None = None) -> dict:
     learner = learner_processes(spec, domain, env) if spec.role in ("all", "learner") else None
     os.environ.update({k: v for k, v in env.items() if k.startswith(("ROS_", "RMW_", "FASTRTPS"))})
     monitor = OutcomeMonitor(domain, namespaces=watched)
+    viewer = (ViewerProcess(env, run_dir / "logs", run_dir / "view.rrd", ("--namespaces", ",".join(namespaces)))
+              if spec.view and spec.role == "all" else None)
+    if viewer is not None:
+        address = viewer.address()
+        print(f"grasp_cell run: web viewer at {address}" if address else
+              f"grasp_cell run: the viewer printed no address; see {viewer.log_path}", file=sys.stderr, flush=True)
     groups = list(cells.values()) + ([learner] if learner else [])
     node_pids: set[int] = set()
 
@@ -254,6 +261,7 @@ def run_fleet(spec: FleetSpec, stop: threading.Event | None = None) -> dict:
                 exit_codes[f"{group.namespace}/{node}" if group.namespace else node] = code
         monitor.spin_for(0.5)
         monitor.close()
+        viewer_exit = viewer.stop() if viewer else None
 
     rows = [{"cell": cell, **row} for cell, row in zip(monitor.cells, _outcome_rows(monitor.outcomes))]
     if spec.role == "learner":
@@ -277,6 +285,7 @@ def run_fleet(spec: FleetSpec, stop: threading.Event | None = None) -> dict:
         "learner": monitor.learner_stats(), "learner_resources": samples, "cell_kills": kills,
         "node_params": spec.node_params, "params_file": params_file_record(spec.params_file), "node_pids": sorted(node_pids),
         "domain_id": domain, "exit_codes": exit_codes, "error": error,
+        "view": {"path": str(run_dir / "view.rrd"), "exit_code": viewer_exit} if viewer else None,
     }
     atomic_write_json(run_dir / ("summary.json" if spec.role != "cell" else f"summary-{labels[0]}.json"), summary,
                       default=str)

@@ -380,15 +380,15 @@ def fleet_spec_from_args(args):
 
     if args.record:
         raise SystemExit("--record is for a single cell (record a fleet's cell with `grasp_cell record`)")
-    if getattr(args, "view", False):
-        raise SystemExit("--view is for a single cell (view a fleet with `grasp_cell view --cells N` beside it)")
+    if getattr(args, "view", False) and args.role != "all":
+        raise SystemExit("--view needs --role all (beside a split fleet, run `grasp_cell view --cells N` on any host)")
     single = spec_from_args(args)
     policy = dict(single.node_params["policy_node"])
     if args.updates_per_attempt is not None:
         policy["updates_per_attempt"] = args.updates_per_attempt
     return FleetSpec(name=single.name, attempts=args.attempts, cells=args.cells or 1, role=args.role,
                      cell_index=args.cell_index, out=single.out, params_file=single.params_file, resume=args.resume,
-                     domain_id=args.domain_id, kill_cell_every=args.kill_cell_every,
+                     domain_id=args.domain_id, kill_cell_every=args.kill_cell_every, view=getattr(args, "view", False),
                      node_params={"grasp_sim_node": single.node_params["grasp_sim_node"],
                                   "heightmap_node": single.node_params["heightmap_node"], "policy_node": policy})
 

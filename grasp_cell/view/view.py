@@ -126,7 +126,6 @@ def _offline(args, stream, path: Path, stop, web: bool) -> int:
     reader = Offline(stream.rec, say=_say)
     if path.suffix == ".rrd":  # a recording saved before (`--save`, a viewed run's view.rrd), served again
         stream.rec.log_file_from_path(path)
-        reader.coverage.counts[("", path.name)] = 1
     elif is_run_dir(path):
         reader.run_dir(path)
     elif is_bag(path):
@@ -134,8 +133,8 @@ def _offline(args, stream, path: Path, stop, web: bool) -> int:
     else:
         raise SystemExit(f"grasp_cell view: {path} is neither a bag (metadata.yaml, .mcap, .db3), a run directory "
                          "(outcomes.csv, attempts.csv) nor a recording (.rrd)")
-    counts = reader.coverage.counts
-    _say(f"read {sum(counts.values())} items from {path} into {len(reader.cells)} cell(s)")
+    if path.suffix != ".rrd":
+        _say(f"read {sum(reader.coverage.counts.values())} items from {path} into {len(reader.cells)} cell(s)")
     if web and (args.hold or not args.save):
         _say("serving until Ctrl-C")
         _wait(stop, args.duration)
