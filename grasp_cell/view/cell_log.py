@@ -62,6 +62,7 @@ TOPICS = (names.COLOR_IMAGE, names.DEPTH_IMAGE, names.COLOR_IMAGE_COMPRESSED, na
           names.COLOR_CAMERA_INFO, names.CAMERA_POSE, names.TF, names.TF_STATIC, names.SCENE, names.POINT_CLOUD,
           names.HEIGHTMAP_METADATA, names.HEIGHTMAP_COLOR, names.HEIGHTMAP_DEPTH, names.Q_MAPS, names.GRASP_COMMAND,
           names.PUSH_COMMAND, names.OUTCOME, names.POLICY_METRICS)
+Q_MAP_ENTITIES = dict(zip(names.Q_MAPS_LAYERS, ("q_maps/grasp", "q_maps/push", "q_maps/chosen")))
 METRICS = ("success_rate_50", "loss", "epsilon")
 COLOURS = {"grasp": (40, 200, 80), "push": (255, 150, 30)}
 GRASP_HALF_WIDTH_M = 0.04  # drawn finger opening: the closing direction's arrows start this far from the centre
@@ -79,7 +80,6 @@ class CellLog:
         self.sim_ns = 0  # the latest sim time seen
         self.attempt = 0
         self.grasps = self.lifted = 0
-        self.outcomes = 0
         self.handlers = {
             names.COLOR_IMAGE: self._color, names.DEPTH_IMAGE: self._depth,
             names.COLOR_IMAGE_COMPRESSED: self._color_compressed, names.DEPTH_IMAGE_COMPRESSED: self._depth_compressed,
@@ -198,8 +198,8 @@ class CellLog:
             raise ValueError(f"Q maps encoding {msg.encoding!r}, expected 32FC3")
         layers = image_to_numpy(msg)
         self._stamped(msg)
-        for k, entity in enumerate(("q_maps/grasp", "q_maps/push", "q_maps/chosen")):
-            self.rec.log(self.path(entity), rr.Image(np.ascontiguousarray(layers[..., k])))
+        for k, layer in enumerate(names.Q_MAPS_LAYERS):
+            self.rec.log(self.path(Q_MAP_ENTITIES[layer]), rr.Image(np.ascontiguousarray(layers[..., k])))
 
     def _command(self, primitive: str, msg) -> None:
         p, o = msg.pose.position, msg.pose.orientation
@@ -234,7 +234,6 @@ class CellLog:
             self.log_outcome(from_status(status, stamp))
 
     def log_outcome(self, outcome: Outcome) -> None:
-        self.outcomes += 1
         if outcome.executed and outcome.primitive == "grasp":
             self.attempt = max(self.attempt, outcome.attempt)
         self.at(outcome.stamp_ns)
