@@ -27,7 +27,7 @@ SMALL = {  # small images and a coarse grid: every topic, cheaply, on a loaded m
     "/**/grasp_sim_node": {"ros__parameters": {"camera_width": 160, "camera_height": 120, "num_objects": 4}},
 }
 GRID = 112  # 0.448 m at 4 mm
-COLOURFUL = 0.02  # the share of strongly coloured pixels above which a screenshot shows the cell's images
+COLOURFUL = 0.008  # the share of strongly coloured pixels above which a screenshot shows the cell's images
 
 
 def cli(*args, timeout=400) -> subprocess.CompletedProcess:
@@ -166,7 +166,7 @@ def test_the_web_viewer_shows_the_run_in_headless_chromium_and_stops_cleanly(vie
             assert viewer.poll() is None, "".join(said)
         viewed = tmp_path / "viewed.png"
         # Rerun's splash and its welcome screen (no recording) are greys with a touch of blue: 0.3 % of their
-        # pixels count as colourful, against several % for the camera image, heightmaps and colour maps
+        # pixels count as colourful, against 1.4 % for docs/viewer.png (a real run's camera image and heightmaps)
         errors = screenshots([(address, viewed)], until=lambda png: colourful_fraction(png) > COLOURFUL)
         assert pixel_spread(viewed) > 20.0, "blank page"
         assert colourful_fraction(viewed) > COLOURFUL, f"no camera image, heightmap or colour map on the page: {errors}"
