@@ -31,7 +31,7 @@ from cell_contract import names
 from cell_contract.dds import cell_environment, private_domain_id
 from cell_contract.files import atomic_write_csv, atomic_write_json
 
-from .launcher import CellProcesses, ViewerProcess, params_file_record
+from .launcher import CellProcesses, params_file_record, start_viewer
 from .monitor import OutcomeMonitor
 
 ROLES = ("all", "learner", "cell")
@@ -163,12 +163,8 @@ def run_fleet(spec: FleetSpec, stop: threading.Event | None = None) -> dict:
     learner = learner_processes(spec, domain, env) if spec.role in ("all", "learner") else None
     os.environ.update({k: v for k, v in env.items() if k.startswith(("ROS_", "RMW_", "FASTRTPS"))})
     monitor = OutcomeMonitor(domain, namespaces=watched)
-    viewer = (ViewerProcess(env, run_dir / "logs", run_dir / "view.rrd", ("--namespaces", ",".join(namespaces)))
+    viewer = (start_viewer(env, run_dir / "logs", run_dir / "view.rrd", ("--namespaces", ",".join(namespaces)))
               if spec.view and spec.role == "all" else None)
-    if viewer is not None:
-        address = viewer.address()
-        print(f"grasp_cell run: web viewer at {address}" if address else
-              f"grasp_cell run: the viewer printed no address; see {viewer.log_path}", file=sys.stderr, flush=True)
     groups = list(cells.values()) + ([learner] if learner else [])
     node_pids: set[int] = set()
 

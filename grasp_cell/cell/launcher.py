@@ -153,3 +153,20 @@ class ViewerProcess:
     def stop(self, timeout: float = 20.0) -> int:
         """Ctrl-C (it flushes the recording and closes the file), SIGKILL if it lingers; the exit code."""
         return stop_process_group(self.process, timeout)
+
+
+def start_viewer(env: dict, log_dir: Path, save: Path, extra_args: tuple[str, ...] = ()) -> ViewerProcess | None:
+    """A ViewerProcess once it serves (its address printed for the user); None, with the reason, if it exited (the
+    `view` extra missing, say): the run goes on without it."""
+    viewer = ViewerProcess(env, log_dir, save, extra_args)
+    address = viewer.address()
+    if address is not None:
+        print(f"grasp_cell run: web viewer at {address}", file=sys.stderr, flush=True)
+        return viewer
+    if viewer.process.poll() is not None:
+        tail = viewer.log_path.read_text(errors="replace")[-600:].strip()
+        print(f"grasp_cell run: the viewer exited ({viewer.process.returncode}), running without it: {tail}",
+              file=sys.stderr, flush=True)
+        return None
+    print(f"grasp_cell run: the viewer printed no address yet; see {viewer.log_path}", file=sys.stderr, flush=True)
+    return viewer

@@ -29,7 +29,8 @@ from cell_contract.files import atomic_write_csv, atomic_write_json
 from cell_contract.names import LEARNER_FILE
 from cell_contract.outcome import ALL_OUTCOME_KEYS
 
-from .launcher import FROZEN_POLICY_PARAMS, POLICY_NODES, CellProcesses, ViewerProcess, params_file_record
+from .launcher import (FROZEN_POLICY_PARAMS, POLICY_NODES, CellProcesses, ViewerProcess, params_file_record,
+                       start_viewer)
 from .monitor import OutcomeMonitor
 from grasp_cell.plots import plot_learning_curve
 from grasp_cell.targeted.metrics import evaluate_run, headline, read_rows
@@ -147,11 +148,7 @@ def run_cell(spec: RunSpec, show_progress: bool = True, stop: threading.Event | 
     cell = CellProcesses(domain, run_dir / "logs", node_params, spec.params_file)
     monitor = OutcomeMonitor(domain)
     recording = BackgroundRecorder(run_dir / "bag", domain) if spec.record else None
-    viewer = ViewerProcess(cell.env, run_dir / "logs", run_dir / "view.rrd") if spec.view else None
-    if viewer is not None:
-        address = viewer.address()
-        print(f"grasp_cell run: web viewer at {address}" if address else
-              f"grasp_cell run: the viewer printed no address; see {viewer.log_path}", file=sys.stderr, flush=True)
+    viewer = start_viewer(cell.env, run_dir / "logs", run_dir / "view.rrd") if spec.view else None
     start = time.monotonic()
     last_progress = start
     error = None
