@@ -69,3 +69,29 @@ def test_a_cell_that_stops_is_said_and_the_viewer_keeps_going(tmp_path):
     entities = read_rrd(saved)
     assert entities["/world/camera/image/rgb"].rows > 0 and entities["/heightmap/depth"].rows > 0
     assert "/outcomes" not in entities
+
+
+@pytest.mark.timeout(600)
+def test_a_viewed_fleet_logs_each_cell_under_its_own_path(tmp_path):
+    import csv
+
+    import yaml
+
+    params = tmp_path / "small.yaml"
+    params.write_text(yaml.safe_dump({"/**": {"ros__parameters": {"resolution": 0.004}},
+                                      "/**/grasp_sim_node": {"ros__parameters": {"camera_width": 160,
+                                                                                 "camera_height": 120,
+                                                                                 "num_objects": 4}}}))
+    result = subprocess.run([sys.executable, "-m", "grasp_cell.cli", "run", "--cells", "2", "--attempts", "1", "--view",
+                             "--params", str(params), "--out", str(tmp_path), "--name", "fleet"], cwd=REPO,
+                            capture_output=True, text=True, timeout=500)
+    assert result.returncode == 0, result.stdout + result.stderr
+    run_dir = tmp_path / "fleet"
+    with open(run_dir / "outcomes.csv", newline="") as handle:
+        outcomes = list(csv.DictReader(handle))
+    entities = read_rrd(run_dir / "view.rrd")
+    for cell in ("cell_0", "cell_1"):
+        assert entities[f"/{cell}/outcomes"].rows == sum(r["cell"] == cell for r in outcomes)
+        assert entities[f"/{cell}/q_maps/chosen"].rows >= 1
+        assert "Image" in entities[f"/{cell}/world/camera/image/rgb"].archetypes
+    assert not any(path.startswith("/world") for path in entities)  # no cell at the root
