@@ -14,6 +14,8 @@ import math
 from collections import deque
 from pathlib import Path
 
+from tqdm import tqdm
+
 from cell_contract import names
 from cell_contract.outcome import ALL_OUTCOME_KEYS, outcome_from_values
 
@@ -74,7 +76,10 @@ class Offline:
             connections = [c for c in reader.connections if wanted[c.id] is not None]
             if not connections:
                 self.say(f"{path}: none of the cell's topics in this bag")
-            for connection, _, raw in reader.messages(connections=connections):
+            total = sum(c.msgcount for c in connections)
+            messages = tqdm(reader.messages(connections=connections), total=total, unit="msg", desc=Path(path).name,
+                            dynamic_ncols=True, leave=False)
+            for connection, _, raw in messages:
                 root, topic = wanted[connection.id]
                 try:
                     msg = reader.deserialize(raw, connection.msgtype)
