@@ -27,7 +27,7 @@ from pathlib import Path
 from cell_contract import names
 from cell_contract.dds import cell_environment, private_domain_id
 
-from .launcher import CellProcesses, params_file_record
+from .launcher import CellProcesses, params_file_record, start_viewer
 from .monitor import OutcomeMonitor
 from .process_usage import fd_count, rss_kb
 from .run_directory import RunDirectory, executed_grasps, outcome_rows
@@ -58,6 +58,7 @@ class FleetSpec:
     domain_id: int | None = None
     kill_cell_every: int = 0  # > 0: SIGKILL one cell (in turn) every this many fleet attempts, restart it at once
     show_progress: bool = True
+    view: bool = False  # role all: `grasp_cell view` of every cell beside the fleet (the recording in run_dir/view.rrd)
 
     @property
     def run_dir(self) -> Path:
@@ -227,6 +228,13 @@ def run_fleet(spec: FleetSpec, stop: threading.Event | None = None) -> dict:
     learner = learner_processes(spec, domain, env) if spec.role in ("all", "learner") else None
     export_dds_environment(env)
     monitor = OutcomeMonitor(domain, namespaces=watched)
+    viewer = (start_viewer(env, directory.logs, directory.path / "view.rrd", ("--namespaces", ",".join(namespaces)))
+              if spec.view and spec.role == "all" else None)
+    view = {}
+
+    def stop_viewer() -> None:
+        if viewer:
+            view.update(path=str(directory.path / "view.rrd"), exit_code=viewer.stop())
     groups = list(cells.values()) + ([learner] if learner else [])
     node_pids: set[int] = set()
 
@@ -255,12 +263,13 @@ def run_fleet(spec: FleetSpec, stop: threading.Event | None = None) -> dict:
     settle = (lambda: _wait_for_learner(monitor, {label: already[label] + monitor.cell_grasps.get(label, 0)
                                                   for label in labels})) if learner is not None else None
     result = supervise(groups, monitor, _fleet_watch(spec, monitor, remaining, learner), launch, stop=stop,
-                       hooks=hooks, settle=settle, clock_after_launch=True)
+                       hooks=hooks, settle=settle, teardown=stop_viewer, clock_after_launch=True)
     directory.write_outcomes(previous + _new_rows(spec, monitor, previous))
     summary = _fleet_summary(spec, monitor, result, labels, already)
     summary.update(learner_resources=hooks[1].samples if learner is not None else [], cell_kills=drill.kills,
                    node_params=spec.node_params, params_file=params_file_record(spec.params_file),
-                   node_pids=sorted(node_pids), domain_id=domain, exit_codes=result.exit_codes, error=result.error)
+                   node_pids=sorted(node_pids), domain_id=domain, exit_codes=result.exit_codes, error=result.error,
+                   view=view or None)
     directory.write_summary(summary, "summary.json" if spec.role != "cell" else f"summary-{labels[0]}.json")
     return summary
 

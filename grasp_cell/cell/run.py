@@ -21,7 +21,8 @@ from pathlib import Path
 from cell_contract import names
 from cell_contract.dds import cell_environment, private_domain_id
 
-from .launcher import FROZEN_POLICY_PARAMS, POLICY_NODES, CellProcesses, params_file_record
+from .launcher import (FROZEN_POLICY_PARAMS, POLICY_NODES, CellProcesses, ViewerProcess, params_file_record,
+                       start_viewer)
 from .monitor import OutcomeMonitor
 from .run_directory import RunDirectory, grasp_successes, outcome_rows
 from .supervise import Supervised, Watch, export_dds_environment, report_missing, supervise, wait_for_publishers
@@ -44,6 +45,7 @@ class RunSpec:
     progress_position: int = 0
     # > 0: stop after this many scene resets (test runs, `grasp_cell evaluate`) instead of after `attempts` grasps
     scene_resets: int = 0
+    view: bool = False  # `grasp_cell view` beside the cell (web viewer; the recording in run_dir/view.rrd)
 
     @property
     def run_dir(self) -> Path:
@@ -80,19 +82,23 @@ def git_commit() -> str:
         return "unknown"
 
 
-def _launch(cell: CellProcesses, monitor: OutcomeMonitor, recording: BackgroundRecorder | None) -> None:
+def _launch(cell: CellProcesses, monitor: OutcomeMonitor, recording: BackgroundRecorder | None,
+            viewer: ViewerProcess | None) -> None:
     """Start the nodes. A recorded run starts the policy last, once the recorder hears the sim: DDS drops what a
-    volatile topic (the images) published before a subscriber matched, and a bag must hold every step. Else every
-    node starts at once (the policy's start-up overlaps the sim's): the monitor reads the outcome topic transient
-    local, so outcomes published before it matched still reach it."""
-    cell.start(only=tuple(n for n in cell.nodes if n not in POLICY_NODES) if recording else None)
+    volatile topic (the images) published before a subscriber matched, and a bag must hold every step. A viewed
+    run, too, starts the policy once the viewer listens: the policy computes Q maps only for a listener. Else
+    every node starts at once (the policy's start-up overlaps the sim's): the monitor reads the outcome topic
+    transient local, so outcomes published before it matched still reach it."""
+    cell.start(only=tuple(n for n in cell.nodes if n not in POLICY_NODES) if recording or viewer else None)
     watched = [(monitor.node, names.OUTCOME)] if "grasp_sim_node" in cell.processes else []
     if recording:
         topics = {"grasp_sim_node": (names.OUTCOME, names.COLOR_IMAGE, names.DEPTH_IMAGE),
                   "heightmap_node": (names.HEIGHTMAP_COLOR, names.HEIGHTMAP_DEPTH)}
         watched += [(recording.recorder.node, t) for node in cell.processes for t in topics.get(node, ())]
-    report_missing("grasp_cell run", wait_for_publishers(monitor, watched, [cell], GRAPH_TIMEOUT_S), GRAPH_TIMEOUT_S)
-    cell.start()  # the policy, where it waited for the recorder
+    listened = [(monitor.node, names.Q_MAPS)] if viewer is not None else []
+    report_missing("grasp_cell run", wait_for_publishers(monitor, watched, [cell], GRAPH_TIMEOUT_S, listened),
+                   GRAPH_TIMEOUT_S)
+    cell.start()  # the policy, where it waited for the recorder or the viewer
 
 
 def _cell_watch(spec: RunSpec, monitor: OutcomeMonitor, previous: list[dict], show_progress: bool) -> Watch:
@@ -129,21 +135,24 @@ def run_cell(spec: RunSpec, show_progress: bool = True, stop: threading.Event | 
     cell = CellProcesses(domain, directory.logs, node_params, spec.params_file)
     monitor = OutcomeMonitor(domain)
     recording = BackgroundRecorder(directory.path / "bag", domain) if spec.record else None
-    bag = {}
+    viewer = start_viewer(cell.env, directory.logs, directory.path / "view.rrd") if spec.view else None
+    bag, view = {}, {}
 
     def stop_recording() -> None:
         if recording:
             messages = recording.stop()
             failure = recording.recorder.failure
             bag.update(path=str(directory.path / "bag"), messages=messages, failure=str(failure) if failure else None)
+        if viewer:
+            view.update(path=str(directory.path / "view.rrd"), exit_code=viewer.stop())
 
     result = supervise([cell], monitor, _cell_watch(spec, monitor, previous, show_progress),
-                       launch=lambda: _launch(cell, monitor, recording), stop=stop, teardown=stop_recording)
+                       launch=lambda: _launch(cell, monitor, recording, viewer), stop=stop, teardown=stop_recording)
     rows = previous + outcome_rows(monitor.outcomes)
     directory.write_outcomes(rows)
     summary = _cell_summary(spec, directory, rows, result, monitor.grasps)
     summary.update(node_params=node_params, params_file=params_file_record(spec.params_file), domain_id=domain,
-                   commit=git_commit(), exit_codes=result.exit_codes, error=result.error, bag=bag or None,
+                   commit=git_commit(), exit_codes=result.exit_codes, error=result.error, bag=bag or None, view=view or None,
                    targeted=_targeted_metrics(spec, directory, rows), learner=directory.learner_stats())
     directory.write_summary(summary)
     return summary
@@ -187,7 +196,7 @@ def spec_from_args(args) -> RunSpec:
 
     return RunSpec(
         name=name, attempts=args.attempts, out=Path(args.out), params_file=args.params, record=args.record,
-        resume=args.resume, domain_id=args.domain_id,
+        resume=args.resume, domain_id=args.domain_id, view=getattr(args, "view", False),
         node_params={
             "grasp_sim_node": given(seed=args.seed, object_set=args.object_set, camera_rate=0.5,
                                     num_objects=getattr(args, "num_objects", None),
@@ -273,6 +282,8 @@ def add_arguments(parser) -> None:
     parser.add_argument("--domain-id", type=int, help="DDS domain (default: a private one)")
     parser.add_argument("--resume", action="store_true", help="resume from the run directory's checkpoint")
     parser.add_argument("--record", action="store_true", help="also record a rosbag2 (MCAP) bag into the run directory")
+    parser.add_argument("--view", action="store_true", help="start `grasp_cell view` beside the cell: prints the web "
+                        "viewer's address; the recording is kept in the run directory's view.rrd (needs the view extra)")
     parser.add_argument("--target-shape", choices=SHAPES,
                      help="targeted mode: the sim keeps at least one such object in every scene, the policy gets +1 for it "
                      "and -1 for another object; implies grasp-only (see --pushes)")
@@ -306,13 +317,15 @@ def fleet_spec_from_args(args):
 
     if args.record:
         raise SystemExit("--record is for a single cell (record a fleet's cell with `grasp_cell record`)")
+    if getattr(args, "view", False) and args.role != "all":
+        raise SystemExit("--view needs --role all (beside a split fleet, run `grasp_cell view --cells N` on any host)")
     single = spec_from_args(args)
     policy = dict(single.node_params["policy_node"])
     if args.updates_per_attempt is not None:
         policy["updates_per_attempt"] = args.updates_per_attempt
     return FleetSpec(name=single.name, attempts=args.attempts, cells=args.cells or 1, role=args.role,
                      cell_index=args.cell_index, out=single.out, params_file=single.params_file, resume=args.resume,
-                     domain_id=args.domain_id, kill_cell_every=args.kill_cell_every,
+                     domain_id=args.domain_id, kill_cell_every=args.kill_cell_every, view=getattr(args, "view", False),
                      node_params={"grasp_sim_node": single.node_params["grasp_sim_node"],
                                   "heightmap_node": single.node_params["heightmap_node"], "policy_node": policy})
 

@@ -32,13 +32,16 @@ def export_dds_environment(env: dict) -> None:
     os.environ.update({k: v for k, v in env.items() if k.startswith(_ENV_PREFIXES)})
 
 
-def wait_for_publishers(monitor: OutcomeMonitor, watched, groups: Sequence[CellProcesses], timeout_s: float) -> list:
-    """Spin until every (node, topic) of `watched` sees a publisher; the topics still missing after `timeout_s`
-    ([] as soon as a process died: the loop reports it with its log)."""
+def wait_for_publishers(monitor: OutcomeMonitor, watched, groups: Sequence[CellProcesses], timeout_s: float,
+                        listened=()) -> list:
+    """Spin until every (node, topic) of `watched` sees a publisher and every (node, topic) of `listened` a
+    subscriber (a viewer); the topics still missing after `timeout_s` ([] as soon as a process died: the loop
+    reports it with its log)."""
     deadline = time.monotonic() + timeout_s
-    missing = [topic for _, topic in watched]
+    missing = [topic for _, topic in (*watched, *listened)]
     while time.monotonic() < deadline:
         missing = [topic for node, topic in watched if node.count_publishers(topic) == 0]
+        missing += [topic for node, topic in listened if node.count_subscribers(topic) == 0]
         if not missing or any(group.dead() for group in groups):
             return []
         monitor.spin_for(0.1)  # the policy may be acting already: its outcomes count from the first
@@ -148,5 +151,6 @@ def _watch(groups, monitor: OutcomeMonitor, watch: Watch, stop, hooks: Sequence[
 
 def report_missing(command: str, missing: list, timeout_s: float) -> None:
     if missing:
-        print(f"{command}: no publisher of {missing} seen after {timeout_s:.0f} s; early outcomes may be missed",
+        print(f"{command}: no publisher (or viewer) of {missing} seen after {timeout_s:.0f} s; early outcomes may be "
+              "missed",
               file=sys.stderr)
