@@ -38,6 +38,11 @@ IK_EVERY = 4  # physics steps between IK solutions along a Cartesian path
 # A guarded move that stops backs off this far (m): about one IK chunk of a descent (5 mm), the depth
 # the fingertips sink into a surface before the stop is seen.
 STOP_BACK_OFF = 0.005
+# A close `until_still` ends once both fingers move slower than this (m/s), checked every IK_EVERY steps after at least
+# FINGER_MIN_CLOSE_STEPS: a finger on an object stops within about 16 steps, an empty close at 0.01 m/s is
+# 0.5 mm from shut.
+FINGER_STILL_SPEED = 0.01
+FINGER_MIN_CLOSE_STEPS = 16
 
 
 def hand_orientation(closing_yaw: float) -> tuple[float, float, float, float]:
@@ -46,9 +51,11 @@ def hand_orientation(closing_yaw: float) -> tuple[float, float, float, float]:
 
 
 class PandaArm:
-    def __init__(self, client: int, visual: bool = True):
-        """`visual` False: the same arm with nothing to render (see grasp_sim_node.backdrop)."""
+    def __init__(self, client: int, visual: bool = True, ik_iterations: int = 50):
+        """`visual` False: the same arm with nothing to render (see grasp_sim_node.backdrop); `ik_iterations`:
+        PyBullet's maxNumIterations per IK solution."""
         self.client = client
+        self.ik_iterations = ik_iterations
         urdf = PANDA_URDF
         if not visual:
             from .backdrop import invisible_urdf  # backdrop imports this module
@@ -132,7 +139,7 @@ class PandaArm:
         solution = p.calculateInverseKinematics(
             self.body, TOOL_LINK, position, orientation,
             lowerLimits=self._ik_low, upperLimits=self._ik_high, jointRanges=self._ik_range,
-            restPoses=self._ik_rest, maxNumIterations=50, residualThreshold=1e-4,
+            restPoses=self._ik_rest, maxNumIterations=self.ik_iterations, residualThreshold=1e-4,
             physicsClientId=self.client,
         )
         return list(solution[: len(ARM_JOINTS)])
@@ -193,14 +200,29 @@ class PandaArm:
                 return True
         return False
 
-    def set_fingers(self, opening_per_finger: float, steps: int, step_fn) -> None:
+    def set_fingers(self, opening_per_finger: float, steps: int, step_fn, until_still: bool = False) -> int:
+        """Drive the fingers to `opening_per_finger` for `steps` physics steps, or with `until_still` until both
+        have stopped (at least FINGER_MIN_CLOSE_STEPS, at most `steps`). Returns the steps taken."""
         self._finger_target = opening_per_finger
         p.setJointMotorControlArray(
             self.body, FINGER_JOINTS, p.POSITION_CONTROL,
             targetPositions=[opening_per_finger] * 2, forces=[FINGER_FORCE] * 2,
             physicsClientId=self.client,
         )
-        step_fn(steps)
+        if not until_still:
+            step_fn(steps)
+            return steps
+        taken = 0
+        while taken < steps:
+            step_fn(IK_EVERY)
+            taken += IK_EVERY
+            if taken >= FINGER_MIN_CLOSE_STEPS and self.fingers_still():
+                break
+        return taken
+
+    def fingers_still(self) -> bool:
+        states = p.getJointStates(self.body, FINGER_JOINTS, physicsClientId=self.client)
+        return all(abs(state[1]) < FINGER_STILL_SPEED for state in states)
 
     _finger_target = FINGER_OPEN
 

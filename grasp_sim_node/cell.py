@@ -22,6 +22,7 @@ from .backdrop import TABLE_URDF, StaticBackdrop, invisible_urdf
 from .camera import CameraConfig, RGBDCamera
 from .objects import (DROP_SPREAD_OF_FAMILY, FAMILY_OF_SET, NOVEL_SHAPE, OBJECT_SETS, SHAPES, TARGET_SHAPES_OF_SET,
                       ObjectFactory, SceneObject)
+from .rest import allow_sleep, at_rest, put_to_sleep
 from .scene_file import SceneEntry, parse_scene_file
 
 TIME_STEP = 1.0 / 240.0
@@ -74,6 +75,13 @@ class CellConfig:
     # and keeps the outcomes of the old training shapes, but not of the blocks set: grasp success 62 -> 54 %,
     # pushes that move an object 93 -> 77 % (results/physics-solver/, grasp_sim_node.outcome_study).
     solver_iterations: int = 50
+    # Objects at rest sleep until something touches them (grasp_sim_node.rest): a sleeping object costs no
+    # collision test or solver work. Outcomes kept within their intervals: results/physics-steps/.
+    sleeping: bool = False
+    # The grasp's close ends once both fingers have stopped (arm.FINGER_STILL_SPEED), within 16-72 steps,
+    # instead of always taking 72.
+    close_until_still: bool = False
+    ik_iterations: int = 50  # per inverse-kinematics solution (PyBullet's maxNumIterations)
 
     def __post_init__(self) -> None:
         if self.object_set not in OBJECT_SETS:
@@ -84,6 +92,8 @@ class CellConfig:
             raise ValueError(f"novelty_set must be one of {OBJECT_SETS}, got {self.novelty_set!r}")
         if not 1 <= self.solver_iterations <= 1000:
             raise ValueError(f"solver_iterations must be in 1..1000, got {self.solver_iterations}")
+        if not 1 <= self.ik_iterations <= 1000:
+            raise ValueError(f"ik_iterations must be in 1..1000, got {self.ik_iterations}")
         if not 1 <= self.num_objects <= 30:
             raise ValueError(f"num_objects must be in 1..30, got {self.num_objects}")
         for name in ("max_failed_actions", "max_scene_actions"):
@@ -132,7 +142,7 @@ class GraspCell:
         self.table = p.loadURDF(TABLE_URDF if visual else invisible_urdf(TABLE_URDF),
                                 physicsClientId=self.client)  # table top at z = 0
         p.changeDynamics(self.table, -1, lateralFriction=0.8, physicsClientId=self.client)
-        self.arm = PandaArm(self.client, visual=visual)
+        self.arm = PandaArm(self.client, visual=visual, ik_iterations=self.config.ik_iterations)
         if self.backdrop is not None:
             self.backdrop.bind(self.client, self.table, self.arm.body)
         self.camera = RGBDCamera(self.client, self.config.camera, self.backdrop)
@@ -184,18 +194,20 @@ class GraspCell:
         self.clock.steps += max(1, int(round(seconds * 240)))
 
     def settle(self) -> None:
-        """Step until every object is at rest (or settle_steps pass)."""
+        """Step until every object is at rest (or settle_steps pass); with `sleeping`, a scene at rest sleeps."""
+        bodies = [obj.body for obj in self.objects]
         for _ in range(0, self.config.settle_steps, 12):
             self.step(12)
-            if self._scene_at_rest():
+            if at_rest(self.client, bodies):
+                if self.config.sleeping:
+                    put_to_sleep(self.client, bodies)
                 break
 
-    def _scene_at_rest(self, speed: float = 0.01) -> bool:
-        for obj in self.objects:
-            linear, angular = p.getBaseVelocity(obj.body, physicsClientId=self.client)
-            if np.linalg.norm(linear) > speed or np.linalg.norm(angular) > 10 * speed:
-                return False
-        return True
+    def _add_object(self, obj: SceneObject) -> None:
+        self._next_object_id += 1
+        if self.config.sleeping:
+            allow_sleep(self.client, obj.body)
+        self.objects.append(obj)
 
     # --- scene ---------------------------------------------------------------------------
     def _read_scene_file(self, config: CellConfig) -> list[SceneEntry]:
@@ -238,8 +250,7 @@ class GraspCell:
             else:
                 obj = self.factory.create_from_file(entry.mesh_path, self._next_object_id, entry.position,
                                                     orientation, entry.scale, entry.colour)
-            self._next_object_id += 1
-            self.objects.append(obj)
+            self._add_object(obj)
         self.settle()
         self._remove_lost_objects()
 
@@ -290,8 +301,7 @@ class GraspCell:
             colour = (*colorsys.hsv_to_rgb(hue, saturation, value), 1.0)
             p.changeVisualShape(obj.body, -1, rgbaColor=colour, physicsClientId=self.client)
             obj = replace(obj, colour=colour)
-        self._next_object_id += 1
-        self.objects.append(obj)
+        self._add_object(obj)
         self.step(30)  # let each fall before the next, so none spawns inside another
 
     def object_pose(self, obj: SceneObject):
@@ -355,7 +365,7 @@ class GraspCell:
         # limit would, rather than pressing into it (position control at full force sank the
         # fingers 1 cm into a 10 cm bar's ends and then carried it off between them).
         arm.move_to((x, y, grasp_z), orientation, 96, self.step, stop_when=arm.resting_on_something)
-        arm.set_fingers(0.0, 72, self.step)
+        arm.set_fingers(0.0, 72, self.step, until_still=self.config.close_until_still)
         arm.move_to((x, y, grasp_z + 0.20), orientation, 96, self.step)
         lifted = [o for o in self.objects if self._lowest_point(o) > self.config.lift_height]
         lifted.sort(key=lambda o: -self.object_pose(o)[0][2])

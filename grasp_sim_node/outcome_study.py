@@ -40,7 +40,8 @@ def run_setting(changes: dict, seeds, actions: int) -> dict:
     for seed in seeds:
         cell = GraspCell(CellConfig(seed=seed, **changes))
         policy = np.random.default_rng(10_000 + seed)
-        seed_grasps = seed_successes = 0
+        seed_grasps = seed_successes = seed_pushes = seed_moved = 0
+        seed_cpu_s = 0.0
         try:
             for k in range(actions):
                 target = cell.objects[int(policy.integers(len(cell.objects)))]
@@ -50,18 +51,21 @@ def run_setting(changes: dict, seeds, actions: int) -> dict:
                 if k % 4 == 3:
                     back = 0.05 * np.array([math.cos(yaw), math.sin(yaw)])
                     outcome = cell.push(x - back[0], y - back[1], 0.02, yaw)
-                    pushes += 1
-                    pushes_moved += outcome.success
+                    seed_pushes += 1
+                    seed_moved += outcome.success
                 else:
                     outcome = cell.grasp(x, y, z + target.scale[2] / 2, yaw)
-                    grasps += outcome.executed
-                    successes += outcome.success
                     seed_grasps += outcome.executed
                     seed_successes += outcome.success
-                cpu_s += time.process_time() - start
+                seed_cpu_s += time.process_time() - start
         finally:
             cell.close()
-        per_seed.append({"seed": seed, "grasps": seed_grasps, "success_rate": round(seed_successes / max(1, seed_grasps), 4)})
+        grasps, successes, pushes, pushes_moved = (grasps + seed_grasps, successes + seed_successes,
+                                                   pushes + seed_pushes, pushes_moved + seed_moved)
+        cpu_s += seed_cpu_s
+        per_seed.append({"seed": seed, "grasps": seed_grasps, "grasp_successes": seed_successes,
+                         "success_rate": round(seed_successes / max(1, seed_grasps), 4), "pushes": seed_pushes,
+                         "pushes_moved": seed_moved, "cpu_s": round(seed_cpu_s, 3)})
     low, high = wilson_interval(successes, grasps)
     return {"changes": changes, "grasps": grasps, "grasp_success": round(successes / max(1, grasps), 4),
             "grasp_success_ci95": [round(low, 4), round(high, 4)], "pushes": pushes,

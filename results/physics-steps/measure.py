@@ -1,0 +1,39 @@
+"""Per-seed outcome files of every setting of protocol.md; a file already written is kept (the run resumes).
+
+Run from the repository root: `python results/physics-steps/measure.py [SETTING ...]`.
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+from cell_contract.files import atomic_write_json
+from grasp_sim_node.outcome_study import run_setting
+
+SETTINGS = {
+    "reference": {},
+    "sleeping": {"sleeping": True},
+    "close": {"close_until_still": True},
+    "ik20": {"ik_iterations": 20},
+    "all": {"sleeping": True, "close_until_still": True, "ik_iterations": 20},
+}
+SEEDS = list(range(100, 124))
+ACTIONS = 30
+HERE = Path(__file__).resolve().parent
+
+
+def main(names: list[str]) -> None:
+    for name in names or list(SETTINGS):
+        for seed in SEEDS:
+            path = HERE / "seeds" / name / f"seed-{seed}.json"
+            if path.exists():
+                continue
+            result = run_setting(SETTINGS[name], [seed], ACTIONS)
+            atomic_write_json(path, dict(setting=name, seed=seed, actions=ACTIONS, **result["per_seed"][0],
+                                         changes=SETTINGS[name]))
+            print(name, seed, result["per_seed"][0], flush=True)
+
+
+if __name__ == "__main__":
+    main(sys.argv[1:])
