@@ -1,12 +1,14 @@
-"""When the scene is at rest, and objects at rest put to sleep.
+"""When the scene is at rest, and Bullet's deactivation for the objects.
 
 A resting object costs most of a physics step: with eight blocks on the table and the arm away, a step took
-0.47 ms and 0.055 ms once they slept (the arm and the table alone: 0.038 ms). Bullet skips the collision
-tests and the solver for a sleeping body until an awake one touches it (the arm, or an object the arm moves),
-which wakes it and every body resting on it (Bullet's simulation islands). So objects are put to sleep once
-the scene is at rest by the same test that ends settling; Bullet's own deactivation (a body that has moved
-slower than `SLEEP_THRESHOLD` for 2 s of simulated time) is kept stricter than that test, so nothing sleeps that
-`at_rest` would call moving.
+0.47 ms, and 0.055 ms once they slept (the arm and the table alone: 0.038 ms). Bullet skips the collision
+tests and the solver of a sleeping body until an awake one touches it (the arm, or an object the arm moves),
+which wakes it and every body resting on it (one simulation island); removing a body wakes every body.
+PyBullet's bodies never sleep unless allowed to, and then by Bullet's own rule: slower than a threshold for
+2 s of simulated time. Bullet's default threshold (|v|^2 + |w|^2 < 0.05 in SI units, about 0.2 m/s) would
+stop an object still sliding at 0.1 m/s; `SLEEP_THRESHOLD` is `at_rest`'s own speed squared, so nothing sleeps
+that `at_rest` calls moving. (ACTIVATION_STATE_SLEEP, asked of a PyBullet body at rest, changes nothing: the
+same trajectories bit for bit, so sleep comes only from that rule.)
 """
 
 from __future__ import annotations
@@ -30,12 +32,6 @@ def at_rest(client: int, bodies, speed: float = REST_SPEED, spin: float = REST_S
 
 
 def allow_sleep(client: int, body: int) -> None:
-    """Let Bullet put `body` to sleep (PyBullet's bodies never sleep unless told they may)."""
+    """Let Bullet put `body` to sleep once it has been slower than SLEEP_THRESHOLD for 2 s of simulated time."""
     p.changeDynamics(body, -1, activationState=p.ACTIVATION_STATE_ENABLE_SLEEPING, sleepThreshold=SLEEP_THRESHOLD,
                      physicsClientId=client)
-
-
-def put_to_sleep(client: int, bodies) -> None:
-    """Sleep now: the caller has seen the bodies at rest (`at_rest`)."""
-    for body in bodies:
-        p.changeDynamics(body, -1, activationState=p.ACTIVATION_STATE_SLEEP, physicsClientId=client)

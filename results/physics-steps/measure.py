@@ -11,11 +11,12 @@ from pathlib import Path
 from cell_contract.files import atomic_write_json
 from grasp_sim_node.outcome_study import run_setting
 
+REFERENCE = {"sleeping": False, "close_until_still": False, "ik_iterations": 50}  # the physics before these settings
 SETTINGS = {
-    "reference": {},
-    "sleeping": {"sleeping": True},
-    "close": {"close_until_still": True},
-    "ik20": {"ik_iterations": 20},
+    "reference": REFERENCE,
+    "sleeping": dict(REFERENCE, sleeping=True),
+    "close": dict(REFERENCE, close_until_still=True),
+    "ik20": dict(REFERENCE, ik_iterations=20),
     "all": {"sleeping": True, "close_until_still": True, "ik_iterations": 20},
 }
 SEEDS = list(range(100, 124))
@@ -30,7 +31,7 @@ def main(names: list[str]) -> None:
             if path.exists():
                 continue
             result = run_setting(SETTINGS[name], [seed], ACTIONS)
-            atomic_write_json(path, dict(setting=name, seed=seed, actions=ACTIONS, **result["per_seed"][0],
+            atomic_write_json(path, dict(setting=name, actions=ACTIONS, **result["per_seed"][0],
                                          changes=SETTINGS[name]))
             print(name, seed, result["per_seed"][0], flush=True)
 

@@ -1,0 +1,80 @@
+"""The grasping cell's configuration: the scene, the primitives' parameters and the physics settings."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from cell_contract.grid import Workspace
+
+from .camera import CameraConfig
+from .objects import OBJECT_SETS, SHAPES
+
+
+@dataclass(frozen=True)
+class CellConfig:
+    num_objects: int = 8
+    object_set: str = "blocks"  # one of OBJECT_SETS
+    # a scene file (grasp_sim_node/scene_file.py): every reset places its objects instead of
+    # dropping `num_objects` of `object_set`; "" = random drops
+    scene_file: str = ""
+    target_shape: str = ""  # "" = untargeted
+    # targeted: every new scene draws its own target among the object set's shapes, so one
+    # network learns to follow the target (mask) rather than one shape's look
+    retarget_each_scene: bool = False
+    # every object gets a random colour instead of its shape's own: shape must then be seen, not
+    # read off the colour (each training shape otherwise has one fixed colour)
+    random_colours: bool = False
+    seed: int = 0
+    workspace: Workspace = Workspace()
+    camera: CameraConfig = CameraConfig()
+    # objects fall within this radius of a random cluster centre; None = the object set's own
+    # (DROP_SPREAD_OF_FAMILY: 8 cm for the small earlier shapes, 15 cm for blocks, which piled up
+    # three deep within 8 cm)
+    drop_spread: float | None = None
+    drop_margin: float = 0.10  # keep the cluster centre this far inside the workspace
+    max_failures: int = 10  # consecutive failed grasps before the scene counts as stuck
+    # consecutive failed actions (a grasp that removed nothing, a push that moved nothing) before
+    # the scene is reset, as in the test protocol of Zeng et al. 2018 (0 = off)
+    max_failed_actions: int = 0
+    max_scene_actions: int = 0  # executed actions after which the scene is reset (0 = off)
+    lift_height: float = 0.10  # an object whose base rises above this (m) is lifted
+    grasp_depth: float = 0.02  # the grasp point goes this far below the commanded top surface
+    min_grasp_height: float = 0.005  # ... but never lower than this above the table (m): flat objects need it
+    push_length: float = 0.10
+    settle_steps: int = 240  # upper bound; settling stops early once the scene is at rest
+    novelty_after: int = 0  # after this many grasp attempts switch to `novelty_set` (0 = never)
+    novelty_set: str = "blocks_irregular"
+    # PyBullet never frees the shapes of removed bodies (about 80 kB per mesh object), so
+    # the world is rebuilt in a fresh client every this many scenes to bound memory.
+    rebuild_world_every: int = 100
+    # Render the table and the parked arm once (grasp_sim_node.backdrop) and each frame only the objects:
+    # the same images at a fraction of the cost. False draws the whole scene every frame.
+    static_backdrop: bool = True
+    # Bullet's constraint solver iterations per step (PyBullet's default). 20 saves 30-35 % of the CPU per action
+    # and keeps the outcomes of the old training shapes, but not of the blocks set: grasp success 62 -> 54 %,
+    # pushes that move an object 93 -> 77 % (results/physics-solver/, grasp_sim_node.outcome_study).
+    solver_iterations: int = 50
+    # Objects still for 2 s of simulated time sleep until something touches them (grasp_sim_node.rest): a sleeping
+    # object costs no collision test or solver work. Outcomes kept within their intervals: results/physics-steps/.
+    sleeping: bool = False
+    # The grasp's close ends once both fingers have stopped (arm.FINGER_STILL_SPEED), within 16-72 steps,
+    # instead of always taking 72.
+    close_until_still: bool = False
+    ik_iterations: int = 50  # per inverse-kinematics solution (PyBullet's maxNumIterations)
+
+    def __post_init__(self) -> None:
+        if self.object_set not in OBJECT_SETS:
+            raise ValueError(f"object_set must be one of {OBJECT_SETS}, got {self.object_set!r}")
+        if self.target_shape and self.target_shape not in SHAPES:
+            raise ValueError(f"target_shape must be '' or one of {SHAPES}, got {self.target_shape!r}")
+        if self.novelty_set not in OBJECT_SETS:
+            raise ValueError(f"novelty_set must be one of {OBJECT_SETS}, got {self.novelty_set!r}")
+        if not 1 <= self.solver_iterations <= 1000:
+            raise ValueError(f"solver_iterations must be in 1..1000, got {self.solver_iterations}")
+        if not 1 <= self.ik_iterations <= 1000:
+            raise ValueError(f"ik_iterations must be in 1..1000, got {self.ik_iterations}")
+        if not 1 <= self.num_objects <= 30:
+            raise ValueError(f"num_objects must be in 1..30, got {self.num_objects}")
+        for name in ("max_failed_actions", "max_scene_actions"):
+            if getattr(self, name) < 0:
+                raise ValueError(f"{name} must be >= 0 (0 = off), got {getattr(self, name)}")

@@ -1,0 +1,147 @@
+"""Objects at rest asleep, the close that ends when the fingers stop, and outcomes kept: real PyBullet, no ROS."""
+
+import math
+
+import numpy as np
+import pybullet as p
+import pytest
+
+from grasp_sim_node.arm import FINGER_MIN_CLOSE_STEPS, FINGER_OPEN, hand_orientation
+from grasp_sim_node.cell import FULLY_CLOSED_OPENING, CellConfig, GraspCell
+from grasp_sim_node.rest import at_rest
+
+TODAY = dict(sleeping=False, close_until_still=False, ik_iterations=50)  # the physics before these settings
+
+
+def _cell(**changes) -> GraspCell:
+    return GraspCell(CellConfig(seed=5, num_objects=1, **changes))
+
+
+QUIET_STEPS = 600  # 2.5 s of simulated time: past Bullet's 2 s below the sleep threshold
+
+
+def _shift_under_force(cell: GraspCell) -> float:
+    """How far the settled object moves in 0.1 s of a 2 N push applied to it directly (no contact)."""
+    obj = cell.objects[0]
+    before = cell.object_pose(obj)[0]
+    for _ in range(24):
+        p.applyExternalForce(obj.body, -1, (2.0, 0.0, 0.0), (0, 0, 0), p.WORLD_FRAME, physicsClientId=cell.client)
+        cell.step(1)
+    return float(np.linalg.norm(cell.object_pose(obj)[0] - before))
+
+
+def test_objects_still_for_two_seconds_sleep_only_with_sleeping():
+    asleep, awake = _cell(sleeping=True), _cell(sleeping=False)
+    try:
+        for cell in (asleep, awake):
+            cell.step(QUIET_STEPS)
+            assert at_rest(cell.client, [o.body for o in cell.objects])
+        # a sleeping body is not integrated: a force alone does not move it, only a touch wakes it
+        assert _shift_under_force(asleep) == 0.0
+        assert _shift_under_force(awake) > 0.01
+    finally:
+        asleep.close()
+        awake.close()
+
+
+def test_the_arm_wakes_a_sleeping_object_and_moves_it():
+    moved = {}
+    for sleeping in (True, False):
+        cell = _cell(sleeping=sleeping)
+        try:
+            cell.step(QUIET_STEPS)
+            obj = cell.objects[0]
+            (x, y, _), _ = cell.object_pose(obj)
+            outcome = cell.push(x - 0.05, y, 0.02, 0.0)
+            moved[sleeping] = outcome.success, cell.object_pose(obj)[0][0] - x
+        finally:
+            cell.close()
+    assert moved[True][0] and moved[False][0]
+    assert moved[True][1] > 0.02 and moved[False][1] > 0.02
+
+
+def test_a_slowly_sliding_object_is_not_put_to_sleep():
+    """Bullet's own threshold (about 0.2 m/s) would stop an object sliding at 5 cm/s; ours is at_rest's speed."""
+    cell = _cell(sleeping=True)
+    try:
+        body = cell.objects[0].body
+        p.setGravity(0, 0, 0, physicsClientId=cell.client)
+        p.resetBasePositionAndOrientation(body, (0.4, 0.0, 0.3), (0, 0, 0, 1), physicsClientId=cell.client)
+        p.resetBaseVelocity(body, (0.05, 0.0, 0.0), (0, 0, 0), physicsClientId=cell.client)
+        cell.step(QUIET_STEPS)
+        assert p.getBaseVelocity(body, physicsClientId=cell.client)[0][0] > 0.03
+    finally:
+        cell.close()
+
+
+def test_at_rest_sees_a_falling_object():
+    cell = _cell(sleeping=True)
+    try:
+        body = cell.objects[0].body
+        p.resetBasePositionAndOrientation(body, (0.5, 0.0, 0.2), (0, 0, 0, 1), physicsClientId=cell.client)
+        cell.step(12)
+        assert not at_rest(cell.client, [body])
+        cell.settle()
+        assert at_rest(cell.client, [body])
+    finally:
+        cell.close()
+
+
+@pytest.mark.parametrize("closing_on", ["nothing", "an object"])
+def test_close_until_still_ends_early_and_where_the_full_close_ends(closing_on):
+    """The grasp check reads the opening: an empty close must still end fully closed, a held object between
+    the pads as after the full 72 steps."""
+    openings, steps = {}, {}
+    for until_still in (True, False):
+        cell = _cell(close_until_still=until_still)
+        try:
+            arm = cell.arm
+            (x, y, z), _ = cell.object_pose(cell.objects[0])
+            if closing_on == "nothing":
+                x += 0.15
+            grasp_z = max(z - 0.01, 0.005)
+            orientation = hand_orientation(0.0)
+            arm.set_fingers(FINGER_OPEN, 0, cell.step)
+            arm.teleport_to((x, y, grasp_z + 0.12), orientation)
+            arm.move_to((x, y, grasp_z), orientation, 96, cell.step, stop_when=arm.resting_on_something)
+            steps[until_still] = arm.set_fingers(0.0, 72, cell.step, until_still=until_still)
+            openings[until_still] = arm.finger_opening()
+        finally:
+            cell.close()
+    assert steps[False] == 72
+    assert FINGER_MIN_CLOSE_STEPS <= steps[True] < 72
+    if closing_on == "nothing":
+        assert openings[True] < FULLY_CLOSED_OPENING and openings[False] < FULLY_CLOSED_OPENING
+    else:
+        assert openings[True] > FULLY_CLOSED_OPENING
+        assert openings[True] == pytest.approx(openings[False], abs=0.003)
+
+
+def _outcomes(config: CellConfig, actions: int = 8) -> list[tuple]:
+    """outcome_study's scripted policy on one seed: what each action reports."""
+    cell = GraspCell(config)
+    policy = np.random.default_rng(10_000 + config.seed)
+    seen = []
+    try:
+        for k in range(actions):
+            target = cell.objects[int(policy.integers(len(cell.objects)))]
+            (x, y, z), _ = cell.object_pose(target)
+            yaw = float(policy.uniform(-math.pi, math.pi))
+            if k % 4 == 3:
+                outcome = cell.push(x - 0.05 * math.cos(yaw), y - 0.05 * math.sin(yaw), 0.02, yaw)
+            else:
+                outcome = cell.grasp(x, y, z + target.scale[2] / 2, yaw)
+            seen.append((outcome.primitive, outcome.success, outcome.object_id, outcome.objects_remaining,
+                         round(outcome.x, 6), round(outcome.y, 6)))
+    finally:
+        cell.close()
+    return seen
+
+
+def test_the_defaults_are_deterministic_and_differ_from_todays_physics_only_in_steps():
+    """One seed and one command sequence give one sequence of outcomes with objects asleep too (a sleeping
+    body wakes the same way every run), and the defaults are the settings results/physics-steps/ adopted."""
+    config = CellConfig(seed=101)
+    assert (config.sleeping, config.close_until_still, config.ik_iterations) == (True, True, 20)
+    assert _outcomes(config) == _outcomes(CellConfig(seed=101))
+    assert CellConfig(seed=101, **TODAY).sleeping is False
