@@ -214,7 +214,11 @@ def soak_figures(attempts_total: int = 10_000, kill_every: int = 1000, replay_ca
         "learner_rss_mb_per_1000_attempts_when_full": _slope_per_1000(after),
         "learner_fds_max": max((s["fds"] for s in samples), default=None),
         "learner": summary["learner"], "run_dir": summary["run_dir"],
-        "reference": "no crash; learner RSS flat once the replay memory is full; no leaked process or descriptor",
+        # on the runner's monotonic clock: how long the whole fleet, and each cell, went without an outcome
+        "longest_silence": summary["longest_silence"],
+        "wall_clock_steps": summary["wall_clock_steps"],
+        "reference": "no crash; learner RSS flat once the replay memory is full; no leaked process or descriptor; "
+                     "no silence beyond a killed cell's restart",
     }
     run_dir = Path(summary["run_dir"])
     atomic_write_json(run_dir / "fleet_soak.json", dict(figures, learner_resources=samples))

@@ -33,6 +33,7 @@ from cell_contract.files import atomic_write_csv, atomic_write_json
 
 from .launcher import CellProcesses, params_file_record
 from .monitor import OutcomeMonitor
+from .pauses import clock_offset, clock_steps, longest_silences
 
 ROLES = ("all", "learner", "cell")
 CELL_NODES = ("grasp_sim_node", "heightmap_node")
@@ -230,7 +231,8 @@ def run_fleet(spec: FleetSpec, stop: threading.Event | None = None) -> dict:
                     last_sample = now
                     usage = _resources(learner.processes["policy_node"].pid)
                     if usage:
-                        samples.append({"wall_s": round(now - start, 1), "attempts": monitor.grasps, **usage})
+                        samples.append({"wall_s": round(now - start, 1), "attempts": monitor.grasps,
+                                        "clock_offset_s": clock_offset(time.time(), time.monotonic()), **usage})
                 dead = [(group, name) for group in groups for name in group.dead()]
                 if dead:
                     group, name = dead[0]
@@ -275,6 +277,9 @@ def run_fleet(spec: FleetSpec, stop: threading.Event | None = None) -> dict:
         "successes": monitor.successes, "pushes": monitor.pushes, "wall_s": round(wall, 1),
         "attempts_per_s": round(monitor.grasps / wall, 3) if wall else None, "per_cell": per_cell,
         "learner": monitor.learner_stats(), "learner_resources": samples, "cell_kills": kills,
+        "longest_silence": longest_silences(monitor.arrivals, monitor.cells,
+                                            [o.executed and o.primitive == "grasp" for o in monitor.outcomes], start),
+        "wall_clock_steps": clock_steps(samples),
         "node_params": spec.node_params, "params_file": params_file_record(spec.params_file), "node_pids": sorted(node_pids),
         "domain_id": domain, "exit_codes": exit_codes, "error": error,
     }

@@ -33,6 +33,7 @@ class OutcomeMonitor:
         self.recent = deque(maxlen=window)
         self.grasps = self.successes = self.pushes = self.rejected = self.scene_resets = 0
         self.outcomes = []
+        self.arrivals: list[float] = []  # time.monotonic() when each outcome came in (pauses.longest_silences)
         self.cells: list[str] = []  # the cell of each outcome ('' for a single cell)
         self.cell_grasps = {names.cell_label(ns) if ns else "": 0 for ns in namespaces}
         for ns in namespaces:
@@ -102,6 +103,7 @@ class OutcomeMonitor:
             except ValueError:
                 continue
             self.outcomes.append(outcome)
+            self.arrivals.append(time.monotonic())
             self.cells.append(cell)
             self._commanded[cell] = False
             if not outcome.executed:
