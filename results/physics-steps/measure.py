@@ -18,6 +18,8 @@ SETTINGS = {
     "close": dict(REFERENCE, close_until_still=True),
     "ik20": dict(REFERENCE, ik_iterations=20),
     "all": {"sleeping": True, "close_until_still": True, "ik_iterations": 20},
+    # the combination of the two that passed alone, measured as protocol.md's adoption rule asks
+    "sleeping_close": dict(REFERENCE, sleeping=True, close_until_still=True),
 }
 SEEDS = list(range(100, 124))
 ACTIONS = 30
