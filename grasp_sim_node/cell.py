@@ -21,7 +21,7 @@ from .backdrop import TABLE_URDF, StaticBackdrop, invisible_urdf
 from .camera import RGBDCamera
 from .cell_config import CellConfig
 from .objects import DROP_SPREAD_OF_FAMILY, FAMILY_OF_SET, NOVEL_SHAPE, TARGET_SHAPES_OF_SET, ObjectFactory, SceneObject
-from .rest import allow_sleep, at_rest
+from .rest import allow_sleep, at_rest, put_to_sleep
 from .scene_file import SceneEntry, parse_scene_file
 
 TIME_STEP = 1.0 / 240.0
@@ -123,11 +123,13 @@ class GraspCell:
         self.clock.steps += max(1, int(round(seconds * 240)))
 
     def settle(self) -> None:
-        """Step until every object is at rest (or settle_steps pass)."""
+        """Step until every object is at rest (or settle_steps pass); with `sleeping`, a scene at rest sleeps."""
         bodies = [obj.body for obj in self.objects]
         for _ in range(0, self.config.settle_steps, 12):
             self.step(12)
             if at_rest(self.client, bodies):
+                if self.config.sleeping:
+                    put_to_sleep(self.client, bodies)
                 break
 
     def _add_object(self, obj: SceneObject) -> None:

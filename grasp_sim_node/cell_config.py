@@ -54,8 +54,8 @@ class CellConfig:
     # and keeps the outcomes of the old training shapes, but not of the blocks set: grasp success 62 -> 54 %,
     # pushes that move an object 93 -> 77 % (results/physics-solver/, grasp_sim_node.outcome_study).
     solver_iterations: int = 50
-    # Objects still for 2 s of simulated time sleep until something touches them (grasp_sim_node.rest): a sleeping
-    # object costs no collision test or solver work. Outcomes kept within their intervals: results/physics-steps/.
+    # A scene that settling finds at rest sleeps until something touches it (grasp_sim_node.rest): a sleeping
+    # object costs no collision test or solver work. Outcomes measured in results/physics-steps/.
     sleeping: bool = False
     # The grasp's close ends once both fingers have stopped (arm.FINGER_STILL_SPEED), within 16-72 steps,
     # instead of always taking 72.

@@ -1,14 +1,17 @@
-"""When the scene is at rest, and Bullet's deactivation for the objects.
+"""When the scene is at rest, and objects at rest put to sleep.
 
 A resting object costs most of a physics step: with eight blocks on the table and the arm away, a step took
 0.47 ms, and 0.055 ms once they slept (the arm and the table alone: 0.038 ms). Bullet skips the collision
 tests and the solver of a sleeping body until an awake one touches it (the arm, or an object the arm moves),
-which wakes it and every body resting on it (one simulation island); removing a body wakes every body.
-PyBullet's bodies never sleep unless allowed to, and then by Bullet's own rule: slower than a threshold for
-2 s of simulated time. Bullet's default threshold (|v|^2 + |w|^2 < 0.05 in SI units, about 0.2 m/s) would
-stop an object still sliding at 0.1 m/s; `SLEEP_THRESHOLD` is `at_rest`'s own speed squared, so nothing sleeps
-that `at_rest` calls moving. (ACTIVATION_STATE_SLEEP, asked of a PyBullet body at rest, changes nothing: the
-same trajectories bit for bit, so sleep comes only from that rule.)
+which wakes it and every body resting on it (one simulation island).
+
+PyBullet's bodies never sleep unless allowed to (`allow_sleep`), and then by Bullet's own rule: slower than a
+threshold for 2 s of simulated time. Bullet's default threshold (|v|^2 + |w|^2 < 0.05 in SI units, about
+0.2 m/s) would stop an object still sliding at 0.1 m/s; `SLEEP_THRESHOLD` is `at_rest`'s own speed squared, so
+nothing sleeps that `at_rest` calls moving. That rule alone saved nothing in the cell: the arm touches the pile
+every primitive, and a pile is one island, so it was rarely still for 2 s (results/physics-steps/). So a scene
+that settling finds at rest is put to sleep at once (`put_to_sleep`); a body that then moves faster than the
+threshold in the next step wakes by the same rule.
 """
 
 from __future__ import annotations
@@ -29,6 +32,12 @@ def at_rest(client: int, bodies, speed: float = REST_SPEED, spin: float = REST_S
         if np.linalg.norm(linear) > speed or np.linalg.norm(angular) > spin:
             return False
     return True
+
+
+def put_to_sleep(client: int, bodies) -> None:
+    """Sleep now: the caller has seen the bodies at rest (`at_rest`)."""
+    for body in bodies:
+        p.changeDynamics(body, -1, activationState=p.ACTIVATION_STATE_SLEEP, physicsClientId=client)
 
 
 def allow_sleep(client: int, body: int) -> None:

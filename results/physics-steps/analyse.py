@@ -48,7 +48,7 @@ def main() -> None:
                   "|---|---|---|---|---|---|"]
         for name in ["reference"] + [s for s in settings if s != "reference"]:
             if not all(s in data[name] for s in seeds):
-                lines.append(f"| {name} | incomplete ({len(data[name])} seeds) | | | | |")
+                lines.append(f"| {name} | stopped after {len(data[name])} seeds (below) | | | | |")
                 continue
             rows = [data[name][s] for s in seeds]
             fig = pooled(rows)
@@ -66,7 +66,20 @@ def main() -> None:
                          f"{fig['pushes_moved']} / {fig['pushes']} = {100 * fig['push_moved']:.1f} % ({100 * plo:.1f}-{100 * phi:.1f}) | "
                          f"{'' if name == 'reference' else f'{mean:+.1f} ± {half:.1f} points'} | "
                          f"{fig['cpu_ms_per_action']:.1f} ms ({fig['cpu_ms_per_action'] / ref['cpu_ms_per_action']:.2f}x) | {verdict} |")
+    for name in settings:  # a setting stopped early: against the reference on the seeds it has
+        if name != "reference" and not all(s in data[name] for s in SEED_SETS["all 24 seeds (100-123)"]):
+            seeds = sorted(data[name])
+            ref, fig = pooled([data["reference"][s] for s in seeds]), pooled([data[name][s] for s in seeds])
+            lower = sum(data[name][s]["grasp_successes"] < data["reference"][s]["grasp_successes"] for s in seeds)
+            summary[name] = {"stopped_after_seeds": seeds, "reference_same_seeds": ref, "figures": fig}
+            lines.append(f"\n{name}, stopped after seeds {seeds[0]}-{seeds[-1]}: grasp success {100 * fig['grasp_success']:.1f} % "
+                         f"of {fig['grasps']} against the reference's {100 * ref['grasp_success']:.1f} % on the same seeds "
+                         f"(lower on {lower} of {len(seeds)} seeds), pushes that moved an object {fig['pushes_moved']} / "
+                         f"{fig['pushes']} against {ref['pushes_moved']} / {ref['pushes']}")
     for name, by_set in summary.items():
+        if "stopped_after_seeds" in by_set:
+            by_set["passes"] = False
+            continue
         by_set["passes"] = name != "reference" and len(by_set) == len(SEED_SETS) and all(
             v["grasp_inside"] and v["push_inside"] for v in by_set.values())
     atomic_write_json(HERE / "summary.json", summary)

@@ -18,7 +18,7 @@ SETTINGS = {
     "close": dict(REFERENCE, close_until_still=True),
     "ik20": dict(REFERENCE, ik_iterations=20),
     "all": {"sleeping": True, "close_until_still": True, "ik_iterations": 20},
-    # the combination of the two that passed alone, measured as protocol.md's adoption rule asks
+    # the two candidates left once `all` failed, together, as protocol.md's adoption rule asks
     "sleeping_close": dict(REFERENCE, sleeping=True, close_until_still=True),
 }
 SEEDS = list(range(100, 124))
@@ -27,8 +27,14 @@ HERE = Path(__file__).resolve().parent
 
 
 def main(names: list[str]) -> None:
+    """SETTING ... [seeds=A-B]: the settings named (all by default), on seeds A..B of SEEDS (all by default)."""
+    seeds = SEEDS
+    for item in [n for n in names if n.startswith("seeds=")]:
+        first, last = (int(v) for v in item[6:].split("-"))
+        seeds = [s for s in SEEDS if first <= s <= last]
+        names.remove(item)
     for name in names or list(SETTINGS):
-        for seed in SEEDS:
+        for seed in seeds:
             path = HERE / "seeds" / name / f"seed-{seed}.json"
             if path.exists():
                 continue
