@@ -55,12 +55,15 @@ class CellConfig:
     # pushes that move an object 93 -> 77 % (results/physics-solver/, grasp_sim_node.outcome_study).
     solver_iterations: int = 50
     # A scene that settling finds at rest sleeps until something touches it (grasp_sim_node.rest): a sleeping
-    # object costs no collision test or solver work. Outcomes measured in results/physics-steps/.
-    sleeping: bool = False
+    # object costs no collision test or solver work. With close_until_still: grasp success and pushes that move
+    # an object within the intervals of the physics before them, over 24 seeds (results/physics-steps/).
+    sleeping: bool = True
     # The grasp's close ends once both fingers have stopped (arm.FINGER_STILL_SPEED), within 16-72 steps,
     # instead of always taking 72.
-    close_until_still: bool = False
-    ik_iterations: int = 50  # per inverse-kinematics solution (PyBullet's maxNumIterations)
+    close_until_still: bool = True
+    # per inverse-kinematics solution (PyBullet's maxNumIterations; it never reaches its residual here). 20 lowered
+    # grasp success from 58.2 to 47.3 % on seeds 100-107 (results/physics-steps/), so it stays at 50.
+    ik_iterations: int = 50
 
     def __post_init__(self) -> None:
         if self.object_set not in OBJECT_SETS:

@@ -10,9 +10,6 @@ from grasp_sim_node.arm import FINGER_MIN_CLOSE_STEPS, FINGER_OPEN, hand_orienta
 from grasp_sim_node.cell import FULLY_CLOSED_OPENING, CellConfig, GraspCell
 from grasp_sim_node.rest import at_rest
 
-TODAY = dict(sleeping=False, close_until_still=False, ik_iterations=50)  # the physics before these settings
-
-
 def _cell(**changes) -> GraspCell:
     return GraspCell(CellConfig(seed=5, num_objects=1, **changes))
 
@@ -138,10 +135,10 @@ def _outcomes(config: CellConfig, actions: int = 8) -> list[tuple]:
     return seen
 
 
-def test_the_defaults_are_deterministic_and_differ_from_todays_physics_only_in_steps():
-    """One seed and one command sequence give one sequence of outcomes with objects asleep too (a sleeping
-    body wakes the same way every run), and the defaults are the settings results/physics-steps/ adopted."""
+def test_the_adopted_physics_is_deterministic():
+    """One seed and one command sequence give one sequence of outcomes with sleeping objects and the close that
+    ends when the fingers stop (the defaults results/physics-steps/ adopted): a sleeping body wakes the same way
+    every run."""
     config = CellConfig(seed=101)
-    assert (config.sleeping, config.close_until_still, config.ik_iterations) == (True, True, 20)
+    assert (config.sleeping, config.close_until_still, config.ik_iterations) == (True, True, 50)
     assert _outcomes(config) == _outcomes(CellConfig(seed=101))
-    assert CellConfig(seed=101, **TODAY).sleeping is False
