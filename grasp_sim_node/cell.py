@@ -124,13 +124,16 @@ class GraspCell:
 
     def settle(self) -> None:
         """Step until every object is at rest (or settle_steps pass); with `sleeping`, a scene at rest sleeps."""
-        bodies = [obj.body for obj in self.objects]
         for _ in range(0, self.config.settle_steps, 12):
             self.step(12)
-            if at_rest(self.client, bodies):
+            if self.at_rest():
                 if self.config.sleeping:
-                    put_to_sleep(self.client, bodies)
+                    put_to_sleep(self.client, [obj.body for obj in self.objects])
                 break
+
+    def at_rest(self) -> bool:
+        """Whether every object is at rest (grasp_sim_node.rest.at_rest)."""
+        return at_rest(self.client, [obj.body for obj in self.objects])
 
     def _add_object(self, obj: SceneObject) -> None:
         self._next_object_id += 1

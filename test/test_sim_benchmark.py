@@ -209,7 +209,7 @@ def test_an_adversarial_case_loads_settles_stays_put_and_its_isolated_block_is_g
     cell = GraspCell(CellConfig(seed=0, scene_file=str(path)))
     try:
         assert len(cell.objects) == cell.scene_objects == len(entries)  # none fell out of the workspace
-        assert cell._scene_at_rest()
+        assert cell.at_rest()
         for obj, entry in zip(cell.objects, entries):
             position, _ = cell.object_pose(obj)
             assert cell.config.workspace.contains(*position[:2])
