@@ -3,7 +3,7 @@
 The 10 000-attempt soak's one pause came at attempt 9600, long after its 1000-experience memory filled; filling it
 takes about 1000 steps. Here the learner resumes from a checkpoint whose memory already holds `--capacity`
 experiences (synthetic 112 x 112 states of the soak's grid, their colours noise so that they compress no better
-than camera images), so every checkpoint of the run writes a full memory. The runs's own figures
+than camera images), so every checkpoint of the run writes a full memory. Reported: the run's own figures
 (`longest_silence` on the monotonic clock, `wall_clock_steps`) and, for each checkpoint the learner logged, the
 longest gap between its attempts.csv rows (their wall-clock `wall_time`, as the soak's pause was read) in the
 `--window` seconds after it.
