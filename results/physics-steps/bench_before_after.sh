@@ -4,7 +4,7 @@
 # Run from the repository root: OLD=/work/old-physics sh results/physics-steps/bench_before_after.sh
 set -e
 OLD=${OLD:?checkout of the code before}; ROUNDS=${ROUNDS:-5}; PYTHON=${PYTHON:-.venv/bin/python}
-NEW=$(pwd); OUT=$NEW/results/physics-steps/bench; mkdir -p "$OUT"
+NEW=$(pwd); OUT=${OUT_DIR:-$NEW/results/physics-steps/bench}; mkdir -p "$OUT"
 for k in $(seq 1 "$ROUNDS"); do
   (cd "$OLD" && PYTHONPATH=$OLD "$PYTHON" -m grasp_cell.cli bench --only sim | sed -n "/^{/,\$p" > "$OUT/before-$k.json")
   (cd "$NEW" && PYTHONPATH=$NEW "$PYTHON" -m grasp_cell.cli bench --only sim | sed -n "/^{/,\$p" > "$OUT/after-$k.json")
