@@ -14,81 +14,20 @@ import numpy as np
 import pybullet as p
 import pybullet_data
 
-from cell_contract.grid import Workspace
 from cell_contract.outcome import Outcome
 
 from .arm import PandaArm, hand_orientation
 from .backdrop import TABLE_URDF, StaticBackdrop, invisible_urdf
-from .camera import CameraConfig, RGBDCamera
-from .objects import (DROP_SPREAD_OF_FAMILY, FAMILY_OF_SET, NOVEL_SHAPE, OBJECT_SETS, SHAPES, TARGET_SHAPES_OF_SET,
-                      ObjectFactory, SceneObject)
+from .camera import RGBDCamera
+from .cell_config import CellConfig
+from .objects import DROP_SPREAD_OF_FAMILY, FAMILY_OF_SET, NOVEL_SHAPE, TARGET_SHAPES_OF_SET, ObjectFactory, SceneObject
+from .rest import allow_sleep, at_rest, put_to_sleep
 from .scene_file import SceneEntry, parse_scene_file
 
 TIME_STEP = 1.0 / 240.0
 # Below this finger opening (m) the gripper counts as fully closed: whatever touches both fingers
 # then is pinched at an edge, not held between the pads.
 FULLY_CLOSED_OPENING = 0.004
-
-
-@dataclass(frozen=True)
-class CellConfig:
-    num_objects: int = 8
-    object_set: str = "blocks"  # one of OBJECT_SETS
-    # a scene file (grasp_sim_node/scene_file.py): every reset places its objects instead of
-    # dropping `num_objects` of `object_set`; "" = random drops
-    scene_file: str = ""
-    target_shape: str = ""  # "" = untargeted
-    # targeted: every new scene draws its own target among the object set's shapes, so one
-    # network learns to follow the target (mask) rather than one shape's look
-    retarget_each_scene: bool = False
-    # every object gets a random colour instead of its shape's own: shape must then be seen, not
-    # read off the colour (each training shape otherwise has one fixed colour)
-    random_colours: bool = False
-    seed: int = 0
-    workspace: Workspace = Workspace()
-    camera: CameraConfig = CameraConfig()
-    # objects fall within this radius of a random cluster centre; None = the object set's own
-    # (DROP_SPREAD_OF_FAMILY: 8 cm for the small earlier shapes, 15 cm for blocks, which piled up
-    # three deep within 8 cm)
-    drop_spread: float | None = None
-    drop_margin: float = 0.10  # keep the cluster centre this far inside the workspace
-    max_failures: int = 10  # consecutive failed grasps before the scene counts as stuck
-    # consecutive failed actions (a grasp that removed nothing, a push that moved nothing) before
-    # the scene is reset, as in the test protocol of Zeng et al. 2018 (0 = off)
-    max_failed_actions: int = 0
-    max_scene_actions: int = 0  # executed actions after which the scene is reset (0 = off)
-    lift_height: float = 0.10  # an object whose base rises above this (m) is lifted
-    grasp_depth: float = 0.02  # the grasp point goes this far below the commanded top surface
-    min_grasp_height: float = 0.005  # ... but never lower than this above the table (m): flat objects need it
-    push_length: float = 0.10
-    settle_steps: int = 240  # upper bound; settling stops early once the scene is at rest
-    novelty_after: int = 0  # after this many grasp attempts switch to `novelty_set` (0 = never)
-    novelty_set: str = "blocks_irregular"
-    # PyBullet never frees the shapes of removed bodies (about 80 kB per mesh object), so
-    # the world is rebuilt in a fresh client every this many scenes to bound memory.
-    rebuild_world_every: int = 100
-    # Render the table and the parked arm once (grasp_sim_node.backdrop) and each frame only the objects:
-    # the same images at a fraction of the cost. False draws the whole scene every frame.
-    static_backdrop: bool = True
-    # Bullet's constraint solver iterations per step (PyBullet's default). 20 saves 30-35 % of the CPU per action
-    # and keeps the outcomes of the old training shapes, but not of the blocks set: grasp success 62 -> 54 %,
-    # pushes that move an object 93 -> 77 % (results/physics-solver/, grasp_sim_node.outcome_study).
-    solver_iterations: int = 50
-
-    def __post_init__(self) -> None:
-        if self.object_set not in OBJECT_SETS:
-            raise ValueError(f"object_set must be one of {OBJECT_SETS}, got {self.object_set!r}")
-        if self.target_shape and self.target_shape not in SHAPES:
-            raise ValueError(f"target_shape must be '' or one of {SHAPES}, got {self.target_shape!r}")
-        if self.novelty_set not in OBJECT_SETS:
-            raise ValueError(f"novelty_set must be one of {OBJECT_SETS}, got {self.novelty_set!r}")
-        if not 1 <= self.solver_iterations <= 1000:
-            raise ValueError(f"solver_iterations must be in 1..1000, got {self.solver_iterations}")
-        if not 1 <= self.num_objects <= 30:
-            raise ValueError(f"num_objects must be in 1..30, got {self.num_objects}")
-        for name in ("max_failed_actions", "max_scene_actions"):
-            if getattr(self, name) < 0:
-                raise ValueError(f"{name} must be >= 0 (0 = off), got {getattr(self, name)}")
 
 
 @dataclass
@@ -132,7 +71,7 @@ class GraspCell:
         self.table = p.loadURDF(TABLE_URDF if visual else invisible_urdf(TABLE_URDF),
                                 physicsClientId=self.client)  # table top at z = 0
         p.changeDynamics(self.table, -1, lateralFriction=0.8, physicsClientId=self.client)
-        self.arm = PandaArm(self.client, visual=visual)
+        self.arm = PandaArm(self.client, visual=visual, ik_iterations=self.config.ik_iterations)
         if self.backdrop is not None:
             self.backdrop.bind(self.client, self.table, self.arm.body)
         self.camera = RGBDCamera(self.client, self.config.camera, self.backdrop)
@@ -184,18 +123,23 @@ class GraspCell:
         self.clock.steps += max(1, int(round(seconds * 240)))
 
     def settle(self) -> None:
-        """Step until every object is at rest (or settle_steps pass)."""
+        """Step until every object is at rest (or settle_steps pass); with `sleeping`, a scene at rest sleeps."""
         for _ in range(0, self.config.settle_steps, 12):
             self.step(12)
-            if self._scene_at_rest():
+            if self.at_rest():
+                if self.config.sleeping:
+                    put_to_sleep(self.client, [obj.body for obj in self.objects])
                 break
 
-    def _scene_at_rest(self, speed: float = 0.01) -> bool:
-        for obj in self.objects:
-            linear, angular = p.getBaseVelocity(obj.body, physicsClientId=self.client)
-            if np.linalg.norm(linear) > speed or np.linalg.norm(angular) > 10 * speed:
-                return False
-        return True
+    def at_rest(self) -> bool:
+        """Whether every object is at rest (grasp_sim_node.rest.at_rest)."""
+        return at_rest(self.client, [obj.body for obj in self.objects])
+
+    def _add_object(self, obj: SceneObject) -> None:
+        self._next_object_id += 1
+        if self.config.sleeping:
+            allow_sleep(self.client, obj.body)
+        self.objects.append(obj)
 
     # --- scene ---------------------------------------------------------------------------
     def _read_scene_file(self, config: CellConfig) -> list[SceneEntry]:
@@ -238,8 +182,7 @@ class GraspCell:
             else:
                 obj = self.factory.create_from_file(entry.mesh_path, self._next_object_id, entry.position,
                                                     orientation, entry.scale, entry.colour)
-            self._next_object_id += 1
-            self.objects.append(obj)
+            self._add_object(obj)
         self.settle()
         self._remove_lost_objects()
 
@@ -290,8 +233,7 @@ class GraspCell:
             colour = (*colorsys.hsv_to_rgb(hue, saturation, value), 1.0)
             p.changeVisualShape(obj.body, -1, rgbaColor=colour, physicsClientId=self.client)
             obj = replace(obj, colour=colour)
-        self._next_object_id += 1
-        self.objects.append(obj)
+        self._add_object(obj)
         self.step(30)  # let each fall before the next, so none spawns inside another
 
     def object_pose(self, obj: SceneObject):
@@ -355,7 +297,7 @@ class GraspCell:
         # limit would, rather than pressing into it (position control at full force sank the
         # fingers 1 cm into a 10 cm bar's ends and then carried it off between them).
         arm.move_to((x, y, grasp_z), orientation, 96, self.step, stop_when=arm.resting_on_something)
-        arm.set_fingers(0.0, 72, self.step)
+        arm.set_fingers(0.0, 72, self.step, until_still=self.config.close_until_still)
         arm.move_to((x, y, grasp_z + 0.20), orientation, 96, self.step)
         lifted = [o for o in self.objects if self._lowest_point(o) > self.config.lift_height]
         lifted.sort(key=lambda o: -self.object_pose(o)[0][2])

@@ -33,6 +33,7 @@ from .process_usage import fd_count, rss_kb
 from .run_directory import RunDirectory, executed_grasps, outcome_rows
 from .supervise import (SPIN_S, Hook, Supervised, Watch, export_dds_environment, report_missing, supervise,
                         wait_for_publishers)
+from .pauses import clock_offset, clock_steps, longest_silences
 
 ROLES = ("all", "learner", "cell")
 CELL_NODES = ("grasp_sim_node", "heightmap_node")
@@ -177,7 +178,8 @@ class ResourceSampler(Hook):
             self.last_s = elapsed_s
             usage = _resources(self.learner.processes["policy_node"].pid)
             if usage:
-                self.samples.append({"wall_s": round(elapsed_s, 1), "attempts": self.monitor.grasps, **usage})
+                self.samples.append({"wall_s": round(elapsed_s, 1), "attempts": self.monitor.grasps,
+                                     "clock_offset_s": clock_offset(time.time(), time.monotonic()), **usage})
 
 
 def _wait_for_learner(monitor: OutcomeMonitor, attempts: dict[str, int]) -> None:
@@ -266,7 +268,8 @@ def run_fleet(spec: FleetSpec, stop: threading.Event | None = None) -> dict:
                        hooks=hooks, settle=settle, teardown=stop_viewer, clock_after_launch=True)
     directory.write_outcomes(previous + _new_rows(spec, monitor, previous))
     summary = _fleet_summary(spec, monitor, result, labels, already)
-    summary.update(learner_resources=hooks[1].samples if learner is not None else [], cell_kills=drill.kills,
+    samples = hooks[1].samples if learner is not None else []
+    summary.update(learner_resources=samples, wall_clock_steps=clock_steps(samples), cell_kills=drill.kills,
                    node_params=spec.node_params, params_file=params_file_record(spec.params_file),
                    node_pids=sorted(node_pids), domain_id=domain, exit_codes=result.exit_codes, error=result.error,
                    view=view or None)
@@ -300,6 +303,9 @@ def _fleet_summary(spec: FleetSpec, monitor: OutcomeMonitor, result: Supervised,
         "successes": monitor.successes, "pushes": monitor.pushes, "wall_s": round(wall, 1),
         "attempts_per_s": round(monitor.grasps / wall, 3) if wall else None, "per_cell": per_cell,
         "learner": monitor.learner_stats(),
+        "longest_silence": longest_silences(monitor.arrivals, monitor.cells,
+                                            [o.executed and o.primitive == "grasp" for o in monitor.outcomes],
+                                            result.started),
     }
 
 

@@ -90,6 +90,7 @@ class Supervised:
     error: str | None
     wall_s: float
     exit_codes: dict[str, int]
+    started: float = 0.0  # time.monotonic() when the run's clock started (wall_s counts from it)
 
 
 def supervise(groups: Sequence[CellProcesses], monitor: OutcomeMonitor, watch: Watch, launch: Callable[[], None],
@@ -119,7 +120,7 @@ def supervise(groups: Sequence[CellProcesses], monitor: OutcomeMonitor, watch: W
         monitor.close()
         if teardown is not None:
             teardown()
-    return Supervised(error, wall, exit_codes)
+    return Supervised(error, wall, exit_codes, start)
 
 
 def _watch(groups, monitor: OutcomeMonitor, watch: Watch, stop, hooks: Sequence[Hook], start: float) -> str | None:
