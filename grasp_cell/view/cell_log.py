@@ -25,7 +25,7 @@ from cell_contract.messages import grid_from_metadata
 from cell_contract.outcome import Outcome, from_status
 from cell_contract.sim_time import to_nanoseconds
 
-from .frames import FrameTree
+from .tf_tree import FrameTree
 
 SIM_TIME, ATTEMPT = "sim_time", "attempt"  # the timelines
 # entity (under the cell's root) -> what it shows

@@ -7,7 +7,7 @@ import pytest
 
 from cell_contract import names
 from grasp_cell.view.coverage import TopicCoverage, missing_lines
-from grasp_cell.view.frames import FrameTree
+from grasp_cell.view.tf_tree import FrameTree
 
 QUARTER_TURN_Z = (0.0, 0.0, math.sin(math.pi / 4), math.cos(math.pi / 4))
 
