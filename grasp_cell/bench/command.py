@@ -8,6 +8,7 @@ import os
 import platform
 import sys
 import time
+from collections.abc import Callable
 
 # (section, module with bench_figures()); node packages are imported only here, at the top layer.
 SECTIONS = (
@@ -112,64 +113,52 @@ def run_bench(only: list[str] | None = None, cell_attempts: int = 100) -> dict:
     return report
 
 
-def run_soak(attempts: int, replay_capacity: int) -> dict:
-    """Only the soak section (grasp_cell/bench/soak.py): minutes to hours, so never part of the default bench."""
-    from .soak import bench_figures
-
+def _section_alone(name: str, figures: Callable[[], dict]) -> dict:
+    """A report of one section run alone (a long one, never part of the default bench): its figures, its wall
+    time and the load average at its end (other work on the machine shows there)."""
     report = report_header()
     start = time.perf_counter()
-    report["soak"] = bench_figures(attempts=attempts, replay_capacity=replay_capacity)
-    report["soak"]["bench_wall_s"] = round(time.perf_counter() - start, 1)
+    report[name] = figures()
+    report[name]["bench_wall_s"] = round(time.perf_counter() - start, 1)
+    report["load_average_at_end"] = [round(v, 2) for v in os.getloadavg()]
     return report
+
+
+def run_soak(attempts: int, replay_capacity: int) -> dict:
+    """Only the soak section (grasp_cell/bench/soak.py): minutes to hours."""
+    from .soak import bench_figures
+
+    return _section_alone("soak", lambda: bench_figures(attempts=attempts, replay_capacity=replay_capacity))
 
 
 def run_fuzz(messages: int, only: list[str] | None = None) -> dict:
-    """Only the fuzz section (grasp_cell/bench/fuzz.py): minutes per node at 10 000 messages, so not in the default
-    bench (the CI's fuzz tests send 1000)."""
+    """Only the fuzz section (grasp_cell/bench/fuzz.py): minutes per node at 10 000 messages (the CI's fuzz tests
+    send 1000)."""
     from .fuzz import bench_figures
 
-    report = report_header()
-    start = time.perf_counter()
-    report["fuzz"] = bench_figures(messages=messages, only=only)
-    report["fuzz"]["bench_wall_s"] = round(time.perf_counter() - start, 1)
-    report["load_average_at_end"] = [round(v, 2) for v in os.getloadavg()]
-    return report
+    return _section_alone("fuzz", lambda: bench_figures(messages=messages, only=only))
 
 
 def run_fleet_bench(cells, attempts: int, ratio: float) -> dict:
-    """Only the fleet section (grasp_cell/bench/fleet_bench.py): several whole cells, so not part of the default bench."""
+    """Only the fleet section (grasp_cell/bench/fleet_bench.py): several whole cells."""
     from .fleet_bench import bench_figures
 
-    report = report_header()
-    start = time.perf_counter()
-    report["fleet"] = bench_figures(cells=cells, attempts=attempts, ratio=ratio)
-    report["fleet"]["bench_wall_s"] = round(time.perf_counter() - start, 1)
-    report["load_average_at_end"] = [round(v, 2) for v in os.getloadavg()]
-    return report
+    return _section_alone("fleet", lambda: bench_figures(cells=cells, attempts=attempts, ratio=ratio))
 
 
 def run_fleet_soak(attempts: int, kill_every: int, replay_capacity: int, params_file: str | None = None) -> dict:
     from .fleet_bench import soak_figures
 
-    report = report_header()
-    start = time.perf_counter()
-    report["fleet_soak"] = soak_figures(attempts_total=attempts, kill_every=kill_every, replay_capacity=replay_capacity,
-                                        params_file=params_file)
-    report["fleet_soak"]["bench_wall_s"] = round(time.perf_counter() - start, 1)
-    return report
+    return _section_alone("fleet_soak", lambda: soak_figures(attempts_total=attempts, kill_every=kill_every,
+                                                             replay_capacity=replay_capacity, params_file=params_file))
 
 
 def run_partition(cut_s: float, attempts: int) -> dict:
     """Only the partition (grasp_cell/bench/partition.py): a learner and a cell on two network namespaces whose
-    link is cut for `cut_s` s; needs root, takes minutes, so never part of the default bench."""
+    link is cut for `cut_s` s; needs root, takes minutes."""
     from .partition import bench_figures
 
-    report = report_header()
-    start = time.perf_counter()
-    report["partition"] = bench_figures(cut_s=cut_s, attempts=attempts)
-    report["partition"]["bench_wall_s"] = round(time.perf_counter() - start, 1)
-    report["load_average_at_end"] = [round(v, 2) for v in os.getloadavg()]
-    return report
+    return _section_alone("partition", lambda: bench_figures(cut_s=cut_s, attempts=attempts))
 
 
 def add_arguments(parser) -> None:
@@ -203,32 +192,32 @@ def add_arguments(parser) -> None:
     parser.add_argument("--partition-attempts", type=int, default=10, help="grasp attempts of the cell (default 10)")
 
 
+def _print(report: dict) -> None:
+    json.dump(report, sys.stdout, indent=2)
+    sys.stdout.write("\n")
+
+
 def main(args) -> int:
     if getattr(args, "fuzz", None) is not None:
         report = run_fuzz(args.fuzz, args.fuzz_nodes)
-        json.dump(report, sys.stdout, indent=2)
-        sys.stdout.write("\n")
+        _print(report)
         return 1 if report["fuzz"]["crashes"] or any("error" in r for r in report["fuzz"]["nodes"].values()) else 0
     if getattr(args, "partition", False):
         report = run_partition(args.partition_s, args.partition_attempts)
-        json.dump(report, sys.stdout, indent=2)
-        sys.stdout.write("\n")
+        _print(report)
         section = report["partition"]
         return 1 if section.get("error") or section.get("exit_codes", [0]) != [0, 0] else 0
     if getattr(args, "fleet", False) or getattr(args, "fleet_soak", False):
         report = (run_fleet_soak(args.fleet_soak_attempts, args.fleet_soak_kill_every, args.soak_replay_capacity,
                                  args.fleet_soak_params)
                   if args.fleet_soak else run_fleet_bench(args.fleet_cells, args.fleet_attempts, args.fleet_ratio))
-        json.dump(report, sys.stdout, indent=2)
-        sys.stdout.write("\n")
+        _print(report)
         section = report.get("fleet_soak") or {}
         return 1 if section.get("error") or section.get("leaked_processes") else 0
     if getattr(args, "soak", False):
         report = run_soak(args.soak_attempts, args.soak_replay_capacity)
-        json.dump(report, sys.stdout, indent=2)
-        sys.stdout.write("\n")
+        _print(report)
         return 1 if report["soak"]["error"] or report["soak"]["leaked_processes"] else 0
     report = run_bench(args.only, args.cell_attempts)
-    json.dump(report, sys.stdout, indent=2)
-    sys.stdout.write("\n")
+    _print(report)
     return 0
