@@ -10,7 +10,7 @@ setup(
     name=PACKAGE,
     version="0.1.0",
     packages=find_packages(include=["cell_contract*", "grasp_sim_node*", "heightmap_node*", "policy_node*", "scripted_policy_node*",
-                                    "grasp_cell*"]),
+                                    "cell_executor*", "grasp_cell*"]),
     data_files=[
         ("share/ament_index/resource_index/packages", [f"resource/{PACKAGE}"]),
         (f"share/{PACKAGE}", ["package.xml"]),
@@ -29,6 +29,7 @@ setup(
             "heightmap_node = heightmap_node.node:main",
             "policy_node = policy_node.node:main",
             "scripted_policy_node = scripted_policy_node.node:main",
+            "cell_executor = cell_executor.node:main",
             "grasp_cell = grasp_cell.cli:main",
         ],
     },

@@ -21,8 +21,9 @@ NODE_MODULES = {
     "heightmap_node": "heightmap_node.node",
     "policy_node": "policy_node.node",
     "scripted_policy": "scripted_policy_node.node",  # the floors, in place of policy_node
+    "cell_executor": "cell_executor.node",  # drives the cell through policy_node's service (--executor external)
 }
-POLICY_NODES = ("policy_node", "scripted_policy")  # the nodes that send commands
+POLICY_NODES = ("policy_node", "scripted_policy", "cell_executor")  # the nodes that send commands (and the policy)
 # policy_node parameters of every frozen test: greedy, nothing learned or saved, and fp32 arithmetic, so that a
 # network scores the same on every CPU (the node's precision 'auto' is bf16 where the CPU has native bf16)
 FROZEN_POLICY_PARAMS = {"eval": "true", "checkpoint_every": 0, "precision": "fp32"}
@@ -54,7 +55,7 @@ class CellProcesses:
         self.log_dir = Path(log_dir)
         self.node_params = node_params
         self.params_file = params_file
-        self.nodes = tuple(node_params)  # the nodes to start: grasp_sim_node, heightmap_node, a policy
+        self.nodes = tuple(node_params)  # the nodes to start: grasp_sim_node, heightmap_node, a policy (an executor)
         unknown = set(self.nodes) - set(NODE_MODULES)
         if unknown:
             raise ValueError(f"unknown nodes {sorted(unknown)}; known: {sorted(NODE_MODULES)}")

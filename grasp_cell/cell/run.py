@@ -1,8 +1,8 @@
 """`grasp_cell run`: the whole cell in one command, with a progress bar.
 
-Starts grasp_sim_node, heightmap_node and policy_node as processes on a private DDS
-domain, runs N grasp attempts, stops everything cleanly and leaves in runs/<name>/:
-attempts.csv and metrics.csv (the policy's), outcomes.csv (every outcome the sim
+Starts grasp_sim_node, heightmap_node and policy_node (with `--executor external` also cell_executor, which drives
+the cell through the policy's service) as processes on a private DDS domain, runs N grasp attempts, stops
+everything cleanly and leaves in runs/<name>/: attempts.csv and metrics.csv (the policy's), outcomes.csv (every outcome the sim
 published), learning_curve.png, summary.json, checkpoints/ and logs/. A targeted run (the sim reported a
 target_shape) also gets the targeted-shape paper's metrics (targeted_metrics): success.csv, episodes.csv,
 targeted.json, targeted_success.png, and summary.json["targeted"].
@@ -185,7 +185,7 @@ def spec_from_args(args) -> RunSpec:
     def given(**values):  # flags the user gave win over the YAML; others leave the YAML alone
         return {k: v for k, v in values.items() if v is not None}
 
-    return RunSpec(
+    spec = RunSpec(
         name=name, attempts=args.attempts, out=Path(args.out), params_file=args.params, record=args.record,
         resume=args.resume, domain_id=args.domain_id,
         node_params={
@@ -203,6 +203,17 @@ def spec_from_args(args) -> RunSpec:
                                  max_attempts=None if args.resume else args.attempts, **targeted_policy_params(args)),
         },
     )
+    if getattr(args, "executor", "builtin") == "external":
+        use_external_executor(spec.node_params, None if args.resume else args.attempts)
+    return spec
+
+
+def use_external_executor(node_params: dict, max_attempts: int | None) -> None:
+    """The cell driven as a real one is: policy_node only answers its service and learns from the outcomes of the
+    candidates it served (drive_cell false), cell_executor asks it, checks and executes (msgs_doc/cell_executor.md).
+    A fresh run's executor stops at the run's total, as the policy would."""
+    node_params["policy_node"]["drive_cell"] = "false"
+    node_params["cell_executor"] = {} if max_attempts is None else {"max_attempts": max_attempts}
 
 
 def targeted_policy_params(args) -> dict:
@@ -285,6 +296,10 @@ def add_arguments(parser) -> None:
                      "the target mask from it (5-channel network)")
     parser.add_argument("--pushes", action="store_true", help="targeted mode: keep pushes (by default a targeted run is "
                      "grasp-only: with one target per scene a push series is worth as much as the target grasp)")
+    parser.add_argument("--executor", choices=("builtin", "external"), default="builtin",
+                        help="builtin: the policy commands the sim itself (default); external: cell_executor drives "
+                        "the cell through the policy's GetActionCandidates service, as a real cell would "
+                        "(docs/real-cell.md), learning included")
     fleet = parser.add_argument_group("fleet (docs/fleet.md)")
     fleet.add_argument("--cells", type=int, help="a fleet of N cells feeding one learner; --attempts then counts "
                        "each cell's grasps")
@@ -306,6 +321,8 @@ def fleet_spec_from_args(args):
 
     if args.record:
         raise SystemExit("--record is for a single cell (record a fleet's cell with `grasp_cell record`)")
+    if getattr(args, "executor", "builtin") != "builtin":
+        raise SystemExit("--executor external is for a single cell (a fleet's learner serves no service)")
     single = spec_from_args(args)
     policy = dict(single.node_params["policy_node"])
     if args.updates_per_attempt is not None:

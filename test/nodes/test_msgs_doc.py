@@ -30,8 +30,9 @@ DOCS = REPO / "msgs_doc"
 CONFIG = REPO / "config" / "grasp_cell.yaml"
 PROTOCOL = REPO / "results" / "study-v2" / "protocol.yaml"
 MODULES = {"grasp_sim_node": "grasp_sim_node.node", "heightmap_node": "heightmap_node.node",
-           "policy_node": "policy_node.node", "scripted_policy": "scripted_policy_node.node"}
-DOCUMENTED = ("grasp_sim_node", "heightmap_node", "policy_node")  # pages in msgs_doc/, sections in the YAML
+           "policy_node": "policy_node.node", "scripted_policy": "scripted_policy_node.node",
+           "cell_executor": "cell_executor.node"}
+DOCUMENTED = ("grasp_sim_node", "heightmap_node", "policy_node", "cell_executor")  # pages in msgs_doc/, sections in the YAML
 # Created by rclpy itself on every node, documented by ROS, not by us.
 ROS_BUILTIN = ("/rosout", "/parameter_events", "use_sim_time", "start_type_description_service")
 

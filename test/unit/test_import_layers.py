@@ -14,7 +14,7 @@ import pytest
 
 REPO = Path(__file__).resolve().parents[2]
 GROUND = "cell_contract"
-NODE_PACKAGES = ("grasp_sim_node", "heightmap_node", "policy_node", "scripted_policy_node")
+NODE_PACKAGES = ("grasp_sim_node", "heightmap_node", "policy_node", "scripted_policy_node", "cell_executor")
 TOP = "grasp_cell"
 # The top layer's wings, lowest first. A top-level module of grasp_cell other than cli.py is a shared helper (layer 0).
 WING_LAYER = {
@@ -125,6 +125,7 @@ def test_the_rule_catches_what_it_forbids():
     contract = REPO / GROUND / "grid.py"
     assert not allowed("policy_node", "heightmap_node", contract)  # node packages never import each other
     assert not allowed("scripted_policy_node", "policy_node", contract)
+    assert not allowed("cell_executor", "policy_node", contract)
     assert not allowed("policy_node", TOP, contract)
     assert not allowed("heightmap_node", "grasp_cell.plots", contract)
     assert not allowed(GROUND, "policy_node", contract)
