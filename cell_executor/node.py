@@ -194,8 +194,7 @@ class CellExecutor(Node):
     def _refuse(self, candidate, reason: str) -> None:
         self.counts["skipped"] += 1
         p = candidate.pose.pose.position
-        self.get_logger().warn(f"skipped {candidate.primitive} at ({p.x:.3f}, {p.y:.3f}, {p.z:.3f}): {reason}",
-                               throttle_duration_sec=1.0)
+        self.get_logger().warn(f"skipped {candidate.primitive} at ({p.x:.3f}, {p.y:.3f}, {p.z:.3f}): {reason}")
         if not self._p("report_refusals"):
             return
         quaternion = pose_of(candidate).quaternion
