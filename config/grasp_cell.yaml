@@ -57,3 +57,16 @@
     eval: false
     target_shape: ""         # targeted reward (+1 target / -1 other); the sim's target_shape wins when it has one
     identifier: ""           # shape identifier file (grasp_cell identify): 5-channel network with the target mask
+
+/**/cell_executor:
+  ros__parameters:
+    max_height: 0.3          # the highest z a primitive may be commanded at (metres in world)
+    allowed_primitives: grasp,push
+    world_frame: world
+    top_k: 3                 # candidates asked for; the first within the limits is executed
+    report_refusals: true    # refused candidates reported as rejected ActionOutcomes (the policy learns them)
+    service_timeout: 30.0
+    outcome_timeout: 120.0
+    state_timeout: 10.0
+    backoff_initial: 0.5
+    backoff_max: 5.0
