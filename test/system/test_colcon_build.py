@@ -14,7 +14,7 @@ from pathlib import Path
 import pytest
 
 REPO = Path(__file__).resolve().parents[2]
-EXECUTABLES = ("grasp_sim_node", "heightmap_node", "policy_node", "scripted_policy_node", "grasp_cell")
+EXECUTABLES = ("grasp_sim_node", "heightmap_node", "policy_node", "scripted_policy_node", "cell_executor", "grasp_cell")
 
 
 def readme_ros_way() -> list[str]:
