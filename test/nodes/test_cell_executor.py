@@ -2,10 +2,13 @@
 plays the sim and heightmap_node (named grasp_sim_node, as the executor waits for the sim to listen): it waits out
 a missing service, refuses candidates outside its workspace box (each one reported as a rejected typed outcome,
 no command), forwards one inside to the sim's command topic with the state's stamp, waits for its outcome and the
-next state before asking again, and asks again after a busy rejection."""
+next state before asking again, and asks again after a busy rejection. Limits that make no sense are refused
+at `ros2 param set`."""
 
 import numpy as np
 from geometry_msgs.msg import PoseStamped
+from rcl_interfaces.srv import SetParameters
+from rclpy.parameter import Parameter
 from grasp_cell_interfaces.msg import ActionOutcome
 from nav_msgs.msg import MapMetaData
 from sensor_msgs.msg import Image
@@ -80,6 +83,14 @@ class Cell:
         self.outcome_pub.publish(to_action_outcome(outcome, to_nanoseconds(command.header.stamp)))
 
 
+def set_parameter(probe: RosProbe, name: str, value):
+    client = probe.node.create_client(SetParameters, "/cell_executor/set_parameters")
+    assert client.wait_for_service(timeout_sec=60)
+    future = client.call_async(SetParameters.Request(parameters=[Parameter(name, value=value).to_parameter_msg()]))
+    assert probe.wait_for(future.done, 30)
+    return future.result().results[0]
+
+
 def test_the_executor_refuses_what_is_outside_its_box_executes_the_rest_and_waits_for_each_next_state(tmp_path):
     executor_log, policy_log = tmp_path / "executor.log", tmp_path / "policy.log"
     probe = RosProbe(names.SIM_NODE)
@@ -88,6 +99,9 @@ def test_the_executor_refuses_what_is_outside_its_box_executes_the_rest_and_wait
         with node_process("cell_executor.node", params=EXECUTOR, log_path=executor_log) as executor:
             # no policy yet: the executor waits, retrying, and keeps running
             assert probe.wait_for(lambda: "is not offered" in executor_log.read_text(), 60), executor_log.read_text()
+            for name, value in (("allowed_primitives", "grasp,lift"), ("workspace_x_max", 0.2)):
+                result = set_parameter(probe, name, value)
+                assert not result.successful and result.reason, (name, result)
             with node_process("policy_node.node", params=dict(POLICY, run_dir=str(tmp_path / "run")),
                               log_path=policy_log) as policy:
                 assert probe.wait_for(lambda: cell.depth_pub.get_subscription_count() >= 2, 90), \
