@@ -240,6 +240,13 @@ class CellExecutor(Node):
 
     def _on_heightmap(self, msg: Image) -> None:
         self.latest_stamp_ns = max(self.latest_stamp_ns, to_nanoseconds(msg.header.stamp))
+        if self.phase == WAIT_STATE and self.latest_stamp_ns >= self.awaited_stamp_ns:
+            self._enter(ASK)
+            self._ask()  # at once, not at the next tick: the policy takes this heightmap before the request
+
+
+    def on_shutdown(self) -> None:
+        self.get_logger().info(f"stopped: {self.counts}")
 
 
 def main(args=None) -> int:
