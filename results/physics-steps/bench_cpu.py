@@ -1,4 +1,4 @@
-"""`grasp_cell bench`'s physics-per-grasp procedure (grasp_sim_node.bench: 30 scripted grasps at object centres of
+"""`grasp_cell bench`'s physics-per-grasp procedure (grasp_sim_node.sim_bench: 30 scripted grasps at object centres of
 the default seed-0 scene) timed in CPU time (process time) as well as wall time, so a checkout can be compared
 with another on a shared machine. Prints one JSON line. Run with the checkout to measure on PYTHONPATH.
 """
