@@ -10,7 +10,7 @@ benchmark_metrics.py): cleared, `max_failed_actions` (10) consecutive failed act
 
 Writes into --out: evaluation.json (one case; with several scenes one per scene under <scene>/ and, at the top,
 all their runs pooled), protocol.json (how it was run), cells/<cell>/ (each cell's outcomes.csv, summary.json and
-node logs). Prints a table.
+node logs; with `--view` its view.rrd). Prints a table.
 """
 
 from __future__ import annotations
@@ -170,7 +170,7 @@ def plan_cells(args, cases: list[Case], out: Path, model: Path | None) -> list[C
             name = f"{case.name}-seed{seed}"
             cell_dir = out / "cells" / name
             spec = RunSpec(name=name, attempts=0, out=out / "cells", params_file=args.params, scene_resets=runs,
-                           node_params=node_params(args, case, seed, cell_dir, model))
+                           node_params=node_params(args, case, seed, cell_dir, model), view=args.view)
             share = CellShare(case, seed, spec)
             case.cells.append(share)
             shares.append(share)
@@ -247,6 +247,9 @@ def add_arguments(parser) -> None:
                         "(default 2 x objects + 10)")
     parser.add_argument("--parallel", type=int, default=1, help="cells at once, each on its own DDS domain (default 1)")
     parser.add_argument("--params", help="ROS parameter YAML for every node (flags win over it)")
+    parser.add_argument("--view", action="store_true", help="start `grasp_cell view` beside each cell in turn (needs "
+                        "--parallel 1 and the view extra): prints each cell's web viewer address; its recording is kept "
+                        "in cells/<cell>/view.rrd")
     parser.add_argument("--out", default=None, help="output directory (default runs/evaluate/<case>-<policy>)")
 
 
@@ -271,6 +274,9 @@ def main(args) -> int:
         raise SystemExit("grasp_cell evaluate: --model and --no-push are for --policy learned")
     if args.runs is not None and args.runs < 1 or args.parallel < 1:
         raise SystemExit("grasp_cell evaluate: --runs and --parallel must be >= 1")
+    if args.view and args.parallel > 1:  # each cell is on its own DDS domain: one viewer cannot hear them all
+        raise SystemExit("grasp_cell evaluate: --view shows one cell at a time: use --parallel 1 (each cell then "
+                         "gets the viewer in turn)")
     model = resolve_model(args.model or "default") if args.policy == "learned" else None
     cases = make_cases(args)
     policy = args.policy + ("-no-push" if args.no_push else "")

@@ -4,6 +4,7 @@ directory; a bag with missing topics, a run directory without Q maps, a fleet's 
 headless Chromium."""
 
 import csv
+import json
 import os
 import shutil
 import signal
@@ -85,6 +86,25 @@ def test_the_live_recording_holds_every_stream_and_one_outcome_and_q_map_per_act
     assert max(entities["/outcomes"].times["attempt"]) == ATTEMPTS
     viewer_log = (viewed_run / "logs" / "viewer.log").read_text()
     assert "grasp_cell view: stopped" in viewer_log
+
+
+def test_an_evaluation_with_view_records_each_cell_beside_it(tmp_path):
+    """`grasp_cell evaluate --view`: the viewer beside the evaluation's cell, its recording in the cell's directory."""
+    params = tmp_path / "small.yaml"  # the camera only: a node-named num_objects here would beat --clutter's
+    params.write_text(yaml.safe_dump({"/**/grasp_sim_node": {"ros__parameters": {"camera_width": 160,
+                                                                                  "camera_height": 120}}}))
+    out = tmp_path / "eval"
+    result = cli("evaluate", "--clutter", "1", "--runs", "1", "--policy", "heuristic", "--view", "--params",
+                 str(params), "--out", str(out))
+    assert result.returncode == 0, result.stdout + result.stderr
+    assert "web viewer at http://127.0.0.1:" in result.stderr
+    cell = out / "cells" / "clutter-1-blocks-seed1000"
+    outcomes = rows(cell / "outcomes.csv")
+    entities = read_rrd(cell / "view.rrd")
+    assert entities["/outcomes"].rows == len(outcomes) >= 1
+    assert "Image" in entities["/world/camera/image/rgb"].archetypes
+    assert json.loads((cell / "summary.json").read_text())["view"]["exit_code"] == 0
+    assert "grasp_cell view: stopped" in (cell / "logs" / "viewer.log").read_text()
 
 
 def test_the_run_directory_and_its_bag_give_the_same_outcomes(viewed_run, tmp_path):
