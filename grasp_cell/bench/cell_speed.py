@@ -21,23 +21,38 @@ def _median(rows: list[dict], column: str) -> float | None:
     return round(statistics.median(values), 2) if values else None
 
 
-def bench_figures(attempts: int = 100, warmup: int = 10, seed: int = 0) -> dict:
+def timed_span(rows: list[dict], warmup: int) -> dict | None:
+    """Grasps and actions between the `warmup`-th and the last row of attempts.csv and the wall seconds between
+    them (None: fewer than two rows after the warm-up)."""
+    timed = rows[warmup:]
+    if len(timed) < 2:
+        return None
+    return {"wall_s": float(timed[-1]["wall_time"]) - float(timed[0]["wall_time"]),
+            "grasps": sum(1 for r in timed[1:] if r["primitive"] == "grasp" and r["executed"] in ("True", "true", "1")),
+            "actions": len(timed) - 1, "rows": timed}
+
+
+def timed_cell_run(attempts: int, warmup: int, seed: int, view: bool = False) -> tuple[dict | None, dict, int]:
+    """A fresh training cell (default parameters; `view`: the viewer beside it) for `attempts` grasps: its
+    timed_span, its summary and how many actions attempts.csv holds."""
     with tempfile.TemporaryDirectory(prefix="grasp_cell_bench_") as out:
         name = "cell"
         run_dir = Path(out) / name
-        spec = RunSpec(name=name, attempts=attempts, out=Path(out), node_params={
+        spec = RunSpec(name=name, attempts=attempts, out=Path(out), view=view, node_params={
             "grasp_sim_node": {"seed": seed},
             "heightmap_node": {},
             "policy_node": {"seed": seed, "run_dir": str(run_dir.resolve())},
         })
         summary = run_cell(spec, show_progress=sys.stderr.isatty())
         rows = RunDirectory(run_dir).read_attempts(missing_ok=True)
-    timed = rows[warmup:]
-    if len(timed) < 2:
-        return {"error": f"the cell completed {len(rows)} actions: too few to time ({summary.get('error')})"}
-    wall = float(timed[-1]["wall_time"]) - float(timed[0]["wall_time"])
-    grasps = sum(1 for r in timed[1:] if r["primitive"] == "grasp" and r["executed"] in ("True", "true", "1"))
-    actions = len(timed) - 1
+    return timed_span(rows, warmup), summary, len(rows)
+
+
+def bench_figures(attempts: int = 100, warmup: int = 10, seed: int = 0) -> dict:
+    span, summary, actions_run = timed_cell_run(attempts, warmup, seed)
+    if span is None:
+        return {"error": f"the cell completed {actions_run} actions: too few to time ({summary.get('error')})"}
+    wall, grasps, actions, timed = span["wall_s"], span["grasps"], span["actions"], span["rows"]
     return {
         "cell_grasp_attempts_per_s": {
             "value": round(grasps / wall, 2), "actions_per_s": round(actions / wall, 2),

@@ -172,6 +172,18 @@ def run_partition(cut_s: float, attempts: int) -> dict:
     return report
 
 
+def run_viewer_cost(attempts: int, pairs: int) -> dict:
+    """Only the viewer's cost (grasp_cell/bench/viewer_cost.py): 2 x pairs whole cells, so not in the default bench."""
+    from .viewer_cost import bench_figures
+
+    report = report_header()
+    start = time.perf_counter()
+    report["viewer_cost"] = bench_figures(attempts=attempts, pairs=pairs)
+    report["viewer_cost"]["bench_wall_s"] = round(time.perf_counter() - start, 1)
+    report["load_average_at_end"] = [round(v, 2) for v in os.getloadavg()]
+    return report
+
+
 def add_arguments(parser) -> None:
     parser.add_argument("--only", nargs="*", choices=SECTION_NAMES, help="sections to run (default: every section)")
     parser.add_argument("--cell-attempts", type=int, default=100,
@@ -201,6 +213,12 @@ def add_arguments(parser) -> None:
                         "network namespaces, their link down for --partition-s, then up (needs root; docs/reliability.md)")
     parser.add_argument("--partition-s", type=float, default=120.0, help="how long the link is down (default 120 s)")
     parser.add_argument("--partition-attempts", type=int, default=10, help="grasp attempts of the cell (default 10)")
+    parser.add_argument("--viewer-cost", action="store_true", help="only the viewer's cost: the same short training run "
+                        "without and with `grasp_cell view` beside it, alternated; attempts/s and actions/s of each and "
+                        "their ratio (needs the view extra; msgs_doc/viewer.md)")
+    parser.add_argument("--viewer-cost-attempts", type=int, default=20, help="grasp attempts per run (default 20; the "
+                        "first 5 actions are not timed)")
+    parser.add_argument("--viewer-cost-pairs", type=int, default=2, help="pairs of runs, plain and viewed (default 2)")
 
 
 def main(args) -> int:
@@ -223,6 +241,11 @@ def main(args) -> int:
         sys.stdout.write("\n")
         section = report.get("fleet_soak") or {}
         return 1 if section.get("error") or section.get("leaked_processes") else 0
+    if getattr(args, "viewer_cost", False):
+        report = run_viewer_cost(args.viewer_cost_attempts, args.viewer_cost_pairs)
+        json.dump(report, sys.stdout, indent=2)
+        sys.stdout.write("\n")
+        return 1 if report["viewer_cost"]["errors"] else 0
     if getattr(args, "soak", False):
         report = run_soak(args.soak_attempts, args.soak_replay_capacity)
         json.dump(report, sys.stdout, indent=2)
