@@ -165,12 +165,7 @@ def run_viewer_cost(attempts: int, pairs: int) -> dict:
     """Only the viewer's cost (grasp_cell/bench/viewer_cost.py): 2 x pairs whole cells, so not in the default bench."""
     from .viewer_cost import bench_figures
 
-    report = report_header()
-    start = time.perf_counter()
-    report["viewer_cost"] = bench_figures(attempts=attempts, pairs=pairs)
-    report["viewer_cost"]["bench_wall_s"] = round(time.perf_counter() - start, 1)
-    report["load_average_at_end"] = [round(v, 2) for v in os.getloadavg()]
-    return report
+    return _section_alone("viewer_cost", lambda: bench_figures(attempts=attempts, pairs=pairs))
 
 
 def add_arguments(parser) -> None:
@@ -234,8 +229,7 @@ def main(args) -> int:
         return 1 if section.get("error") or section.get("leaked_processes") else 0
     if getattr(args, "viewer_cost", False):
         report = run_viewer_cost(args.viewer_cost_attempts, args.viewer_cost_pairs)
-        json.dump(report, sys.stdout, indent=2)
-        sys.stdout.write("\n")
+        _print(report)
         return 1 if report["viewer_cost"]["errors"] else 0
     if getattr(args, "soak", False):
         report = run_soak(args.soak_attempts, args.soak_replay_capacity)
