@@ -248,12 +248,13 @@ class OnlineLoop:
                 math.isclose(outcome.x, x, abs_tol=POSE_TOLERANCE_M) and math.isclose(outcome.y, y, abs_tol=POSE_TOLERANCE_M)):
             return None, f"outcome for another command ({outcome.primitive} at ({outcome.x:.3f}, {outcome.y:.3f})); ignored"
         if outcome.stamp_ns < pending.state.stamp_ns:
-            # the sim's clock went back: a restarted sim answered a command decided on its predecessor's scene, so
-            # this outcome and the s' after it belong to another episode than s
+            # an outcome from before the state this command was decided on: a restarted sim (its clock went back)
+            # that ran the command on its own scene, or an older command's outcome that a hung sim sent late for
+            # the same pose. Either way this outcome and the s' after it belong to another episode than s
             cell.counts["timeouts"] += 1
             cell.forget_command()
-            return None, (f"{outcome.primitive} outcome stamped before the state it was decided on (the sim "
-                          "restarted): not learnt, acting on the next state")
+            return None, (f"{outcome.primitive} outcome stamped before the state it was decided on (a restarted "
+                          "sim, or a late outcome of an older command): not learnt, acting on the next state")
         if not outcome.executed:
             cell.counts["rejected"] += 1
             warning = f"{outcome.primitive} rejected: {outcome.message}"

@@ -29,6 +29,7 @@ from geometry_msgs.msg import PoseStamped
 from nav_msgs.msg import MapMetaData
 from sensor_msgs.msg import CameraInfo, Image
 from std_msgs.msg import String
+from tf2_msgs.msg import TFMessage
 from visualization_msgs.msg import MarkerArray
 
 from cell_contract import names
@@ -39,6 +40,7 @@ from cell_contract.messages import grid_to_metadata
 
 from grasp_cell.bench.fuzz_messages import (
     fuzz_camera_info, fuzz_heightmap, fuzz_image, fuzz_metadata, fuzz_outcome, fuzz_pose, fuzz_scene, fuzz_target,
+    fuzz_transform,
 )
 from grasp_cell.bench.soak import fd_count, rss_kb
 from grasp_cell.cell.launcher import CellProcesses
@@ -76,13 +78,27 @@ def _paired(color: Callable, depth: Callable):
 
 _policy_color, _policy_depth = _paired(_color_heightmap, lambda rng: fuzz_heightmap(rng, GRID.shape))
 
+def _transforms(rng: np.random.Generator):
+    """A TFMessage of one to three hostile transforms."""
+    return TFMessage(transforms=[fuzz_transform(rng) for _ in range(int(rng.integers(1, 4)))])
+
+
 # node -> (launcher name, parameters, node name for the barrier, [(topic, type, generator, latched)])
 TARGETS = {
     "grasp_sim_node": ("grasp_sim_node", {"seed": 1, "camera_rate": 0.0}, names.SIM_NODE, [
         (names.GRASP_COMMAND, PoseStamped, fuzz_pose, False),
         (names.PUSH_COMMAND, PoseStamped, fuzz_pose, False),
     ]),
+    # the camera pose from /tf and /tf_static (the default) ...
     "heightmap_node": ("heightmap_node", {}, "heightmap_node", [
+        (names.COLOR_IMAGE, Image, fuzz_image, False),
+        (names.DEPTH_IMAGE, Image, fuzz_image, False),
+        (names.COLOR_CAMERA_INFO, CameraInfo, fuzz_camera_info, False),
+        (names.TF, TFMessage, _transforms, False),
+        (names.TF_STATIC, TFMessage, _transforms, True),
+    ]),
+    # ... and from the latched /camera/pose
+    "heightmap_node_pose_topic": ("heightmap_node", {"camera_pose_source": "topic"}, "heightmap_node", [
         (names.COLOR_IMAGE, Image, fuzz_image, False),
         (names.DEPTH_IMAGE, Image, fuzz_image, False),
         (names.COLOR_CAMERA_INFO, CameraInfo, fuzz_camera_info, False),

@@ -18,8 +18,8 @@ def test_bench_fuzz_reports_every_node_with_its_footprint_and_no_crash():
     assert result.returncode == 0, result.stdout[-3000:] + result.stderr[-3000:]
     report = json.loads(result.stdout)["fuzz"]
     assert report["messages_per_subscription"] == MESSAGES and report["crashes"] == 0
-    assert set(report["nodes"]) == {"grasp_sim_node", "heightmap_node", "scripted_policy_heuristic",
-                                    "scripted_policy_colour", "policy_node"}
+    assert set(report["nodes"]) == {"grasp_sim_node", "heightmap_node", "heightmap_node_pose_topic",
+                                    "scripted_policy_heuristic", "scripted_policy_colour", "policy_node"}
     for name, node in report["nodes"].items():
         assert "error" not in node, (name, node)
         assert node["messages_sent"] == MESSAGES * len(node["subscriptions"]), (name, node)

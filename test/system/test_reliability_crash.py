@@ -215,7 +215,7 @@ KILL_DURING_SAVE = r"""
 import io, os, signal, sys
 from pathlib import Path
 import numpy as np, torch
-sys.path.insert(0, sys.argv[3])
+sys.path[:0] = [sys.argv[3], str(Path(sys.argv[3]).parent)]  # this module, and the tiers' helpers it imports
 from test_reliability_crash import agent_with_steps
 where, directory = sys.argv[1], Path(sys.argv[2])
 agent = agent_with_steps(0, 3)

@@ -121,7 +121,9 @@ def test_a_sim_stopped_mid_primitive_is_noticed_waited_for_and_commanded_again(t
         text = text_of(log)
         assert "Traceback" not in text
         # the late outcome is for a command the policy had forgotten: ignored, neither learnt nor counted
-        assert "outcome while wait" in text or "outcome for another command" in text, text[-3000:]
+        # (or, when the policy chose the same pose again on the unchanged scene, for a command decided after it)
+        assert any(said in text for said in ("outcome while wait", "outcome for another command",
+                                             "outcome stamped before the state it was decided on")), text[-3000:]
         assert_learnt_once_and_in_order(read_rows(tmp_path / "run" / "attempts.csv"), outcomes_of(watch.outcomes()))
         print(f"lapse logged {lapse - stopped:.1f} s after SIGSTOP; back logged {back - resumed:.2f} s and the next "
               f"command {acted:.2f} s after SIGCONT")
