@@ -49,7 +49,7 @@ def test_an_outcome_from_a_restarted_sim_is_not_learnt_with_its_predecessors_sta
     old = loop.on_state(cell, scene(0, 100 * SECOND))
     loop.sent(cell)
     step, warning = loop.on_outcome(cell, outcome_for(old, 2 * SECOND))
-    assert step is None and "sim restarted" in warning
+    assert step is None and "restarted sim" in warning
     assert cell.pending is None and cell.outcome is None and cell.counts["timeouts"] == 1
     assert cell.counts["attempts"] == 0, "nothing counted for the old command"
     first_of_new_sim = scene(1, 3 * SECOND)
