@@ -1,4 +1,4 @@
-"""`grasp_cell bench --viewer-cost`'s pure part: the alternated order of its legs and the report it makes of them
+"""`grasp_cell bench --viewer-cost`'s pure part: the alternated order of its legs and the figures it makes of them
 (pooled rates per side, their ratio, each pair's ratio, failed legs kept out of the rates and named)."""
 
 import pytest
