@@ -8,6 +8,7 @@ variants, seeds, criterion and wording.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -49,6 +50,23 @@ def compare(per_seed: dict[str, dict[int, float]], reference: str, candidate: st
         f"{candidate}_mean_at_least_{reference}_min": cand_mean >= min(ref),
         f"{candidate}_minus_{reference}_paired": paired_difference(per_seed[candidate], per_seed[reference]),
     }
+
+
+def equal_or_better(figures: dict[str, dict], name: Callable[[str, int], str], reference: str, candidate: str,
+                    seeds, loss: float) -> tuple[list[int], dict]:
+    """The before/after checks' criterion on every window of WINDOWS, over the seeds both variants finished
+    (`name(variant, seed)` keys `figures`): the seeds compared and, with two or more, per window the comparison
+    and `met`, the candidate's mean at least the reference's lowest seed and the paired mean at least `loss`."""
+    done = [s for s in seeds if name(reference, s) in figures and name(candidate, s) in figures]
+    comparison = {}
+    if len(done) >= 2:
+        for metric in (f"success_{w}" for w in WINDOWS):
+            per = {v: {s: figures[name(v, s)][metric] for s in done} for v in (reference, candidate)}
+            c = compare(per, reference, candidate)
+            paired = c[f"{candidate}_minus_{reference}_paired"]["mean"]
+            c["met"] = bool(c[f"{candidate}_mean_at_least_{reference}_min"] and paired >= loss)
+            comparison[metric] = c
+    return done, comparison
 
 
 def plot_curves(curves: dict[str, list[float]], png: Path, dashed: str, title: str, window: int = 100) -> None:

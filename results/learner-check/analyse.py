@@ -17,7 +17,7 @@ from pathlib import Path
 
 from cell_contract.files import atomic_write_json
 from cell_contract.run_tables import read_document
-from grasp_cell.study.paired_runs import WINDOWS, compare, plot_curves, run_figures
+from grasp_cell.study.paired_runs import equal_or_better, plot_curves, run_figures
 
 HERE = Path(__file__).resolve().parent
 INLINE_RUNS = HERE.parent / "network-check" / "runs"
@@ -58,15 +58,7 @@ def main(runs: Path) -> int:
             if variant == CANDIDATE:
                 ratio = learner.get("achieved_updates_per_attempt")
                 figures[name].update(learner=learner, host_too_slow=ratio is None or ratio < MIN_RATIO)
-    done = [s for s in SEEDS if f"{REFERENCE}-seed{s}" in figures and f"{CANDIDATE}-seed{s}" in figures]
-    comparison = {}
-    if len(done) >= 2:
-        for metric in (f"success_{w}" for w in WINDOWS):
-            per = {v: {s: figures[f"{v}-seed{s}"][metric] for s in done} for v in (REFERENCE, CANDIDATE)}
-            c = compare(per, REFERENCE, CANDIDATE)
-            paired = c[f"{CANDIDATE}_minus_{REFERENCE}_paired"]["mean"]
-            c["met"] = bool(c[f"{CANDIDATE}_mean_at_least_{REFERENCE}_min"] and paired >= LOSS_POINTS)
-            comparison[metric] = c
+    done, comparison = equal_or_better(figures, lambda v, s: f"{v}-seed{s}", REFERENCE, CANDIDATE, SEEDS, LOSS_POINTS)
     document = {
         "what": "grasp_cell run --attempts 1000 --replay tail, narrow, blocks, 8 objects, fp32, seeds 0-2: learning on "
                 "the policy's learner thread against learning inline (the network check's narrow runs)",

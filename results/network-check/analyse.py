@@ -16,7 +16,7 @@ import sys
 from pathlib import Path
 
 from cell_contract.files import atomic_write_json
-from grasp_cell.study.paired_runs import WINDOWS, compare, plot_curves, run_figures
+from grasp_cell.study.paired_runs import equal_or_better, plot_curves, run_figures
 
 HERE = Path(__file__).resolve().parent
 SEEDS = (0, 1, 2)
@@ -53,15 +53,7 @@ def main(runs: Path) -> int:
         if (runs / name / "summary.json").is_file():
             keep(runs / name)
             stopped[name], _ = run_figures(runs / name, extra_ms=("decision_ms",))
-    done = [s for s in SEEDS if f"{REFERENCE}-tail-seed{s}" in figures and f"{CANDIDATE}-tail-seed{s}" in figures]
-    comparison = {}
-    if len(done) >= 2:
-        for metric in (f"success_{w}" for w in WINDOWS):
-            per = {v: {s: figures[f"{v}-tail-seed{s}"][metric] for s in done} for v in (REFERENCE, CANDIDATE)}
-            c = compare(per, REFERENCE, CANDIDATE)
-            paired = c[f"{CANDIDATE}_minus_{REFERENCE}_paired"]["mean"]
-            c["met"] = bool(c[f"{CANDIDATE}_mean_at_least_{REFERENCE}_min"] and paired >= LOSS_POINTS)
-            comparison[metric] = c
+    done, comparison = equal_or_better(figures, lambda v, s: f"{v}-tail-seed{s}", REFERENCE, CANDIDATE, SEEDS, LOSS_POINTS)
     document = {
         "what": "grasp_cell run --attempts 1000 --replay tail, blocks, 8 objects, fp32, seeds 0-2: the rotated-input "
                 "network at half the channels (narrow, 1.08 GMAC a decision) against it at full width (small, 4.10)",
