@@ -8,6 +8,7 @@ variants, seeds, criterion and wording.
 
 from __future__ import annotations
 
+import shutil
 from collections.abc import Callable
 from pathlib import Path
 
@@ -19,6 +20,20 @@ from grasp_cell.intervals import mean_ci, paired_difference
 from grasp_cell.plots import read_grasp_successes, sliding_mean
 
 WINDOWS = {"all": (0, 1000), "last500": (500, 1000)}  # grasp attempts [start, end) of a 1000-attempt run
+
+
+RUN_TABLES = ("attempts.csv", "metrics.csv", "outcomes.csv", "summary.json")  # what a check keeps of a run
+
+
+def keep_tables(run: Path, results: Path) -> None:
+    """A run's tables (RUN_TABLES: no checkpoints, no logs) under `results`/runs/, unless it already is there."""
+    target = results / "runs" / run.name
+    if run.resolve() == target.resolve():
+        return
+    target.mkdir(parents=True, exist_ok=True)
+    for name in RUN_TABLES:
+        if (run / name).is_file():
+            shutil.copy2(run / name, target / name)
 
 
 def run_figures(run_dir: Path, windows: dict = WINDOWS, extra_ms=()) -> tuple[dict, list[float]]:

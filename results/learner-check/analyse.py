@@ -11,13 +11,12 @@ paired mean difference is not below -3 points. The comparison needs at least two
 
 from __future__ import annotations
 
-import shutil
 import sys
 from pathlib import Path
 
 from cell_contract.files import atomic_write_json
 from cell_contract.run_tables import read_document
-from grasp_cell.study.paired_runs import equal_or_better, plot_curves, run_figures
+from grasp_cell.study.paired_runs import equal_or_better, keep_tables, plot_curves, run_figures
 
 HERE = Path(__file__).resolve().parent
 INLINE_RUNS = HERE.parent / "network-check" / "runs"
@@ -25,18 +24,6 @@ SEEDS = (0, 1, 2)
 REFERENCE, CANDIDATE = "inline", "thread"
 LOSS_POINTS = -0.03
 MIN_RATIO = 0.95  # a learner below this share of the asked replay ratio: the host was too slow (protocol.md)
-TABLES = ("attempts.csv", "metrics.csv", "outcomes.csv", "summary.json")
-
-
-def keep(run: Path) -> None:
-    """The run's tables under runs/ here (no checkpoints, no logs)."""
-    target = HERE / "runs" / run.name
-    if run.resolve() == target.resolve():
-        return
-    target.mkdir(parents=True, exist_ok=True)
-    for name in TABLES:
-        if (run / name).is_file():
-            shutil.copy2(run / name, target / name)
 
 
 def run_dir(variant: str, seed: int, runs: Path) -> Path:
@@ -52,7 +39,7 @@ def main(runs: Path) -> int:
                 print(f"{name}: not finished")
                 continue
             if variant == CANDIDATE:
-                keep(path)
+                keep_tables(path, HERE)
             figures[name], curves[name] = run_figures(path, extra_ms=("decision_ms",))
             learner = read_document(path / "summary.json").get("learner") or {}
             if variant == CANDIDATE:

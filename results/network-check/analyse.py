@@ -11,12 +11,11 @@ stopped before (protocol.md) are reported with the attempts they ran.
 
 from __future__ import annotations
 
-import shutil
 import sys
 from pathlib import Path
 
 from cell_contract.files import atomic_write_json
-from grasp_cell.study.paired_runs import equal_or_better, plot_curves, run_figures
+from grasp_cell.study.paired_runs import equal_or_better, keep_tables, plot_curves, run_figures
 
 HERE = Path(__file__).resolve().parent
 SEEDS = (0, 1, 2)
@@ -24,18 +23,6 @@ REFERENCE, CANDIDATE = "small", "narrow"
 STOPPED = ("shared1-tail-seed0", "shared2-tail-seed0", "shared3-tail-seed0", "shared4-tail-seed0-stopped",
            "shared4-tail-seed1-stopped")  # the shared-trunk candidates before (protocol.md)
 LOSS_POINTS = -0.03
-TABLES = ("attempts.csv", "metrics.csv", "outcomes.csv", "summary.json")
-
-
-def keep(run: Path) -> None:
-    """The run's tables under runs/ here (no checkpoints, no logs)."""
-    target = HERE / "runs" / run.name
-    if run.resolve() == target.resolve():
-        return
-    target.mkdir(parents=True, exist_ok=True)
-    for name in TABLES:
-        if (run / name).is_file():
-            shutil.copy2(run / name, target / name)
 
 
 def main(runs: Path) -> int:
@@ -46,12 +33,12 @@ def main(runs: Path) -> int:
             if not (runs / name / "summary.json").is_file():
                 print(f"{name}: not finished")
                 continue
-            keep(runs / name)
+            keep_tables(runs / name, HERE)
             figures[name], curves[name] = run_figures(runs / name, extra_ms=("decision_ms",))
     stopped = {}
     for name in STOPPED:
         if (runs / name / "summary.json").is_file():
-            keep(runs / name)
+            keep_tables(runs / name, HERE)
             stopped[name], _ = run_figures(runs / name, extra_ms=("decision_ms",))
     done, comparison = equal_or_better(figures, lambda v, s: f"{v}-tail-seed{s}", REFERENCE, CANDIDATE, SEEDS, LOSS_POINTS)
     document = {
