@@ -132,6 +132,19 @@ def _use_threads(count: int) -> None:
         torch.set_num_threads(count)  # ~0.1 ms
 
 
+def first_argmax(values: torch.Tensor) -> int:
+    """torch.argmax(values): the flat index of the first maximal element, found row by row (each row's
+    maximum, then the first row that holds the largest): the same index, where one flat argmax over a
+    decision's 1.6 M cells took 1.8-3 ms and this takes 0.2 ms on the 2-core AMD EPYC."""
+    rows = values.reshape(-1, values.shape[-1])
+    row_max = rows.amax(1)
+    best = row_max.max()
+    if torch.isnan(best):  # argmax's order for NaN, which no row maximum can find by equality
+        return int(torch.argmax(values))
+    row = int(torch.argmax((row_max == best).to(torch.uint8)))
+    return row * rows.shape[1] + int(torch.argmax(rows[row]))
+
+
 def valid_masks(depth: np.ndarray, cfg: AgentConfig) -> np.ndarray:
     """(2, H, W) bool: where each primitive may act (channel order PRIMITIVES).
 
@@ -270,7 +283,7 @@ class ActingMixin:
         state_masked = self._masked(q, masks)
         max_q = float(state_masked.max())
         masked = self._masked(q, masks, avoid) if avoid else state_masked
-        flat = int(torch.argmax(masked))
+        flat = first_argmax(masked)
         _, r, h, w = q.shape
         p, rot, row, col = np.unravel_index(flat, (2, r, h, w))
         epsilon = self.current_epsilon()

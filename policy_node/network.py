@@ -185,6 +185,14 @@ class RotationQNetwork(nn.Module):
             self._grids[key] = grids
         return grids
 
+    def grids_at(self, side: int, index: torch.Tensor, back: bool = False) -> torch.Tensor:
+        """rotation_grids(side, back)[index]; for every rotation in order (a decision's one state) the cached
+        grids themselves, without gathering a copy of them."""
+        grids = self.rotation_grids(side, back)
+        if index.shape == (grids.shape[0],) and torch.equal(index, torch.arange(grids.shape[0], device=index.device)):
+            return grids
+        return grids[index]
+
     def _rotation_indices(self, rotations: torch.Tensor) -> torch.Tensor:
         return rotations.to(self.device).long() % self.cfg.num_rotations
 
@@ -335,14 +343,14 @@ class PixelQNetwork(RotationQNetwork):
         """Q maps (N, num_primitives, H, W) of prepared images at the given rotation indices (with `heads`,
         (N, len(heads), H, W): only those primitives)."""
         index = self._rotation_indices(rotations)
-        rotated = sample(padded, self.rotation_grids(padded.shape[-1])[index]).contiguous(memory_format=torch.channels_last)
+        rotated = sample(padded, self.grids_at(padded.shape[-1], index)).contiguous(memory_format=torch.channels_last)
         if heads is None:
             q = self.trunk(rotated)  # (N, primitives, P/2, P/2) in each image's action frame
         elif isinstance(self.trunk, Trunk):
             q = self.trunk(rotated, heads)
         else:
             q = self.trunk(rotated)[:, list(heads)]
-        q = sample(q.contiguous(), self.rotation_grids(q.shape[-1], back=True)[index])  # back to world-aligned cells
+        q = sample(q.contiguous(), self.grids_at(q.shape[-1], index, back=True))  # back to world-aligned cells
         return upsample_crop(q, self.output_scale, crop)
 
     def _every_rotation(self, padded, crop, heads=None):

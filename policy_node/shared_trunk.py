@@ -138,10 +138,10 @@ class SharedTrunkQNetwork(RotationQNetwork):
         """Q maps (N, heads, H, W) from features (N, 2w, P/4, P/4) and the input at 8 mm (N, C, P/2, P/2), image n
         evaluated at rotation index[n]."""
         side = features.shape[-1]
-        rotated = sample(features, self.rotation_grids(side)[index])
-        stem = self._stem(sample(half, self.rotation_grids(half.shape[-1])[index]))
+        rotated = sample(features, self.grids_at(side, index))
+        stem = self._stem(sample(half, self.grids_at(half.shape[-1], index)))
         q = self._heads_q(torch.cat([rotated, stem], 1), index, heads)  # (N, heads, 2 side, 2 side): the cells' sub-cells
-        q = sample(q.contiguous(), self.rotation_grids(q.shape[-1], back=True)[index])
+        q = sample(q.contiguous(), self.grids_at(q.shape[-1], index, back=True))
         return upsample_crop(q, self.output_scale, crop)
 
     def rotated_q(self, padded: torch.Tensor, crop: tuple[int, int, int, int], rotations: torch.Tensor,

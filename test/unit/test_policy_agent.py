@@ -424,3 +424,31 @@ def test_an_update_trains_a_grasp_at_its_rotation_and_the_half_turn_a_push_at_it
         decision.primitive, decision.rotation, decision.row, decision.col = primitive, rotation, 100, 120
         agent.learn(Transition(s, decision, 1.0, False))
     assert trained == [([3, 11], [100, 100], [120, 120]), ([13, 5], [100, 100], [120, 120]), ([5], [100], [120])]
+
+
+def test_first_argmax_is_torch_argmax_ties_and_infinities_included():
+    from policy_node.acting import first_argmax
+
+    rng = torch.Generator().manual_seed(0)
+    cases = [torch.randn(2, 16, 224, 224, generator=rng), torch.zeros(2, 3, 5, 7), torch.full((4, 6), -math.inf),
+             torch.randint(0, 3, (2, 4, 9, 11), generator=rng).float(), torch.randn(13, generator=rng)]
+    tied = torch.randn(2, 4, 8, 8, generator=rng)
+    tied[1, 2, 3, 4] = tied[0, 3, 7, 1] = tied[0, 3, 0, 5] = tied.max() + 1  # three maxima, several rows apart
+    with_nan = torch.randn(2, 4, 8, 8, generator=rng)
+    with_nan[1, 0, 2, 2] = math.nan
+    masked = torch.randn(2, 16, 20, 20, generator=rng).masked_fill(torch.rand(2, 1, 20, 20, generator=rng) > 0.3,
+                                                                   -math.inf)
+    for values in cases + [tied, with_nan, masked]:
+        assert first_argmax(values) == int(torch.argmax(values))
+
+
+def test_every_rotation_in_order_reads_the_cached_grids_and_any_other_order_a_gathered_copy():
+    from policy_node.network import NetworkConfig, PixelQNetwork
+
+    net = PixelQNetwork(NetworkConfig.preset("narrow"))
+    grids = net.rotation_grids(40)
+    assert net.grids_at(40, torch.arange(16)) is grids
+    shuffled = torch.tensor([3, 1, 2, 0, *range(4, 16)])
+    assert torch.equal(net.grids_at(40, shuffled), grids[shuffled])
+    assert torch.equal(net.grids_at(40, torch.tensor([5, 5])), grids[[5, 5]])
+    assert net.grids_at(40, torch.arange(16), back=True) is net.rotation_grids(40, back=True)
