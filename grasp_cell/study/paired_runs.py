@@ -68,14 +68,14 @@ def compare(per_seed: dict[str, dict[int, float]], reference: str, candidate: st
 
 
 def equal_or_better(figures: dict[str, dict], name: Callable[[str, int], str], reference: str, candidate: str,
-                    seeds, loss: float) -> tuple[list[int], dict]:
-    """The before/after checks' criterion on every window of WINDOWS, over the seeds both variants finished
+                    seeds, loss: float, windows: dict = WINDOWS) -> tuple[list[int], dict]:
+    """The before/after checks' criterion on every window of `windows` (those run_figures was given), over the seeds both variants finished
     (`name(variant, seed)` keys `figures`): the seeds compared and, with two or more, per window the comparison
     and `met`, the candidate's mean at least the reference's lowest seed and the paired mean at least `loss`."""
     done = [s for s in seeds if name(reference, s) in figures and name(candidate, s) in figures]
     comparison = {}
     if len(done) >= 2:
-        for metric in (f"success_{w}" for w in WINDOWS):
+        for metric in (f"success_{w}" for w in windows):
             per = {v: {s: figures[name(v, s)][metric] for s in done} for v in (reference, candidate)}
             c = compare(per, reference, candidate)
             paired = c[f"{candidate}_minus_{reference}_paired"]["mean"]
