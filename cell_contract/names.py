@@ -94,6 +94,7 @@ TOPIC_TYPES = {
     GRASP_COMMAND: "geometry_msgs/msg/PoseStamped",
     PUSH_COMMAND: "geometry_msgs/msg/PoseStamped",
     OUTCOME: "diagnostic_msgs/msg/DiagnosticArray",
+    ACTION_OUTCOME: "grasp_cell_interfaces/msg/ActionOutcome",
     TARGET_SHAPE: "std_msgs/msg/String",
     COLOR_IMAGE_COMPRESSED: "sensor_msgs/msg/CompressedImage",
     REALSENSE_COLOR_IMAGE: "sensor_msgs/msg/Image",

@@ -4,6 +4,9 @@ Stamp rules (docs/architecture.md): a command's state s is the heightmap pair wh
 command's header stamp (the policy stamps a command with the state it decided on), else the
 last pair logged before the command; its outcome is the first unused outcome with the same
 primitive and the same x, y (outcomes echo the command); s' is the first heightmap pair stamped at or after the outcome's stamp.
+Outcomes are read from the typed /grasp_cell/action_outcome (grasp_cell_interfaces/msg/ActionOutcome) where the
+bag has it, else from /grasp_cell/outcome (DiagnosticArray: bags recorded before the typed outcome); the sim
+publishes both, and reading both would count every outcome twice.
 
 The camera frames are read from either kind of bag: raw (`grasp_cell record`) or image_transport's
 compressed images (`grasp_cell record --compressed`); `load_camera_frames` decodes them.
@@ -26,7 +29,7 @@ from cell_contract.geometry import quaternion_to_yaw
 from cell_contract.grid import HeightmapGrid
 from cell_contract.images import color_to_rgb, depth_to_metres, image_to_numpy
 from cell_contract.messages import grid_from_metadata
-from cell_contract.outcome import Outcome, outcome_from_values
+from cell_contract.outcome import Outcome, from_action_outcome, outcome_from_values
 from cell_contract.sim_time import to_nanoseconds
 
 HEIGHTMAP_TOPICS = (names.HEIGHTMAP_COLOR, names.HEIGHTMAP_DEPTH)
@@ -58,6 +61,7 @@ class Dataset:
     rejected: int = 0
     grid: HeightmapGrid | None = None  # from /heightmap/metadata, when the bag has it
     camera_messages: dict[str, int] = field(default_factory=dict)  # camera topic -> messages in the bag
+    outcome_topic: str | None = None  # the topic the outcomes were read from (None: the bag has none)
 
     def summary(self) -> dict:
         grasps = [t for t in self.transitions if t.primitive == "grasp"]
@@ -71,6 +75,7 @@ class Dataset:
             "camera_transport": "+".join(sorted({CAMERA_TOPICS[t][1] for t, n in self.camera_messages.items() if n}))
                                 or None,
             "camera_messages": dict(self.camera_messages),
+            "outcomes_from": self.outcome_topic,
         }
 
     def to_arrays(self) -> dict[str, np.ndarray]:
@@ -110,8 +115,9 @@ def load_bag(paths) -> Dataset:
     from rosbags.highlevel import AnyReader
 
     colors, depths = {}, {}
-    commands, outcomes = [], []  # (log time, ...)
-    wanted = set(HEIGHTMAP_TOPICS) | {names.GRASP_COMMAND, names.PUSH_COMMAND, names.OUTCOME, names.HEIGHTMAP_METADATA}
+    commands, outcomes, typed_outcomes = [], [], []  # (log time, ...)
+    wanted = set(HEIGHTMAP_TOPICS) | {names.GRASP_COMMAND, names.PUSH_COMMAND, names.OUTCOME, names.ACTION_OUTCOME,
+                                      names.HEIGHTMAP_METADATA}
     grid = None
     camera_messages = {}
     with AnyReader([Path(p) for p in paths]) as reader:
@@ -138,16 +144,23 @@ def load_bag(paths) -> Dataset:
                     except ValueError:
                         continue
                     outcomes.append((log_time, outcome))
+            elif topic == names.ACTION_OUTCOME:
+                try:
+                    typed_outcomes.append((log_time, from_action_outcome(msg)[0]))
+                except ValueError:
+                    continue
             else:
                 primitive = "grasp" if topic == names.GRASP_COMMAND else "push"
                 commands.append((log_time, primitive, msg))
+    outcome_topic = names.ACTION_OUTCOME if typed_outcomes else names.OUTCOME if outcomes else None
+    outcomes = typed_outcomes or outcomes
     pairs = sorted(set(colors) & set(depths))
     pair_logged = [max(colors[s][0], depths[s][0]) for s in pairs]
 
     def state(stamp):
         return _image_array(colors[stamp][1]), _image_array(depths[stamp][1])
 
-    dataset = Dataset(grid=grid, camera_messages=camera_messages)
+    dataset = Dataset(grid=grid, camera_messages=camera_messages, outcome_topic=outcome_topic)
     used = set()
     for log_time, primitive, msg in sorted(commands, key=lambda c: c[0]):
         # The outcome echoes the command's pose; log times alone can invert under load (the

@@ -10,7 +10,9 @@ sequence (the file has no summary then), and the recorder goes on without writin
 from __future__ import annotations
 
 import importlib
+import os
 import signal
+import sys
 import threading
 import time
 from pathlib import Path
@@ -21,7 +23,7 @@ from rclpy.executors import SingleThreadedExecutor
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness, QosReliability, QosTime
 from rosbags.rosbag2 import StoragePlugin, Writer
-from rosbags.typesys import Stores, get_typestore
+from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
 from cell_contract import names
 
@@ -30,14 +32,49 @@ TF_TOPICS = tuple(names.absolute(name) for name in (names.TF, names.TF_STATIC, n
 DEFAULT_TOPICS = tuple(names.absolute(name) for name in (
     names.CLOCK, names.COLOR_IMAGE, names.DEPTH_IMAGE, names.COLOR_CAMERA_INFO, names.DEPTH_CAMERA_INFO,
     names.CAMERA_POSE, names.JOINT_STATES, names.SCENE, names.GRASP_COMMAND, names.PUSH_COMMAND, names.OUTCOME,
-    names.TARGET_SHAPE, names.HEIGHTMAP_COLOR, names.HEIGHTMAP_DEPTH, names.HEIGHTMAP_METADATA, names.POLICY_METRICS,
+    names.ACTION_OUTCOME, names.TARGET_SHAPE, names.HEIGHTMAP_COLOR, names.HEIGHTMAP_DEPTH, names.HEIGHTMAP_METADATA, names.POLICY_METRICS,
 )) + TF_TOPICS
 # --compressed: image_transport's compressed camera images instead of the raw ones (the heightmaps stay raw)
 COMPRESSED_INSTEAD = {names.absolute(names.COLOR_IMAGE): names.absolute(names.COLOR_IMAGE_COMPRESSED),
                       names.absolute(names.DEPTH_IMAGE): names.absolute(names.DEPTH_IMAGE_COMPRESSED)}
 COMPRESSED_TOPICS = tuple(COMPRESSED_INSTEAD.get(topic, topic) for topic in DEFAULT_TOPICS)
+
+
+def layout_topics(camera_layout: str = "cell", topics=DEFAULT_TOPICS) -> tuple[str, ...]:
+    """`topics` with the camera's under `camera_layout`'s names (names.CAMERA_LAYOUTS)."""
+    instead = {names.absolute(cell): names.absolute(other)
+               for cell, other in zip(names.CAMERA_LAYOUTS["cell"], names.CAMERA_LAYOUTS[camera_layout])}
+    return tuple(instead.get(topic, topic) for topic in topics)
+
+
 STORAGES = {"mcap": StoragePlugin.MCAP, "sqlite3": StoragePlugin.SQLITE3}
 TYPESTORE = get_typestore(Stores.ROS2_JAZZY)
+REPO = Path(__file__).resolve().parents[2]
+
+
+def interface_definition(type_name: str) -> Path | None:
+    """The .msg file of a type the typestore lacks (the cell's own grasp_cell_interfaces): where the build
+    installed it (an ament prefix, or the virtual environment's share/), else the checkout's interfaces/."""
+    package, _, name = type_name.split("/")
+    prefixes = [*filter(None, os.environ.get("AMENT_PREFIX_PATH", "").split(os.pathsep)), sys.prefix]
+    candidates = [Path(prefix) / "share" / package / "msg" / f"{name}.msg" for prefix in prefixes]
+    candidates.append(REPO / "interfaces" / package / "msg" / f"{name}.msg")
+    return next((path for path in candidates if path.is_file()), None)
+
+
+def known_type(type_name: str) -> str | None:
+    """None once TYPESTORE knows `type_name` (registering its .msg if need be), else why it does not: a bag's
+    connection carries the definition, so that any reader decodes the messages without the package."""
+    if type_name in TYPESTORE.fielddefs:
+        return None
+    path = interface_definition(type_name)
+    if path is None:
+        return f"no {type_name} definition (.msg) found in an ament prefix, {sys.prefix}/share or interfaces/"
+    try:
+        TYPESTORE.register(get_types_from_msg(path.read_text(), type_name))
+    except Exception as error:  # rosbags raises its own errors for a definition it cannot parse
+        return f"{path} does not parse: {error}"
+    return None
 
 
 def contract_type(topic: str) -> str | None:
@@ -103,10 +140,13 @@ class BagRecorder:
                          durability=DurabilityPolicy.TRANSIENT_LOCAL if latched else DurabilityPolicy.VOLATILE)
         try:
             msg_type = message_class(type_name)
+            problem = known_type(type_name)
         except (ImportError, AttributeError) as error:  # e.g. tf2_msgs missing from a pip install
+            msg_type, problem = None, f"{type_name} is not importable ({error})"
+        if problem is not None:
             self._subscribed.add(topic)
-            self.unavailable[topic] = f"{type_name} is not importable ({error})"
-            self.node.get_logger().warn(f"not recording {topic}: {self.unavailable[topic]}")
+            self.unavailable[topic] = problem
+            self.node.get_logger().warn(f"not recording {topic}: {problem}")
             return
         self.node.create_subscription(msg_type, topic,
                                       lambda data, t=topic, n=type_name: self._write(t, n, data), qos, raw=True)

@@ -27,7 +27,7 @@ from pathlib import Path
 from cell_contract import names
 from cell_contract.dds import cell_environment, private_domain_id
 
-from .launcher import CellProcesses, params_file_record, start_viewer
+from .launcher import CellProcesses, cell_remaps, params_file_record, start_viewer
 from .monitor import OutcomeMonitor
 from .process_usage import fd_count, rss_kb
 from .run_directory import RunDirectory, executed_grasps, outcome_rows
@@ -60,6 +60,11 @@ class FleetSpec:
     kill_cell_every: int = 0  # > 0: SIGKILL one cell (in turn) every this many fleet attempts, restart it at once
     show_progress: bool = True
     view: bool = False  # role all: `grasp_cell view` of every cell beside the fleet (the recording in run_dir/view.rrd)
+    camera_layout: str = "cell"  # every cell's (RunSpec.camera_layout)
+    remaps: tuple[str, ...] = ()  # 'NODE:FROM:=TO' rules for every cell's nodes and the learner
+
+    def node_remaps(self) -> dict[str, list[str]]:
+        return cell_remaps(self.camera_layout, self.remaps, (*CELL_NODES, "policy_node"))
 
     @property
     def run_dir(self) -> Path:
@@ -86,8 +91,11 @@ def cell_processes(spec: FleetSpec, index: int, domain: int, env: dict) -> CellP
     params = {node: dict(spec.node_params.get(node, {})) for node in CELL_NODES}
     # cells differ: each its own scenes (seed + index)
     params["grasp_sim_node"]["seed"] = int(params["grasp_sim_node"].get("seed", 0)) + index
+    if spec.camera_layout != "cell":
+        params["grasp_sim_node"]["camera_layout"] = spec.camera_layout
+    remaps = {node: rules for node, rules in spec.node_remaps().items() if node in CELL_NODES}
     return CellProcesses(domain, spec.run_dir / "logs" / names.cell_label(namespace), params, spec.params_file,
-                         namespace=namespace, env=env)
+                         namespace=namespace, env=env, remaps=remaps)
 
 
 def _yaml_sets(params_file: str | None, node: str, name: str) -> bool:
@@ -110,7 +118,9 @@ def learner_processes(spec: FleetSpec, domain: int, env: dict) -> CellProcesses:
         params["threads"] = max(1, (os.cpu_count() or 1) // spec.cells)
     params.update(cells=spec.cells, max_attempts=spec.attempts, run_dir=str(spec.run_dir.resolve()),
                   resume=str(bool(spec.resume)).lower())
-    return CellProcesses(domain, spec.run_dir / "logs", {"policy_node": params}, spec.params_file, env=env)
+    remaps = {node: rules for node, rules in spec.node_remaps().items() if node == "policy_node"}
+    return CellProcesses(domain, spec.run_dir / "logs", {"policy_node": params}, spec.params_file, env=env,
+                         remaps=remaps)
 
 
 def _resources(pid: int) -> dict:
@@ -270,7 +280,8 @@ def run_fleet(spec: FleetSpec, stop: threading.Event | None = None) -> dict:
     summary = _fleet_summary(spec, monitor, result, labels, already)
     samples = hooks[1].samples if learner is not None else []
     summary.update(learner_resources=samples, wall_clock_steps=clock_steps(samples), cell_kills=drill.kills,
-                   node_params=spec.node_params, params_file=params_file_record(spec.params_file),
+                   node_params=spec.node_params, camera_layout=spec.camera_layout, remaps=spec.node_remaps(),
+                   params_file=params_file_record(spec.params_file),
                    node_pids=sorted(node_pids), domain_id=domain, exit_codes=result.exit_codes, error=result.error,
                    view=view or None)
     directory.write_summary(summary, "summary.json" if spec.role != "cell" else f"summary-{labels[0]}.json")

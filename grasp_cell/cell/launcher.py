@@ -14,6 +14,7 @@ from pathlib import Path
 
 from cell_contract import names
 from cell_contract.dds import cell_environment, remove_dead_shm_segments
+from cell_contract.files import atomic_write_text
 from cell_contract.processes import stop_process_group
 
 NODE_MODULES = {
@@ -30,33 +31,97 @@ FROZEN_POLICY_PARAMS = {"eval": "true", "checkpoint_every": 0, "precision": "fp3
 REPO = Path(__file__).resolve().parents[2]
 
 
-def ros_args(params: dict | None = None, params_file: str | None = None, namespace: str = "") -> list[str]:
-    """--ros-args for a node; under `namespace` every name of the cell moves there, the clock included."""
+def ros_args(params: dict | None = None, params_file: str | None = None, namespace: str = "",
+             remaps: list[str] | tuple[str, ...] = (), flags_file: Path | None = None) -> list[str]:
+    """--ros-args for a node; under `namespace` every name of the cell moves there, the clock included. `remaps`:
+    'FROM:=TO' rules. With `flags_file` (written by `write_flags_file`) the parameters come from it instead of -p."""
     args = ["--ros-args"]
     if namespace:
         args += ["-r", f"__ns:={names.namespace_of(namespace)}", *names.clock_remap(namespace)]
+    for rule in remaps:
+        args += ["-r", rule]
     if params_file:
         args += ["--params-file", str(params_file)]
+    if flags_file is not None:
+        return args + ["--params-file", str(flags_file)]
     for key, value in (params or {}).items():
         args += ["-p", f"{key}:={value}"]
     return args
+
+
+def write_flags_file(path: Path, params: dict, params_file: str) -> Path:
+    """`params` as a parameters file to pass after the user's `params_file`, so that they win over it.
+
+    A `-p` flag loses to a node-specific section of a --params-file: -p rules join the '/**' section, which a
+    node applies first, then every other section that matches it, in the order their patterns first appeared
+    (measured with rclpy on Jazzy: test/nodes/test_launcher_params.py). A pattern first named in a later file comes
+    last, so it must be one the user's file does not use; '/**/*' matches every node, and this file goes to one
+    node's process only, as its -p flags would.
+    """
+    import yaml
+
+    try:
+        used = set(yaml.safe_load(Path(params_file).read_text()) or {})
+    except (OSError, yaml.YAMLError, TypeError, ValueError):
+        used = set()  # the node itself reports what is wrong with the file
+    pattern = "/**/*"
+    while pattern in used:
+        pattern = "/**" + pattern
+    values = {key: _as_flag_value(value) for key, value in params.items()}
+    return atomic_write_text(path, yaml.safe_dump({pattern: {"ros__parameters": values}}, sort_keys=False))
+
+
+def _as_flag_value(value):
+    """The value `-p key:=value` would set: text is read as YAML, as rcl reads a -p rule's value."""
+    import yaml
+
+    if not isinstance(value, str):
+        return value
+    parsed = yaml.safe_load(value) if value else value
+    return value if parsed is None else parsed
+
+
+def parse_remap(rule: str, nodes) -> tuple[str, str]:
+    """'NODE:FROM:=TO' (`grasp_cell run --remap`) -> (NODE, 'FROM:=TO'); ValueError saying what is wrong."""
+    node, sep, remap = rule.partition(":")
+    source, arrow, target = remap.partition(":=")
+    if not sep or not arrow or not node or not source or not target or ":=" in target:
+        raise ValueError(f"remap {rule!r} is not NODE:FROM:=TO (e.g. heightmap_node:camera/color/image_raw:=rgb)")
+    if node not in nodes:
+        raise ValueError(f"remap {rule!r}: no node {node!r} in this cell; its nodes: {', '.join(nodes)}")
+    return node, remap
+
+
+def cell_remaps(camera_layout: str, rules=(), nodes=tuple(NODE_MODULES)) -> dict[str, list[str]]:
+    """Node -> its remap rules: heightmap_node's onto `camera_layout`'s camera topics (names.camera_remaps), then
+    the user's 'NODE:FROM:=TO' `rules` (checked against `nodes`). Only nodes with a rule appear."""
+    if camera_layout not in names.CAMERA_LAYOUTS:
+        raise ValueError(f"camera layout {camera_layout!r} is none of {', '.join(names.CAMERA_LAYOUTS)}")
+    remaps = {"heightmap_node": names.camera_remaps(camera_layout)[1::2]} if "heightmap_node" in nodes else {}
+    for rule in rules:
+        node, remap = parse_remap(rule, nodes)
+        remaps.setdefault(node, []).append(remap)
+    return {node: list(r) for node, r in remaps.items() if r}
 
 
 class CellProcesses:
     """The nodes named in `node_params` (name -> parameters), each a subprocess logging to
     `log_dir/<node>.log`, all under `namespace` ('' = the root: a single cell).
 
-    `env`: the environment to start them in (default: `cell_environment(domain_id)`)."""
+    `env`: the environment to start them in (default: `cell_environment(domain_id)`); `remaps`: node -> its
+    'FROM:=TO' rules (`cell_remaps`). With a `params_file`, a node's own parameters win over it (`write_flags_file`:
+    logs/<node>.flags.yaml)."""
 
     def __init__(self, domain_id: int, log_dir: Path, node_params: dict[str, dict], params_file: str | None = None,
-                 namespace: str = "", env: dict | None = None):
+                 namespace: str = "", env: dict | None = None, remaps: dict[str, list[str]] | None = None):
         self.domain_id = domain_id
         self.namespace = namespace
         self.log_dir = Path(log_dir)
         self.node_params = node_params
         self.params_file = params_file
+        self.remaps = dict(remaps or {})
         self.nodes = tuple(node_params)  # the nodes to start: grasp_sim_node, heightmap_node, a policy (an executor)
-        unknown = set(self.nodes) - set(NODE_MODULES)
+        unknown = (set(self.nodes) | set(self.remaps)) - set(NODE_MODULES)
         if unknown:
             raise ValueError(f"unknown nodes {sorted(unknown)}; known: {sorted(NODE_MODULES)}")
         self.processes: dict[str, subprocess.Popen] = {}
@@ -70,8 +135,11 @@ class CellProcesses:
         for name in self.nodes:
             if name in self.processes or (only is not None and name not in only):
                 continue
+            params = self.node_params.get(name)
+            flags = (write_flags_file(self.log_dir / f"{name}.flags.yaml", params, self.params_file)
+                     if self.params_file and params else None)
             command = [sys.executable, "-m", NODE_MODULES[name],
-                       *ros_args(self.node_params.get(name), self.params_file, self.namespace)]
+                       *ros_args(params, self.params_file, self.namespace, self.remaps.get(name, ()), flags)]
             log = open(self.log_dir / f"{name}.log", "ab")
             self.processes[name] = subprocess.Popen(command, env=self.env, stdout=log, stderr=subprocess.STDOUT,
                                                     start_new_session=True)
@@ -156,18 +224,19 @@ class ViewerProcess:
         return stop_process_group(self.process, timeout)
 
 
-def start_viewer(env: dict, log_dir: Path, save: Path, extra_args: tuple[str, ...] = ()) -> ViewerProcess | None:
-    """A ViewerProcess once it serves (its address printed for the user); None, with the reason, if it exited (the
-    `view` extra missing, say): the run goes on without it."""
+def start_viewer(env: dict, log_dir: Path, save: Path, extra_args: tuple[str, ...] = (),
+                 command: str = "grasp_cell run") -> ViewerProcess | None:
+    """A ViewerProcess once it serves (its address printed for the user, after `command`: the command it runs
+    under); None, with the reason, if it exited (the `view` extra missing, say): the run goes on without it."""
     viewer = ViewerProcess(env, log_dir, save, extra_args)
     address = viewer.address()
     if address is not None:
-        print(f"grasp_cell run: web viewer at {address}", file=sys.stderr, flush=True)
+        print(f"{command}: web viewer at {address}", file=sys.stderr, flush=True)
         return viewer
     if viewer.process.poll() is not None:
         tail = viewer.log_path.read_text(errors="replace")[-600:].strip()
-        print(f"grasp_cell run: the viewer exited ({viewer.process.returncode}), running without it: {tail}",
+        print(f"{command}: the viewer exited ({viewer.process.returncode}), running without it: {tail}",
               file=sys.stderr, flush=True)
         return None
-    print(f"grasp_cell run: the viewer printed no address yet; see {viewer.log_path}", file=sys.stderr, flush=True)
+    print(f"{command}: the viewer printed no address yet; see {viewer.log_path}", file=sys.stderr, flush=True)
     return viewer

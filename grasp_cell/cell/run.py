@@ -21,8 +21,8 @@ from pathlib import Path
 from cell_contract import names
 from cell_contract.dds import cell_environment, private_domain_id
 
-from .launcher import (FROZEN_POLICY_PARAMS, POLICY_NODES, CellProcesses, ViewerProcess, params_file_record,
-                       start_viewer)
+from .launcher import (FROZEN_POLICY_PARAMS, POLICY_NODES, CellProcesses, ViewerProcess, cell_remaps,
+                       params_file_record, start_viewer)
 from .monitor import OutcomeMonitor
 from .run_directory import RunDirectory, grasp_successes, outcome_rows
 from .supervise import Supervised, Watch, export_dds_environment, report_missing, supervise, wait_for_publishers
@@ -46,6 +46,10 @@ class RunSpec:
     # > 0: stop after this many scene resets (test runs, `grasp_cell evaluate`) instead of after `attempts` grasps
     scene_resets: int = 0
     view: bool = False  # `grasp_cell view` beside the cell (web viewer; the recording in run_dir/view.rrd)
+    # the sim's camera topics and encodings (names.CAMERA_LAYOUTS), heightmap_node remapped onto them
+    camera_layout: str = "cell"
+    remaps: tuple[str, ...] = ()  # 'NODE:FROM:=TO' rules (`--remap`), after the camera layout's
+    command: str = "grasp_cell run"  # the command the run is part of, for what it prints
 
     @property
     def run_dir(self) -> Path:
@@ -55,10 +59,10 @@ class RunSpec:
 class BackgroundRecorder:
     """A BagRecorder spinning on its own thread while the run goes on."""
 
-    def __init__(self, output: Path, domain: int, topics=None):
-        from grasp_cell.bags.record import DEFAULT_TOPICS, BagRecorder
+    def __init__(self, output: Path, domain: int, camera_layout: str = "cell"):
+        from grasp_cell.bags.record import BagRecorder, layout_topics
 
-        self.recorder = BagRecorder(output, "mcap", topics or DEFAULT_TOPICS, domain_id=domain)
+        self.recorder = BagRecorder(output, "mcap", layout_topics(camera_layout), domain_id=domain)
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._spin, name="recorder", daemon=True)
         self._thread.start()
@@ -82,7 +86,7 @@ def git_commit() -> str:
         return "unknown"
 
 
-def _launch(cell: CellProcesses, monitor: OutcomeMonitor, recording: BackgroundRecorder | None,
+def _launch(spec: RunSpec, cell: CellProcesses, monitor: OutcomeMonitor, recording: BackgroundRecorder | None,
             viewer: ViewerProcess | None) -> None:
     """Start the nodes. A recorded run starts the policy last, once the recorder hears the sim: DDS drops what a
     volatile topic (the images) published before a subscriber matched, and a bag must hold every step. A viewed
@@ -92,11 +96,11 @@ def _launch(cell: CellProcesses, monitor: OutcomeMonitor, recording: BackgroundR
     cell.start(only=tuple(n for n in cell.nodes if n not in POLICY_NODES) if recording or viewer else None)
     watched = [(monitor.node, names.OUTCOME)] if "grasp_sim_node" in cell.processes else []
     if recording:
-        topics = {"grasp_sim_node": (names.OUTCOME, names.COLOR_IMAGE, names.DEPTH_IMAGE),
+        topics = {"grasp_sim_node": (names.OUTCOME, *names.CAMERA_LAYOUTS[spec.camera_layout][:2]),
                   "heightmap_node": (names.HEIGHTMAP_COLOR, names.HEIGHTMAP_DEPTH)}
         watched += [(recording.recorder.node, t) for node in cell.processes for t in topics.get(node, ())]
     listened = [(monitor.node, names.Q_MAPS)] if viewer is not None else []
-    report_missing("grasp_cell run", wait_for_publishers(monitor, watched, [cell], GRAPH_TIMEOUT_S, listened),
+    report_missing(spec.command, wait_for_publishers(monitor, watched, [cell], GRAPH_TIMEOUT_S, listened),
                    GRAPH_TIMEOUT_S)
     cell.start()  # the policy, where it waited for the recorder or the viewer
 
@@ -132,10 +136,14 @@ def run_cell(spec: RunSpec, show_progress: bool = True, stop: threading.Event | 
     if spec.record:  # the recorder must hear every command, as the sim does
         for name in set(node_params) & set(POLICY_NODES):
             node_params[name].setdefault("command_listeners", 2)
-    cell = CellProcesses(domain, directory.logs, node_params, spec.params_file)
+    if "grasp_sim_node" in node_params and spec.camera_layout != "cell":  # else the sim's parameter (cell)
+        node_params["grasp_sim_node"]["camera_layout"] = spec.camera_layout
+    remaps = cell_remaps(spec.camera_layout, spec.remaps, tuple(node_params))
+    cell = CellProcesses(domain, directory.logs, node_params, spec.params_file, remaps=remaps)
     monitor = OutcomeMonitor(domain)
-    recording = BackgroundRecorder(directory.path / "bag", domain) if spec.record else None
-    viewer = start_viewer(cell.env, directory.logs, directory.path / "view.rrd") if spec.view else None
+    recording = BackgroundRecorder(directory.path / "bag", domain, spec.camera_layout) if spec.record else None
+    viewer = (start_viewer(cell.env, directory.logs, directory.path / "view.rrd", command=spec.command)
+              if spec.view else None)
     bag, view = {}, {}
 
     def stop_recording() -> None:
@@ -147,11 +155,12 @@ def run_cell(spec: RunSpec, show_progress: bool = True, stop: threading.Event | 
             view.update(path=str(directory.path / "view.rrd"), exit_code=viewer.stop())
 
     result = supervise([cell], monitor, _cell_watch(spec, monitor, previous, show_progress),
-                       launch=lambda: _launch(cell, monitor, recording, viewer), stop=stop, teardown=stop_recording)
+                       launch=lambda: _launch(spec, cell, monitor, recording, viewer), stop=stop, teardown=stop_recording)
     rows = previous + outcome_rows(monitor.outcomes)
     directory.write_outcomes(rows)
     summary = _cell_summary(spec, directory, rows, result, monitor.grasps)
-    summary.update(node_params=node_params, params_file=params_file_record(spec.params_file), domain_id=domain,
+    summary.update(node_params=node_params, camera_layout=spec.camera_layout, remaps=remaps,
+                   params_file=params_file_record(spec.params_file), domain_id=domain,
                    commit=git_commit(), exit_codes=result.exit_codes, error=result.error, bag=bag or None, view=view or None,
                    targeted=_targeted_metrics(spec, directory, rows), learner=directory.learner_stats())
     directory.write_summary(summary)
@@ -214,6 +223,11 @@ def spec_from_args(args) -> RunSpec:
     )
     if getattr(args, "executor", "builtin") == "external":
         use_external_executor(spec.node_params, None if args.resume else args.attempts)
+    spec.camera_layout, spec.remaps = getattr(args, "camera_layout", "cell"), tuple(getattr(args, "remap", None) or ())
+    try:  # a bad rule stops the run before anything starts
+        cell_remaps(spec.camera_layout, spec.remaps, tuple(spec.node_params))
+    except ValueError as error:
+        raise SystemExit(f"grasp_cell run: {error}") from None
     return spec
 
 
@@ -286,7 +300,8 @@ def add_arguments(parser) -> None:
                      "policy's parameter, tail)")
     parser.add_argument("--seed", type=int, help="seed of the sim and the policy (default: their parameters, 0)")
     parser.add_argument("--num-objects", type=int, help="objects per scene (default: the sim's parameter, 8)")
-    parser.add_argument("--params", help="ROS parameter YAML file (node name -> ros__parameters)")
+    parser.add_argument("--params", help="ROS parameter YAML file (node name -> ros__parameters); the flags here win "
+                        "over it")
     parser.add_argument("--out", default="runs", help="directory that holds run directories (default runs/)")
     parser.add_argument("--name", help="run directory name (default: replay-seed-timestamp)")
     parser.add_argument("--object-set", choices=OBJECT_SETS, help="default: the sim's parameter, blocks")
@@ -311,6 +326,14 @@ def add_arguments(parser) -> None:
                         help="builtin: the policy commands the sim itself (default); external: cell_executor drives "
                         "the cell through the policy's GetActionCandidates service, as a real cell would "
                         "(docs/real-cell.md), learning included")
+    parser.add_argument("--camera-layout", choices=tuple(names.CAMERA_LAYOUTS), default="cell",
+                        help="the sim's camera topics: cell (camera/color/image_raw, rgb8, 32FC1 metres; default) or "
+                        "realsense (realsense-ros' camera/camera/... topics, bgr8, 16UC1 millimetres, the pose on "
+                        "/tf_static), heightmap_node remapped onto them (docs/real-cell.md)")
+    parser.add_argument("--remap", action="append", metavar="NODE:FROM:=TO",
+                        help="a ROS remap rule for one node of the cell (grasp_sim_node, heightmap_node, policy_node; "
+                        "cell_executor with --executor external), e.g. heightmap_node:camera/color/image_raw:=rgb; "
+                        "repeatable")
     fleet = parser.add_argument_group("fleet (docs/fleet.md)")
     fleet.add_argument("--cells", type=int, help="a fleet of N cells feeding one learner; --attempts then counts "
                        "each cell's grasps")
@@ -343,6 +366,7 @@ def fleet_spec_from_args(args):
     return FleetSpec(name=single.name, attempts=args.attempts, cells=args.cells or 1, role=args.role,
                      cell_index=args.cell_index, out=single.out, params_file=single.params_file, resume=args.resume,
                      domain_id=args.domain_id, kill_cell_every=args.kill_cell_every, view=getattr(args, "view", False),
+                     camera_layout=single.camera_layout, remaps=single.remaps,
                      node_params={"grasp_sim_node": single.node_params["grasp_sim_node"],
                                   "heightmap_node": single.node_params["heightmap_node"], "policy_node": policy})
 

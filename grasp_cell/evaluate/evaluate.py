@@ -170,7 +170,8 @@ def plan_cells(args, cases: list[Case], out: Path, model: Path | None) -> list[C
             name = f"{case.name}-seed{seed}"
             cell_dir = out / "cells" / name
             spec = RunSpec(name=name, attempts=0, out=out / "cells", params_file=args.params, scene_resets=runs,
-                           node_params=node_params(args, case, seed, cell_dir, model), view=args.view)
+                           node_params=node_params(args, case, seed, cell_dir, model), view=args.view,
+                           command="grasp_cell evaluate")
             share = CellShare(case, seed, spec)
             case.cells.append(share)
             shares.append(share)
