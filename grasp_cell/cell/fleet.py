@@ -27,7 +27,8 @@ from pathlib import Path
 from cell_contract import names
 from cell_contract.dds import cell_environment, private_domain_id
 
-from .launcher import CellProcesses, cell_remaps, params_file_record, start_viewer
+from .launcher import CellProcesses, params_file_record, start_viewer
+from .node_arguments import cell_remaps
 from .monitor import OutcomeMonitor
 from .process_usage import fd_count, rss_kb
 from .run_directory import RunDirectory, executed_grasps, outcome_rows

@@ -12,10 +12,10 @@ import sys
 import time
 from pathlib import Path
 
-from cell_contract import names
 from cell_contract.dds import cell_environment, remove_dead_shm_segments
-from cell_contract.files import atomic_write_text
 from cell_contract.processes import stop_process_group
+
+from .node_arguments import ros_args, write_flags_file
 
 NODE_MODULES = {
     "grasp_sim_node": "grasp_sim_node.node",
@@ -29,79 +29,6 @@ POLICY_NODES = ("policy_node", "scripted_policy", "cell_executor")  # the nodes 
 # network scores the same on every CPU (the node's precision 'auto' is bf16 where the CPU has native bf16)
 FROZEN_POLICY_PARAMS = {"eval": "true", "checkpoint_every": 0, "precision": "fp32"}
 REPO = Path(__file__).resolve().parents[2]
-
-
-def ros_args(params: dict | None = None, params_file: str | None = None, namespace: str = "",
-             remaps: list[str] | tuple[str, ...] = (), flags_file: Path | None = None) -> list[str]:
-    """--ros-args for a node; under `namespace` every name of the cell moves there, the clock included. `remaps`:
-    'FROM:=TO' rules. With `flags_file` (written by `write_flags_file`) the parameters come from it instead of -p."""
-    args = ["--ros-args"]
-    if namespace:
-        args += ["-r", f"__ns:={names.namespace_of(namespace)}", *names.clock_remap(namespace)]
-    for rule in remaps:
-        args += ["-r", rule]
-    if params_file:
-        args += ["--params-file", str(params_file)]
-    if flags_file is not None:
-        return args + ["--params-file", str(flags_file)]
-    for key, value in (params or {}).items():
-        args += ["-p", f"{key}:={value}"]
-    return args
-
-
-def write_flags_file(path: Path, params: dict, params_file: str) -> Path:
-    """`params` as a parameters file to pass after the user's `params_file`, so that they win over it.
-
-    A `-p` flag loses to a node-specific section of a --params-file: -p rules join the '/**' section, which a
-    node applies first, then every other section that matches it, in the order their patterns first appeared
-    (measured with rclpy on Jazzy: test/nodes/test_launcher_params.py). A pattern first named in a later file comes
-    last, so it must be one the user's file does not use; '/**/*' matches every node, and this file goes to one
-    node's process only, as its -p flags would.
-    """
-    import yaml
-
-    try:
-        used = set(yaml.safe_load(Path(params_file).read_text()) or {})
-    except (OSError, yaml.YAMLError, TypeError, ValueError):
-        used = set()  # the node itself reports what is wrong with the file
-    pattern = "/**/*"
-    while pattern in used:
-        pattern = "/**" + pattern
-    values = {key: _as_flag_value(value) for key, value in params.items()}
-    return atomic_write_text(path, yaml.safe_dump({pattern: {"ros__parameters": values}}, sort_keys=False))
-
-
-def _as_flag_value(value):
-    """The value `-p key:=value` would set: text is read as YAML, as rcl reads a -p rule's value."""
-    import yaml
-
-    if not isinstance(value, str):
-        return value
-    parsed = yaml.safe_load(value) if value else value
-    return value if parsed is None else parsed
-
-
-def parse_remap(rule: str, nodes) -> tuple[str, str]:
-    """'NODE:FROM:=TO' (`grasp_cell run --remap`) -> (NODE, 'FROM:=TO'); ValueError saying what is wrong."""
-    node, sep, remap = rule.partition(":")
-    source, arrow, target = remap.partition(":=")
-    if not sep or not arrow or not node or not source or not target or ":=" in target:
-        raise ValueError(f"remap {rule!r} is not NODE:FROM:=TO (e.g. heightmap_node:camera/color/image_raw:=rgb)")
-    if node not in nodes:
-        raise ValueError(f"remap {rule!r}: no node {node!r} in this cell; its nodes: {', '.join(nodes)}")
-    return node, remap
-
-
-def cell_remaps(camera_layout: str, rules=(), nodes=tuple(NODE_MODULES)) -> dict[str, list[str]]:
-    """Node -> its remap rules: heightmap_node's onto `camera_layout`'s camera topics (names.camera_remaps), then
-    the user's 'NODE:FROM:=TO' `rules` (checked against `nodes`). Only nodes with a rule appear."""
-    if camera_layout not in names.CAMERA_LAYOUTS:
-        raise ValueError(f"camera layout {camera_layout!r} is none of {', '.join(names.CAMERA_LAYOUTS)}")
-    remaps = {"heightmap_node": names.camera_remaps(camera_layout)[1::2]} if "heightmap_node" in nodes else {}
-    for rule in rules:
-        node, remap = parse_remap(rule, nodes)
-        remaps.setdefault(node, []).append(remap)
-    return {node: list(r) for node, r in remaps.items() if r}
 
 
 class CellProcesses:

@@ -21,8 +21,9 @@ from pathlib import Path
 from cell_contract import names
 from cell_contract.dds import cell_environment, private_domain_id
 
-from .launcher import (FROZEN_POLICY_PARAMS, POLICY_NODES, CellProcesses, ViewerProcess, cell_remaps,
-                       params_file_record, start_viewer)
+from .launcher import (FROZEN_POLICY_PARAMS, POLICY_NODES, CellProcesses, ViewerProcess, params_file_record,
+                       start_viewer)
+from .node_arguments import cell_remaps
 from .monitor import OutcomeMonitor
 from .run_directory import RunDirectory, grasp_successes, outcome_rows
 from .supervise import Supervised, Watch, export_dds_environment, report_missing, supervise, wait_for_publishers
