@@ -117,7 +117,8 @@ class GraspSimNode(Node):
             self._publish_state(camera_pose=True)
         self.get_logger().info(
             f"cell ready: {len(self.cell.objects)} objects ({self.cell.config.object_set}), seed {self.cell.config.seed}, "
-            f"camera {self.cell.config.camera.width}x{self.cell.config.camera.height}")
+            f"camera {self.cell.config.camera.width}x{self.cell.config.camera.height} on {self.color_pub.topic_name} "
+            f"and {self.depth_pub.topic_name} ({', '.join(CAMERA_ENCODINGS[self._layout])})")
 
     # --- parameters ----------------------------------------------------------------------
     def _declare_parameters(self) -> None:

@@ -111,8 +111,10 @@ class HeightmapNode(Node):
         # with a liveliness lease: a policy tells this node stopped from this node slow by it
         self._status_pub = self.create_publisher(DiagnosticArray, STATUS_TOPIC, offer_liveliness(latched_qos()))
 
-        self.create_subscription(Image, names.COLOR_IMAGE, self._on_color, stream_qos())
-        self.create_subscription(Image, names.DEPTH_IMAGE, self._on_depth, stream_qos())
+        # the names after remapping (the RealSense layout's, say), for the start-up line
+        self._camera_topics = tuple(self.create_subscription(Image, topic, callback, stream_qos()).topic_name
+                                    for topic, callback in ((names.COLOR_IMAGE, self._on_color),
+                                                            (names.DEPTH_IMAGE, self._on_depth)))
         self.create_subscription(CameraInfo, names.COLOR_CAMERA_INFO, self._on_camera_info, stream_qos())
         if self._pose_source == "topic":
             self.create_subscription(PoseStamped, names.CAMERA_POSE, self._on_pose, latched_qos())
@@ -125,7 +127,7 @@ class HeightmapNode(Node):
         self._publish_status()
         grid = self._projector.grid
         self.get_logger().info(f"heightmaps {grid.width}x{grid.height} at {grid.resolution} m, workspace {grid.workspace}"
-                               f", camera pose from {self._pose_source}")
+                               f", camera from {' and '.join(self._camera_topics)}, its pose from {self._pose_source}")
 
     # --- parameters: validate the whole new set first, then rebuild the grid -----------------
     def _check_parameters(self, parameters) -> SetParametersResult:

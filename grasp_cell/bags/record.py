@@ -222,7 +222,7 @@ def add_arguments(parser) -> None:
     parser.add_argument("--storage", default="mcap", choices=("mcap", "sqlite3"),
                         help="rosbag2 storage (default mcap)")
     parser.add_argument("--topics", nargs="*", help="topics to record (default: camera, heightmaps, commands, "
-                        "outcomes, joint states, scene, metrics, clock, tf, robot description)")
+                        "outcomes (DiagnosticArray and typed), joint states, scene, metrics, clock, tf, robot description)")
     parser.add_argument("--compressed", action="store_true", help="record the camera's compressed images "
                         "(camera/color/image_raw/compressed, camera/depth/image_raw/compressedDepth) instead of the raw ones")
     parser.add_argument("--duration", type=float, help="stop after this many seconds (default: until Ctrl-C)")

@@ -46,20 +46,29 @@ def test_mcap_bag_reads_back_with_the_independent_mcap_reader(tmp_path):
     from mcap.reader import make_reader
     from mcap_ros2.decoder import DecoderFactory
 
-    seen, images = {}, []
+    seen, images, typed = {}, [], []
     with open(files[0], "rb") as handle:
         reader = make_reader(handle, decoder_factories=[DecoderFactory()])
         for schema, channel, _message, decoded in reader.iter_decoded_messages():
             seen[channel.topic] = (schema.name, seen.get(channel.topic, (None, 0))[1] + 1)
             if channel.topic == names.absolute(names.COLOR_IMAGE):
                 images.append(decoded)
+            elif channel.topic == names.absolute(names.ACTION_OUTCOME):
+                typed.append((schema.data.decode(), decoded))
     for topic in (names.COLOR_IMAGE, names.DEPTH_IMAGE, names.CAMERA_POSE, names.SCENE, names.OUTCOME,
-                  names.GRASP_COMMAND, names.JOINT_STATES, names.CLOCK):
+                  names.ACTION_OUTCOME, names.GRASP_COMMAND, names.JOINT_STATES, names.CLOCK):
         recorded = names.absolute(topic)  # a root-namespace cell's topics
         assert recorded in seen, recorded
         assert seen[recorded][0] == names.TOPIC_TYPES[topic]
         assert seen[recorded][1] == counts[recorded]
     assert counts[names.absolute(names.COLOR_IMAGE)] >= 4
+    # The typed outcome of the rejected grasp, decoded from the definition the bag carries (grasp_cell_interfaces
+    # is not needed to read it), its nested types included
+    assert len(typed) == 1, typed
+    definition, outcome = typed[0]
+    assert "string[] lifted_shapes" in definition and "MSG: geometry_msgs/PoseStamped" in definition
+    assert (outcome.primitive, outcome.executed, outcome.attempt) == ("grasp", False, 0)
+    assert math.isnan(outcome.command.pose.position.x) and outcome.message
     # the frames and the URDF are in the bag too, as `ros2 bag record` users expect
     assert seen["/tf"][0] == seen["/tf_static"][0] == "tf2_msgs/msg/TFMessage"
     assert seen["/robot_description"] == ("std_msgs/msg/String", 1)

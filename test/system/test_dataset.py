@@ -96,3 +96,33 @@ def test_bag_prefills_the_policy_replay_memory(recorded_run, tmp_path):
         while time.monotonic() < deadline and "loaded checkpoint" not in log.read_text():
             time.sleep(0.2)
     assert f"{added} experiences" in log.read_text(), log.read_text()[-1500:]
+
+
+def without_topic(bag: Path, topic: str, out: Path) -> Path:
+    """A copy of `bag` less `topic`, message for message (a bag as recorded before that topic existed)."""
+    from rosbags.rosbag2 import StoragePlugin, Writer
+    from rosbags.highlevel import AnyReader
+
+    with AnyReader([bag]) as reader, Writer(out, version=9, storage_plugin=StoragePlugin.MCAP) as writer:
+        kept = [c for c in reader.connections if c.topic != topic]
+        copies = {c.id: writer.add_connection(c.topic, c.msgtype, typestore=reader.typestore) for c in kept}
+        for connection, log_time, raw in reader.messages(connections=kept):
+            writer.write(copies[connection.id], log_time, raw)
+    return out
+
+
+def test_outcomes_come_from_the_typed_topic_and_agree_with_the_diagnostic_one(recorded_run, tmp_path):
+    from cell_contract import names as contract
+
+    run_dir, _ = recorded_run
+    typed = load_bag([run_dir / "bag"])
+    assert typed.summary()["outcomes_from"] == contract.ACTION_OUTCOME
+    older = load_bag([without_topic(run_dir / "bag", contract.absolute(contract.ACTION_OUTCOME), tmp_path / "older")])
+    assert older.summary()["outcomes_from"] == contract.OUTCOME
+
+    def key(t):
+        o = t.outcome
+        return (t.primitive, t.x, t.y, o.attempt, o.success, o.object_shape, o.scene_reset, o.stamp_ns,
+                t.next_depth is not None)
+    assert [key(t) for t in typed.transitions] == [key(t) for t in older.transitions]
+    assert len(typed.transitions) >= 5 and typed.rejected == older.rejected

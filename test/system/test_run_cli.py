@@ -1,5 +1,6 @@
 """`grasp_cell run`: the whole cell (real sim, heightmap and policy nodes over DDS) in one
-command; 10 attempts leave every file, and --resume continues from the checkpoint to the run's total."""
+command; 10 attempts leave every file, and --resume continues from the checkpoint to the run's total, here with the
+sim in the RealSense layout (realsense-ros' topics and encodings), so the policy's heightmaps come from those."""
 
 import csv
 import json
@@ -11,7 +12,10 @@ import sys
 import time
 from pathlib import Path
 
+import pytest
 import yaml
+
+from cell_contract import names
 
 REPO = Path(__file__).resolve().parents[2]
 ATTEMPTS, MORE = 10, 5
@@ -29,6 +33,7 @@ def run(out: Path, *flags: str) -> subprocess.CompletedProcess:
 
 
 def test_run_then_resume(tmp_path):
+    pytest.importorskip("tf2_msgs.msg", reason="`make` builds tf2_msgs (the RealSense layout's pose is on /tf_static)")
     first = run(tmp_path, "--attempts", str(ATTEMPTS), "--seed", "3")
     assert first.returncode == 0, first.stdout[-2000:] + first.stderr[-3000:]
     run_dir = tmp_path / "cli"
@@ -49,9 +54,21 @@ def test_run_then_resume(tmp_path):
     refused = run(tmp_path, "--attempts", "5")
     assert refused.returncode != 0 and "exists" in (refused.stderr + refused.stdout)
 
-    second = run(tmp_path, "--attempts", str(ATTEMPTS + MORE), "--seed", "3", "--resume")  # the run's total
+    second = run(tmp_path, "--attempts", str(ATTEMPTS + MORE), "--seed", "3", "--resume",  # the run's total
+                 "--camera-layout", "realsense")
     assert second.returncode == 0, second.stdout[-2000:] + second.stderr[-3000:]
     summary = json.loads((run_dir / "summary.json").read_text())
+    # The sim published on realsense-ros' names only, and heightmap_node read them: the grasps of this leg were
+    # decided on heightmaps of bgr8 / 16UC1 millimetre frames
+    color, depth = (names.absolute(t) for t in (names.REALSENSE_COLOR_IMAGE, names.REALSENSE_DEPTH_IMAGE))
+    sim_ready = [line for line in (run_dir / "logs" / "grasp_sim_node.log").read_text().splitlines() if "cell ready" in line]
+    assert f"on {names.absolute(names.COLOR_IMAGE)} and" in sim_ready[0] and "(rgb8, 32FC1)" in sim_ready[0]
+    assert f"on {color} and {depth} (bgr8, 16UC1)" in sim_ready[-1], sim_ready
+    heightmap_lines = [line for line in (run_dir / "logs" / "heightmap_node.log").read_text().splitlines()
+                       if "camera from" in line]
+    assert f"camera from {color} and {depth}," in heightmap_lines[-1], heightmap_lines
+    assert summary["camera_layout"] == "realsense" and summary["node_params"]["grasp_sim_node"]["camera_layout"] == "realsense"
+    assert summary["remaps"] == {"heightmap_node": names.camera_remaps("realsense")[1::2]}
     # outcomes.csv holds both legs; the second ran the rest (and a grasp or two on the wire at the stop)
     assert ATTEMPTS + MORE <= summary["attempts"] <= ATTEMPTS + MORE + 2, summary["attempts"]
     log = (run_dir / "logs" / "policy_node.log").read_text()
