@@ -60,10 +60,10 @@ class RunSpec:
 class BackgroundRecorder:
     """A BagRecorder spinning on its own thread while the run goes on."""
 
-    def __init__(self, output: Path, domain: int, camera_layout: str = "cell"):
-        from grasp_cell.bags.record import BagRecorder, layout_topics
+    def __init__(self, output: Path, domain: int, topics=None):
+        from grasp_cell.bags.record import DEFAULT_TOPICS, BagRecorder
 
-        self.recorder = BagRecorder(output, "mcap", layout_topics(camera_layout), domain_id=domain)
+        self.recorder = BagRecorder(output, "mcap", topics or DEFAULT_TOPICS, domain_id=domain)
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._spin, name="recorder", daemon=True)
         self._thread.start()
@@ -142,7 +142,12 @@ def run_cell(spec: RunSpec, show_progress: bool = True, stop: threading.Event | 
     remaps = cell_remaps(spec.camera_layout, spec.remaps, tuple(node_params))
     cell = CellProcesses(domain, directory.logs, node_params, spec.params_file, remaps=remaps)
     monitor = OutcomeMonitor(domain)
-    recording = BackgroundRecorder(directory.path / "bag", domain, spec.camera_layout) if spec.record else None
+    if spec.record:
+        from grasp_cell.bags.record import layout_topics  # rclpy and rosbags: only for a recorded run
+
+        recording = BackgroundRecorder(directory.path / "bag", domain, layout_topics(spec.camera_layout))
+    else:
+        recording = None
     viewer = (start_viewer(cell.env, directory.logs, directory.path / "view.rrd", command=spec.command)
               if spec.view else None)
     bag, view = {}, {}

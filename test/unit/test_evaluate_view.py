@@ -24,6 +24,7 @@ def test_view_reaches_every_cells_run_spec(tmp_path):
         viewed = parse(*argv, "--policy", "heuristic", "--view")
         shares = plan_cells(viewed, make_cases(viewed), tmp_path / "out", None)
         assert len(shares) >= 1 and all(share.spec.view for share in shares)
+        assert {share.spec.command for share in shares} == {"grasp_cell evaluate"}  # what the viewer's lines say
         assert len({share.spec.run_dir for share in shares}) == len(shares)  # each cell its own view.rrd
         plain = parse(*argv, "--policy", "heuristic")
         assert not any(share.spec.view for share in plan_cells(plain, make_cases(plain), tmp_path / "out", None))

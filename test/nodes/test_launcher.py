@@ -1,5 +1,6 @@
-"""The launcher's parameters, read back from a real node: what a node is given by name (a `grasp_cell run` flag)
-wins over the --params YAML, even over a section of the YAML written for that very node."""
+"""The launcher, with real processes: what a node is given by name (a `grasp_cell run` flag) wins over the --params
+YAML, even over a section of the YAML written for that very node; the viewer beside a cell speaks for the command
+it runs under."""
 
 import os
 import re
@@ -7,7 +8,8 @@ import time
 
 import yaml
 
-from grasp_cell.cell.launcher import CellProcesses
+from cell_contract.dds import cell_environment
+from grasp_cell.cell.launcher import CellProcesses, start_viewer
 
 
 def started_resolution(tmp_path, document: dict, flags: dict) -> float:
@@ -37,3 +39,15 @@ def test_a_flag_wins_over_the_yaml_section_of_its_node(tmp_path):
     assert started_resolution(tmp_path, document, {"resolution": 0.003}) == 0.003
     written = yaml.safe_load((tmp_path / "logs" / "heightmap_node.flags.yaml").read_text())
     assert written == {"/**/**/*": {"ros__parameters": {"resolution": 0.003}}}  # a pattern the user's file lacks
+
+
+def test_the_viewer_names_the_command_it_runs_under(tmp_path, capsys):
+    viewer = start_viewer(cell_environment(int(os.environ["ROS_DOMAIN_ID"])), tmp_path / "logs",
+                          tmp_path / "view.rrd", command="grasp_cell evaluate")
+    try:
+        printed = capsys.readouterr().err
+    finally:
+        if viewer is not None:
+            viewer.stop()
+    # served (an address) or not (the view extra missing): either way under the command's name only
+    assert printed.startswith("grasp_cell evaluate: ") and "grasp_cell run" not in printed, printed
