@@ -35,7 +35,7 @@ def write_flags_file(path: Path, params: dict, params_file: str) -> Path:
 
     A `-p` flag loses to a node-specific section of a --params-file: -p rules join the '/**' section, which a
     node applies first, then every other section that matches it, in the order their patterns first appeared
-    (measured with rclpy on Jazzy: test/nodes/test_launcher_params.py). A pattern first named in a later file comes
+    (measured with rclpy on Jazzy: test/nodes/test_launcher.py). A pattern first named in a later file comes
     last, so it must be one the user's file does not use; '/**/*' matches every node, and this file goes to one
     node's process only, as its -p flags would.
     """
@@ -48,18 +48,18 @@ def write_flags_file(path: Path, params: dict, params_file: str) -> Path:
     pattern = "/**/*"
     while pattern in used:
         pattern = "/**" + pattern
-    values = {key: _as_flag_value(value) for key, value in params.items()}
-    return atomic_write_text(path, yaml.safe_dump({pattern: {"ros__parameters": values}}, sort_keys=False))
+    lines = [f"{pattern}:", "  ros__parameters:"] + [f"    {key}: {_flag_text(key, value)}" for key, value in params.items()]
+    return atomic_write_text(path, "\n".join(lines) + "\n")
 
 
-def _as_flag_value(value):
-    """The value `-p key:=value` would set: text is read as YAML, as rcl reads a -p rule's value."""
-    import yaml
-
-    if not isinstance(value, str):
-        return value
-    parsed = yaml.safe_load(value) if value else value
-    return value if parsed is None else parsed
+def _flag_text(key: str, value) -> str:
+    """`value` as `-p key:=value` writes it: rcl reads a file's value and a -p rule's with the same YAML typing (1e-4
+    a double, true a bool), which PyYAML's own (1e-4 a string) would not reproduce. An empty text is the empty
+    string (which `-p key:=` cannot give)."""
+    text = str(value)
+    if "\n" in text:
+        raise ValueError(f"parameter {key}={value!r}: a flag's value must be one line of text")
+    return text if text.strip() else '""'
 
 
 def parse_remap(rule: str, nodes) -> tuple[str, str]:

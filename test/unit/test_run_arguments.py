@@ -67,12 +67,18 @@ def test_a_layout_the_sim_does_not_know_is_refused():
         cell_remaps("kinect")
 
 
-def test_the_flags_file_reads_values_as_a_p_rule_would(tmp_path):
+def test_the_flags_file_holds_each_value_as_its_p_rule_would(tmp_path):
     user = tmp_path / "user.yaml"
     user.write_text(yaml.safe_dump({"/**/*": {"ros__parameters": {"seed": 1}}}))
-    path = write_flags_file(tmp_path / "flags.yaml", {"seed": 3, "eval": "true", "camera_rate": 0.5,
-                                                      "run_dir": "/tmp/x", "camera_eye": [0.1, 0.2, 0.3]}, str(user))
-    assert yaml.safe_load(path.read_text()) == {"/**/**/*": {"ros__parameters": {
-        "seed": 3, "eval": True, "camera_rate": 0.5, "run_dir": "/tmp/x", "camera_eye": [0.1, 0.2, 0.3]}}}
-    args = ros_args({"seed": 3}, str(user), "", (), path)
+    flags = {"seed": 3, "eval": "true", "camera_rate": 0.5, "lr": "1e-4", "run_dir": "/tmp/x",
+             "camera_eye": [0.1, 0.2, 0.3], "scene_file": ""}
+    path = write_flags_file(tmp_path / "flags.yaml", flags, str(user))
+    # the text after `key:=` verbatim, so rcl types it as it types a -p rule (1e-4 a double), under a pattern the
+    # user's file does not use
+    assert path.read_text().splitlines() == [
+        "/**/**/*:", "  ros__parameters:", "    seed: 3", "    eval: true", "    camera_rate: 0.5", "    lr: 1e-4",
+        "    run_dir: /tmp/x", "    camera_eye: [0.1, 0.2, 0.3]", '    scene_file: ""']
+    args = ros_args(flags, str(user), "", (), path)
     assert args[-4:] == ["--params-file", str(user), "--params-file", str(path)] and "-p" not in args
+    with pytest.raises(ValueError, match="one line"):
+        write_flags_file(tmp_path / "bad.yaml", {"scene_file": "a\nb"}, str(user))
