@@ -12,6 +12,7 @@ from __future__ import annotations
 
 from cell_contract.shapes import OBJECT_SETS, SHAPES
 
+import importlib.util
 import subprocess
 import threading
 import time
@@ -234,6 +235,9 @@ def spec_from_args(args) -> RunSpec:
         cell_remaps(spec.camera_layout, spec.remaps, tuple(spec.node_params))
     except ValueError as error:
         raise SystemExit(f"grasp_cell run: {error}") from None
+    if spec.camera_layout == "realsense" and importlib.util.find_spec("tf2_msgs") is None:
+        raise SystemExit("grasp_cell run: --camera-layout realsense puts the camera pose on /tf_static only, and "
+                         "heightmap_node reads it with tf2_msgs, which is not importable here (`make` builds it)")
     return spec
 
 
