@@ -23,7 +23,7 @@ from rclpy.executors import SingleThreadedExecutor
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness, QosReliability, QosTime
 from rosbags.rosbag2 import StoragePlugin, Writer
-from rosbags.typesys import Stores, get_types_from_msg, get_typestore
+from rosbags.typesys import Stores, TypesysError, get_types_from_msg, get_typestore
 
 from cell_contract import names
 
@@ -72,7 +72,7 @@ def known_type(type_name: str) -> str | None:
         return f"no {type_name} definition (.msg) found in an ament prefix, {sys.prefix}/share or interfaces/"
     try:
         TYPESTORE.register(get_types_from_msg(path.read_text(), type_name))
-    except Exception as error:  # rosbags raises its own errors for a definition it cannot parse
+    except (OSError, TypesysError) as error:
         return f"{path} does not parse: {error}"
     return None
 
