@@ -90,15 +90,18 @@ def test_the_live_recording_holds_every_stream_and_one_outcome_and_q_map_per_act
 
 def test_an_evaluation_with_view_records_each_cell_beside_it(tmp_path):
     """`grasp_cell evaluate --view`: the viewer beside the evaluation's cell, its recording in the cell's directory."""
-    params = tmp_path / "small.yaml"  # the camera only: a node-named num_objects here would beat --clutter's
+    params = tmp_path / "small.yaml"  # --clutter's num_objects wins over the node-named one here
     params.write_text(yaml.safe_dump({"/**/grasp_sim_node": {"ros__parameters": {"camera_width": 160,
-                                                                                  "camera_height": 120}}}))
+                                                                                  "camera_height": 120,
+                                                                                  "num_objects": 6}}}))
     out = tmp_path / "eval"
     result = cli("evaluate", "--clutter", "1", "--runs", "1", "--policy", "heuristic", "--view", "--params",
                  str(params), "--out", str(out))
     assert result.returncode == 0, result.stdout + result.stderr
-    assert "web viewer at http://127.0.0.1:" in result.stderr
+    assert "grasp_cell evaluate: web viewer at http://127.0.0.1:" in result.stderr  # the command it runs under
+    assert "grasp_cell run:" not in result.stderr
     cell = out / "cells" / "clutter-1-blocks-seed1000"
+    assert "cell ready: 1 objects" in (cell / "logs" / "grasp_sim_node.log").read_text()  # --clutter 1, not the YAML's 6
     outcomes = rows(cell / "outcomes.csv")
     entities = read_rrd(cell / "view.rrd")
     assert entities["/outcomes"].rows == len(outcomes) >= 1
