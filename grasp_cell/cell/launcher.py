@@ -12,9 +12,10 @@ import sys
 import time
 from pathlib import Path
 
-from cell_contract import names
 from cell_contract.dds import cell_environment, remove_dead_shm_segments
 from cell_contract.processes import stop_process_group
+
+from .node_arguments import ros_args, write_flags_file
 
 NODE_MODULES = {
     "grasp_sim_node": "grasp_sim_node.node",
@@ -30,33 +31,24 @@ FROZEN_POLICY_PARAMS = {"eval": "true", "checkpoint_every": 0, "precision": "fp3
 REPO = Path(__file__).resolve().parents[2]
 
 
-def ros_args(params: dict | None = None, params_file: str | None = None, namespace: str = "") -> list[str]:
-    """--ros-args for a node; under `namespace` every name of the cell moves there, the clock included."""
-    args = ["--ros-args"]
-    if namespace:
-        args += ["-r", f"__ns:={names.namespace_of(namespace)}", *names.clock_remap(namespace)]
-    if params_file:
-        args += ["--params-file", str(params_file)]
-    for key, value in (params or {}).items():
-        args += ["-p", f"{key}:={value}"]
-    return args
-
-
 class CellProcesses:
     """The nodes named in `node_params` (name -> parameters), each a subprocess logging to
     `log_dir/<node>.log`, all under `namespace` ('' = the root: a single cell).
 
-    `env`: the environment to start them in (default: `cell_environment(domain_id)`)."""
+    `env`: the environment to start them in (default: `cell_environment(domain_id)`); `remaps`: node -> its
+    'FROM:=TO' rules (`cell_remaps`). With a `params_file`, a node's own parameters win over it (`write_flags_file`:
+    logs/<node>.flags.yaml)."""
 
     def __init__(self, domain_id: int, log_dir: Path, node_params: dict[str, dict], params_file: str | None = None,
-                 namespace: str = "", env: dict | None = None):
+                 namespace: str = "", env: dict | None = None, remaps: dict[str, list[str]] | None = None):
         self.domain_id = domain_id
         self.namespace = namespace
         self.log_dir = Path(log_dir)
         self.node_params = node_params
         self.params_file = params_file
+        self.remaps = dict(remaps or {})
         self.nodes = tuple(node_params)  # the nodes to start: grasp_sim_node, heightmap_node, a policy (an executor)
-        unknown = set(self.nodes) - set(NODE_MODULES)
+        unknown = (set(self.nodes) | set(self.remaps)) - set(NODE_MODULES)
         if unknown:
             raise ValueError(f"unknown nodes {sorted(unknown)}; known: {sorted(NODE_MODULES)}")
         self.processes: dict[str, subprocess.Popen] = {}
@@ -70,8 +62,11 @@ class CellProcesses:
         for name in self.nodes:
             if name in self.processes or (only is not None and name not in only):
                 continue
+            params = self.node_params.get(name)
+            flags = (write_flags_file(self.log_dir / f"{name}.flags.yaml", params, self.params_file)
+                     if self.params_file and params else None)
             command = [sys.executable, "-m", NODE_MODULES[name],
-                       *ros_args(self.node_params.get(name), self.params_file, self.namespace)]
+                       *ros_args(params, self.params_file, self.namespace, self.remaps.get(name, ()), flags)]
             log = open(self.log_dir / f"{name}.log", "ab")
             self.processes[name] = subprocess.Popen(command, env=self.env, stdout=log, stderr=subprocess.STDOUT,
                                                     start_new_session=True)
@@ -156,18 +151,19 @@ class ViewerProcess:
         return stop_process_group(self.process, timeout)
 
 
-def start_viewer(env: dict, log_dir: Path, save: Path, extra_args: tuple[str, ...] = ()) -> ViewerProcess | None:
-    """A ViewerProcess once it serves (its address printed for the user); None, with the reason, if it exited (the
-    `view` extra missing, say): the run goes on without it."""
+def start_viewer(env: dict, log_dir: Path, save: Path, extra_args: tuple[str, ...] = (),
+                 command: str = "grasp_cell run") -> ViewerProcess | None:
+    """A ViewerProcess once it serves (its address printed for the user, after `command`: the command it runs
+    under); None, with the reason, if it exited (the `view` extra missing, say): the run goes on without it."""
     viewer = ViewerProcess(env, log_dir, save, extra_args)
     address = viewer.address()
     if address is not None:
-        print(f"grasp_cell run: web viewer at {address}", file=sys.stderr, flush=True)
+        print(f"{command}: web viewer at {address}", file=sys.stderr, flush=True)
         return viewer
     if viewer.process.poll() is not None:
         tail = viewer.log_path.read_text(errors="replace")[-600:].strip()
-        print(f"grasp_cell run: the viewer exited ({viewer.process.returncode}), running without it: {tail}",
+        print(f"{command}: the viewer exited ({viewer.process.returncode}), running without it: {tail}",
               file=sys.stderr, flush=True)
         return None
-    print(f"grasp_cell run: the viewer printed no address yet; see {viewer.log_path}", file=sys.stderr, flush=True)
+    print(f"{command}: the viewer printed no address yet; see {viewer.log_path}", file=sys.stderr, flush=True)
     return viewer
