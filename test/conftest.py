@@ -10,6 +10,11 @@ Tiers, one folder each, with a marker of the same name set from the folder:
 `slow` is every test outside `unit`, plus a pure test that is slow for another reason (a training run), which
 carries `@pytest.mark.slow` itself. `make test-fast` runs `-m "not slow"`; `make test` runs everything.
 Helpers shared by the tiers (`node_process`, `ros_probe`, `small_disk`, `fault_checks`) live in `test/` itself.
+
+Order: the modules run longest first (`run_order`), so that on `make test`'s two workers (`--dist loadfile
+--no-loadscope-reorder`: whole modules, in this order, to whichever worker is free) the many short unit modules
+fill the end and no long module starts last. Without `--no-loadscope-reorder`, pytest-xdist would send the
+modules with the most tests first, which puts the system tier's few long tests at the end.
 """
 
 import ast
@@ -68,12 +73,30 @@ def check_tier(path: Path) -> str:
     return tier
 
 
+# The modules that take over a minute on a fresh clone (`make test --durations`), longest first: each starts
+# before any other module, so neither worker is left with one of them after the other has run out of work.
+LONGEST_MODULES = ("system/test_study_v2.py", "system/test_viewer.py", "system/test_tf2_msgs_build.py",
+                   "system/test_reliability_crash.py", "system/test_fleet_partition.py",
+                   "system/test_reliability_fuzz_policy.py", "system/test_fleet.py", "system/test_bench_fuzz.py")
+# the tiers after those: whole cells, then single nodes, then the short unit modules as the filling at the end
+TIER_ORDER = ("system", "nodes", "unit")
+
+
+def run_order(path: Path) -> tuple[int, int]:
+    relative = path.resolve().relative_to(TESTS).as_posix()
+    if relative in LONGEST_MODULES:
+        return (0, LONGEST_MODULES.index(relative))
+    return (1, TIER_ORDER.index(tier_of(path)))
+
+
 def pytest_collection_modifyitems(config, items):
     for item in items:
         tier = check_tier(Path(item.fspath))
         item.add_marker(getattr(pytest.mark, tier))
         if tier != "unit":
             item.add_marker(pytest.mark.slow)
+    # stable: a module's tests keep their order, and modules of one rank keep their collection order
+    items.sort(key=lambda item: run_order(Path(item.fspath)))
 
 
 def pytest_sessionfinish(session, exitstatus):
