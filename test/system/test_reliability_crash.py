@@ -44,8 +44,8 @@ CHECKPOINT_EVERY = 5
 LOADED = re.compile(r"loaded checkpoint (\S+) \(step (\d+), (\d+) experiences\)")
 SO_FAR = re.compile(r"(\d+) attempts so far")
 POLICY = {"threads": 1, "learn_threads": 1, "seed": 2, "request_frame_after": 1.0}
-# (b): small images and a coarse grid (112 x 112 heightmaps) make each attempt cheap; the timeout and the
-# restart do not depend on the image size
+# small images and a coarse grid (112 x 112 heightmaps) make each attempt cheap: neither the checkpoint, the
+# replay memory and the counters in (a) nor the timeout and the restart in (b) depend on the image size
 GRID = {"resolution": 0.004}
 SMALL_SIM = {"camera_width": 160, "camera_height": 120, "num_objects": 4}
 
@@ -100,13 +100,14 @@ def adam_steps(payload: dict) -> list[int]:
 
 def test_kill9_policy_then_resume_loses_at_most_checkpoint_every_attempts(tmp_path):
     run_dir = tmp_path / "run"
-    policy = dict(POLICY, run_dir=str(run_dir), checkpoint_every=CHECKPOINT_EVERY, metrics_block=CHECKPOINT_EVERY)
+    policy = dict(POLICY, **GRID, run_dir=str(run_dir), checkpoint_every=CHECKPOINT_EVERY,
+                  metrics_block=CHECKPOINT_EVERY)
     probe = RosProbe("crash_probe_policy")
     probe.subscribe(names.POLICY_METRICS, DiagnosticArray, depth=200)
     probe.subscribe(names.OUTCOME, DiagnosticArray, depth=200)
     try:
-        with cell(tmp_path / "logs", {"grasp_sim_node": {"seed": 3, "camera_rate": 1.0}, "heightmap_node": {},
-                                      "policy_node": policy}) as nodes:
+        with cell(tmp_path / "logs", {"grasp_sim_node": dict(SMALL_SIM, seed=3, camera_rate=1.0),
+                                      "heightmap_node": GRID, "policy_node": policy}) as nodes:
             # train until a checkpoint exists and the counter is between two checkpoints (so attempts are lost)
             assert probe.wait_for(lambda: last_attempt(probe) >= 2 * CHECKPOINT_EVERY + 2
                                   and last_attempt(probe) % CHECKPOINT_EVERY not in (0, CHECKPOINT_EVERY - 1), 70), (
