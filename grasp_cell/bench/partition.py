@@ -40,7 +40,7 @@ UDP_ONLY = """<?xml version="1.0" encoding="UTF-8" ?>
     <transport_descriptor><transport_id>udp_only</transport_id><type>UDPv4</type></transport_descriptor>
   </transport_descriptors>
   <participant profile_name="udp_only_participant" is_default_profile="true">
-    <rtps><userTransports><transport_id>udp_only</transport_id></userTransports>
+    <rtps>{lease}<userTransports><transport_id>udp_only</transport_id></userTransports>
       <useBuiltinTransports>false</useBuiltinTransports></rtps>
   </participant>
 </profiles>
@@ -125,9 +125,18 @@ def cannot_create_namespaces() -> str | None:
     return None
 
 
-def two_host_environment(work: Path) -> dict:
+# Fast DDS's participant lease element; its announcement period stays well inside the lease (default: 3 s of 20 s)
+PARTICIPANT_LEASE = ("<builtin><discovery_config><leaseDuration><sec>{lease}</sec></leaseDuration>"
+                     "<leaseAnnouncement><sec>{announce}</sec></leaseAnnouncement></discovery_config></builtin>")
+
+
+def two_host_environment(work: Path, participant_lease_s: int | None = None) -> dict:
+    """The roles' environment: their own domain, discovery across the veth, UDP only. `participant_lease_s`: how
+    long DDS keeps a silent participant (Fast DDS's default, 20 s, when None)."""
     profile = work / "udp_only.xml"
-    profile.write_text(UDP_ONLY)
+    lease = "" if participant_lease_s is None else PARTICIPANT_LEASE.format(
+        lease=int(participant_lease_s), announce=max(1, int(participant_lease_s) // 6))
+    profile.write_text(UDP_ONLY.format(lease=lease))
     env = dict(os.environ, ROS_DOMAIN_ID=str(private_domain_id()), ROS_AUTOMATIC_DISCOVERY_RANGE="SUBNET",
                FASTRTPS_DEFAULT_PROFILES_FILE=str(profile), PYTHONPATH=str(REPO))
     env.pop("ROS_STATIC_PEERS", None)
@@ -175,17 +184,19 @@ def _first(lines, text: str, after: float, before: float = float("inf")) -> tupl
 
 
 def partition_run(work: Path, cut_s: float, attempts: int = 10, cut_after: int = 3, timeout_s: float = 900.0,
-                  camera_rate: float = 1.0) -> dict:
+                  camera_rate: float = 1.0, participant_lease_s: int | None = None) -> dict:
     """One learner + one cell, the link cut for `cut_s` s once `cut_after` attempts are learnt; the figures.
 
     `camera_rate`: the sim's idle frames per second (its default 1). Faster, an idle frame nearly always reaches
-    the learner between its decision and the primitive, the state a command lost in the cut may predate."""
+    the learner between its decision and the primitive, the state a command lost in the cut may predate.
+    `participant_lease_s`: DDS's participant lease (default 20 s); a cut longer than it makes DDS drop the other
+    side's endpoints, and with them the command in flight."""
     work.mkdir(parents=True, exist_ok=True)
     params = work / "small.yaml"
     node_params = yaml.safe_load(yaml.safe_dump(SMALL))
     node_params["/**/grasp_sim_node"]["ros__parameters"]["camera_rate"] = camera_rate
     params.write_text(yaml.safe_dump(node_params))
-    env = two_host_environment(work)
+    env = two_host_environment(work, participant_lease_s)
     hosts = TwoHosts()
     processes: list = []
     learnt_csv = work / "learner_host" / "fleet" / ATTEMPTS_CSV
