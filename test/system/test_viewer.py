@@ -145,11 +145,13 @@ def test_a_run_directory_without_bag_or_q_maps_says_so_and_shows_its_tables(view
 def test_a_fleets_bag_gives_each_cell_its_own_tree(viewed_run, tmp_path):
     from rosbags.rosbag2 import Reader, Writer
 
-    from grasp_cell.bags.record import TYPESTORE
+    from grasp_cell.bags.record import TYPESTORE, known_type
 
     bag = next(p for p in viewed_run.iterdir() if p.name == "bag")
     fleet_bag = tmp_path / "fleet"
     with Reader(bag) as reader, Writer(fleet_bag, version=8) as writer:
+        # the cell's own types (the typed outcome) join the typestore as the recorder registers them
+        assert [why for why in map(known_type, {c.msgtype for c in reader.connections}) if why] == []
         for cell in ("cell_0", "cell_1"):  # the one cell's messages under two namespaces; cell_1 without its camera
             conns = {c.id: writer.add_connection(f"/{cell}{c.topic}", c.msgtype, typestore=TYPESTORE)
                      for c in reader.connections if not (cell == "cell_1" and c.topic.startswith("/camera"))}
