@@ -84,6 +84,21 @@ def equal_or_better(figures: dict[str, dict], name: Callable[[str, int], str], r
     return done, comparison
 
 
+def print_check(figures: dict[str, dict], comparison: dict, reference: str, candidate: str, done=None,
+                windows: dict | None = None) -> None:
+    """A check's lines for the terminal: with `windows`, each run's success per window and its pushes; then each
+    window's comparison (equal_or_better); with `done`, a note when fewer than two seed pairs have finished."""
+    for name, f in figures.items() if windows else ():
+        shares = ", ".join(f"{w.replace('last', 'last ')} {f[f'success_{w}']:.3f}" for w in windows)
+        print(f"{name}: {shares}, pushes {f['pushes']}")
+    for metric, c in comparison.items():
+        p = c[f"{candidate}_minus_{reference}_paired"]
+        print(f"{metric}: {reference} {c[reference]['mean']:.3f} {c[reference]['ci95']}, {candidate} "
+              f"{c[candidate]['mean']:.3f} {c[candidate]['ci95']}; paired {p['mean']:+.3f} {p['ci95']}; met: {c['met']}")
+    if done is not None and len(done) < 2:
+        print(f"{len(done)} seed pair(s) finished: the comparison needs two")
+
+
 def plot_curves(curves: dict[str, list[float]], png: Path, dashed: str, title: str, window: int = 100) -> None:
     """Sliding-mean success of each run ('<variant>-...-seed<k>'), one colour per seed, the `dashed` variant dashed."""
     import matplotlib

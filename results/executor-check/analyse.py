@@ -16,7 +16,7 @@ from pathlib import Path
 
 from cell_contract.files import atomic_write_json
 from cell_contract.run_tables import read_document
-from grasp_cell.study.paired_runs import equal_or_better, keep_tables, plot_curves, run_figures
+from grasp_cell.study.paired_runs import equal_or_better, keep_tables, plot_curves, print_check, run_figures
 
 HERE = Path(__file__).resolve().parent
 SEEDS = (0, 1, 2)
@@ -51,14 +51,7 @@ def main(runs: Path) -> int:
     if curves:
         plot_curves(curves, HERE / "executor_check.png", dashed=REFERENCE, window=50,
                     title="tail replay, blocks: the built-in loop (dashed), an external executor (solid)")
-    for name, f in figures.items():
-        print(f"{name}: all {f['success_all']:.3f}, last 250 {f['success_last250']:.3f}, pushes {f['pushes']}")
-    for metric, c in comparison.items():
-        p = c[f"{CANDIDATE}_minus_{REFERENCE}_paired"]
-        print(f"{metric}: {REFERENCE} {c[REFERENCE]['mean']:.3f} {c[REFERENCE]['ci95']}, {CANDIDATE} "
-              f"{c[CANDIDATE]['mean']:.3f} {c[CANDIDATE]['ci95']}; paired {p['mean']:+.3f} {p['ci95']}; met: {c['met']}")
-    if len(done) < 2:
-        print(f"{len(done)} seed pair(s) finished: the comparison needs two")
+    print_check(figures, comparison, REFERENCE, CANDIDATE, done, WINDOWS)
     return 0
 
 

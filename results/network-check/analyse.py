@@ -15,7 +15,7 @@ import sys
 from pathlib import Path
 
 from cell_contract.files import atomic_write_json
-from grasp_cell.study.paired_runs import equal_or_better, keep_tables, plot_curves, run_figures
+from grasp_cell.study.paired_runs import equal_or_better, keep_tables, plot_curves, print_check, run_figures
 
 HERE = Path(__file__).resolve().parent
 SEEDS = (0, 1, 2)
@@ -52,10 +52,7 @@ def main(runs: Path) -> int:
     if curves:
         plot_curves(curves, HERE / "network_check.png", dashed=REFERENCE,
                     title="rotated-input network, width 32 (small, dashed) and 16 (narrow, solid), tail replay, blocks")
-    for metric, c in comparison.items():
-        p = c[f"{CANDIDATE}_minus_{REFERENCE}_paired"]
-        print(f"{metric}: {REFERENCE} {c[REFERENCE]['mean']:.3f} {c[REFERENCE]['ci95']}, {CANDIDATE} "
-              f"{c[CANDIDATE]['mean']:.3f} {c[CANDIDATE]['ci95']}; paired {p['mean']:+.3f} {p['ci95']}; met: {c['met']}")
+    print_check(figures, comparison, REFERENCE, CANDIDATE)
     return 0
 
 
