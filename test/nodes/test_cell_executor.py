@@ -5,7 +5,6 @@ no command), forwards one inside to the sim's command topic with the state's sta
 next state before asking again, and asks again after a busy rejection. Limits that make no sense are refused
 at `ros2 param set`."""
 
-import numpy as np
 from geometry_msgs.msg import PoseStamped
 from rcl_interfaces.srv import SetParameters
 from rclpy.parameter import Parameter
@@ -21,6 +20,7 @@ from cell_contract.messages import grid_to_metadata
 from cell_contract.outcome import BUSY_MESSAGE, Outcome, to_action_outcome
 from cell_contract.sim_time import to_nanoseconds, to_time_msg
 from node_process import node_process
+from heightmap_scenes import one_block
 from ros_probe import RosProbe
 
 GRID = HeightmapGrid(Workspace(), 0.014)  # 32 x 32: column c at x = 0.276 + (c + 0.5) * 0.014
@@ -33,13 +33,7 @@ S = 1_000_000_000
 
 
 def block_at(col: int, radius: int = 3):
-    rr, cc = np.mgrid[0:GRID.height, 0:GRID.width]
-    block = (rr - 16) ** 2 + (cc - col) ** 2 <= radius ** 2
-    color = np.full(GRID.shape + (3,), (120, 110, 100), np.uint8)
-    color[block] = (200, 60, 40)
-    depth = np.full(GRID.shape, np.nan, np.float32)
-    depth[block] = 0.04
-    return color, depth
+    return one_block(GRID, (16, col), radius)
 
 
 class Cell:

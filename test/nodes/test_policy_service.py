@@ -30,6 +30,7 @@ from node_process import node_process
 from policy_node.agent import DQNAgent
 from policy_node.serving import rank
 from policy_node.state import Observation
+from heightmap_scenes import one_block
 from ros_probe import RosProbe
 
 SERVICE = "/" + names.GET_ACTION_CANDIDATES
@@ -38,15 +39,6 @@ MODEL_GRID = HeightmapGrid(Workspace(), 0.007)  # 64 x 64 for the shipped networ
 FAST = {"threads": 1, "learn_threads": 1, "request_frame_after": 0.0}
 
 
-def scene(grid: HeightmapGrid, centre=(10, 12), radius=4):
-    """A table with one block: (colour, depth) heightmaps."""
-    rr, cc = np.mgrid[0:grid.height, 0:grid.width]
-    block = (rr - centre[0]) ** 2 + (cc - centre[1]) ** 2 <= radius ** 2
-    color = np.full(grid.shape + (3,), (120, 110, 100), np.uint8)
-    color[block] = (200, 60, 40)
-    depth = np.full(grid.shape, np.nan, np.float32)
-    depth[block] = 0.04
-    return color, depth
 
 
 class Executor:
@@ -143,7 +135,7 @@ def test_a_frozen_policy_answers_as_its_network_ranks(tmp_path):
             executor.ready()
             refused = executor.call()
             assert not refused.success and "no heightmap yet" in refused.message
-            color, depth = scene(MODEL_GRID, (20, 30), 6)
+            color, depth = one_block(MODEL_GRID, (20, 30), 6)
             executor.publish_state(color, depth, 5_000_000_000)
             response = executor.latest(top_k=4)
             assert to_nanoseconds(response.state_stamp) == 5_000_000_000
@@ -166,7 +158,7 @@ def test_a_frozen_policy_answers_as_its_network_ranks(tmp_path):
             assert qs == pytest.approx([c.decision.q_value for c in here.candidates], abs=1e-4)
 
             # heightmaps sent in the request (another scene and stamp), pushes only
-            color2, depth2 = scene(MODEL_GRID, (40, 12), 5)
+            color2, depth2 = one_block(MODEL_GRID, (40, 12), 5)
             sent = executor.call(sent_state(MODEL_GRID, color2, depth2, 7_000_000_000), primitives=["push"], top_k=3)
             assert sent.success and to_nanoseconds(sent.state_stamp) == 7_000_000_000
             assert [c.primitive for c in sent.candidates] == ["push"] * 3
@@ -182,7 +174,7 @@ def test_a_frozen_policy_answers_as_its_network_ranks(tmp_path):
 
 
 def bad_requests(grid):
-    color, depth = scene(grid)
+    color, depth = one_block(grid)
     good = lambda: sent_state(grid, color, depth, 3_000_000_000)  # noqa: E731
 
     def edit(change):
@@ -274,7 +266,7 @@ def test_served_candidates_are_learnt_from_their_typed_outcomes(tmp_path):
         executor = Executor(probe, SMALL_GRID)
         with node_process("policy_node.node", params=params, log_path=log) as process:
             executor.ready()
-            color, depth = scene(SMALL_GRID)
+            color, depth = one_block(SMALL_GRID)
             executor.publish_state(color, depth, 1_000_000_000)
             served = executor.latest(top_k=2)
             assert "updates learnt since" in served.model and served.model.startswith("fresh")
@@ -342,7 +334,7 @@ def test_1000_requests_from_4_clients_are_all_answered_and_memory_stays_flat(tmp
         executor = Executor(probe, SMALL_GRID)
         with node_process("policy_node.node", params=params, log_path=log) as process:
             executor.ready()
-            color, depth = scene(SMALL_GRID)
+            color, depth = one_block(SMALL_GRID)
             executor.publish_state(color, depth, 1_000_000_000)
             executor.latest()
             cases, good = bad_requests(SMALL_GRID)
