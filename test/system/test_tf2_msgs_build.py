@@ -46,6 +46,19 @@ PUBLISHER = textwrap.dedent("""
 """)
 
 
+def indexed_interfaces(install: Path, package: str) -> tuple[str, str]:
+    """The ament index's `rosidl_interfaces` entry of `package` (its interface files, its prefix) with `install` as
+    the only prefix, as `ros2 interface` finds it there."""
+    from ament_index_python import get_resource
+
+    old = os.environ.get("AMENT_PREFIX_PATH")
+    os.environ["AMENT_PREFIX_PATH"] = str(install)
+    try:
+        return get_resource("rosidl_interfaces", package)
+    finally:
+        os.environ.pop("AMENT_PREFIX_PATH") if old is None else os.environ.__setitem__("AMENT_PREFIX_PATH", old)
+
+
 def test_the_venv_imports_tf2_msgs_without_any_environment():
     """As a console script or a node subprocess would: nothing sourced, nothing exported."""
     env = {key: value for key, value in os.environ.items()
@@ -90,14 +103,7 @@ def test_fresh_build_has_the_upstream_hash(fresh_build):
     assert (install / "share" / "ament_index" / "resource_index" / "packages" / "tf2_msgs").is_file()
     assert (install / "share" / "tf2_msgs" / "msg" / "TFMessage.msg").is_file()
     # what `ros2 interface show tf2_msgs/msg/TFMessage` looks up (ros2cli is not in the wheels)
-    from ament_index_python import get_resource
-
-    old = os.environ.get("AMENT_PREFIX_PATH")
-    os.environ["AMENT_PREFIX_PATH"] = str(install)
-    try:
-        interfaces, prefix = get_resource("rosidl_interfaces", "tf2_msgs")
-    finally:
-        os.environ.pop("AMENT_PREFIX_PATH") if old is None else os.environ.__setitem__("AMENT_PREFIX_PATH", old)
+    interfaces, prefix = indexed_interfaces(install, "tf2_msgs")
     assert "msg/TFMessage.msg" in interfaces.split()
     assert Path(prefix, "share", "tf2_msgs", "msg", "TFMessage.msg").read_text().split() == \
         ["geometry_msgs/TransformStamped[]", "transforms"]
@@ -146,14 +152,7 @@ def test_fresh_build_prints_the_documented_hashes_of_grasp_cell_interfaces(fresh
     for name, type_hash in documented.items():
         assert f"{name}: {type_hash}" in printed, (name, printed[-2000:])
     # what `ros2 interface show` and `ros2 interface list` look up: the service is indexed beside the messages
-    from ament_index_python import get_resource
-
-    old = os.environ.get("AMENT_PREFIX_PATH")
-    os.environ["AMENT_PREFIX_PATH"] = str(install)
-    try:
-        interfaces, _ = get_resource("rosidl_interfaces", "grasp_cell_interfaces")
-    finally:
-        os.environ.pop("AMENT_PREFIX_PATH") if old is None else os.environ.__setitem__("AMENT_PREFIX_PATH", old)
+    interfaces, _ = indexed_interfaces(install, "grasp_cell_interfaces")
     assert {f"{name}.srv" if name.startswith("srv/") else f"{name}.msg" for name in GRASP_CELL_INTERFACES} <= \
         set(interfaces.split())
 
