@@ -10,6 +10,8 @@ import rclpy
 from rclpy.executors import ExternalShutdownException
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 
+from .allocator import keep_freed_memory
+
 
 def run_node(node_factory, args=None, description: str = "") -> int:
     """Create the node with `node_factory()`, spin until interrupted, always clean up.
@@ -30,6 +32,7 @@ def run_node(node_factory, args=None, description: str = "") -> int:
     # late KeyboardInterrupt can land in the middle of on_shutdown (a checkpoint being written).
     for signum in (signal.SIGINT, signal.SIGTERM):
         signal.signal(signum, lambda *_: None)
+    keep_freed_memory()  # large tensors and images reused, not page-faulted afresh each time (allocator.py)
     rclpy.init(args=argv)
     node = None
     try:

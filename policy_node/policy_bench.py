@@ -15,11 +15,16 @@ import argparse
 import functools
 import json
 import platform
+import resource
 import statistics
+import subprocess
+import sys
 import time
 
 import numpy as np
 import torch
+
+from cell_contract.allocator import keep_freed_memory
 
 from .agent import AgentConfig, DQNAgent, Transition, resolve_threads
 from .network import NETWORK_PRESETS
@@ -97,6 +102,37 @@ def _updates_on(threads: int, network: str, device: str, precision: str, repeats
     return times
 
 
+def allocator_decisions(keep: bool, repeats: int, threads: int = 2, network: str = AgentConfig.network) -> dict:
+    """`repeats` fp32 decisions of a fresh agent in this process, after 5 of warm-up, with freed memory kept
+    (`keep`, as the nodes run) or glibc's own setting: their ms and minor page faults per decision."""
+    if keep:
+        keep_freed_memory()
+    torch.set_num_threads(threads)
+    scenes = [synthetic_tabletop(seed) for seed in range(8)]
+    agent = DQNAgent(AgentConfig(network=network, precision="fp32", seed=0, threads=threads), eval_mode=True)
+    for k in range(5):
+        agent.decide(scenes[k])
+    before = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
+    times = [agent.decide(scenes[k % len(scenes)]).decision_ms for k in range(repeats)]
+    faults = resource.getrusage(resource.RUSAGE_SELF).ru_minflt - before
+    return {"decision_ms": times, "page_faults_per_decision": faults / repeats}
+
+
+def _decisions_by_allocator(repeats: int, threads: int, network: str, rounds: int = 2) -> tuple[list[float], ...]:
+    """allocator_decisions in child processes (an allocator setting is the whole process's), kept and glibc's
+    alternated `rounds` times so that load on the machine moves both alike: (kept ms, glibc ms, kept faults per
+    decision, glibc faults per decision)."""
+    kept, glibc, kept_faults, glibc_faults = [], [], [], []
+    for _ in range(rounds):
+        for keep, times, faults in ((True, kept, kept_faults), (False, glibc, glibc_faults)):
+            command = [sys.executable, "-m", "policy_node.policy_bench", "--allocator-child", "kept" if keep else "glibc",
+                       "--repeats", str(repeats), "--threads", str(threads), "--network", network]
+            child = json.loads(subprocess.run(command, check=True, capture_output=True, text=True, timeout=600).stdout)
+            times += child["decision_ms"]
+            faults.append(child["page_faults_per_decision"])
+    return kept, glibc, kept_faults, glibc_faults
+
+
 @functools.cache
 def _gmac(network: str, grid=(224, 224)) -> float:
     """A decision's GMAC, counted once per network (a counted pass costs as much as a timed one)."""
@@ -112,6 +148,7 @@ def bench_figures(repeats: int = 20, threads: int = 2, device: str = "cpu", netw
     """
     previous_threads = torch.get_num_threads()
     torch.set_num_threads(threads)
+    keep_freed_memory()  # as every node runs (cell_contract.allocator); the reference below times without it
     try:
         agent = DQNAgent(AgentConfig(network=network, device=device, precision=precision, seed=0,
                                      threads=threads, learn_threads=threads))
@@ -130,6 +167,7 @@ def bench_figures(repeats: int = 20, threads: int = 2, device: str = "cpu", netw
             start = time.perf_counter()  # the online (executed-pixel) step alone, for the split
             agent._gradient_step([s], [d.primitive_index], [d.rotation], [d.row], [d.col], [0.0])
             online.append((time.perf_counter() - start) * 1e3)
+        kept, glibc, kept_faults, glibc_faults = _decisions_by_allocator(max(6, repeats // 2), threads, network)
         sizes = [encode_state(s).nbytes for s in scenes]
         fp32 = _fp32_decisions(network, device, max(5, repeats // 2), scenes) if agent.compute_dtype is not None else None
         automatic, automatic_means = _automatic_thread_decisions(network, device, precision, max(6, repeats // 2), scenes)
@@ -194,6 +232,17 @@ def bench_figures(repeats: int = 20, threads: int = 2, device: str = "cpu", netw
     only.update(reference=DECISION_TARGET_MS, comparison="<=", ok=only["value"] <= DECISION_TARGET_MS,
                 reference_name=f"the same decision for a grasp_only agent (no push head computed), {threads} threads")
     figures["decision_ms_grasp_only"] = only
+    by_allocator = _median_ms(kept)
+    glibc_ms = _median_ms(glibc)
+    by_allocator.update(reference=glibc_ms["value"], comparison="<=", ok=by_allocator["value"] <= glibc_ms["value"],
+                        speedup=round(glibc_ms["value"] / by_allocator["value"], 2),
+                        page_faults_per_decision=round(statistics.median(kept_faults), 1),
+                        reference_page_faults_per_decision=round(statistics.median(glibc_faults), 1),
+                        reference_name="the same fp32 decisions with glibc's own allocator setting (a fresh mapping "
+                                       "for each large block, handed back on free), each setting in its own child "
+                                       "process, alternated twice (cell_contract.allocator)")
+    figures["decision_ms_kept_memory"] = by_allocator
+    figures["decision_ms_glibc_allocator"] = glibc_ms
     figures["update_ms"] = upd
     if cell_updates is not None:
         cell = _median_ms(cell_updates)
@@ -226,7 +275,12 @@ def main(argv=None) -> int:
     parser.add_argument("--device", default="cpu")
     parser.add_argument("--network", default=AgentConfig.network, choices=NETWORK_PRESETS)
     parser.add_argument("--precision", default="auto", choices=("auto", "fp32", "bf16"))
+    parser.add_argument("--allocator-child", choices=("kept", "glibc"),
+                        help="only time fp32 decisions with that allocator setting and print them (the bench's child)")
     args = parser.parse_args(argv)
+    if args.allocator_child:
+        print(json.dumps(allocator_decisions(args.allocator_child == "kept", args.repeats, args.threads, args.network)))
+        return 0
     print(json.dumps(bench_figures(args.repeats, args.threads, args.device, args.network, args.precision), indent=2))
     return 0
 
