@@ -12,6 +12,7 @@ The science lives in ROS-free modules that a test, a notebook or the Gymnasium e
 - `agent`    the DQN agent and its config, in three parts: `acting` (epsilon-greedy decisions), `learning`
              (Huber updates on the executed pixel), `checkpoint` (checkpoints and models)
 - `loop`     the online loop of a cell; `learner` the thread that trains beside it
+- `first_decision` a cell's first decision held until its Q-map listeners listen (a viewer)
 - `geometry` action (primitive, rotation, row, col) <-> world pose
 - `serving`  the service's core: requests checked, actions ranked, served candidates' outcomes learnt from
 - `bench`    decision / update timings for `grasp_cell bench`

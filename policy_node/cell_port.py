@@ -28,6 +28,7 @@ from cell_contract.pairing import StampPairer
 from cell_contract.qos import EVENT_QUEUE_DEPTH, latched_qos, stream_qos
 from cell_contract.sim_time import to_time_msg
 
+from .first_decision import FirstDecisionHold
 from .loop import CellLoop, Pending
 from .state import Observation
 from .visual import q_map_layers, q_map_picture
@@ -62,6 +63,9 @@ class CellPort:
                                                  offer_liveliness(stream_qos()))
         self.q_map_pub = node.create_publisher(Image, topic(names.Q_MAP), stream)
         self.q_maps_pub = node.create_publisher(Image, topic(names.Q_MAPS), stream)
+        log = node.get_logger()
+        self.first_decision = FirstDecisionHold(lambda text: log.warn(f"{self.prefix}{text}"),
+                                                lambda text: log.info(f"{self.prefix}{text}"))
         node.create_subscription(Image, topic(names.HEIGHTMAP_COLOR), lambda m: node._on_image(self, "color", m), stream)
         node.create_subscription(Image, topic(names.HEIGHTMAP_DEPTH), lambda m: node._on_image(self, "depth", m), stream)
         node.create_subscription(MapMetaData, topic(names.HEIGHTMAP_METADATA), lambda m: node._on_metadata(self, m),
@@ -129,6 +133,10 @@ class CellPort:
             log.info(f"{self.label + ' ' if self.label else ''}heightmap grid: {grid.height}x{grid.width} "
                      f"at {grid.resolution:.4g} m from ({ws.x_min:.3f}, {ws.y_min:.3f})")
         return True
+
+    def holds_first_decision(self, minimum: int, timeout_s: float) -> bool:
+        """True while the cell's first decision waits for `minimum` /policy/q_maps subscribers (policy_node.first_decision)."""
+        return self.first_decision.holds(minimum, timeout_s, lambda n: self.listeners.ready(self.q_maps_pub, n))
 
     # --- the link to the sim ---------------------------------------------------------------
     def send(self, min_listeners: int, fleet: bool) -> bool:

@@ -192,6 +192,9 @@ class PolicyNode(Node):
                 if step is not None:
                     self._learn_and_record(port, step)
                 return
+            if port.cell.phase == WAIT_STATE and self._first_decision_held(port):
+                port.cell.latest = observation  # decided on by the watchdog once the Q-map listeners listen
+                return
             self._handle(port, self.loop.on_state(port.cell, observation, self.conditioning.target()))
 
     def _cell_restarted(self, port: CellPort, first: Observation | None, how: str) -> None:
@@ -285,6 +288,9 @@ class PolicyNode(Node):
         self._send(port)
         port.publish_q_map(pending)
 
+    def _first_decision_held(self, port: CellPort) -> bool:
+        return port.holds_first_decision(self._p("q_map_listeners"), self._p("q_map_listeners_timeout"))
+
     def _send(self, port: CellPort) -> None:
         if port.send(self._p("command_listeners"), self.fleet):
             self.loop.sent(port.cell)
@@ -344,7 +350,8 @@ class PolicyNode(Node):
             self.fleet_side.decide_soon()
         elif cell.phase == WAIT_STATE:
             if cell.latest is not None and cell.pending is None and waited > 1.0:
-                self._handle(port, self.loop.act(cell, cell.latest))  # e.g. after a busy rejection
+                if not self._first_decision_held(port):  # e.g. after a busy rejection, or a first decision held
+                    self._handle(port, self.loop.act(cell, cell.latest))
             else:
                 port.request_frame(self._p("request_frame_after"), waited)
 

@@ -35,6 +35,10 @@ NODE_PARAMETERS = (
     ("algo_name", "", "metrics.csv `algo` column ('' = DQN-<replay>)", None, None, RUN, None),
     ("command_listeners", 1, "send a command only once this many subscribers listen to it: the sim, "
      "plus e.g. a bag recorder that must see every command", 1, 64, LIVE, None),
+    ("q_map_listeners", 0, "make the first decision only once this many subscribers listen to /policy/q_maps (a "
+     "viewer that records every decision's Q maps; 0 = no wait)", 0, 64, LIVE, None),
+    ("q_map_listeners_timeout", 30.0, "wall seconds the first decision waits for q_map_listeners before it is "
+     "made without them (logged)", 0.5, 3600.0, LIVE, None),
     ("outcome_timeout", 30.0, "wall seconds to wait for a command's outcome before re-synchronising", 0.5, 3600.0, LIVE, None),
     ("state_timeout", 10.0, "wall seconds to wait for s' after an outcome", 0.5, 3600.0, LIVE, None),
     ("request_frame_after", 5.0, "wall seconds without a usable heightmap before asking the sim for a "

@@ -243,6 +243,8 @@ def run_fleet(spec: FleetSpec, stop: threading.Event | None = None) -> dict:
     monitor = OutcomeMonitor(domain, namespaces=watched)
     viewer = (start_viewer(env, directory.logs, directory.path / "view.rrd", ("--namespaces", ",".join(namespaces)))
               if spec.view and spec.role == "all" else None)
+    if viewer is not None and learner is not None:  # each cell's first decision waits for the viewer's Q-map reader
+        learner.node_params["policy_node"].setdefault("q_map_listeners", 1)
     view = {}
 
     def stop_viewer() -> None:

@@ -151,6 +151,10 @@ def run_cell(spec: RunSpec, show_progress: bool = True, stop: threading.Event | 
         recording = None
     viewer = (start_viewer(cell.env, directory.logs, directory.path / "view.rrd", command=spec.command)
               if spec.view else None)
+    if viewer is not None and "policy_node" in cell.node_params:
+        # the policy starts once the viewer listens, but its own participant may match the viewer's reader only after
+        # its first decision, whose Q maps would then go unsent: that decision waits for the reader
+        cell.node_params["policy_node"].setdefault("q_map_listeners", 1)
     bag, view = {}, {}
 
     def stop_recording() -> None:
