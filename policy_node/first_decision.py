@@ -15,17 +15,21 @@ import time
 from collections.abc import Callable
 
 
+WARN_AFTER_S = 5.0  # a matching viewer is heard within about a second (the listener grace): longer is worth a warning
+
+
 class FirstDecisionHold:
     """`holds(minimum, timeout_s, listening)`: True while the first decision must wait for `listening(minimum)`.
 
-    It says once that it waits (`warn`), and once how the wait ended: the listeners came (`info`) or the
-    time-out passed (`warn`)."""
+    It says that it waits (`info`), warns once if it still waits after WARN_AFTER_S, and says how the wait
+    ended: the listeners came (`info`) or the time-out passed (`warn`)."""
 
     def __init__(self, warn: Callable[[str], None], info: Callable[[str], None],
                  clock: Callable[[], float] = time.monotonic) -> None:
         self._warn, self._info, self._clock = warn, info, clock
         self.released = False  # the first decision may be (or was) made: nothing waits again
         self.waiting_since: float | None = None
+        self.warned = False
 
     def holds(self, minimum: int, timeout_s: float, listening: Callable[[int], bool]) -> bool:
         if self.released:
@@ -41,12 +45,17 @@ class FirstDecisionHold:
             return False
         if self.waiting_since is None:
             self.waiting_since = now
-            self._warn(f"the first decision waits for {minimum} subscriber(s) of the Q maps (q_map_listeners), "
+            self._info(f"the first decision waits for {minimum} subscriber(s) of the Q maps (q_map_listeners), "
                        f"at most {timeout_s:g} s (q_map_listeners_timeout)")
             return True
-        if now - self.waiting_since >= timeout_s:
+        waited = now - self.waiting_since
+        if waited >= timeout_s:
             self.released = True
             self._warn(f"no {minimum} Q-map listener(s) after {timeout_s:g} s: deciding without them (the Q maps "
                        "of decisions made before a listener matches are not sent)")
             return False
+        if waited >= WARN_AFTER_S and not self.warned:
+            self.warned = True
+            self._warn(f"the first decision has waited {waited:.0f} s for {minimum} Q-map listener(s); it is made "
+                       f"without them {timeout_s - waited:.0f} s from now")
         return True

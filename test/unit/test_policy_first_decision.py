@@ -1,6 +1,6 @@
 """The first decision held for its Q-map listeners (policy_node.first_decision), on a hand-driven clock."""
 
-from policy_node.first_decision import FirstDecisionHold
+from policy_node.first_decision import WARN_AFTER_S, FirstDecisionHold
 
 
 class Clock:
@@ -30,31 +30,37 @@ def test_the_first_decision_waits_for_its_listeners_says_so_once_then_never_wait
     def enough(minimum: int) -> bool:
         return listening["count"] >= minimum
 
-    for _ in range(5):
+    for _ in range(3):
         assert hold.holds(2, 30.0, enough)
         clock.now += 1.0
     listening["count"] = 1
     assert hold.holds(2, 30.0, enough), "one listener of the two asked for"
-    assert len(warnings) == 1 and "waits for 2 subscriber(s)" in warnings[0] and infos == []
+    assert len(infos) == 1 and "waits for 2 subscriber(s)" in infos[0] and warnings == []
     listening["count"] = 2
     clock.now += 0.5
     assert not hold.holds(2, 30.0, enough)
-    assert infos == ["2 Q-map listener(s) after 5.5 s: deciding"]
+    assert infos[1:] == ["2 Q-map listener(s) after 3.5 s: deciding"] and warnings == []
     listening["count"] = 0  # the viewer died: later decisions do not wait
     assert not hold.holds(2, 30.0, enough)
-    assert len(warnings) == 1 and len(infos) == 1
+    assert len(infos) == 2 and warnings == []
 
 
-def test_without_listeners_the_first_decision_is_made_at_the_time_out_and_the_time_out_is_logged():
+def test_a_long_wait_is_warned_of_once_and_the_time_out_makes_the_decision_with_a_warning():
     hold, clock, warnings, infos = hold_and_lines()
     never = lambda minimum: False  # noqa: E731
-    assert hold.holds(1, 5.0, never)  # the clock starts at the first state it could act on
-    clock.now += 4.9
-    assert hold.holds(1, 5.0, never)
+    assert hold.holds(1, 12.0, never)  # the clock starts at the first state it could act on
+    clock.now += WARN_AFTER_S - 0.1
+    assert hold.holds(1, 12.0, never) and warnings == []
+    for _ in range(3):
+        clock.now += 0.1
+        assert hold.holds(1, 12.0, never)
+    assert len(warnings) == 1 and "has waited 5 s" in warnings[0] and "7 s from now" in warnings[0]
+    clock.now = 100.0 + 11.9
+    assert hold.holds(1, 12.0, never)
     clock.now += 0.1
-    assert not hold.holds(1, 5.0, never)
-    assert len(warnings) == 2 and "after 5 s: deciding without them" in warnings[1] and infos == []
-    assert not hold.holds(1, 5.0, never)
+    assert not hold.holds(1, 12.0, never)
+    assert len(warnings) == 2 and "after 12 s: deciding without them" in warnings[1] and len(infos) == 1
+    assert not hold.holds(1, 12.0, never)
     assert len(warnings) == 2
 
 
