@@ -86,6 +86,9 @@ def test_the_live_recording_holds_every_stream_and_one_outcome_and_q_map_per_act
     assert max(entities["/outcomes"].times["attempt"]) == ATTEMPTS
     viewer_log = (viewed_run / "logs" / "viewer.log").read_text()
     assert "grasp_cell view: stopped" in viewer_log
+    # the first decision waited for the viewer's Q-map reader (a loaded machine can match it after that decision)
+    assert json.loads((viewed_run / "summary.json").read_text())["node_params"]["policy_node"]["q_map_listeners"] == 1
+    assert "deciding without them" not in (viewed_run / "logs" / "policy_node.log").read_text()
 
 
 def test_an_evaluation_with_view_records_each_cell_beside_it(tmp_path):
