@@ -18,7 +18,9 @@ from cell_contract import names
 from ros_probe import RosProbe
 from test_reliability_crash import GRID, POLICY, SMALL_SIM, attempts_csv, cell, read_text
 
-RESTART_SEEN = ("the sim restarted", "the cell restarted")
+# the restart checks' words: a new sim's first heightmap older than the command's state (the cell restarted), or
+# the new sim ran the old command and its outcome came stamped before that state
+RESTART_SEEN = ("the sim restarted", "the cell restarted", "outcome stamped before the state it was decided on")
 
 
 def test_a_restarted_sims_clock_going_back_mixes_no_episodes(tmp_path):
