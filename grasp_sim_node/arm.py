@@ -53,11 +53,13 @@ def hand_orientation(closing_yaw: float) -> tuple[float, float, float, float]:
 
 
 class PandaArm:
-    def __init__(self, client: int, visual: bool = True, ik_iterations: int = 50):
+    def __init__(self, client: int, visual: bool = True, ik_iterations: int = 50, ik_stride: int = 1):
         """`visual` False: the same arm with nothing to render (see grasp_sim_node.backdrop); `ik_iterations`:
-        PyBullet's maxNumIterations per IK solution."""
+        PyBullet's maxNumIterations per IK solution; `ik_stride`: a Cartesian move solves the IK every this many
+        chunks of IK_EVERY steps and steps the joint targets in between along the straight joint-space line."""
         self.client = client
         self.ik_iterations = ik_iterations
+        self.ik_stride = ik_stride
         urdf = PANDA_URDF
         if not visual:
             urdf = invisible_urdf(PANDA_URDF)
@@ -179,9 +181,17 @@ class PandaArm:
         start, _ = self.tool_pose()
         position = np.asarray(position, dtype=float)
         chunks = max(1, steps // IK_EVERY)
+        solved_at, solved = 0, np.asarray(self._arm_target, dtype=float)  # the last IK waypoint and its joints
         for i in range(1, chunks + 1):
-            waypoint = start + (position - start) * (i / chunks)
-            self._hold(self.solve_ik(waypoint, orientation), self._finger_target)
+            if i > solved_at:
+                previous_at, previous = solved_at, solved
+                solved_at = min(solved_at + self.ik_stride, chunks)
+                solved = np.asarray(self.solve_ik(start + (position - start) * (solved_at / chunks), orientation))
+            if i == solved_at:
+                joints = solved
+            else:
+                joints = previous + (solved - previous) * ((i - previous_at) / (solved_at - previous_at))
+            self._hold(joints, self._finger_target)
             step_fn(IK_EVERY)
             if stop_when is not None and stop_when():
                 # back off to where the touch began: held where it was pushed to, the hand kept
@@ -225,8 +235,10 @@ class PandaArm:
         return all(abs(state[1]) < FINGER_STILL_SPEED for state in states)
 
     _finger_target = FINGER_OPEN
+    _arm_target = HOME_JOINTS
 
     def _hold(self, arm_joints, finger_target: float) -> None:
+        self._arm_target = tuple(arm_joints)
         p.setJointMotorControlArray(
             self.body, ARM_JOINTS, p.POSITION_CONTROL, targetPositions=list(arm_joints),
             forces=[ARM_FORCE] * len(ARM_JOINTS), physicsClientId=self.client,

@@ -21,13 +21,14 @@ from .backdrop import TABLE_URDF, StaticBackdrop, invisible_urdf
 from .camera import RGBDCamera
 from .cell_config import CellConfig
 from .objects import DROP_SPREAD_OF_FAMILY, FAMILY_OF_SET, NOVEL_SHAPE, TARGET_SHAPES_OF_SET, ObjectFactory, SceneObject
-from .rest import allow_sleep, at_rest, put_to_sleep
+from .rest import RestWatch, allow_sleep, at_rest, put_to_sleep
 from .scene_file import SceneEntry, parse_scene_file
 
 TIME_STEP = 1.0 / 240.0
 # Below this finger opening (m) the gripper counts as fully closed: whatever touches both fingers
 # then is pinched at an edge, not held between the pads.
 FULLY_CLOSED_OPENING = 0.004
+SLEEP_CHECK_EVERY = 4  # physics steps between RestWatch checks (CellConfig.sleep_each_at_rest): one IK chunk
 
 
 @dataclass
@@ -48,6 +49,7 @@ class GraspCell:
         self._build_world()
         self.rng = np.random.default_rng(config.seed)
         self.clock = StepCounter()
+        self.rest_watch = RestWatch()
         self.objects: list[SceneObject] = []
         self.grasp_attempts = 0
         self.scene_count = 0
@@ -71,7 +73,8 @@ class GraspCell:
         self.table = p.loadURDF(TABLE_URDF if visual else invisible_urdf(TABLE_URDF),
                                 physicsClientId=self.client)  # table top at z = 0
         p.changeDynamics(self.table, -1, lateralFriction=0.8, physicsClientId=self.client)
-        self.arm = PandaArm(self.client, visual=visual, ik_iterations=self.config.ik_iterations)
+        self.arm = PandaArm(self.client, visual=visual, ik_iterations=self.config.ik_iterations,
+                            ik_stride=self.config.ik_stride)
         if self.backdrop is not None:
             self.backdrop.bind(self.client, self.table, self.arm.body)
         self.camera = RGBDCamera(self.client, self.config.camera, self.backdrop)
@@ -113,6 +116,8 @@ class GraspCell:
         for _ in range(count):
             p.stepSimulation(physicsClientId=self.client)
             self.clock.steps += 1
+            if self.config.sleep_each_at_rest and self.clock.steps % SLEEP_CHECK_EVERY == 0:
+                self.rest_watch.check(self.client, [obj.body for obj in self.objects])
             if self.clock.listeners and self.clock.steps % self.clock.every == 0:
                 for listener in self.clock.listeners:
                     listener(self.sim_time)
@@ -159,6 +164,7 @@ class GraspCell:
             for obj in self.objects:
                 p.removeBody(obj.body, physicsClientId=self.client)
         self.objects = []
+        self.rest_watch.forget()
         self.arm.go_home()
         if self._scene_entries:
             self._place_scene_file()

@@ -61,9 +61,16 @@ class CellConfig:
     # The grasp's close ends once both fingers have stopped (arm.FINGER_STILL_SPEED), within 16-72 steps,
     # instead of always taking 72.
     close_until_still: bool = True
+    # Between settles, every object at rest at two checks in a row (every 4 steps) that touches something is put to
+    # sleep (grasp_sim_node.rest.RestWatch): what the hand lifted an object away from, or a pile a rolling cylinder
+    # left, stops costing solver work before the next settle.
+    sleep_each_at_rest: bool = False
     # per inverse-kinematics solution (PyBullet's maxNumIterations; it never reaches its residual here). 20 lowered
     # grasp success from 58.2 to 47.3 % on seeds 100-107 (results/physics-steps/), so it stays at 50.
     ik_iterations: int = 50
+    # A Cartesian move solves the IK every this many 4-step chunks (1: every chunk), the joint targets stepped along
+    # the joint-space line between two solutions in between (PandaArm.move_to).
+    ik_stride: int = 1
 
     def __post_init__(self) -> None:
         if self.object_set not in OBJECT_SETS:
@@ -76,6 +83,8 @@ class CellConfig:
             raise ValueError(f"solver_iterations must be in 1..1000, got {self.solver_iterations}")
         if not 1 <= self.ik_iterations <= 1000:
             raise ValueError(f"ik_iterations must be in 1..1000, got {self.ik_iterations}")
+        if not 1 <= self.ik_stride <= 8:
+            raise ValueError(f"ik_stride must be in 1..8, got {self.ik_stride}")
         if not 1 <= self.num_objects <= 30:
             raise ValueError(f"num_objects must be in 1..30, got {self.num_objects}")
         for name in ("max_failed_actions", "max_scene_actions"):

@@ -12,6 +12,13 @@ nothing sleeps that `at_rest` calls moving. That rule alone saved nothing in the
 every primitive, and a pile is one island, so it was rarely still for 2 s (results/physics-steps/). So a scene
 that settling finds at rest is put to sleep at once (`put_to_sleep`); a body that then moves faster than the
 threshold in the next step wakes by the same rule.
+
+Between settles a scene is only partly at rest: the arm's touch wakes the objects its links' bounding boxes
+overlap and every object whose box overlaps theirs (one island), and they stay awake until the next settle
+ends, while the hand lifts one object away or a cylinder rolls on alone. `RestWatch` puts each object to sleep
+that has been at rest at two checks in a row (a bounce's top is slow for one check, not two) and touches
+something; Bullet keeps it awake as long as an awake body's box overlaps its island, and lets it sleep as soon
+as none does.
 """
 
 from __future__ import annotations
@@ -38,6 +45,22 @@ def put_to_sleep(client: int, bodies) -> None:
     """Sleep now: the caller has seen the bodies at rest (`at_rest`)."""
     for body in bodies:
         p.changeDynamics(body, -1, activationState=p.ACTIVATION_STATE_SLEEP, physicsClientId=client)
+
+
+class RestWatch:
+    """Objects at rest at two checks in a row that touch something are put to sleep (see the module's text)."""
+
+    def __init__(self) -> None:
+        self._resting: set[int] = set()  # bodies at rest at the last check
+
+    def check(self, client: int, bodies) -> None:
+        resting = {body for body in bodies if at_rest(client, (body,))}
+        asleep = [body for body in resting & self._resting if p.getContactPoints(bodyA=body, physicsClientId=client)]
+        put_to_sleep(client, asleep)
+        self._resting = resting
+
+    def forget(self) -> None:
+        self._resting.clear()
 
 
 def allow_sleep(client: int, body: int) -> None:

@@ -1,0 +1,34 @@
+"""Per-seed outcome files of every setting of protocol.md, by ../physics-steps/measure.py's procedure (a file
+already written is kept, so a run resumes).
+
+Run from the repository root: `python results/physics-ik/measure.py [SETTING ...] [seeds=A-B]`.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import sys
+from pathlib import Path
+
+HERE = Path(__file__).resolve().parent
+SETTINGS = {
+    "reference": {},  # today's defaults
+    "sleep_each": {"sleep_each_at_rest": True},
+    "ik_stride2": {"ik_stride": 2},
+    "both": {"sleep_each_at_rest": True, "ik_stride": 2},
+    "ik_stride3_sleep": {"sleep_each_at_rest": True, "ik_stride": 3},  # measured only if `both` passes
+}
+
+
+def steps_script(name: str):
+    """A script of ../physics-steps/ as a module."""
+    spec = importlib.util.spec_from_file_location(f"physics_steps_{name}", HERE.parent / "physics-steps" / f"{name}.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+if __name__ == "__main__":
+    measure = steps_script("measure")
+    measure.SETTINGS, measure.HERE = SETTINGS, HERE
+    measure.main(sys.argv[1:] or [n for n in SETTINGS if n != "ik_stride3_sleep"])
