@@ -16,9 +16,11 @@ threshold in the next step wakes by the same rule.
 Between settles a scene is only partly at rest: the arm's touch wakes the objects its links' bounding boxes
 overlap and every object whose box overlaps theirs (one island), and they stay awake until the next settle
 ends, while the hand lifts one object away or a cylinder rolls on alone. `RestWatch` puts each object to sleep
-that has been at rest at two checks in a row (a bounce's top is slow for one check, not two) and touches
-something; Bullet keeps it awake as long as an awake body's box overlaps its island, and lets it sleep as soon
-as none does.
+that has been at rest at two checks in a row and touches something (Bullet itself wakes a body that gravity
+speeds up again, as at the top of a throw: the two guards are for what Bullet might keep asleep); Bullet keeps it
+awake as long as an awake body's box overlaps its island, and lets it sleep as soon as none does. Bullet also
+wakes a body turning faster than 0.01 rad/s (its threshold adds |w|^2 to |v|^2), so that is where a turning
+object really sleeps.
 """
 
 from __future__ import annotations

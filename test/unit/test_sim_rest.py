@@ -142,3 +142,78 @@ def test_the_adopted_physics_is_deterministic():
     config = CellConfig(seed=101)
     assert (config.sleeping, config.close_until_still, config.ik_iterations) == (True, True, 50)
     assert _outcomes(config) == _outcomes(CellConfig(seed=101))
+
+
+# The outcome sequence of `_outcomes(CellConfig(seed=101))` at commit 568e861, before sleep_each_at_rest and
+# ik_stride existed: with both off the cell must still give it.
+OUTCOMES_BEFORE_REST_WATCH = [
+    ("grasp", True, 7, 7, 0.620513, 0.000349), ("grasp", False, -1, 7, 0.498585, -0.106868),
+    ("grasp", True, 1, 6, 0.633581, 0.111219), ("push", False, -1, 6, 0.581789, -0.062363),
+    ("grasp", True, 2, 5, 0.639796, -0.048933), ("grasp", True, 6, 4, 0.521003, -0.037147),
+    ("grasp", False, -1, 4, 0.522744, -0.037376), ("push", True, 0, 4, 0.44332, -0.117783),
+]
+
+
+def test_the_physics_before_the_rest_watch_and_the_ik_stride_is_reproducible():
+    assert _outcomes(CellConfig(seed=101, sleep_each_at_rest=False, ik_stride=1)) == OUTCOMES_BEFORE_REST_WATCH
+
+
+def _woken(cell: GraspCell) -> None:
+    """Wake the settled (asleep) object without moving it."""
+    p.changeDynamics(cell.objects[0].body, -1, activationState=p.ACTIVATION_STATE_WAKE_UP, physicsClientId=cell.client)
+
+
+def test_sleep_each_at_rest_puts_a_woken_resting_object_back_to_sleep():
+    """Between settles (no settle runs here), only the rest watch puts a woken object at rest back to sleep."""
+    watched, unwatched = _cell(sleep_each_at_rest=True), _cell(sleep_each_at_rest=False)
+    try:
+        for cell in (watched, unwatched):
+            cell.step(240)  # at rest by Bullet's measure too (it wakes a body spinning faster than 0.01 rad/s)
+            _woken(cell)
+            cell.step(12)  # three checks of the watch, far from Bullet's own 2 s
+        assert _shift_under_force(watched) == 0.0
+        assert _shift_under_force(unwatched) > 0.01
+    finally:
+        watched.close()
+        unwatched.close()
+
+
+def test_the_arm_still_wakes_and_pushes_an_object_the_rest_watch_put_to_sleep():
+    cell = _cell(sleep_each_at_rest=True)
+    try:
+        obj = cell.objects[0]
+        cell.step(240)
+        _woken(cell)
+        cell.step(12)
+        assert _shift_under_force(cell) == 0.0
+        (x, y, _), _ = cell.object_pose(obj)
+        assert cell.push(x - 0.05, y, 0.02, 0.0).success
+        assert cell.object_pose(obj)[0][0] - x > 0.02
+    finally:
+        cell.close()
+
+
+def _tool_path(ik_stride: int) -> tuple[list[np.ndarray], int]:
+    """The tool's position every 4 steps of a 20 cm lift and a 22 cm traverse in free space, and the IK solutions."""
+    cell = _cell(ik_stride=ik_stride)
+    arm, path = cell.arm, []
+    solve, solutions = arm.solve_ik, []
+    arm.solve_ik = lambda *args: solutions.append(1) or solve(*args)
+    try:
+        orientation = hand_orientation(0.4)
+        arm.teleport_to((0.5, 0.1, 0.15), orientation)
+        solutions.clear()
+        for goal in ((0.5, 0.1, 0.35), (0.6, -0.1, 0.35)):
+            arm.move_to(goal, orientation, 96, lambda n: (cell.step(n), path.append(arm.tool_pose()[0])))
+    finally:
+        cell.close()
+    return path, len(solutions)
+
+
+def test_an_ik_stride_of_two_solves_half_as_often_on_nearly_the_same_path():
+    every_chunk, solutions_every_chunk = _tool_path(1)
+    every_second, solutions_every_second = _tool_path(2)
+    assert (solutions_every_chunk, solutions_every_second) == (48, 24)
+    deviation = [float(np.linalg.norm(a - b)) for a, b in zip(every_chunk, every_second)]
+    # the straight lift within 0.5 mm; at the corner the second move starts up to 3 mm off, and ends within 0.5 mm
+    assert max(deviation[:24]) < 0.0005 and max(deviation) < 0.003 and deviation[-1] < 0.0005
