@@ -25,7 +25,6 @@ object really sleeps.
 
 from __future__ import annotations
 
-import numpy as np
 import pybullet as p
 
 REST_SPEED = 0.01  # m/s: an object slower than this, and spinning slower than REST_SPIN, is at rest
@@ -36,11 +35,14 @@ SLEEP_THRESHOLD = REST_SPEED * REST_SPEED
 
 def at_rest(client: int, bodies, speed: float = REST_SPEED, spin: float = REST_SPIN) -> bool:
     """Whether every body moves slower than `speed` and spins slower than `spin`."""
-    for body in bodies:
-        linear, angular = p.getBaseVelocity(body, physicsClientId=client)
-        if np.linalg.norm(linear) > speed or np.linalg.norm(angular) > spin:
-            return False
-    return True
+    return all(_slow(p.getBaseVelocity(body, physicsClientId=client), speed, spin) for body in bodies)
+
+
+def _slow(velocity, speed: float = REST_SPEED, spin: float = REST_SPIN) -> bool:
+    """`velocity` (linear, angular) within `speed` and `spin` (sums of squares: a tenth of np.linalg.norm's time,
+    which checks every few steps of every object felt)."""
+    (vx, vy, vz), (wx, wy, wz) = velocity
+    return vx * vx + vy * vy + vz * vz <= speed * speed and wx * wx + wy * wy + wz * wz <= spin * spin
 
 
 def put_to_sleep(client: int, bodies) -> None:
@@ -54,15 +56,26 @@ class RestWatch:
 
     def __init__(self) -> None:
         self._resting: set[int] = set()  # bodies at rest at the last check
+        self._asleep: dict[int, tuple] = {}  # body -> its velocity when put to sleep
 
     def check(self, client: int, bodies) -> None:
-        resting = {body for body in bodies if at_rest(client, (body,))}
-        asleep = [body for body in resting & self._resting if p.getContactPoints(bodyA=body, physicsClientId=client)]
+        resting, still_asleep, velocity_of = set(), {}, {}
+        for body in bodies:
+            velocity = velocity_of[body] = p.getBaseVelocity(body, physicsClientId=client)
+            if self._asleep.get(body) == velocity:  # not integrated since: still asleep, nothing to do
+                resting.add(body)
+                still_asleep[body] = velocity
+            elif _slow(velocity):
+                resting.add(body)
+        asleep = [body for body in (resting & self._resting) - still_asleep.keys()
+                  if p.getContactPoints(bodyA=body, physicsClientId=client)]
         put_to_sleep(client, asleep)
+        self._asleep = still_asleep | {body: velocity_of[body] for body in asleep}
         self._resting = resting
 
     def forget(self) -> None:
         self._resting.clear()
+        self._asleep.clear()
 
 
 def allow_sleep(client: int, body: int) -> None:
