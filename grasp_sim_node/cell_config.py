@@ -63,13 +63,18 @@ class CellConfig:
     close_until_still: bool = True
     # Between settles, every object at rest at two checks in a row (every 4 steps) that touches something is put to
     # sleep (grasp_sim_node.rest.RestWatch): what the hand lifted an object away from, or a pile a rolling cylinder
-    # left, stops costing solver work before the next settle.
-    sleep_each_at_rest: bool = False
-    # per inverse-kinematics solution (PyBullet's maxNumIterations; it never reaches its residual here). 20 lowered
+    # left, stops costing solver work before the next settle. Grasp success and pushes that move an object within
+    # the intervals of the physics before, over 24 seeds (results/physics-ik/).
+    sleep_each_at_rest: bool = True
+    # per inverse-kinematics solution (PyBullet's maxNumIterations; the null-space task holds it about 2 mm off the
+    # target, so it never reaches its residual and runs them all: results/physics-ik/). 20 lowered
     # grasp success from 58.2 to 47.3 % on seeds 100-107 (results/physics-steps/), so it stays at 50.
     ik_iterations: int = 50
     # A Cartesian move solves the IK every this many 4-step chunks (1: every chunk), the joint targets stepped along
-    # the joint-space line between two solutions in between (PandaArm.move_to).
+    # the joint-space line between two solutions in between (PandaArm.move_to). Each solution starts from the arm's
+    # lagging state, so fewer of them bring the arm less near a pose it reaches badly: 2 and 3 passed the outcome
+    # rule but, with the rest watch, missed the isolated cube of scenes/adversarial/05_cubes_2x2 (the descent
+    # ended 4.2 and 5.4 cm above its target, not 2.5), so it stays at 1 (results/physics-ik/).
     ik_stride: int = 1
 
     def __post_init__(self) -> None:

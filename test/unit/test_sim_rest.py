@@ -136,11 +136,12 @@ def _outcomes(config: CellConfig, actions: int = 8) -> list[tuple]:
 
 
 def test_the_adopted_physics_is_deterministic():
-    """One seed and one command sequence give one sequence of outcomes with sleeping objects and the close that
-    ends when the fingers stop (the defaults results/physics-steps/ adopted): a sleeping body wakes the same way
-    every run."""
+    """One seed and one command sequence give one sequence of outcomes with sleeping objects, the close that
+    ends when the fingers stop (the defaults results/physics-steps/ adopted) and the rest watch
+    (results/physics-ik/): a sleeping body wakes the same way every run."""
     config = CellConfig(seed=101)
     assert (config.sleeping, config.close_until_still, config.ik_iterations) == (True, True, 50)
+    assert (config.sleep_each_at_rest, config.ik_stride) == (True, 1)
     assert _outcomes(config) == _outcomes(CellConfig(seed=101))
 
 
