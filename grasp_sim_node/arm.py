@@ -175,17 +175,19 @@ class PandaArm:
         """Place the arm at an IK solution instantly (the collision-free approach above the table)."""
         self._hold(self._ik_pose(position, orientation), self._finger_target)
 
-    def move_to(self, position, orientation, steps: int, step_fn, stop_when=None) -> bool:
+    def move_to(self, position, orientation, steps: int, step_fn, stop_when=None, ik_stride: int | None = None) -> bool:
         """Follow a straight Cartesian line to `position` over `steps` physics steps; with `stop_when`,
-        a guarded move: it stops where the tool is once `stop_when()` is true. True if it got there."""
+        a guarded move: it stops where the tool is once `stop_when()` is true. True if it got there.
+        `ik_stride`: this move's own (default: the arm's)."""
         start, _ = self.tool_pose()
         position = np.asarray(position, dtype=float)
         chunks = max(1, steps // IK_EVERY)
+        stride = ik_stride or self.ik_stride
         solved_at, solved = 0, np.asarray(self._arm_target, dtype=float)  # the last IK waypoint and its joints
         for i in range(1, chunks + 1):
             if i > solved_at:
                 previous_at, previous = solved_at, solved
-                solved_at = min(solved_at + self.ik_stride, chunks)
+                solved_at = min(solved_at + stride, chunks)
                 solved = np.asarray(self.solve_ik(start + (position - start) * (solved_at / chunks), orientation))
             if i == solved_at:
                 joints = solved

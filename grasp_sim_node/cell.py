@@ -304,7 +304,7 @@ class GraspCell:
         # fingers 1 cm into a 10 cm bar's ends and then carried it off between them).
         arm.move_to((x, y, grasp_z), orientation, 96, self.step, stop_when=arm.resting_on_something)
         arm.set_fingers(0.0, 72, self.step, until_still=self.config.close_until_still)
-        arm.move_to((x, y, grasp_z + 0.20), orientation, 96, self.step)
+        arm.move_to((x, y, grasp_z + 0.20), orientation, 96, self.step, ik_stride=self.config.lift_ik_stride)
         lifted = [o for o in self.objects if self._lowest_point(o) > self.config.lift_height]
         lifted.sort(key=lambda o: -self.object_pose(o)[0][2])
         open_enough = arm.finger_opening() > FULLY_CLOSED_OPENING

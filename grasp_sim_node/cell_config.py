@@ -76,6 +76,9 @@ class CellConfig:
     # rule but, with the rest watch, missed the isolated cube of scenes/adversarial/05_cubes_2x2 (the descent
     # ended 4.2 and 5.4 cm above its target, not 2.5), so it stays at 1 (results/physics-ik/).
     ik_stride: int = 1
+    # the grasp's lift alone solves the IK every this many chunks (the object is held by then: the descent, where the
+    # stride lost reach, keeps ik_stride)
+    lift_ik_stride: int = 1
 
     def __post_init__(self) -> None:
         if self.object_set not in OBJECT_SETS:
@@ -88,8 +91,9 @@ class CellConfig:
             raise ValueError(f"solver_iterations must be in 1..1000, got {self.solver_iterations}")
         if not 1 <= self.ik_iterations <= 1000:
             raise ValueError(f"ik_iterations must be in 1..1000, got {self.ik_iterations}")
-        if not 1 <= self.ik_stride <= 8:
-            raise ValueError(f"ik_stride must be in 1..8, got {self.ik_stride}")
+        for name in ("ik_stride", "lift_ik_stride"):
+            if not 1 <= getattr(self, name) <= 8:
+                raise ValueError(f"{name} must be in 1..8, got {getattr(self, name)}")
         if not 1 <= self.num_objects <= 30:
             raise ValueError(f"num_objects must be in 1..30, got {self.num_objects}")
         for name in ("max_failed_actions", "max_scene_actions"):

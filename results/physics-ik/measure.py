@@ -11,12 +11,14 @@ import sys
 from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
+BEFORE = {"sleep_each_at_rest": False, "ik_stride": 1, "lift_ik_stride": 1}  # the physics before (the defaults then)
 SETTINGS = {
-    "reference": {},  # today's defaults
-    "sleep_each": {"sleep_each_at_rest": True},
-    "ik_stride2": {"ik_stride": 2},
-    "both": {"sleep_each_at_rest": True, "ik_stride": 2},
-    "ik_stride3_sleep": {"sleep_each_at_rest": True, "ik_stride": 3},  # measured only if `both` passes
+    "reference": BEFORE,
+    "sleep_each": dict(BEFORE, sleep_each_at_rest=True),
+    "ik_stride2": dict(BEFORE, ik_stride=2),
+    "both": dict(BEFORE, sleep_each_at_rest=True, ik_stride=2),
+    "ik_stride3_sleep": dict(BEFORE, sleep_each_at_rest=True, ik_stride=3),  # measured once `both` passed
+    "lift_stride3": dict(BEFORE, sleep_each_at_rest=True, lift_ik_stride=3),  # protocol.md's addendum
 }
 
 
@@ -31,4 +33,4 @@ def steps_script(name: str):
 if __name__ == "__main__":
     measure = steps_script("measure")
     measure.SETTINGS, measure.HERE = SETTINGS, HERE
-    measure.main(sys.argv[1:] or [n for n in SETTINGS if n != "ik_stride3_sleep"])
+    measure.main(sys.argv[1:] or ["reference", "sleep_each", "ik_stride2", "both"])
