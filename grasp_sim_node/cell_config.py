@@ -76,9 +76,10 @@ class CellConfig:
     # rule but, with the rest watch, missed the isolated cube of scenes/adversarial/05_cubes_2x2 (the descent
     # ended 4.2 and 5.4 cm above its target, not 2.5), so it stays at 1 (results/physics-ik/).
     ik_stride: int = 1
-    # the grasp's lift alone solves the IK every this many chunks (the object is held by then: the descent, where the
-    # stride lost reach, keeps ik_stride)
-    lift_ik_stride: int = 1
+    # the grasp's lift alone solves the IK every this many chunks (the descent, where the stride lost reach, keeps
+    # ik_stride): 3 takes a grasp from 58 IK solutions to 42. With sleep_each_at_rest: grasp success and pushes that
+    # move an object within the intervals of the physics before, over 24 seeds (results/physics-ik/).
+    lift_ik_stride: int = 3
 
     def __post_init__(self) -> None:
         if self.object_set not in OBJECT_SETS:

@@ -137,16 +137,16 @@ def _outcomes(config: CellConfig, actions: int = 8) -> list[tuple]:
 
 def test_the_adopted_physics_is_deterministic():
     """One seed and one command sequence give one sequence of outcomes with sleeping objects, the close that
-    ends when the fingers stop (the defaults results/physics-steps/ adopted) and the rest watch
-    (results/physics-ik/): a sleeping body wakes the same way every run."""
+    ends when the fingers stop (the defaults results/physics-steps/ adopted), the rest watch and the lift's IK every
+    third chunk (results/physics-ik/): a sleeping body wakes the same way every run."""
     config = CellConfig(seed=101)
     assert (config.sleeping, config.close_until_still, config.ik_iterations) == (True, True, 50)
-    assert (config.sleep_each_at_rest, config.ik_stride) == (True, 1)
+    assert (config.sleep_each_at_rest, config.ik_stride, config.lift_ik_stride) == (True, 1, 3)
     assert _outcomes(config) == _outcomes(CellConfig(seed=101))
 
 
 # The outcome sequence of `_outcomes(CellConfig(seed=101))` at commit 568e861, before sleep_each_at_rest and
-# ik_stride existed: with both off the cell must still give it.
+# the IK strides existed: with them off the cell must still give it.
 OUTCOMES_BEFORE_REST_WATCH = [
     ("grasp", True, 7, 7, 0.620513, 0.000349), ("grasp", False, -1, 7, 0.498585, -0.106868),
     ("grasp", True, 1, 6, 0.633581, 0.111219), ("push", False, -1, 6, 0.581789, -0.062363),
@@ -156,7 +156,8 @@ OUTCOMES_BEFORE_REST_WATCH = [
 
 
 def test_the_physics_before_the_rest_watch_and_the_ik_stride_is_reproducible():
-    assert _outcomes(CellConfig(seed=101, sleep_each_at_rest=False, ik_stride=1)) == OUTCOMES_BEFORE_REST_WATCH
+    before = CellConfig(seed=101, sleep_each_at_rest=False, ik_stride=1, lift_ik_stride=1)
+    assert _outcomes(before) == OUTCOMES_BEFORE_REST_WATCH
 
 
 def _woken(cell: GraspCell) -> None:
@@ -196,7 +197,7 @@ def test_the_arm_still_wakes_and_pushes_an_object_the_rest_watch_put_to_sleep():
 
 def _tool_path(ik_stride: int) -> tuple[list[np.ndarray], int]:
     """The tool's position every 4 steps of a 20 cm lift and a 22 cm traverse in free space, and the IK solutions."""
-    cell = _cell(ik_stride=ik_stride)
+    cell = _cell(ik_stride=ik_stride)  # every move here takes the arm's stride
     arm, path = cell.arm, []
     solve, solutions = arm.solve_ik, []
     arm.solve_ik = lambda *args: solutions.append(1) or solve(*args)
@@ -218,3 +219,24 @@ def test_an_ik_stride_of_two_solves_half_as_often_on_nearly_the_same_path():
     deviation = [float(np.linalg.norm(a - b)) for a, b in zip(every_chunk, every_second)]
     # the straight lift within 0.5 mm; at the corner the second move starts up to 3 mm off, and ends within 0.5 mm
     assert max(deviation[:24]) < 0.0005 and max(deviation) < 0.003 and deviation[-1] < 0.0005
+
+
+def _grasp_ik_solutions(**changes) -> tuple[int, bool]:
+    """IK solutions of one grasp of the settled single object at its centre, and whether it held it."""
+    cell = _cell(**changes)
+    solve, solutions = cell.arm.solve_ik, []
+    cell.arm.solve_ik = lambda *args: solutions.append(1) or solve(*args)
+    try:
+        obj = cell.objects[0]
+        (x, y, z), _ = cell.object_pose(obj)
+        success = cell.grasp(x, y, z + obj.scale[2] / 2, 0.0).success
+    finally:
+        cell.close()
+    return len(solutions), success
+
+
+def test_a_lift_ik_stride_of_three_solves_the_lift_a_third_as_often_and_still_lifts():
+    every_chunk, held = _grasp_ik_solutions(lift_ik_stride=1)
+    every_third, still_held = _grasp_ik_solutions(lift_ik_stride=3)
+    assert every_chunk - every_third == 24 - 8  # the lift's 24 chunks
+    assert held and still_held
