@@ -54,7 +54,7 @@ def _instrument() -> None:
     GraspCell.settle = _in_phase(lambda outer, *a, **k: f"{outer}: settle", GraspCell.settle)
     GraspCell.reset_scene = _in_phase(lambda outer, *a, **k: f"{outer}: new scene", GraspCell.reset_scene)
     arm = arm_module.PandaArm
-    arm.move_to = _in_phase(lambda outer, self, pos, ori, steps, fn, stop_when=None:
+    arm.move_to = _in_phase(lambda outer, self, pos, ori, steps, fn, stop_when=None, **k:
                             f"{outer}: move {steps}{' guarded' if stop_when else ''}", arm.move_to)
     arm.set_fingers = _in_phase(lambda outer, self, opening, steps, fn, **k: f"{outer}: fingers {steps}", arm.set_fingers)
     arm.reachable_closing_yaw = _in_phase(lambda outer, *a: f"{outer}: choose yaw", arm.reachable_closing_yaw)
