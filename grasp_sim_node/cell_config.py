@@ -61,9 +61,25 @@ class CellConfig:
     # The grasp's close ends once both fingers have stopped (arm.FINGER_STILL_SPEED), within 16-72 steps,
     # instead of always taking 72.
     close_until_still: bool = True
-    # per inverse-kinematics solution (PyBullet's maxNumIterations; it never reaches its residual here). 20 lowered
+    # Between settles, every object at rest at two checks in a row (every 4 steps) that touches something is put to
+    # sleep (grasp_sim_node.rest.RestWatch): what the hand lifted an object away from, or a pile a rolling cylinder
+    # left, stops costing solver work before the next settle. Grasp success and pushes that move an object within
+    # the intervals of the physics before, over 24 seeds (results/physics-ik/).
+    sleep_each_at_rest: bool = True
+    # per inverse-kinematics solution (PyBullet's maxNumIterations; the null-space task holds it about 2 mm off the
+    # target, so it never reaches its residual and runs them all: results/physics-ik/). 20 lowered
     # grasp success from 58.2 to 47.3 % on seeds 100-107 (results/physics-steps/), so it stays at 50.
     ik_iterations: int = 50
+    # A Cartesian move solves the IK every this many 4-step chunks (1: every chunk), the joint targets stepped along
+    # the joint-space line between two solutions in between (PandaArm.move_to). Each solution starts from the arm's
+    # lagging state, so fewer of them bring the arm less near a pose it reaches badly: 2 and 3 passed the outcome
+    # rule but, with the rest watch, missed the isolated cube of scenes/adversarial/05_cubes_2x2 (the descent
+    # ended 4.2 and 5.4 cm above its target, not 2.5), so it stays at 1 (results/physics-ik/).
+    ik_stride: int = 1
+    # the grasp's lift alone solves the IK every this many chunks (the descent, where the stride lost reach, keeps
+    # ik_stride): 3 takes a grasp from 58 IK solutions to 42. With sleep_each_at_rest: grasp success and pushes that
+    # move an object within the intervals of the physics before, over 24 seeds (results/physics-ik/).
+    lift_ik_stride: int = 3
 
     def __post_init__(self) -> None:
         if self.object_set not in OBJECT_SETS:
@@ -76,6 +92,9 @@ class CellConfig:
             raise ValueError(f"solver_iterations must be in 1..1000, got {self.solver_iterations}")
         if not 1 <= self.ik_iterations <= 1000:
             raise ValueError(f"ik_iterations must be in 1..1000, got {self.ik_iterations}")
+        for name in ("ik_stride", "lift_ik_stride"):
+            if not 1 <= getattr(self, name) <= 8:
+                raise ValueError(f"{name} must be in 1..8, got {getattr(self, name)}")
         if not 1 <= self.num_objects <= 30:
             raise ValueError(f"num_objects must be in 1..30, got {self.num_objects}")
         for name in ("max_failed_actions", "max_scene_actions"):
