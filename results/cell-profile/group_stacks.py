@@ -25,7 +25,9 @@ RULES = (
     ("grasp_sim_node", "primitives", "publishing s'", ("_publish_state",)),
     ("grasp_sim_node", "primitives", "physics (stepping)", ("GraspCell.grasp", "GraspCell.push", "GraspCell.step",
                                                             "PandaArm.move_to", "settle")),
-    ("policy_node", "MainThread", "decision", ("ActingMixin.decide",)),
+    ("policy_node", "MainThread", "decision", ("ActingMixin.decide", "DQNAgent.decide")),
+    # before the learner thread, the update ran on the main thread after the command was sent
+    ("policy_node", "MainThread", "update", ("DQNAgent.learn", "LearningMixin.learn")),
     ("policy_node", "MainThread", "receiving a state", ("PolicyNode._on_image", "_on_heightmap", "on_state")),
     ("policy_node", "learner", "checkpoint", ("save_checkpoint", "CheckpointMixin.save", "Checkpoint")),
     ("policy_node", "learner", "update", ("LearningMixin.learn",)),
