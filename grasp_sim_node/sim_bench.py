@@ -62,3 +62,27 @@ def bench_figures(attempts: int = 30, renders: int = 10, seed: int = 0) -> dict:
                                                             "render, one core"},
         "sim_scripted_grasp_success": {"value": round(successes / attempts, 3), "attempts": attempts},
     }
+
+
+def replayed_actions_per_s(actions, seed: int = 0) -> dict:
+    """The sim alone executing a learning cell's own commands: `actions` is (primitive, x, y, z, yaw) in the order
+    the cell sent them, each run on a default scene of `seed` with its s' render, no ROS. The cell's primitives
+    cost more than scripted grasps at object centres (pushes, grasps at cells a policy chose, the settles and
+    resets they bring), so this is the sim's own rate on the very work the cell did; the scene may drift from the
+    cell's where the two physics runs part."""
+    cell = GraspCell(CellConfig(seed=seed))
+    physics_s, total_s = 0.0, 0.0
+    try:
+        for primitive, x, y, z, yaw in actions:
+            execute = cell.grasp if primitive == "grasp" else cell.push
+            start = time.perf_counter()
+            execute(x, y, z, yaw)
+            physics_done = time.perf_counter()
+            cell.render()
+            physics_s += physics_done - start
+            total_s += time.perf_counter() - start
+    finally:
+        cell.close()
+    count = len(actions)
+    return {"actions_per_s": round(count / total_s, 2) if total_s else None,
+            "physics_ms_per_action": round(1e3 * physics_s / count, 2) if count else None, "actions": count}

@@ -14,6 +14,7 @@ from pathlib import Path
 
 from grasp_cell.cell.run import RunSpec, run_cell
 from grasp_cell.cell.run_directory import RunDirectory
+from grasp_sim_node.sim_bench import replayed_actions_per_s
 
 
 def _median(rows: list[dict], column: str) -> float | None:
@@ -48,11 +49,17 @@ def timed_cell_run(attempts: int, warmup: int, seed: int, view: bool = False) ->
     return timed_span(rows, warmup), summary, len(rows)
 
 
+def commands_of(rows: list[dict]) -> list[tuple[str, float, float, float, float]]:
+    """(primitive, x, y, z, yaw) of each attempts.csv row, in order: what the cell sent its sim."""
+    return [(r["primitive"], float(r["x"]), float(r["y"]), float(r["z"]), float(r["yaw"])) for r in rows]
+
+
 def bench_figures(attempts: int = 100, warmup: int = 10, seed: int = 0) -> dict:
     span, summary, actions_run = timed_cell_run(attempts, warmup, seed)
     if span is None:
         return {"error": f"the cell completed {actions_run} actions: too few to time ({summary.get('error')})"}
     wall, grasps, actions, timed = span["wall_s"], span["grasps"], span["actions"], span["rows"]
+    replayed = replayed_actions_per_s(commands_of(timed[1:]), seed)
     return {
         "cell_grasp_attempts_per_s": {
             "value": round(grasps / wall, 2), "actions_per_s": round(actions / wall, 2),
@@ -63,4 +70,7 @@ def bench_figures(attempts: int = 100, warmup: int = 10, seed: int = 0) -> dict:
             "decision_ms_median": _median(timed, "decision_ms"), "update_ms_median": _median(timed, "update_ms"),
             "success_rate": summary.get("success_rate"),
         },
+        "sim_alone_on_the_cells_actions": dict(
+            replayed, reference_note="the sim alone (one process, no ROS) executing the timed actions' own commands "
+                                     "in order, each with its s' render: the sim's rate on the work this cell did"),
     }

@@ -72,6 +72,13 @@ def limits(report: dict) -> dict:
             "ok": actions / sim_only >= CELL_RATIO_TARGET,
             "reference_note": f"target: the cell's actions/s at least {CELL_RATIO_TARGET:.0%} of the sim's own "
                               "primitives/s (a scripted grasp with its s' render)"}
+    replayed = (report.get("cell", {}).get("sim_alone_on_the_cells_actions") or {}).get("actions_per_s")
+    if isinstance(actions, (int, float)) and isinstance(replayed, (int, float)) and replayed:
+        out["cell_actions_ratio_to_sim_on_its_actions"] = {
+            "value": round(actions / replayed, 3), "reference": CELL_RATIO_TARGET, "comparison": ">=",
+            "ok": actions / replayed >= CELL_RATIO_TARGET, "sim_actions_per_s": replayed,
+            "reference_note": "the cell's actions/s against the sim alone executing the same commands (the cell "
+                              "section's sim_alone_on_the_cells_actions): the same target, on the same work"}
     if cell is not None and "limit_attempts_per_s" in out:
         out["cell_ratio_to_limit"] = round(cell / out["limit_attempts_per_s"], 3)
         out["cell_ratio_to_critical_path"] = round(cell / out["critical_path_attempts_per_s"], 3)

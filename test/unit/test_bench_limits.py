@@ -54,3 +54,13 @@ def test_limits_without_the_cell_or_a_part_say_only_what_was_measured():
 
 def test_the_cell_section_runs_last_after_its_parts():
     assert SECTION_NAMES[-1] == "cell" and {"sim", "heightmap", "policy", "transport"} <= set(SECTION_NAMES)
+
+
+def test_limits_compare_the_cells_actions_with_the_sim_on_the_same_commands():
+    """The sim alone replaying the cell's own commands is the reference on the same work; without it, no ratio."""
+    with_replay = report(rate=3.0, actions=5.0)
+    with_replay["cell"]["sim_alone_on_the_cells_actions"] = {"actions_per_s": 6.25, "actions": 100}
+    ratio = limits(with_replay)["cell_actions_ratio_to_sim_on_its_actions"]
+    assert {k: ratio[k] for k in ("value", "reference", "ok", "sim_actions_per_s")} == {
+        "value": 0.8, "reference": CELL_RATIO_TARGET, "ok": True, "sim_actions_per_s": 6.25}
+    assert limits(report(rate=3.0, actions=5.0)).get("cell_actions_ratio_to_sim_on_its_actions") is None
