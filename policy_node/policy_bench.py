@@ -140,7 +140,7 @@ def _gmac(network: str, grid=(224, 224)) -> float:
 
 
 def bench_figures(repeats: int = 20, threads: int = 2, device: str = "cpu", network: str = AgentConfig.network,
-                  precision: str = "auto") -> dict:
+                  precision: str = "auto", allocator_rounds: int = 2) -> dict:
     """Decision ms, update ms and bytes per experience of the policy core, with their references.
 
     `precision` 'auto' uses bf16 convolutions where the CPU has native bf16 (see precision.resolve_precision);
@@ -167,7 +167,8 @@ def bench_figures(repeats: int = 20, threads: int = 2, device: str = "cpu", netw
             start = time.perf_counter()  # the online (executed-pixel) step alone, for the split
             agent._gradient_step([s], [d.primitive_index], [d.rotation], [d.row], [d.col], [0.0])
             online.append((time.perf_counter() - start) * 1e3)
-        kept, glibc, kept_faults, glibc_faults = _decisions_by_allocator(max(6, repeats // 2), threads, network)
+        kept, glibc, kept_faults, glibc_faults = _decisions_by_allocator(max(6, repeats // 2), threads, network,
+                                                                      allocator_rounds)
         sizes = [encode_state(s).nbytes for s in scenes]
         fp32 = _fp32_decisions(network, device, max(5, repeats // 2), scenes) if agent.compute_dtype is not None else None
         automatic, automatic_means = _automatic_thread_decisions(network, device, precision, max(6, repeats // 2), scenes)

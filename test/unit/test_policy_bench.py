@@ -10,10 +10,14 @@ from policy_node.state import encode_state
 
 @pytest.mark.slow  # times the network on full-size heightmaps
 def test_bench_figures_are_json_and_carry_their_references():
-    figures = bench_figures(repeats=2)
+    figures = bench_figures(repeats=2, allocator_rounds=1)
     json.dumps(figures)
-    for key in ("decision_ms", "decision_ms_grasp_only", "update_ms", "online_update_ms", "replay_bytes_per_experience"):
+    for key in ("decision_ms", "decision_ms_grasp_only", "decision_ms_kept_memory", "update_ms", "online_update_ms",
+                "replay_bytes_per_experience"):
         assert figures[key]["value"] > 0 and "reference_name" in figures[key]
+    kept = figures["decision_ms_kept_memory"]  # each setting timed in its own child process
+    assert kept["reference"] == figures["decision_ms_glibc_allocator"]["value"] > 0
+    assert kept["page_faults_per_decision"] < kept["reference_page_faults_per_decision"]
     assert figures["decision_ms"]["reference"] == DECISION_TARGET_MS
     assert figures["replay_bytes_per_experience"]["reference"] == 100_000
     assert figures["setup"]["threads"] == 2 and figures["setup"]["rotations"] == 16
