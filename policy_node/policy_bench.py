@@ -63,10 +63,11 @@ def _median_ms(samples) -> dict:
             "p90": round(samples[int(0.9 * (len(samples) - 1))], 2), "unit": "ms"}
 
 
-def _fp32_decisions(network: str, device: str, repeats: int, scenes) -> list[float]:
-    """fp32 decisions on the threads torch has now."""
-    agent = DQNAgent(AgentConfig(network=network, device=device, precision="fp32", seed=0,
-                                 threads=torch.get_num_threads()), eval_mode=True)
+def _fp32_decisions(network: str, device: str, repeats: int, scenes, threads: int) -> list[float]:
+    """fp32 decisions on `threads` torch threads (named, not read from torch: an update timed before leaves torch
+    on its own learn threads)."""
+    agent = DQNAgent(AgentConfig(network=network, device=device, precision="fp32", seed=0, threads=threads),
+                     eval_mode=True)
     for k in range(3):
         agent.decide(scenes[k])
     return [agent.decide(scenes[k % len(scenes)]).decision_ms for k in range(repeats)]
@@ -170,14 +171,14 @@ def bench_figures(repeats: int = 20, threads: int = 2, device: str = "cpu", netw
         kept, glibc, kept_faults, glibc_faults = _decisions_by_allocator(max(6, repeats // 2), threads, network,
                                                                       allocator_rounds)
         sizes = [encode_state(s).nbytes for s in scenes]
-        fp32 = _fp32_decisions(network, device, max(5, repeats // 2), scenes) if agent.compute_dtype is not None else None
+        fp32 = _fp32_decisions(network, device, max(5, repeats // 2), scenes, threads) if agent.compute_dtype is not None else None
         automatic, automatic_means = _automatic_thread_decisions(network, device, precision, max(6, repeats // 2), scenes)
         grasp_only = _grasp_only_decisions(network, device, precision, threads, max(5, repeats // 2), scenes)
         cell_threads = resolve_threads(0, 0)[1]
         cell_updates = (_updates_on(cell_threads, network, device, precision, max(5, repeats // 2), scenes)
                         if cell_threads != threads else None)
         # every CPU preset by the same procedure (fp32 decisions back to back); the reference is one of them
-        by_network = {name: _fp32_decisions(name, device, max(5, repeats // 2), scenes) for name in CPU_NETWORKS}
+        by_network = {name: _fp32_decisions(name, device, max(5, repeats // 2), scenes, threads) for name in CPU_NETWORKS}
         reference_decisions = by_network[REFERENCE_NETWORK]
         reference_updates = _updates_on(cell_threads, REFERENCE_NETWORK, device, "fp32", max(5, repeats // 2), scenes)
     finally:

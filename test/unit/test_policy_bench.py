@@ -25,3 +25,19 @@ def test_bench_figures_are_json_and_carry_their_references():
 
 def test_synthetic_tabletop_compresses_like_a_rendered_scene():
     assert encode_state(synthetic_tabletop(0)).nbytes < 100_000
+
+
+def test_the_networks_decisions_run_on_the_threads_named_whatever_torch_was_left_on():
+    """An update timed before leaves torch on the learn threads (1); the by-network decisions must still run on the
+    bench's 2, as their JSON says."""
+    import torch
+
+    from policy_node.policy_bench import _fp32_decisions
+
+    previous = torch.get_num_threads()
+    try:
+        torch.set_num_threads(1)
+        _fp32_decisions("narrow", "cpu", 1, [synthetic_tabletop(seed) for seed in range(3)], threads=2)
+        assert torch.get_num_threads() == 2
+    finally:
+        torch.set_num_threads(previous)
