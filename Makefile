@@ -5,7 +5,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.grasp_cell-installed
 VIEW_STAMP := $(VENV)/.grasp_cell-view-installed
-PYTEST_WORKERS ?= 2
+PYTEST_WORKERS ?= 3
 
 .PHONY: demo demo-train test test-fast lint bench view-deps clean-venv
 
@@ -41,8 +41,8 @@ demo: $(STAMP)
 demo-train: $(STAMP)
 	$(BIN)/grasp_cell run --attempts 30
 
-# every test (CI runs this), on two workers (`make test PYTEST_WORKERS=3` for three): most of the suite waits (DDS discovery, node start-up, injected
-# faults), so two share two cores. A module's tests stay on one worker (its fixtures are built once); modules go
+# every test (CI runs this), on three workers (`make test PYTEST_WORKERS=2` for two): most of the suite waits (DDS discovery, node start-up,
+# injected faults), so three share two cores. A module's tests stay on one worker (its fixtures are built once); modules go
 # out longest first, in test/conftest.py's order (--no-loadscope-reorder keeps it), so none starts last.
 test: $(STAMP) $(VIEW_STAMP)
 	$(BIN)/python -m pytest -q -n $(PYTEST_WORKERS) --dist loadfile --no-loadscope-reorder --durations=15 test
