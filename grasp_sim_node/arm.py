@@ -212,6 +212,12 @@ class PandaArm:
                 return True
         return False
 
+    def touches_any(self, bodies) -> bool:
+        """Whether any link of the arm is in contact with one of `bodies`."""
+        wanted = set(bodies)
+        return any(contact[2] in wanted
+                   for contact in p.getContactPoints(bodyA=self.body, physicsClientId=self.client))
+
     def set_fingers(self, opening_per_finger: float, steps: int, step_fn, until_still: bool = False) -> int:
         """Drive the fingers to `opening_per_finger` for `steps` physics steps, or with `until_still` until both
         have stopped (at least FINGER_MIN_CLOSE_STEPS, at most `steps`). Returns the steps taken."""

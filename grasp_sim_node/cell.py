@@ -304,7 +304,10 @@ class GraspCell:
         # fingers 1 cm into a 10 cm bar's ends and then carried it off between them).
         arm.move_to((x, y, grasp_z), orientation, 96, self.step, stop_when=arm.resting_on_something)
         arm.set_fingers(0.0, 72, self.step, until_still=self.config.close_until_still)
-        arm.move_to((x, y, grasp_z + 0.20), orientation, 96, self.step, ik_stride=self.config.lift_ik_stride)
+        shut_on_nothing = self.config.empty_close_skips_lift and (
+            arm.finger_opening() <= FULLY_CLOSED_OPENING and not arm.touches_any(o.body for o in self.objects))
+        if not shut_on_nothing:
+            arm.move_to((x, y, grasp_z + 0.20), orientation, 96, self.step, ik_stride=self.config.lift_ik_stride)
         lifted = [o for o in self.objects if self._lowest_point(o) > self.config.lift_height]
         lifted.sort(key=lambda o: -self.object_pose(o)[0][2])
         open_enough = arm.finger_opening() > FULLY_CLOSED_OPENING
@@ -341,7 +344,8 @@ class GraspCell:
         arm.teleport_to(start + (0, 0, 0.12), orientation)
         arm.move_to(start, orientation, 72, self.step)
         arm.move_to(end, orientation, 120, self.step)
-        arm.move_to(end + (0, 0, 0.12), orientation, 48, self.step)
+        if self.config.push_retreat:
+            arm.move_to(end + (0, 0, 0.12), orientation, 48, self.step)
         moved, moved_by = None, 0.0
         for obj in self.objects:
             shift = float(np.linalg.norm((self.object_pose(obj)[0] - before[obj.object_id])[:2]))

@@ -80,6 +80,12 @@ class CellConfig:
     # ik_stride): 3 takes a grasp from 58 IK solutions to 42. With sleep_each_at_rest: grasp success and pushes that
     # move an object within the intervals of the physics before, over 24 seeds (results/physics-ik/).
     lift_ik_stride: int = 3
+    # A grasp whose close ended with the fingers shut and no object touching the arm has its outcome decided: nothing
+    # is held and the lift can raise nothing. True skips that lift (96 steps); the outcome is computed as after one.
+    empty_close_skips_lift: bool = False
+    # After a push the hand rises 12 cm (48 steps) before it goes home; False sends it home from the push's end
+    # (teleported, as after every primitive), and the push's result is read there.
+    push_retreat: bool = True
 
     def __post_init__(self) -> None:
         if self.object_set not in OBJECT_SETS:
