@@ -1,0 +1,86 @@
+"""Per-setting outcome files of protocol.md: the scripted study by ../physics-steps/measure.py's procedure, and the
+learning cells' replayed commands. A file already written is kept, so a run resumes.
+
+Run from the repository root: `python results/physics-primitives/measure.py [SETTING ...] [study|replay]`.
+"""
+
+from __future__ import annotations
+
+import csv
+import importlib.util
+import sys
+import time
+from pathlib import Path
+
+from cell_contract.files import atomic_write_json
+from grasp_sim_node.cell import CellConfig, GraspCell
+
+HERE = Path(__file__).resolve().parent
+REFERENCE = {"empty_close_skips_lift": False, "push_retreat": True}  # today's defaults
+SETTINGS = {
+    "reference": REFERENCE,
+    "empty_lift": dict(REFERENCE, empty_close_skips_lift=True),
+    "no_retreat": dict(REFERENCE, push_retreat=False),
+    "both": {"empty_close_skips_lift": True, "push_retreat": False},
+}
+REPLAYED_RUNS = {seed: HERE.parent / "executor-check" / "runs" / f"builtin-seed{seed}" for seed in (0, 1, 2)}
+REPLAYED_ACTIONS = 265
+
+
+def commands_of(run: Path, count: int) -> list[tuple[str, float, float, float, float]]:
+    with open(run / "outcomes.csv") as f:
+        rows = [r for r in csv.DictReader(f) if r["executed"] == "1"][:count]
+    return [(r["primitive"], float(r["x"]), float(r["y"]), float(r["z"]), float(r["yaw"])) for r in rows]
+
+
+def replay(changes: dict, seed: int, commands, offset_m: float = 0.0) -> dict:
+    """The commands in order on a default scene of `seed`, each `offset_m` further along x: outcome counts and CPU
+    time per action. A micrometre offset changes no physics that matters and shows how far the replay's outcomes
+    spread by chaos alone: replayed commands act on a scene that drifts from the one they were chosen for."""
+    counts = dict(grasps=0, grasp_successes=0, pushes=0, pushes_moved=0, objects_removed=0)
+    cell = GraspCell(CellConfig(seed=seed, **changes))
+    start = time.process_time()
+    try:
+        for primitive, x, y, z, yaw in commands:
+            outcome = (cell.grasp if primitive == "grasp" else cell.push)(x + offset_m, y, z, yaw)
+            grasp = primitive == "grasp"
+            counts["grasps" if grasp else "pushes"] += outcome.executed
+            counts["grasp_successes" if grasp else "pushes_moved"] += bool(outcome.success)
+            counts["objects_removed"] += outcome.objects_removed
+    finally:
+        cell.close()
+    cpu_s = time.process_time() - start
+    return dict(counts, actions=len(commands), cpu_s=round(cpu_s, 3),
+                cpu_ms_per_action=round(1e3 * cpu_s / max(1, len(commands)), 1))
+
+
+def study(names: list[str]) -> None:
+    spec = importlib.util.spec_from_file_location("physics_steps_measure", HERE.parent / "physics-steps" / "measure.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    module.SETTINGS, module.HERE = SETTINGS, HERE
+    module.main(list(names))
+
+
+def replays(names: list[str], runs: dict[int, Path] = REPLAYED_RUNS, folder: str = "seeds") -> None:
+    """A name `reference+K` is the reference with every command K micrometres along x (`replay`'s offset)."""
+    for name in names:
+        setting, _, micrometres = name.partition("+")
+        for seed, run in runs.items():
+            path = HERE / folder / name / f"replay-{run.name}.json"
+            if path.exists():
+                continue
+            result = replay(SETTINGS[setting], seed, commands_of(run, REPLAYED_ACTIONS), 1e-6 * int(micrometres or 0))
+            atomic_write_json(path, dict(setting=name, run=run.name, seed=seed, **result, changes=SETTINGS[setting],
+                                         offset_um=int(micrometres or 0)))
+            print(name, run.name, result, flush=True)
+
+
+if __name__ == "__main__":
+    args = sys.argv[1:]
+    parts = [a for a in args if a in ("study", "replay")] or ["study", "replay"]
+    names = [a for a in args if a not in ("study", "replay")] or list(SETTINGS)
+    if "replay" in parts:
+        replays(names)
+    if "study" in parts:
+        study(names)
