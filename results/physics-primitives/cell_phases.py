@@ -72,17 +72,7 @@ def main(argv: list[str]) -> None:
     finally:
         cell.close()
     print(f"{run}: actions {first}-{last}, changes {changes}: {dict(counts)}; the closes: {dict(closes)}")
-    for primitive in ("grasp", "push"):
-        n = counts[primitive]
-        if not n:
-            continue
-        rows = sorted((k, v) for k, v in phases.totals.items() if k.startswith(primitive))
-        print(f"| {primitive} phase | steps per {primitive} | CPU ms per {primitive} | IK solutions per {primitive} |")
-        print("|---|---|---|---|")
-        for name, (steps, cpu, ik) in rows:
-            print(f"| {name} | {steps / n:.1f} | {1e3 * cpu / n:.1f} | {ik / n:.1f} |")
-        steps, cpu, ik = (sum(v[i] for _, v in rows) for i in range(3))
-        print(f"| all | {steps / n:.1f} | {1e3 * cpu / n:.1f} | {ik / n:.1f} |\n")
+    phases.print_phase_tables(counts)
 
 
 if __name__ == "__main__":

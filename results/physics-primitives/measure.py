@@ -76,7 +76,45 @@ def replays(names: list[str], runs: dict[int, Path] = REPLAYED_RUNS, folder: str
             print(name, run.name, result, flush=True)
 
 
+SECOND = HERE / "second"  # protocol.md's addendum: fresh seeds and runs
+SECOND_SEEDS = list(range(124, 148))
+SECOND_RUNS = {seed: HERE.parent / "executor-check" / "runs" / f"external-seed{seed}" for seed in (0, 1, 2)}
+SECOND_OFFSETS_UM = (0, 1, 2, 3, 4)
+
+
+def second_study(names: list[str]) -> None:
+    spec = importlib.util.spec_from_file_location("physics_steps_measure", HERE.parent / "physics-steps" / "measure.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    module.SETTINGS, module.HERE, module.SEEDS = SETTINGS, SECOND, SECOND_SEEDS
+    module.main(list(names))
+
+
+def second_replays(names: list[str], offsets=SECOND_OFFSETS_UM) -> None:
+    """Realization (offset), run, setting, innermost last: the machine's drift falls on every setting alike."""
+    for offset in offsets:
+        for seed, run in SECOND_RUNS.items():
+            commands = commands_of(run, REPLAYED_ACTIONS)
+            for name in names:
+                path = SECOND / "replays" / name / f"replay-{run.name}-{offset}um.json"
+                if path.exists():
+                    continue
+                result = replay(SETTINGS[name], seed, commands, 1e-6 * offset)
+                atomic_write_json(path, dict(setting=name, run=run.name, seed=seed, offset_um=offset, **result,
+                                             changes=SETTINGS[name]))
+                print(name, run.name, offset, result, flush=True)
+
+
 if __name__ == "__main__":
+    if sys.argv[1:2] == ["second"]:  # second [study|replay] [offsets=0,2,4]
+        args = sys.argv[2:]
+        offsets = next((tuple(int(v) for v in a[8:].split(",")) for a in args if a.startswith("offsets=")),
+                       SECOND_OFFSETS_UM)
+        if "replay" in args or "study" not in args:
+            second_replays(list(SETTINGS), offsets)
+        if "study" in args or "replay" not in args:
+            second_study(list(SETTINGS))
+        sys.exit(0)
     args = sys.argv[1:]
     parts = [a for a in args if a in ("study", "replay")] or ["study", "replay"]
     names = [a for a in args if a not in ("study", "replay")] or list(SETTINGS)

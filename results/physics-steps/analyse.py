@@ -36,6 +36,21 @@ def paired(reference: list[dict], candidate: list[dict]) -> tuple[float, float]:
     return statistics.mean(diffs), T_95[len(diffs) - 1] * statistics.stdev(diffs) / len(diffs) ** 0.5
 
 
+def table_row(name: str, fig: dict, ref: dict, inside: tuple[bool, bool], mean: float, half: float,
+              extra_cells: tuple[str, ...] = ()) -> str:
+    """One setting's row: grasp success and moving pushes with their intervals, the paired difference, any extra
+    cells, CPU per action against the reference's, and the verdict."""
+    lo, hi = fig["grasp_ci95"]
+    plo, phi = fig["push_ci95"]
+    verdict = "" if name == "reference" else ("**yes**" if all(inside) else
+                                              f"no ({'grasps' if not inside[0] else ''}{' pushes' if not inside[1] else ''})")
+    cells = [f"{name}", f"{100 * fig['grasp_success']:.1f} % of {fig['grasps']} ({100 * lo:.1f}-{100 * hi:.1f})",
+             f"{fig['pushes_moved']} / {fig['pushes']} = {100 * fig['push_moved']:.1f} % ({100 * plo:.1f}-{100 * phi:.1f})",
+             "" if name == "reference" else f"{mean:+.1f} ± {half:.1f} points", *extra_cells,
+             f"{fig['cpu_ms_per_action']:.1f} ms ({fig['cpu_ms_per_action'] / ref['cpu_ms_per_action']:.2f}x)", verdict]
+    return "| " + " | ".join(cells) + " |"
+
+
 def main() -> None:
     settings = sorted(p.name for p in (HERE / "seeds").iterdir() if p.is_dir())
     data = {s: load(s) for s in settings}
@@ -58,14 +73,7 @@ def main() -> None:
             summary.setdefault(name, {})[label] = dict(fig, grasp_inside=inside[0], push_inside=inside[1],
                                                        paired_points=[round(mean, 2), round(half, 2)],
                                                        cpu_ratio=fig["cpu_ms_per_action"] / ref["cpu_ms_per_action"])
-            lo, hi = fig["grasp_ci95"]
-            plo, phi = fig["push_ci95"]
-            verdict = "" if name == "reference" else ("**yes**" if all(inside) else
-                                                      f"no ({'grasps' if not inside[0] else ''}{' pushes' if not inside[1] else ''})")
-            lines.append(f"| {name} | {100 * fig['grasp_success']:.1f} % of {fig['grasps']} ({100 * lo:.1f}-{100 * hi:.1f}) | "
-                         f"{fig['pushes_moved']} / {fig['pushes']} = {100 * fig['push_moved']:.1f} % ({100 * plo:.1f}-{100 * phi:.1f}) | "
-                         f"{'' if name == 'reference' else f'{mean:+.1f} ± {half:.1f} points'} | "
-                         f"{fig['cpu_ms_per_action']:.1f} ms ({fig['cpu_ms_per_action'] / ref['cpu_ms_per_action']:.2f}x) | {verdict} |")
+            lines.append(table_row(name, fig, ref, inside, mean, half))
     for name in settings:  # a setting stopped early: against the reference on the seeds it has
         if name != "reference" and not all(s in data[name] for s in SEED_SETS["all 24 seeds (100-123)"]):
             seeds = sorted(data[name])

@@ -81,8 +81,15 @@ def main() -> None:
                 counts["grasp"] += 1
         cell.close()
     print(f"changes {changes}, seeds {seeds}: {counts['grasp']} grasps, {counts['push']} pushes")
+    print_phase_tables(counts)
+
+
+def print_phase_tables(counts) -> None:
+    """Each phase's steps, CPU ms and IK solutions per grasp and per push (`counts`: primitives executed)."""
     for primitive in ("grasp", "push"):
         n = counts[primitive]
+        if not n:
+            continue
         rows = sorted((k, v) for k, v in totals.items() if k.startswith(primitive))
         print(f"| {primitive} phase | steps per {primitive} | CPU ms per {primitive} | IK solutions per {primitive} |")
         print("|---|---|---|---|")
