@@ -75,7 +75,7 @@ def main() -> None:
                                                        cpu_ratio=fig["cpu_ms_per_action"] / ref["cpu_ms_per_action"])
             lines.append(table_row(name, fig, ref, inside, mean, half))
     for name in settings:  # a setting stopped early: against the reference on the seeds it has
-        if name != "reference" and not all(s in data[name] for s in SEED_SETS["all 24 seeds (100-123)"]):
+        if name != "reference" and not all(s in data[name] for s in next(iter(SEED_SETS.values()))):
             seeds = sorted(data[name])
             ref, fig = pooled([data["reference"][s] for s in seeds]), pooled([data[name][s] for s in seeds])
             lower = sum(data[name][s]["grasp_successes"] < data["reference"][s]["grasp_successes"] for s in seeds)
