@@ -82,9 +82,11 @@ class CellConfig:
     lift_ik_stride: int = 3
     # A grasp whose close ended with the fingers shut and no object touching the arm has its outcome decided: nothing
     # is held and the lift can raise nothing. True skips that lift (96 steps); the outcome is computed as after one.
+    # After a push the hand rises 12 cm (48 steps) before it goes home; push_retreat False sends it home from the
+    # push's end (teleported, as after every primitive), and the push's result is read there. Both measured and left
+    # at today's physics: the scripted study kept its intervals over 48 seeds, but replays of learning cells' own
+    # commands spread too widely by chaos for their rule to pass either (results/physics-primitives/).
     empty_close_skips_lift: bool = False
-    # After a push the hand rises 12 cm (48 steps) before it goes home; False sends it home from the push's end
-    # (teleported, as after every primitive), and the push's result is read there.
     push_retreat: bool = True
 
     def __post_init__(self) -> None:
