@@ -11,8 +11,10 @@ from __future__ import annotations
 import copy
 import math
 import os
+import statistics
 import threading
 import time
+from collections import deque
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
@@ -90,41 +92,59 @@ def resolve_threads(threads: int, learn_threads: int) -> tuple[int, int]:
 
 
 class ThreadChooser:
-    """The decision's torch thread count when it is automatic: the faster of every core and one, by a
-    running mean of each, the slower one re-timed every `probe_every` decisions.
+    """The decision's torch thread count when it is automatic: the faster of every core and one, by the median
+    of each count's last `window` decisions, the slower one re-timed every `probe_every` decisions.
 
     Why: the decision runs while the sim waits for it, so unloaded it gets every core (35 vs ~60 ms); but on
     a machine that other work oversubscribes, an OpenMP team whose second thread is descheduled stalls at
     every barrier (measured beside other cells: 2.2 s on 2 threads, 0.7 s on 1). The Q maps are the same
     bit for bit on either count (test_policy_agent), so the choice changes nothing but the time.
+    A median, not a running mean: in a cell the other processes' work sometimes lands on a decision's cores,
+    and one such decision (40-100 ms on 2 threads against 20) moved a mean past the 1-thread time, and the cell
+    then decided on 1 thread until enough probes, 25 decisions apart, brought it back (in the cell, 26-33 ms a
+    decision against 20-22 with 2 threads fixed). Load that lasts still turns the median within a window, and a
+    probe faster than the current choice's median wins at once (its count's older, loaded times are dropped).
+    Each count's first decision is not counted: it builds the thread team and kernels (40 ms on 2 threads against
+    17 after), and a cell that met it first decided on 1 thread until the first probe.
     """
 
-    def __init__(self, cores: int, probe_every: int = 25, smoothing: float = 0.3) -> None:
+    def __init__(self, cores: int, probe_every: int = 25, window: int = 5) -> None:
         self.options = (cores, 1) if cores > 1 else (1,)
         self.probe_every = probe_every
-        self.smoothing = smoothing
-        self.mean_ms: dict[int, float] = {}
+        self.recent: dict[int, deque[float]] = {count: deque(maxlen=window) for count in self.options}
+        self.warmed: set[int] = set()  # counts whose first decision, with its one-time set-up, is behind them
         self.decisions = 0
+
+    def median_ms(self) -> dict[int, float]:
+        """Each timed count's median over its recent decisions."""
+        return {count: statistics.median(times) for count, times in self.recent.items() if times}
 
     def choose(self) -> int:
         self.decisions += 1
-        untried = [count for count in self.options if count not in self.mean_ms]
+        untried = [count for count in self.options if not self.recent[count]]
         if untried:
             return untried[0]
-        best = min(self.options, key=self.mean_ms.__getitem__)
+        best = self.best()
         if len(self.options) > 1 and self.decisions % self.probe_every == 0:
             return next(count for count in self.options if count != best)
         return best
 
     def best(self) -> int:
         """The faster count so far (every core until both are timed), without counting a decision."""
-        if len(self.mean_ms) < len(self.options):
+        medians = self.median_ms()
+        if len(medians) < len(self.options):
             return self.options[0]
-        return min(self.options, key=self.mean_ms.__getitem__)
+        return min(self.options, key=medians.__getitem__)
 
     def record(self, threads: int, ms: float) -> None:
-        previous = self.mean_ms.get(threads)
-        self.mean_ms[threads] = ms if previous is None else (1 - self.smoothing) * previous + self.smoothing * ms
+        if threads not in self.warmed:  # a count's first decision builds its thread team and kernels: not its speed
+            self.warmed.add(threads)
+            return
+        medians = self.median_ms()
+        best = self.best()
+        if threads != best and best in medians and ms < medians[best]:
+            self.recent[threads].clear()  # a probe faster than the current choice: the load it was timed under is gone
+        self.recent[threads].append(ms)
 
 
 def _use_threads(count: int) -> None:

@@ -80,7 +80,7 @@ def _automatic_thread_decisions(network: str, device: str, precision: str, repea
         agent.decide(scenes[k % len(scenes)])
     times = [agent.decide(scenes[k % len(scenes)]).decision_ms for k in range(repeats)]
     chooser = agent.thread_chooser
-    return times, ({str(t): round(ms, 1) for t, ms in chooser.mean_ms.items()} if chooser else {})
+    return times, ({str(t): round(ms, 1) for t, ms in chooser.median_ms().items()} if chooser else {})
 
 
 def _grasp_only_decisions(network: str, device: str, precision: str, threads: int, repeats: int, scenes) -> list[float]:
@@ -172,7 +172,7 @@ def bench_figures(repeats: int = 20, threads: int = 2, device: str = "cpu", netw
                                                                       allocator_rounds)
         sizes = [encode_state(s).nbytes for s in scenes]
         fp32 = _fp32_decisions(network, device, max(5, repeats // 2), scenes, threads) if agent.compute_dtype is not None else None
-        automatic, automatic_means = _automatic_thread_decisions(network, device, precision, max(6, repeats // 2), scenes)
+        automatic, automatic_medians = _automatic_thread_decisions(network, device, precision, max(6, repeats // 2), scenes)
         grasp_only = _grasp_only_decisions(network, device, precision, threads, max(5, repeats // 2), scenes)
         cell_threads = resolve_threads(0, 0)[1]
         cell_updates = (_updates_on(cell_threads, network, device, precision, max(5, repeats // 2), scenes)
@@ -227,7 +227,7 @@ def bench_figures(repeats: int = 20, threads: int = 2, device: str = "cpu", netw
         figures["decision_ms_fp32"] = dec32
     auto = _median_ms(automatic)
     auto.update(reference=DECISION_TARGET_MS, comparison="<=", ok=auto["value"] <= DECISION_TARGET_MS,
-                mean_ms_by_threads=automatic_means,
+                median_ms_by_threads=automatic_medians,
                 reference_name="the decision as the cell makes it (threads 0: the faster of every core and one)")
     figures["decision_ms_automatic_threads"] = auto
     only = _median_ms(grasp_only)

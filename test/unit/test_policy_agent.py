@@ -328,6 +328,32 @@ def test_updates_on_executed_windows_match_updates_on_full_q_maps(network):
         assert torch.allclose(p_a, p_b, rtol=1e-4, atol=1e-6)
 
 
+def test_one_slow_decision_does_not_move_the_automatic_threads_but_lasting_load_does():
+    from policy_node.agent import ThreadChooser
+
+    def run(times_on_two, chooser):
+        picks = []
+        for ms_on_two in times_on_two:
+            threads = chooser.choose()
+            picks.append(threads)
+            chooser.record(threads, ms_on_two if threads == 2 else 30.0)
+        return picks
+
+    chooser = ThreadChooser(2, probe_every=25)
+    # the first decision on either count builds its threads and kernels (60 ms on 2): not counted
+    assert run([60.0, 20.0], chooser) == [2, 2]
+    # 2 threads take 20 ms, one decision among them 200 ms (another process's work on its cores)
+    picks = run([20.0, 20.0] + [20.0] * 8 + [200.0] + [20.0] * 11, chooser)
+    assert picks[:2] == [1, 1] and set(picks[2:]) == {2}  # a running mean went to 1 thread here
+    # 2 threads now take 120 ms for good: within a window the median turns
+    picks = run([120.0] * 8, chooser)
+    assert picks[-4:] == [1, 1, 1, 1]
+    # the load ends: the next probe of 2 threads (every 25th decision) is faster than 1 thread, and wins at once
+    picks = run([20.0] * 30, chooser)
+    probe = picks.index(2)
+    assert chooser.decisions - len(picks) + probe + 1 == 50 and set(picks[probe:]) == {2}
+
+
 def test_automatic_decision_threads_pick_the_faster_count_and_change_no_q_value():
     from policy_node.agent import ThreadChooser
     from policy_node.policy_bench import synthetic_tabletop
@@ -338,8 +364,8 @@ def test_automatic_decision_threads_pick_the_faster_count_and_change_no_q_value(
         threads = chooser.choose()
         picks.append(threads)
         chooser.record(threads, 10.0 if threads == 1 else 30.0)  # one thread is the faster here
-    assert picks[:2] == [2, 1] and picks[-2] == 1
-    assert [k + 1 for k, t in enumerate(picks) if t == 2][1:] == [5, 10, 15, 20]  # the slower re-timed every fifth
+    assert picks[:4] == [2, 2, 1, 1] and picks[-2] == 1  # each count's first decision is its warm-up
+    assert [k + 1 for k, t in enumerate(picks) if t == 2][2:] == [5, 10, 15, 20]  # the slower re-timed every fifth
     assert ThreadChooser(1).options == (1,)
 
     agent = DQNAgent(AgentConfig(seed=0), eval_mode=True)
