@@ -91,9 +91,27 @@ def limits(report: dict) -> dict:
     return out
 
 
+# the vector and matrix extensions that move these figures most (the same fp32 code runs 1.5-2x apart between two
+# 2-core EPYCs with and without AVX-512)
+CPU_FEATURES = ("avx2", "avx512f", "avx512_vnni", "avx512_bf16", "amx_tile")
+
+
+def cpu_description(cpuinfo: str = "/proc/cpuinfo") -> dict:
+    """The CPU's model name and which of CPU_FEATURES it has (empty where /proc/cpuinfo cannot be read)."""
+    try:
+        text = open(cpuinfo).read()
+    except OSError:
+        return {}
+    fields = dict(line.split(":", 1) for line in text.splitlines()[:40] if ":" in line)
+    fields = {key.strip(): value.strip() for key, value in fields.items()}
+    flags = set(fields.get("flags", "").split())
+    return {"cpu": fields.get("model name", ""), "cpu_features": [f for f in CPU_FEATURES if f in flags]}
+
+
 def report_header() -> dict:
     return {
-        "machine": {"cpus": os.cpu_count(), "python": platform.python_version(), "platform": platform.platform()},
+        "machine": {"cpus": os.cpu_count(), "python": platform.python_version(), "platform": platform.platform(),
+                    **cpu_description()},
         "started": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
         "load_average_at_start": [round(v, 2) for v in os.getloadavg()],
     }

@@ -2,7 +2,7 @@
 
 import pytest
 
-from grasp_cell.bench.command import CELL_RATIO_TARGET, SECTION_NAMES, limits
+from grasp_cell.bench.command import CELL_RATIO_TARGET, SECTION_NAMES, cpu_description, limits
 
 
 def report(**cell):
@@ -64,3 +64,10 @@ def test_limits_compare_the_cells_actions_with_the_sim_on_the_same_commands():
     assert {k: ratio[k] for k in ("value", "reference", "ok", "sim_actions_per_s")} == {
         "value": 0.8, "reference": CELL_RATIO_TARGET, "ok": True, "sim_actions_per_s": 6.25}
     assert limits(report(rate=3.0, actions=5.0)).get("cell_actions_ratio_to_sim_on_its_actions") is None
+
+
+def test_the_machine_names_its_cpu_and_the_vector_extensions_it_has(tmp_path):
+    cpuinfo = tmp_path / "cpuinfo"
+    cpuinfo.write_text("processor\t: 0\nmodel name\t: AMD EPYC 9B14\nflags\t\t: fpu sse2 avx2 avx512f avx512_bf16\n")
+    assert cpu_description(str(cpuinfo)) == {"cpu": "AMD EPYC 9B14", "cpu_features": ["avx2", "avx512f", "avx512_bf16"]}
+    assert cpu_description(str(tmp_path / "missing")) == {}
