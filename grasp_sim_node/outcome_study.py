@@ -33,28 +33,47 @@ def wilson_interval(successes: int, trials: int, z: float = 1.96) -> tuple[float
     return centre - half, centre + half
 
 
+def scripted_policy(seed: int) -> np.random.Generator:
+    """The generator of the study's choices on `seed`'s scene."""
+    return np.random.default_rng(10_000 + seed)
+
+
+def scripted_command(cell: GraspCell, policy: np.random.Generator, k: int) -> tuple[str, float, float, float, float]:
+    """The study's `k`-th command (primitive, x, y, z, yaw): a grasp of a random object's top centre at a random
+    yaw, every fourth a push across it from 5 cm before its centre, 2 cm above the table."""
+    target = cell.objects[int(policy.integers(len(cell.objects)))]
+    (x, y, z), _ = cell.object_pose(target)
+    yaw = float(policy.uniform(-math.pi, math.pi))
+    if k % 4 == 3:
+        back = 0.05 * np.array([math.cos(yaw), math.sin(yaw)])
+        return "push", x - back[0], y - back[1], 0.02, yaw
+    return "grasp", x, y, z + target.scale[2] / 2, yaw
+
+
+def execute(cell: GraspCell, command: tuple[str, float, float, float, float]):
+    """A (primitive, x, y, z, yaw) command on `cell`: its Outcome."""
+    primitive, x, y, z, yaw = command
+    return (cell.grasp if primitive == "grasp" else cell.push)(x, y, z, yaw)
+
+
 def run_setting(changes: dict, seeds, actions: int) -> dict:
     grasps = successes = pushes = pushes_moved = 0
     cpu_s = 0.0
     per_seed = []
     for seed in seeds:
         cell = GraspCell(CellConfig(seed=seed, **changes))
-        policy = np.random.default_rng(10_000 + seed)
+        policy = scripted_policy(seed)
         seed_grasps = seed_successes = seed_pushes = seed_moved = 0
         seed_cpu_s = 0.0
         try:
             for k in range(actions):
-                target = cell.objects[int(policy.integers(len(cell.objects)))]
-                (x, y, z), _ = cell.object_pose(target)
-                yaw = float(policy.uniform(-math.pi, math.pi))
+                command = scripted_command(cell, policy, k)
                 start = time.process_time()
-                if k % 4 == 3:
-                    back = 0.05 * np.array([math.cos(yaw), math.sin(yaw)])
-                    outcome = cell.push(x - back[0], y - back[1], 0.02, yaw)
+                outcome = execute(cell, command)
+                if command[0] == "push":
                     seed_pushes += 1
                     seed_moved += outcome.success
                 else:
-                    outcome = cell.grasp(x, y, z + target.scale[2] / 2, yaw)
                     seed_grasps += outcome.executed
                     seed_successes += outcome.success
                 seed_cpu_s += time.process_time() - start

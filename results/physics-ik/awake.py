@@ -9,14 +9,13 @@ from __future__ import annotations
 
 import collections
 import json
-import math
 import sys
 import time
 
-import numpy as np
 import pybullet as p
 
 from grasp_sim_node.cell import CellConfig, GraspCell
+from grasp_sim_node.outcome_study import execute, scripted_command, scripted_policy
 from measure import steps_script
 
 
@@ -45,15 +44,9 @@ def main() -> None:
     GraspCell.step = counted_step
     for seed in seeds:
         cell = GraspCell(CellConfig(seed=seed, **changes))
-        policy = np.random.default_rng(10_000 + seed)
+        policy = scripted_policy(seed)
         for k in range(30):
-            target = cell.objects[int(policy.integers(len(cell.objects)))]
-            (x, y, z), _ = cell.object_pose(target)
-            yaw = float(policy.uniform(-math.pi, math.pi))
-            if k % 4 == 3:
-                cell.push(x - 0.05 * math.cos(yaw), y - 0.05 * math.sin(yaw), 0.02, yaw)
-            else:
-                cell.grasp(x, y, z + target.scale[2] / 2, yaw)
+            execute(cell, scripted_command(cell, policy, k))
         cell.close()
     print(f"changes {changes}, seeds {seeds}\n| awake objects | steps | CPU ms per step |\n|---|---|---|")
     for awake, (steps, cpu) in sorted(by_awake.items()):

@@ -8,14 +8,13 @@ from __future__ import annotations
 
 import collections
 import json
-import math
 import sys
 import time
 
-import numpy as np
 
 from grasp_sim_node import arm as arm_module
 from grasp_sim_node.cell import CellConfig, GraspCell
+from grasp_sim_node.outcome_study import execute, scripted_command, scripted_policy
 
 totals = collections.defaultdict(lambda: [0, 0.0, 0])  # phase -> steps, CPU s, IK solutions
 phase = ["scene"]
@@ -68,17 +67,11 @@ def main() -> None:
     counts = collections.Counter()
     for seed in seeds:
         cell = GraspCell(CellConfig(seed=seed, **changes))
-        policy = np.random.default_rng(10_000 + seed)
+        policy = scripted_policy(seed)
         for k in range(30):
-            target = cell.objects[int(policy.integers(len(cell.objects)))]
-            (x, y, z), _ = cell.object_pose(target)
-            yaw = float(policy.uniform(-math.pi, math.pi))
-            if k % 4 == 3:
-                cell.push(x - 0.05 * math.cos(yaw), y - 0.05 * math.sin(yaw), 0.02, yaw)
-                counts["push"] += 1
-            else:
-                cell.grasp(x, y, z + target.scale[2] / 2, yaw)
-                counts["grasp"] += 1
+            command = scripted_command(cell, policy, k)
+            execute(cell, command)
+            counts[command[0]] += 1
         cell.close()
     print(f"changes {changes}, seeds {seeds}: {counts['grasp']} grasps, {counts['push']} pushes")
     print_phase_tables(counts)
