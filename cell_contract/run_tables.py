@@ -25,6 +25,11 @@ def read_table(path: str | os.PathLike) -> list[dict]:
         return list(csv.DictReader(handle))
 
 
+def commands(rows: list[dict]) -> list[tuple[str, float, float, float, float]]:
+    """(primitive, x, y, z, yaw) of each row of attempts.csv or outcomes.csv, in order: what a cell sent its sim."""
+    return [(r["primitive"], float(r["x"]), float(r["y"]), float(r["z"]), float(r["yaw"])) for r in rows]
+
+
 def read_document(path: str | os.PathLike):
     """A JSON document (summary.json and its kind); OSError when it is missing, ValueError when it is not JSON."""
     return json.loads(Path(path).read_text())

@@ -7,6 +7,7 @@ import statistics
 import time
 
 from .cell import CellConfig, GraspCell
+from .outcome_study import execute
 
 
 RENDER_TARGET_MS = 25.0
@@ -74,9 +75,8 @@ def replayed_actions_per_s(actions, seed: int = 0) -> dict:
     physics_s, total_s = 0.0, 0.0
     try:
         for primitive, x, y, z, yaw in actions:
-            execute = cell.grasp if primitive == "grasp" else cell.push
             start = time.perf_counter()
-            execute(x, y, z, yaw)
+            execute(cell, (primitive, x, y, z, yaw))
             physics_done = time.perf_counter()
             cell.render()
             physics_s += physics_done - start

@@ -12,6 +12,7 @@ import sys
 import tempfile
 from pathlib import Path
 
+from cell_contract.run_tables import commands
 from grasp_cell.cell.run import RunSpec, run_cell
 from grasp_cell.cell.run_directory import RunDirectory
 from grasp_sim_node.sim_bench import replayed_actions_per_s
@@ -49,17 +50,12 @@ def timed_cell_run(attempts: int, warmup: int, seed: int, view: bool = False) ->
     return timed_span(rows, warmup), summary, len(rows)
 
 
-def commands_of(rows: list[dict]) -> list[tuple[str, float, float, float, float]]:
-    """(primitive, x, y, z, yaw) of each attempts.csv row, in order: what the cell sent its sim."""
-    return [(r["primitive"], float(r["x"]), float(r["y"]), float(r["z"]), float(r["yaw"])) for r in rows]
-
-
 def bench_figures(attempts: int = 100, warmup: int = 10, seed: int = 0) -> dict:
     span, summary, actions_run = timed_cell_run(attempts, warmup, seed)
     if span is None:
         return {"error": f"the cell completed {actions_run} actions: too few to time ({summary.get('error')})"}
     wall, grasps, actions, timed = span["wall_s"], span["grasps"], span["actions"], span["rows"]
-    replayed = replayed_actions_per_s(commands_of(timed[1:]), seed)
+    replayed = replayed_actions_per_s(commands(timed[1:]), seed)
     return {
         "cell_grasp_attempts_per_s": {
             "value": round(grasps / wall, 2), "actions_per_s": round(actions / wall, 2),

@@ -11,16 +11,15 @@ how their close ended (an object between the fingers, or the fingers fully close
 from __future__ import annotations
 
 import collections
-import csv
 import importlib.util
 import json
 import sys
 from pathlib import Path
 
-import pybullet as p
 
 from grasp_sim_node import arm as arm_module
 from grasp_sim_node.cell import FULLY_CLOSED_OPENING, CellConfig, GraspCell
+from measure import commands_of
 
 HERE = Path(__file__).resolve().parent
 
@@ -36,9 +35,7 @@ def main(argv: list[str]) -> None:
     run = Path(argv[0])
     first, last = (int(argv[1]), int(argv[2])) if len(argv) >= 3 else (0, 265)
     changes = json.loads(argv[3]) if len(argv) >= 4 else {}
-    with open(run / "outcomes.csv") as f:
-        commands = [(r["primitive"], float(r["x"]), float(r["y"]), float(r["z"]), float(r["yaw"]))
-                    for r in csv.DictReader(f) if r["executed"] == "1"][first:last]
+    commands = commands_of(run, last)[first:]
     phases = _phases()
     phases._instrument()
     closes = collections.Counter()
@@ -47,10 +44,8 @@ def main(argv: list[str]) -> None:
     def watched_set_fingers(arm, opening, steps, step_fn, **kwargs):
         taken = set_fingers(arm, opening, steps, step_fn, **kwargs)
         if opening == 0.0 and steps > 0:  # a grasp's close: how it ended, before the lift
-            touching = {c[2] for c in p.getContactPoints(bodyA=arm.body, physicsClientId=arm.client)}
-            touching.discard(-1)
             closed = arm.finger_opening() <= FULLY_CLOSED_OPENING
-            objects = touching & {o.body for o in cell.objects}
+            objects = arm.touches_any(o.body for o in cell.objects)
             closes["fully closed, touching no object" if closed and not objects else
                    "fully closed, touching an object" if closed else "on an object"] += 1
         return taken

@@ -6,14 +6,15 @@ Run from the repository root: `python results/physics-primitives/measure.py [SET
 
 from __future__ import annotations
 
-import csv
 import importlib.util
 import sys
 import time
 from pathlib import Path
 
 from cell_contract.files import atomic_write_json
+from cell_contract.run_tables import OUTCOMES_CSV, commands, read_table
 from grasp_sim_node.cell import CellConfig, GraspCell
+from grasp_sim_node.outcome_study import execute
 
 HERE = Path(__file__).resolve().parent
 REFERENCE = {"empty_close_skips_lift": False, "push_retreat": True}  # today's defaults
@@ -28,9 +29,8 @@ REPLAYED_ACTIONS = 265
 
 
 def commands_of(run: Path, count: int) -> list[tuple[str, float, float, float, float]]:
-    with open(run / "outcomes.csv") as f:
-        rows = [r for r in csv.DictReader(f) if r["executed"] == "1"][:count]
-    return [(r["primitive"], float(r["x"]), float(r["y"]), float(r["z"]), float(r["yaw"])) for r in rows]
+    """The first `count` executed commands of a run, from its outcomes.csv."""
+    return commands([r for r in read_table(run / OUTCOMES_CSV) if r["executed"] == "1"][:count])
 
 
 def replay(changes: dict, seed: int, commands, offset_m: float = 0.0) -> dict:
@@ -42,7 +42,7 @@ def replay(changes: dict, seed: int, commands, offset_m: float = 0.0) -> dict:
     start = time.process_time()
     try:
         for primitive, x, y, z, yaw in commands:
-            outcome = (cell.grasp if primitive == "grasp" else cell.push)(x + offset_m, y, z, yaw)
+            outcome = execute(cell, (primitive, x + offset_m, y, z, yaw))
             grasp = primitive == "grasp"
             counts["grasps" if grasp else "pushes"] += outcome.executed
             counts["grasp_successes" if grasp else "pushes_moved"] += bool(outcome.success)
