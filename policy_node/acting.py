@@ -131,7 +131,9 @@ class ThreadChooser:
 
     def best(self) -> int:
         """The faster count so far (every core until both are timed), without counting a decision."""
-        medians = self.median_ms()
+        return self._faster(self.median_ms())
+
+    def _faster(self, medians: dict[int, float]) -> int:
         if len(medians) < len(self.options):
             return self.options[0]
         return min(self.options, key=medians.__getitem__)
@@ -141,7 +143,7 @@ class ThreadChooser:
             self.warmed.add(threads)
             return
         medians = self.median_ms()
-        best = self.best()
+        best = self._faster(medians)
         if threads != best and best in medians and ms < medians[best]:
             self.recent[threads].clear()  # a probe faster than the current choice: the load it was timed under is gone
         self.recent[threads].append(ms)

@@ -242,7 +242,7 @@ def bench_figures(repeats: int = 20, threads: int = 2, device: str = "cpu", netw
                         reference_page_faults_per_decision=round(statistics.median(glibc_faults), 1),
                         reference_name="the same fp32 decisions with glibc's own allocator setting (a fresh mapping "
                                        "for each large block, handed back on free), each setting in its own child "
-                                       "process, alternated twice (cell_contract.allocator)")
+                                       f"process, alternated {allocator_rounds} times (cell_contract.allocator)")
     figures["decision_ms_kept_memory"] = by_allocator
     figures["decision_ms_glibc_allocator"] = glibc_ms
     figures["update_ms"] = upd
