@@ -102,7 +102,8 @@ def cpu_description(cpuinfo: str = "/proc/cpuinfo") -> dict:
         text = open(cpuinfo).read()
     except OSError:
         return {}
-    fields = dict(line.split(":", 1) for line in text.splitlines()[:40] if ":" in line)
+    first_cpu = text.split("\n\n", 1)[0]  # every CPU's block is alike: the first one's fields
+    fields = dict(line.split(":", 1) for line in first_cpu.splitlines() if ":" in line)
     fields = {key.strip(): value.strip() for key, value in fields.items()}
     flags = set(fields.get("flags", "").split())
     return {"cpu": fields.get("model name", ""), "cpu_features": [f for f in CPU_FEATURES if f in flags]}
