@@ -81,12 +81,14 @@ class CellConfig:
     # move an object within the intervals of the physics before, over 24 seeds (results/physics-ik/).
     lift_ik_stride: int = 3
     # A grasp whose close ended with the fingers shut and no object touching the arm has its outcome decided: nothing
-    # is held and the lift can raise nothing. True skips that lift (96 steps); the outcome is computed as after one.
-    # After a push the hand rises 12 cm (48 steps) before it goes home; push_retreat False sends it home from the
-    # push's end (teleported, as after every primitive), and the push's result is read there. Both measured and left
-    # at today's physics: the scripted study kept its intervals over 48 seeds, but replays of learning cells' own
-    # commands spread too widely by chaos for their rule to pass either (results/physics-primitives/).
-    empty_close_skips_lift: bool = False
+    # is held and the lift can raise nothing, so its lift (96 steps) is skipped and the outcome computed as after one.
+    # Executed from the same world states, with and without the skip, 600 grasps of three learning runs had the same
+    # outcome every one (results/physics-primitives/paired/); the scripted study kept its intervals over 48 seeds.
+    empty_close_skips_lift: bool = True
+    # After a push the hand rises 12 cm (48 steps) before it goes home; False sends it home from the push's end
+    # (teleported, as after every primitive) and reads the push's result there. Left on: from the same world states,
+    # 1034 pushes moved an object 1.3 points more often without the rise (95 % interval 0.4-2.1), beyond the
+    # measurement's 2-point margin (results/physics-primitives/paired/).
     push_retreat: bool = True
 
     def __post_init__(self) -> None:

@@ -138,15 +138,17 @@ def _outcomes(config: CellConfig, actions: int = 8) -> list[tuple]:
 def test_the_adopted_physics_is_deterministic():
     """One seed and one command sequence give one sequence of outcomes with sleeping objects, the close that
     ends when the fingers stop (the defaults results/physics-steps/ adopted), the rest watch and the lift's IK every
-    third chunk (results/physics-ik/): a sleeping body wakes the same way every run."""
+    third chunk (results/physics-ik/), and no lift after a close shut on nothing (results/physics-primitives/paired/):
+    a sleeping body wakes the same way every run."""
     config = CellConfig(seed=101)
     assert (config.sleeping, config.close_until_still, config.ik_iterations) == (True, True, 50)
     assert (config.sleep_each_at_rest, config.ik_stride, config.lift_ik_stride) == (True, 1, 3)
+    assert (config.empty_close_skips_lift, config.push_retreat) == (True, True)
     assert _outcomes(config) == _outcomes(CellConfig(seed=101))
 
 
-# The outcome sequence of `_outcomes(CellConfig(seed=101))` at commit 568e861, before sleep_each_at_rest and
-# the IK strides existed: with them off the cell must still give it.
+# The outcome sequence of `_outcomes(CellConfig(seed=101))` at commit 568e861, before sleep_each_at_rest, the IK
+# strides and the skipped empty lift existed: with them off the cell must still give it.
 OUTCOMES_BEFORE_REST_WATCH = [
     ("grasp", True, 7, 7, 0.620513, 0.000349), ("grasp", False, -1, 7, 0.498585, -0.106868),
     ("grasp", True, 1, 6, 0.633581, 0.111219), ("push", False, -1, 6, 0.581789, -0.062363),
@@ -156,7 +158,7 @@ OUTCOMES_BEFORE_REST_WATCH = [
 
 
 def test_the_physics_before_the_rest_watch_and_the_ik_stride_is_reproducible():
-    before = CellConfig(seed=101, sleep_each_at_rest=False, ik_stride=1, lift_ik_stride=1)
+    before = CellConfig(seed=101, sleep_each_at_rest=False, ik_stride=1, lift_ik_stride=1, empty_close_skips_lift=False)
     assert _outcomes(before) == OUTCOMES_BEFORE_REST_WATCH
 
 
