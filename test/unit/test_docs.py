@@ -76,3 +76,26 @@ def test_the_product_speaks_of_the_product():
             if any(pattern.search(line) for pattern in FORBIDDEN):
                 found.append(f"{path.relative_to(REPO)}:{number}: {line.strip()[:120]}")
     assert found == []
+
+
+def _percent(metric: dict) -> str:
+    if metric["mean"] is None:
+        return "–"
+    low, high = metric["ci95"]
+    return f"{100 * metric['mean']:.1f} [{100 * low:.1f}, {100 * high:.1f}]"
+
+
+def test_the_benchmark_table_shows_each_rows_own_evaluation():
+    """results/benchmark/README.md's table is written by hand: each row must say what its directory's
+    evaluation.json says (completion, grasp success, action efficiency), so a re-measured row cannot leave it
+    stale."""
+    import json
+    folder = REPO / "results" / "benchmark"
+    rows = re.findall(r"^\| \[([\w-]+)\]\(\1/\) \|.*\| (\d+) \| ([^|]+) \| ([^|]+) \| ([^|]+) \|$",
+                      (folder / "README.md").read_text(), re.MULTILINE)
+    assert len(rows) >= 9
+    for name, runs, completion, success, efficiency in rows:
+        evaluation = json.loads((folder / name / "evaluation.json").read_text())
+        assert int(runs) == evaluation["runs"], name
+        assert [completion.strip(), success.strip(), efficiency.strip()] == [
+            _percent(evaluation[key]) for key in ("completion", "grasp_success", "action_efficiency")], name
