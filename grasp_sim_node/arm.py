@@ -53,12 +53,16 @@ def hand_orientation(closing_yaw: float) -> tuple[float, float, float, float]:
 
 
 class PandaArm:
-    def __init__(self, client: int, visual: bool = True, ik_iterations: int = 50, ik_stride: int = 1):
+    def __init__(self, client: int, visual: bool = True, ik_iterations: int = 50, ik_stride: int = 1,
+                 move_ik_iterations: int = 50):
         """`visual` False: the same arm with nothing to render (see grasp_sim_node.backdrop); `ik_iterations`:
-        PyBullet's maxNumIterations per IK solution; `ik_stride`: a Cartesian move solves the IK every this many
-        chunks of IK_EVERY steps and steps the joint targets in between along the straight joint-space line."""
+        PyBullet's maxNumIterations per IK solution of a pose reached from afar (teleport, reach checks);
+        `move_ik_iterations`: the same for the solutions along a Cartesian move, each from the arm's state a few
+        millimetres away; `ik_stride`: a Cartesian move solves the IK every this many chunks of IK_EVERY steps
+        and steps the joint targets in between along the straight joint-space line."""
         self.client = client
         self.ik_iterations = ik_iterations
+        self.move_ik_iterations = move_ik_iterations
         self.ik_stride = ik_stride
         urdf = PANDA_URDF
         if not visual:
@@ -137,11 +141,13 @@ class PandaArm:
                      for link in FINGER_LINKS)
 
     # --- motion ------------------------------------------------------------------------
-    def solve_ik(self, position, orientation) -> list[float]:
+    def solve_ik(self, position, orientation, iterations: int | None = None) -> list[float]:
+        """Joint angles for the tool at this pose, from the arm's current state (`iterations`: default
+        ik_iterations)."""
         solution = p.calculateInverseKinematics(
             self.body, TOOL_LINK, position, orientation,
             lowerLimits=self._ik_low, upperLimits=self._ik_high, jointRanges=self._ik_range,
-            restPoses=self._ik_rest, maxNumIterations=self.ik_iterations, residualThreshold=1e-4,
+            restPoses=self._ik_rest, maxNumIterations=iterations or self.ik_iterations, residualThreshold=1e-4,
             physicsClientId=self.client,
         )
         return list(solution[: len(ARM_JOINTS)])
@@ -188,7 +194,8 @@ class PandaArm:
             if i > solved_at:
                 previous_at, previous = solved_at, solved
                 solved_at = min(solved_at + stride, chunks)
-                solved = np.asarray(self.solve_ik(start + (position - start) * (solved_at / chunks), orientation))
+                solved = np.asarray(self.solve_ik(start + (position - start) * (solved_at / chunks), orientation,
+                                                  self.move_ik_iterations))
             if i == solved_at:
                 joints = solved
             else:
@@ -198,8 +205,8 @@ class PandaArm:
             if stop_when is not None and stop_when():
                 # back off to where the touch began: held where it was pushed to, the hand kept
                 # pressing at full force with the fingertips sunk into what they stood on
-                self._hold(self.solve_ik(self.tool_pose()[0] + (0.0, 0.0, STOP_BACK_OFF), orientation),
-                           self._finger_target)
+                self._hold(self.solve_ik(self.tool_pose()[0] + (0.0, 0.0, STOP_BACK_OFF), orientation,
+                                         self.move_ik_iterations), self._finger_target)
                 step_fn(IK_EVERY)
                 return False
         return True

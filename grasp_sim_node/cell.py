@@ -74,7 +74,7 @@ class GraspCell:
                                 physicsClientId=self.client)  # table top at z = 0
         p.changeDynamics(self.table, -1, lateralFriction=0.8, physicsClientId=self.client)
         self.arm = PandaArm(self.client, visual=visual, ik_iterations=self.config.ik_iterations,
-                            ik_stride=self.config.ik_stride)
+                            ik_stride=self.config.ik_stride, move_ik_iterations=self.config.move_ik_iterations)
         if self.backdrop is not None:
             self.backdrop.bind(self.client, self.table, self.arm.body)
         self.camera = RGBDCamera(self.client, self.config.camera, self.backdrop)
@@ -89,6 +89,9 @@ class GraspCell:
         if "scene_file" in changes:
             self._scene_entries = self._read_scene_file(config)
         self.config = config
+        # the arm holds its IK settings (they reach a rebuilt world through _build_world)
+        self.arm.ik_iterations, self.arm.ik_stride = config.ik_iterations, config.ik_stride
+        self.arm.move_ik_iterations = config.move_ik_iterations
         if not self.config.target_shape or not self.config.retarget_each_scene:
             self.target_shape = self.config.target_shape  # a fixed target applies at once
         if "camera" in changes:

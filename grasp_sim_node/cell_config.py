@@ -70,6 +70,10 @@ class CellConfig:
     # target, so it never reaches its residual and runs them all: results/physics-ik/). 20 lowered
     # grasp success from 58.2 to 47.3 % on seeds 100-107 (results/physics-steps/), so it stays at 50.
     ik_iterations: int = 50
+    # the same for each solution along a Cartesian move (PandaArm.move_to), which starts from the arm's state a few
+    # millimetres from its answer; ik_iterations is then for the poses reached from afar (the approach's teleport,
+    # the reach checks), where fewer iterations end centimetres off.
+    move_ik_iterations: int = 50
     # A Cartesian move solves the IK every this many 4-step chunks (1: every chunk), the joint targets stepped along
     # the joint-space line between two solutions in between (PandaArm.move_to). Each solution starts from the arm's
     # lagging state, so fewer of them bring the arm less near a pose it reaches badly: 2 and 3 passed the outcome
@@ -100,8 +104,9 @@ class CellConfig:
             raise ValueError(f"novelty_set must be one of {OBJECT_SETS}, got {self.novelty_set!r}")
         if not 1 <= self.solver_iterations <= 1000:
             raise ValueError(f"solver_iterations must be in 1..1000, got {self.solver_iterations}")
-        if not 1 <= self.ik_iterations <= 1000:
-            raise ValueError(f"ik_iterations must be in 1..1000, got {self.ik_iterations}")
+        for name in ("ik_iterations", "move_ik_iterations"):
+            if not 1 <= getattr(self, name) <= 1000:
+                raise ValueError(f"{name} must be in 1..1000, got {getattr(self, name)}")
         for name in ("ik_stride", "lift_ik_stride"):
             if not 1 <= getattr(self, name) <= 8:
                 raise ValueError(f"{name} must be in 1..8, got {getattr(self, name)}")
