@@ -8,7 +8,9 @@ memory, so each child starts from the cell's world bit for bit; it switches to o
 executes the command, reports and exits. A child with no change (`null`) must end exactly where the driving cell
 does: that is the check that the children start from the same world.
 
-Used by the studies under results/physics-primitives/ and results/physics-ik-moves/.
+A study is a folder with its study.json (seeds, settings, margin) and its runs' outcomes.csv in learning-runs/:
+`python -m grasp_sim_node.paired_study measure FOLDER` writes a table per run (resuming), `... analyse FOLDER` its
+summary.json (results/physics-primitives/paired/, results/physics-ik-moves/).
 """
 
 from __future__ import annotations
@@ -19,7 +21,8 @@ import os
 import time
 from pathlib import Path
 
-from cell_contract.files import atomic_write_csv
+from cell_contract.files import atomic_write_csv, atomic_write_json
+from cell_contract.run_tables import commands as run_commands
 from cell_contract.run_tables import read_table
 
 from .cell import CellConfig, GraspCell
@@ -175,3 +178,52 @@ def print_summary(summary: dict, candidates) -> None:
                   f"  b={f['b']} c={f['c']}  D={f['difference']:+.4f} {f['interval']}")
         print(f"{name:11s} passes: {s['passes_paired_rule']}; scene differs after {s['scene_differs_share']:.1%} of "
               f"commands; CPU {s['cpu_ratio_to_null']}x null ({s['cpu_ratio_by_run']})")
+
+
+# --- a study folder: study.json says what to run, the tables and summary.json land beside it -------------------
+def _study(folder: Path) -> dict:
+    """study.json: {"seeds": [...], "base": {CellConfig changes of the driving cell}, "settings": {"null": {},
+    name: {changes}, ...}, "margin": 0.02}; the runs' outcomes.csv in learning-runs/seedS/."""
+    study = json.loads((folder / "study.json").read_text())
+    if study["settings"].get(NULL) != {}:
+        raise SystemExit(f"{folder / 'study.json'}: settings must hold {NULL!r}: {{}}")
+    return study
+
+
+def measure(folder: Path) -> None:
+    study = _study(folder)
+    for seed in study["seeds"]:
+        path = folder / f"pairs-seed{seed}.csv"
+        if path.exists():  # a table already written is kept: a study resumes run by run
+            continue
+        rows = read_table(folder / "learning-runs" / f"seed{seed}" / "outcomes.csv")
+        commands = run_commands([r for r in rows if r["executed"] == "1"])
+        write_pairs(path, paired_run(seed, commands, study["settings"], study.get("base"),
+                                     log=lambda line: print(line, flush=True)), study["settings"])
+        print(f"seed {seed}: {len(commands)} commands written", flush=True)
+
+
+def analyse(folder: Path) -> dict:
+    study = _study(folder)
+    names = list(study["settings"])
+    runs = {f"seed{seed}": read_pairs(folder / f"pairs-seed{seed}.csv", names) for seed in study["seeds"]
+            if (folder / f"pairs-seed{seed}.csv").exists()}
+    candidates = [name for name in names if name != NULL]
+    summary = summarize(runs, candidates, study["margin"])
+    atomic_write_json(folder / "summary.json", summary)
+    print_summary(summary, candidates)
+    return summary
+
+
+def main(argv=None) -> int:
+    import argparse
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("action", choices=("measure", "analyse"))
+    parser.add_argument("folder", type=Path, help="a study folder with its study.json")
+    args = parser.parse_args(argv)
+    (measure if args.action == "measure" else analyse)(args.folder)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
