@@ -79,3 +79,14 @@ def test_the_tables_round_trip_and_summarize(rows, tmp_path):
     summary = summarize({"seed101": back}, ["few_move_iterations"], margin=0.02)
     assert summary["null_exact"] and summary["commands"] == 6
     assert summary["few_move_iterations"]["grasp_success"]["n"] + summary["few_move_iterations"]["pushes_moved"]["n"] == 6
+
+
+def test_a_study_folder_is_analysed_from_its_study_json(rows, tmp_path):
+    import json
+    from grasp_sim_node.paired_study import analyse
+    settings = {NULL: {}, "few_move_iterations": {"move_ik_iterations": 3}}
+    (tmp_path / "study.json").write_text(json.dumps({"seeds": [101], "settings": settings, "margin": 0.02}))
+    write_pairs(tmp_path / "pairs-seed101.csv", rows, settings)
+    summary = analyse(tmp_path)
+    assert json.loads((tmp_path / "summary.json").read_text()) == json.loads(json.dumps(summary))
+    assert summary["runs"] == ["seed101"] and summary["null_exact"]
