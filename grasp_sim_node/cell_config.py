@@ -72,7 +72,9 @@ class CellConfig:
     ik_iterations: int = 50
     # the same for each solution along a Cartesian move (PandaArm.move_to), which starts from the arm's state a few
     # millimetres from its answer; ik_iterations is then for the poses reached from afar (the approach's teleport,
-    # the reach checks), where fewer iterations end centimetres off.
+    # the reach checks), where fewer iterations end centimetres off. 30, 20 and 10 would save 8-15 % of a learning
+    # cell's sim CPU, but executed from the same world states they moved an object in 2.1-17.6 points fewer pushes
+    # (results/physics-ik-moves/), so it stays 50.
     move_ik_iterations: int = 50
     # A Cartesian move solves the IK every this many 4-step chunks (1: every chunk), the joint targets stepped along
     # the joint-space line between two solutions in between (PandaArm.move_to). Each solution starts from the arm's
