@@ -65,24 +65,32 @@ def bench_figures(attempts: int = 30, renders: int = 10, seed: int = 0) -> dict:
     }
 
 
-def replayed_actions_per_s(actions, seed: int = 0) -> dict:
+def replayed_actions_per_s(actions, seed: int = 0, untimed_before: int = 0, expected_successes=None) -> dict:
     """The sim alone executing a learning cell's own commands: `actions` is (primitive, x, y, z, yaw) in the order
-    the cell sent them, each run on a default scene of `seed` with its s' render, no ROS. The cell's primitives
-    cost more than scripted grasps at object centres (pushes, grasps at cells a policy chose, the settles and
-    resets they bring), so this is the sim's own rate on the very work the cell did; the scene may drift from the
-    cell's where the two physics runs part."""
+    the cell sent them from its first, each run on a default scene of `seed` with its s' render, no ROS; the first
+    `untimed_before` are executed but not timed. Begun where the cell's sim began, the replay is the cell's own
+    physics: the same scene, command for command (`expected_successes`, the cell's outcomes of all `actions`,
+    counts how many it reproduced). The cell's primitives cost more than scripted grasps at object centres
+    (pushes, grasps at cells a policy chose, the settles and resets they bring), so this is the sim's own rate on
+    the very work the cell did."""
     cell = GraspCell(CellConfig(seed=seed))
-    physics_s, total_s = 0.0, 0.0
+    physics_s, total_s, reproduced = 0.0, 0.0, 0
     try:
-        for primitive, x, y, z, yaw in actions:
+        for k, command in enumerate(actions):
             start = time.perf_counter()
-            execute(cell, (primitive, x, y, z, yaw))
+            outcome = execute(cell, command)
             physics_done = time.perf_counter()
             cell.render()
-            physics_s += physics_done - start
-            total_s += time.perf_counter() - start
+            if k >= untimed_before:
+                physics_s += physics_done - start
+                total_s += time.perf_counter() - start
+            if expected_successes is not None:
+                reproduced += bool(outcome.success) == bool(expected_successes[k])
     finally:
         cell.close()
-    count = len(actions)
-    return {"actions_per_s": round(count / total_s, 2) if total_s else None,
-            "physics_ms_per_action": round(1e3 * physics_s / count, 2) if count else None, "actions": count}
+    count = len(actions) - untimed_before
+    figures = {"actions_per_s": round(count / total_s, 2) if total_s else None,
+               "physics_ms_per_action": round(1e3 * physics_s / count, 2) if count > 0 else None, "actions": count}
+    if expected_successes is not None:
+        figures["outcomes_as_in_the_cell"] = f"{reproduced} of {len(actions)}"
+    return figures

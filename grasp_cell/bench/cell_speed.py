@@ -47,7 +47,11 @@ def timed_cell_run(attempts: int, warmup: int, seed: int, view: bool = False) ->
         })
         summary = run_cell(spec, show_progress=sys.stderr.isatty())
         rows = RunDirectory(run_dir).read_attempts(missing_ok=True)
-    return timed_span(rows, warmup), summary, len(rows)
+        outcomes = RunDirectory(run_dir).read_outcomes(missing_ok=True)
+    span = timed_span(rows, warmup)
+    if span is not None:
+        span["outcomes"] = outcomes[:len(rows)]  # the sim's own record of each command, at full precision
+    return span, summary, len(rows)
 
 
 def bench_figures(attempts: int = 100, warmup: int = 10, seed: int = 0) -> dict:
@@ -55,7 +59,11 @@ def bench_figures(attempts: int = 100, warmup: int = 10, seed: int = 0) -> dict:
     if span is None:
         return {"error": f"the cell completed {actions_run} actions: too few to time ({summary.get('error')})"}
     wall, grasps, actions, timed = span["wall_s"], span["grasps"], span["actions"], span["rows"]
-    replayed = replayed_actions_per_s(commands(timed[1:]), seed)
+    # every command from the cell's first, as its sim recorded them (attempts.csv rounds them), on the scene the
+    # sim began with: the sim alone on the very same work
+    run = span["outcomes"]
+    replayed = replayed_actions_per_s(commands(run), seed, untimed_before=len(run) - actions,
+                                      expected_successes=[r["success"] in ("True", "true", "1") for r in run])
     return {
         "cell_grasp_attempts_per_s": {
             "value": round(grasps / wall, 2), "actions_per_s": round(actions / wall, 2),
@@ -67,6 +75,8 @@ def bench_figures(attempts: int = 100, warmup: int = 10, seed: int = 0) -> dict:
             "success_rate": summary.get("success_rate"),
         },
         "sim_alone_on_the_cells_actions": dict(
-            replayed, reference_note="the sim alone (one process, no ROS) executing the timed actions' own commands "
-                                     "in order, each with its s' render: the sim's rate on the work this cell did"),
+            replayed, reference_note="the sim alone (one process, no ROS) executing the cell's commands in order from "
+                                     "its first, on the scene the cell's sim began with, each with its s' render, the "
+                                     "timed actions timed: the sim's rate on the very work this cell did (outcomes "
+                                     "reproduced: outcomes_as_in_the_cell)"),
     }
