@@ -71,21 +71,28 @@ def largest_shift(objects: dict, reference: dict) -> float:
     return max((math.dist(objects[i], reference[i]) for i in objects), default=0.0)
 
 
-def paired_run(seed: int, commands, settings: dict[str, dict], base: dict | None = None, log=print) -> list[dict]:
-    """One row per command: each setting's outcome and CPU, how far its scene ended from `null`'s, and whether
-    `null` equalled the driving cell exactly. `settings` maps names to CellConfig changes and holds `null: {}`;
-    `base`: CellConfig changes of the driving cell, and so of `null` (default: the defaults)."""
+def check_settings(settings: dict[str, dict]) -> None:
+    """Settings map names to CellConfig changes and hold `null: {}`, the driving cell's physics in a child."""
     if settings.get(NULL) != {}:
         raise ValueError(f"settings must hold {NULL!r}: {{}} (the driving cell's physics in a child)")
+
+
+def _without_cpu(result: dict) -> dict:
+    return {key: value for key, value in result.items() if key != "cpu_s"}
+
+
+def paired_run(seed: int, commands, settings: dict[str, dict], base: dict | None = None, log=print) -> list[dict]:
+    """One row per command: each setting's outcome and CPU, how far its scene ended from `null`'s, and whether
+    `null` equalled the driving cell exactly (`check_settings`); `base`: CellConfig changes of the driving cell,
+    and so of `null` (default: the defaults)."""
+    check_settings(settings)
     cell = GraspCell(CellConfig(seed=seed, **(base or {})))
     rows = []
     try:
         for k, command in enumerate(commands):
             results = {name: in_child(cell, changes, command) for name, changes in settings.items()}
             driving = executed(cell, command)
-            row = {"k": k, "primitive": command[0],
-                   "null_exact": {key: v for key, v in results[NULL].items() if key != "cpu_s"}
-                   == {key: v for key, v in driving.items() if key != "cpu_s"}}
+            row = {"k": k, "primitive": command[0], "null_exact": _without_cpu(results[NULL]) == _without_cpu(driving)}
             null_objects = results[NULL]["objects"]
             for name, result in results.items():
                 row[name] = dict(result, shift_vs_null_m=largest_shift(result.pop("objects"), null_objects))
@@ -185,8 +192,10 @@ def _study(folder: Path) -> dict:
     """study.json: {"seeds": [...], "base": {CellConfig changes of the driving cell}, "settings": {"null": {},
     name: {changes}, ...}, "margin": 0.02}; the runs' outcomes.csv in learning-runs/seedS/."""
     study = json.loads((folder / "study.json").read_text())
-    if study["settings"].get(NULL) != {}:
-        raise SystemExit(f"{folder / 'study.json'}: settings must hold {NULL!r}: {{}}")
+    try:
+        check_settings(study["settings"])
+    except ValueError as error:
+        raise SystemExit(f"{folder / 'study.json'}: {error}") from None
     return study
 
 

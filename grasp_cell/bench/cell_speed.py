@@ -46,8 +46,8 @@ def timed_cell_run(attempts: int, warmup: int, seed: int, view: bool = False) ->
             "policy_node": {"seed": seed, "run_dir": str(run_dir.resolve())},
         })
         summary = run_cell(spec, show_progress=sys.stderr.isatty())
-        rows = RunDirectory(run_dir).read_attempts(missing_ok=True)
-        outcomes = RunDirectory(run_dir).read_outcomes(missing_ok=True)
+        run = RunDirectory(run_dir)
+        rows, outcomes = run.read_attempts(missing_ok=True), run.read_outcomes(missing_ok=True)
     span = timed_span(rows, warmup)
     if span is not None:
         span["outcomes"] = outcomes[:len(rows)]  # the sim's own record of each command, at full precision
@@ -63,7 +63,7 @@ def bench_figures(attempts: int = 100, warmup: int = 10, seed: int = 0) -> dict:
     # sim began with: the sim alone on the very same work
     run = span["outcomes"]
     replayed = replayed_actions_per_s(commands(run), seed, untimed_before=len(run) - actions,
-                                      expected_successes=[r["success"] in ("True", "true", "1") for r in run])
+                                      expected_successes=[r["success"] == "true" for r in run])
     return {
         "cell_grasp_attempts_per_s": {
             "value": round(grasps / wall, 2), "actions_per_s": round(actions / wall, 2),
